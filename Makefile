@@ -1,0 +1,73 @@
+# ABPolicy runtime: the two commands are `make demo` and `make test`.
+# Everything they need is installed here, idempotently: the ONNX Runtime library from the official
+# `onnxruntime` wheel (PyPI) and the Python venv for train/.
+
+SHELL := /bin/bash
+.DEFAULT_GOAL := help
+
+ORT_VERSION   := 1.31.1
+CACHE         := $(CURDIR)/.cache
+ORT_DIR       := $(CACHE)/onnxruntime-$(ORT_VERSION)
+ORT_LIB       := $(ORT_DIR)/libonnxruntime.so.$(ORT_VERSION)
+VENV          := $(CURDIR)/train/.venv
+PY            := $(VENV)/bin/python
+CARGO         ?= cargo
+DATA          ?= $(CURDIR)/../shared/data/g1_arm_real
+
+export ORT_DYLIB_PATH := $(ORT_LIB)
+
+.PHONY: help demo test ort venv build lint test-rust test-python bench repr fixtures clean
+
+help:
+	@echo "make demo   - set up and run the main job on the bundled defaults"
+	@echo "make test   - run every check and test"
+	@echo "make bench  - run the criterion benchmarks"
+	@echo "make repr   - the representation tables (paper Tables 2 and 3) on $(DATA)"
+
+## ONNX Runtime shared library, unpacked from the official wheel (the build downloads nothing else).
+ort: $(ORT_LIB)
+$(ORT_LIB): | $(VENV)/.ok
+	@mkdir -p $(CACHE)/wheels $(ORT_DIR)
+	$(PY) -m pip download --quiet --no-deps --only-binary=:all: -d $(CACHE)/wheels onnxruntime==$(ORT_VERSION)
+	cd $(ORT_DIR) && $(PY) -c "import glob,zipfile,sys; \
+	  w=zipfile.ZipFile(sorted(glob.glob('$(CACHE)/wheels/onnxruntime-$(ORT_VERSION)-*.whl'))[0]); \
+	  [open(n.rsplit('/',1)[1],'wb').write(w.read(n)) for n in w.namelist() if n.startswith('onnxruntime/capi/libonnxruntime')]"
+	@test -f $@ && echo "ONNX Runtime $(ORT_VERSION): $@"
+
+## Python venv for train/ (numpy, scipy, onnx; PyTorch only for training targets).
+venv: $(VENV)/.ok
+$(VENV)/.ok: train/requirements.txt
+	@test -x $(PY) || python3 -m venv $(VENV)
+	$(PY) -m pip install --quiet --upgrade pip
+	$(PY) -m pip install --quiet -r train/requirements.txt
+	@touch $@
+
+build: ort
+	$(CARGO) build --workspace --release --bins
+
+lint:
+	$(CARGO) fmt --all --check
+	$(CARGO) clippy --workspace --all-targets --quiet -- -D warnings
+
+test-rust: ort
+	$(CARGO) test --workspace --quiet
+
+test-python: venv
+	cd train && $(PY) -m pytest -q
+
+test: ort venv lint test-rust test-python
+	@echo "make test: all checks passed"
+
+bench: ort
+	$(CARGO) bench --workspace
+
+repr:
+	$(CARGO) run --release --quiet -p abp-spline --bin abp-repr -- --data $(DATA) --cols 7:14 --chunk 40 --ctrl 8 --stride 40
+	$(CARGO) run --release --quiet -p abp-spline --bin abp-repr -- --data $(DATA) --cols 0:14 --chunk 40 --ctrl 8 --stride 40
+
+## Until the end-to-end demo lands, the demo is the representation benchmark on the bundled real data.
+demo: ort venv repr
+
+clean:
+	$(CARGO) clean
+	rm -rf $(CACHE)
