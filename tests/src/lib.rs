@@ -1,1 +1,383 @@
-//! Placeholder; see DESIGN.md.
+//! End-to-end test harness: runs the real `abp-server` binary on loopback and hands out clients.
+//!
+//! - [`ServerProcess`] starts `target/<profile>/abp-server` with a model package on
+//!   `127.0.0.1:0` (gRPC and metrics), reads the addresses it actually bound from its stdout, waits
+//!   until `grpc.health.v1` reports SERVING, and terminates the process when dropped.
+//! - [`oracle_model_dir`] is the repository's oracle package; [`oracle_control_points`] its closed form.
+//!
+//! The tests themselves live in `tests/tests/*.rs`.
+
+use std::io::{BufRead, BufReader, Read, Write};
+use std::net::{SocketAddr, TcpStream};
+use std::path::{Path, PathBuf};
+use std::process::{Child, Command, ExitStatus, Stdio};
+use std::sync::mpsc;
+use std::time::{Duration, Instant};
+
+use abp_proto::v1::policy_service_client::PolicyServiceClient;
+use nix::sys::signal::{Signal, kill};
+use nix::unistd::Pid;
+use tonic::transport::Channel;
+use tonic_health::pb::HealthCheckRequest;
+use tonic_health::pb::health_check_response::ServingStatus;
+use tonic_health::pb::health_client::HealthClient;
+
+/// How long the server may take from spawn to printing its bound addresses.
+pub const STARTUP_TIMEOUT: Duration = Duration::from_secs(30);
+/// How long the server may take from binding to reporting SERVING.
+pub const HEALTH_TIMEOUT: Duration = Duration::from_secs(30);
+/// Pause between health probes while waiting for SERVING.
+const HEALTH_POLL_INTERVAL: Duration = Duration::from_millis(50);
+/// How long [`ServerProcess::terminate`] and `Drop` wait after SIGTERM before SIGKILL.
+pub const EXIT_TIMEOUT: Duration = Duration::from_secs(20);
+/// Stdout line prefix with which `abp-server` announces its bound gRPC address.
+pub const GRPC_ADDR_PREFIX: &str = "abp-server: grpc listening on ";
+/// Stdout line prefix with which `abp-server` announces its bound metrics address.
+pub const METRICS_ADDR_PREFIX: &str = "abp-server: metrics listening on ";
+
+/// Why the harness could not bring a server up or talk to it.
+#[derive(Debug, thiserror::Error)]
+pub enum HarnessError {
+    /// The binary is not built.
+    #[error("abp-server binary not found at {0}: run `cargo build --workspace --bins` first")]
+    MissingBinary(PathBuf),
+    /// Spawning, signalling or reading the process failed.
+    #[error("abp-server process: {0}")]
+    Process(String),
+    /// The server exited or stalled before it was ready; carries what it printed.
+    #[error("abp-server did not become ready: {reason}\n--- server output ---\n{output}")]
+    NotReady {
+        /// What went wrong.
+        reason: String,
+        /// Everything the server printed so far (stdout and stderr).
+        output: String,
+    },
+    /// A gRPC connection could not be made.
+    #[error("connecting to abp-server: {0}")]
+    Connect(#[from] tonic::transport::Error),
+    /// The metrics endpoint did not answer with HTTP 200.
+    #[error("metrics endpoint: {0}")]
+    Metrics(String),
+}
+
+/// Path of the `abp-server` binary built into the same target directory as the running test.
+///
+/// Test executables live in `target/<profile>/deps/`; the binary sits in `target/<profile>/`.
+pub fn server_binary() -> Result<PathBuf, HarnessError> {
+    let exe =
+        std::env::current_exe().map_err(|e| HarnessError::Process(format!("current_exe: {e}")))?;
+    let profile_dir = exe
+        .parent()
+        .and_then(|deps| {
+            if deps.ends_with("deps") {
+                deps.parent()
+            } else {
+                Some(deps)
+            }
+        })
+        .ok_or_else(|| {
+            HarnessError::Process(format!("unexpected test executable path {}", exe.display()))
+        })?;
+    let bin = profile_dir.join("abp-server");
+    if bin.is_file() {
+        Ok(bin)
+    } else {
+        Err(HarnessError::MissingBinary(bin))
+    }
+}
+
+/// The repository's root directory (the workspace).
+pub fn repo_root() -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR")).join("..")
+}
+
+/// The oracle model package shipped in `models/oracle`.
+pub fn oracle_model_dir() -> PathBuf {
+    repo_root().join("models").join("oracle")
+}
+
+/// Control points the oracle must serve: `c_i = s + (g - s) * i / (N - 1)`, N x D row-major.
+///
+/// `newest_state` is the last state row of the request and `goal` the `goal` extra, both raw.
+pub fn oracle_control_points(newest_state: &[f32], goal: &[f32], num_points: usize) -> Vec<f32> {
+    let last = (num_points.max(2) - 1) as f64;
+    let mut out = Vec::with_capacity(num_points * goal.len());
+    for i in 0..num_points {
+        let frac = i as f64 / last;
+        for (s, g) in newest_state.iter().zip(goal) {
+            out.push((f64::from(*s) + (f64::from(*g) - f64::from(*s)) * frac) as f32);
+        }
+    }
+    out
+}
+
+/// A running `abp-server` process; SIGTERM then SIGKILL when dropped.
+pub struct ServerProcess {
+    child: Option<Child>,
+    grpc_addr: SocketAddr,
+    metrics_addr: SocketAddr,
+    output: mpsc::Receiver<String>,
+    captured: Vec<String>,
+}
+
+impl ServerProcess {
+    /// Starts the server on `model_dir` with loopback ports chosen by the OS and waits for SERVING.
+    ///
+    /// `extra_args` go after the harness's own (`--model`, `--listen`, `--metrics`), so a test can
+    /// add e.g. `["--max-batch", "16", "--max-wait-ms", "5"]`.
+    pub async fn start(model_dir: &Path, extra_args: &[&str]) -> Result<Self, HarnessError> {
+        let bin = server_binary()?;
+        let mut cmd = Command::new(&bin);
+        cmd.arg("--model")
+            .arg(model_dir)
+            .args(["--listen", "127.0.0.1:0", "--metrics", "127.0.0.1:0"])
+            .args(extra_args)
+            .stdin(Stdio::null())
+            .stdout(Stdio::piped())
+            .stderr(Stdio::piped());
+        if std::env::var_os("RUST_LOG").is_none() {
+            cmd.env("RUST_LOG", "warn");
+        }
+        let mut child = cmd
+            .spawn()
+            .map_err(|e| HarnessError::Process(format!("spawn {}: {e}", bin.display())))?;
+        let (tx, rx) = mpsc::channel();
+        if let Some(stdout) = child.stdout.take() {
+            spawn_line_reader(stdout, tx.clone());
+        }
+        if let Some(stderr) = child.stderr.take() {
+            spawn_line_reader(stderr, tx);
+        }
+        let mut server = ServerProcess {
+            child: Some(child),
+            grpc_addr: SocketAddr::from(([127, 0, 0, 1], 0)),
+            metrics_addr: SocketAddr::from(([127, 0, 0, 1], 0)),
+            output: rx,
+            captured: Vec::new(),
+        };
+        server.read_addresses()?;
+        server.wait_serving().await?;
+        Ok(server)
+    }
+
+    /// Reads the server's output until both bound addresses were announced.
+    fn read_addresses(&mut self) -> Result<(), HarnessError> {
+        let deadline = Instant::now() + STARTUP_TIMEOUT;
+        let (mut grpc, mut metrics) = (None, None);
+        while grpc.is_none() || metrics.is_none() {
+            let left = deadline.saturating_duration_since(Instant::now());
+            match self.output.recv_timeout(left) {
+                Ok(line) => {
+                    if let Some(a) = line.strip_prefix(GRPC_ADDR_PREFIX) {
+                        grpc = a.trim().parse::<SocketAddr>().ok();
+                    }
+                    if let Some(a) = line.strip_prefix(METRICS_ADDR_PREFIX) {
+                        metrics = a.trim().parse::<SocketAddr>().ok();
+                    }
+                    self.captured.push(line);
+                }
+                Err(mpsc::RecvTimeoutError::Timeout) => {
+                    return Err(self.not_ready("no bound addresses printed in time"));
+                }
+                Err(mpsc::RecvTimeoutError::Disconnected) => {
+                    let status = self.child.as_mut().and_then(|c| c.wait().ok());
+                    return Err(self.not_ready(&format!("process exited ({status:?})")));
+                }
+            }
+        }
+        if let (Some(g), Some(m)) = (grpc, metrics) {
+            self.grpc_addr = g;
+            self.metrics_addr = m;
+        }
+        Ok(())
+    }
+
+    /// Probes `grpc.health.v1` until the server reports SERVING.
+    async fn wait_serving(&mut self) -> Result<(), HarnessError> {
+        let deadline = Instant::now() + HEALTH_TIMEOUT;
+        loop {
+            if let Ok(channel) = Channel::from_shared(self.url())
+                .map_err(|e| HarnessError::Process(e.to_string()))?
+                .connect()
+                .await
+            {
+                let mut health = HealthClient::new(channel);
+                if let Ok(resp) = health
+                    .check(HealthCheckRequest {
+                        service: String::new(),
+                    })
+                    .await
+                    && resp.into_inner().status == ServingStatus::Serving as i32
+                {
+                    return Ok(());
+                }
+            }
+            if Instant::now() >= deadline {
+                self.drain_output();
+                return Err(self.not_ready("health never reported SERVING"));
+            }
+            tokio::time::sleep(HEALTH_POLL_INTERVAL).await;
+        }
+    }
+
+    fn not_ready(&mut self, reason: &str) -> HarnessError {
+        self.drain_output();
+        HarnessError::NotReady {
+            reason: reason.to_owned(),
+            output: self.captured.join("\n"),
+        }
+    }
+
+    fn drain_output(&mut self) {
+        while let Ok(line) = self.output.try_recv() {
+            self.captured.push(line);
+        }
+    }
+
+    /// The gRPC address the server bound.
+    pub fn grpc_addr(&self) -> SocketAddr {
+        self.grpc_addr
+    }
+
+    /// The metrics HTTP address the server bound.
+    pub fn metrics_addr(&self) -> SocketAddr {
+        self.metrics_addr
+    }
+
+    /// `http://127.0.0.1:PORT`, for building channels by hand.
+    pub fn url(&self) -> String {
+        format!("http://{}", self.grpc_addr)
+    }
+
+    /// OS process id of the server.
+    pub fn pid(&self) -> Option<u32> {
+        self.child.as_ref().map(Child::id)
+    }
+
+    /// A new connected `PolicyService` client (its own HTTP/2 connection).
+    pub async fn client(&self) -> Result<PolicyServiceClient<Channel>, HarnessError> {
+        let channel = Channel::from_shared(self.url())
+            .map_err(|e| HarnessError::Process(e.to_string()))?
+            .connect()
+            .await?;
+        Ok(PolicyServiceClient::new(channel))
+    }
+
+    /// A new connected `grpc.health.v1` client.
+    pub async fn health_client(&self) -> Result<HealthClient<Channel>, HarnessError> {
+        let channel = Channel::from_shared(self.url())
+            .map_err(|e| HarnessError::Process(e.to_string()))?
+            .connect()
+            .await?;
+        Ok(HealthClient::new(channel))
+    }
+
+    /// The Prometheus text served at `/metrics`.
+    pub async fn metrics_text(&self) -> Result<String, HarnessError> {
+        let addr = self.metrics_addr;
+        tokio::task::spawn_blocking(move || http_get(addr, "/metrics"))
+            .await
+            .map_err(|e| HarnessError::Metrics(e.to_string()))?
+    }
+
+    /// Sends SIGTERM without waiting (for drain tests).
+    pub fn send_sigterm(&self) -> Result<(), HarnessError> {
+        let pid = self
+            .pid()
+            .ok_or_else(|| HarnessError::Process("already reaped".into()))?;
+        let pid = i32::try_from(pid).map_err(|e| HarnessError::Process(e.to_string()))?;
+        kill(Pid::from_raw(pid), Signal::SIGTERM)
+            .map_err(|e| HarnessError::Process(format!("SIGTERM: {e}")))
+    }
+
+    /// Waits (blocking, at most [`EXIT_TIMEOUT`]) for the process to exit; SIGKILL after that.
+    pub fn wait_exit(&mut self) -> Result<ExitStatus, HarnessError> {
+        let mut child = self
+            .child
+            .take()
+            .ok_or_else(|| HarnessError::Process("already reaped".into()))?;
+        let deadline = Instant::now() + EXIT_TIMEOUT;
+        loop {
+            match child.try_wait() {
+                Ok(Some(status)) => return Ok(status),
+                Ok(None) if Instant::now() < deadline => std::thread::sleep(HEALTH_POLL_INTERVAL),
+                Ok(None) => {
+                    let _ = child.kill();
+                    let _ = child.wait();
+                    return Err(HarnessError::Process(format!(
+                        "did not exit within {EXIT_TIMEOUT:?} of SIGTERM"
+                    )));
+                }
+                Err(e) => return Err(HarnessError::Process(format!("wait: {e}"))),
+            }
+        }
+    }
+
+    /// SIGTERM, then waits for the exit status.
+    pub fn terminate(&mut self) -> Result<ExitStatus, HarnessError> {
+        self.send_sigterm()?;
+        self.wait_exit()
+    }
+
+    /// Everything the server printed so far (stdout and stderr, interleaved by arrival).
+    pub fn output(&mut self) -> String {
+        self.drain_output();
+        self.captured.join("\n")
+    }
+}
+
+impl Drop for ServerProcess {
+    fn drop(&mut self) {
+        if self.child.is_some() {
+            let _ = self.send_sigterm();
+            let _ = self.wait_exit();
+        }
+    }
+}
+
+fn spawn_line_reader<R: Read + Send + 'static>(source: R, tx: mpsc::Sender<String>) {
+    std::thread::spawn(move || {
+        for line in BufReader::new(source).lines() {
+            let Ok(line) = line else { break };
+            if tx.send(line).is_err() {
+                break;
+            }
+        }
+    });
+}
+
+/// Minimal HTTP/1.1 GET over loopback; returns the body of a 200 answer.
+fn http_get(addr: SocketAddr, path: &str) -> Result<String, HarnessError> {
+    let err = |e: std::io::Error| HarnessError::Metrics(format!("{addr}{path}: {e}"));
+    let mut stream = TcpStream::connect_timeout(&addr, Duration::from_secs(5)).map_err(err)?;
+    stream
+        .set_read_timeout(Some(Duration::from_secs(10)))
+        .map_err(err)?;
+    write!(
+        stream,
+        "GET {path} HTTP/1.1\r\nHost: {addr}\r\nConnection: close\r\n\r\n"
+    )
+    .map_err(err)?;
+    let mut raw = String::new();
+    stream.read_to_string(&mut raw).map_err(err)?;
+    let (head, body) = raw
+        .split_once("\r\n\r\n")
+        .ok_or_else(|| HarnessError::Metrics(format!("malformed answer: {raw:.200}")))?;
+    if !head.starts_with("HTTP/1.1 200") {
+        return Err(HarnessError::Metrics(format!(
+            "status line: {}",
+            head.lines().next().unwrap_or("")
+        )));
+    }
+    Ok(body.to_owned())
+}
+
+/// Value of one metric sample in Prometheus text (`name{labels} value`), matched on the whole
+/// series name including labels, e.g. `abp_requests_total{code="ok"}`.
+pub fn metric_value(text: &str, series: &str) -> Option<f64> {
+    text.lines().filter(|l| !l.starts_with('#')).find_map(|l| {
+        l.rsplit_once(' ')
+            .filter(|(name, _)| *name == series)
+            .and_then(|(_, v)| v.parse().ok())
+    })
+}
