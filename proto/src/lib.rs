@@ -1,7 +1,16 @@
-//! Wire types of the ABPolicy gRPC API (`abpolicy.v1`), generated from `abpolicy/v1/policy.proto`.
+//! Wire types of the ABPolicy gRPC API (`abpolicy.v1`), generated from `abpolicy/v1/policy.proto`,
+//! and the domain types the server and the client use once a message has crossed the wire.
 //!
-//! This is the only crate that sees generated types; conversions between them and the domain types
-//! of the server and client live here with their errors.
+//! - [`v1`]: generated messages, client and server stubs (only this crate and thin adapters see them).
+//! - [`domain`]: plain data types: [`domain::PolicySpec`], [`domain::Observation`], [`domain::Chunk`].
+//! - [`convert`]: `TryFrom` wire -> domain (structural checks) and `From` domain -> wire.
+//! - [`error`]: [`ApiError`] and the one `From<ApiError> for tonic::Status` mapping to gRPC codes.
+
+pub mod convert;
+pub mod domain;
+pub mod error;
+
+pub use error::ApiError;
 
 /// Generated messages, client and server of `abpolicy.v1`.
 #[allow(missing_docs, clippy::all, clippy::pedantic)] // generated code; the proto file documents every field
@@ -10,4 +19,5 @@ pub mod v1 {
 }
 
 /// Encoded `FileDescriptorSet` of the API, for gRPC reflection.
-pub const FILE_DESCRIPTOR_SET: &[u8] = include_bytes!(concat!(env!("OUT_DIR"), "/abpolicy_descriptor.bin"));
+pub const FILE_DESCRIPTOR_SET: &[u8] =
+    include_bytes!(concat!(env!("OUT_DIR"), "/abpolicy_descriptor.bin"));
