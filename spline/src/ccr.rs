@@ -1,0 +1,412 @@
+//! Continuity-constrained refitting (CCR): re-anchor a predicted chunk to the actions really executed.
+//!
+//! Given the predicted control points `c_pred` (N x D) and M executed samples `x_m` at real positions
+//! `u_m`, CCR re-solves the first `n_free` control points of each dimension in `refit_dims` and keeps
+//! the other N - `n_free` as predicted. Per refitted dimension d it minimises
+//!
+//! ```text
+//!   J(c_free) = Σ_m ( Σ_{i < n_free} B_i(u_m) c_i  +  Σ_{i >= n_free} B_i(u_m) c_pred,i  -  x_m,d )²
+//!             + w · ( c_{n_free-1} - c_pred,n_free-1 )²
+//! ```
+//!
+//! i.e. `||B_free c_free - (x - B_fixed c_fixed)||² + w ||c_last_free - c_pred,last_free||²`, with
+//! `w = last_point_weight` (DESIGN.md default 0.05, as in the paper). `w = 0` is plain least squares;
+//! as `w` grows the last free point is pinned to its prediction, which keeps the junction with the
+//! unchanged tail of the chunk close to what the policy predicted. The minimiser solves the
+//! `n_free x n_free` normal equations
+//! `(B_freeᵀ B_free + w e eᵀ) c_free = B_freeᵀ (x - B_fixed c_fixed) + w c_pred,last e`
+//! (e = the last free unit vector) by Cholesky; the matrix is the same for every dimension, so it is
+//! factored once per call.
+//!
+//! Conditioning: the Cholesky pivot of unknown i, divided by the diagonal entry `A_ii`, is
+//! `1 - R²_i`, the part of free column i (in the normal-equation metric) not explained by the columns
+//! before it. A relative pivot at or below [`RANK_RTOL`] is reported as [`SplineError::RankDeficient`]
+//! rather than returning a solution dominated by rounding (e.g. every sample at the same `u`).
+
+use nalgebra::DMatrix;
+
+use crate::SplineError;
+use crate::basis::{BSplineBasis, BasisValues};
+
+/// DESIGN.md default: the first four control points are re-solved.
+pub const DEFAULT_N_FREE: usize = 4;
+
+/// DESIGN.md default penalty weight on moving the last free control point.
+pub const DEFAULT_LAST_POINT_WEIGHT: f64 = 0.05;
+
+/// Relative Cholesky pivot at or below which the refit counts as rank deficient.
+pub const RANK_RTOL: f64 = 1e-10;
+
+/// How CCR refits: how many leading control points are free and the penalty on the last of them.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct CcrConfig {
+    /// The number of leading control points re-solved (1..=N); the rest keep their predicted values.
+    pub n_free: usize,
+    /// Weight `w >= 0` of `(c_last_free - c_pred_last_free)²` in the objective (0 = plain least squares).
+    pub last_point_weight: f64,
+}
+
+impl Default for CcrConfig {
+    fn default() -> Self {
+        Self {
+            n_free: DEFAULT_N_FREE,
+            last_point_weight: DEFAULT_LAST_POINT_WEIGHT,
+        }
+    }
+}
+
+/// The refitted control points and how closely the refitted curve meets the executed history.
+#[derive(Debug, Clone, PartialEq)]
+pub struct CcrResult {
+    /// N x D: refitted rows `0..n_free` in the refit dimensions, predicted values elsewhere.
+    pub control_points: DMatrix<f64>,
+    /// Root mean square of `curve(u_m) - x_m` over every sample and refit dimension (0 if there are none).
+    pub rms_residual: f64,
+    /// Largest `|curve(u_m) - x_m|` over every sample and refit dimension (0 if there are none).
+    pub max_abs_residual: f64,
+}
+
+/// The residual statistics of a refit written in place by [`CcrSolver::refit_into`].
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct CcrResiduals {
+    /// As [`CcrResult::rms_residual`].
+    pub rms_residual: f64,
+    /// As [`CcrResult::max_abs_residual`].
+    pub max_abs_residual: f64,
+}
+
+/// CCR with reusable workspace: after the first call with a given size, refits allocate nothing.
+#[derive(Debug, Clone, Default)]
+pub struct CcrSolver {
+    /// Basis values at each executed sample.
+    samples: Vec<BasisValues>,
+    /// Row-major n_free x n_free normal matrix, overwritten by its Cholesky factor (lower triangle).
+    normal: Vec<f64>,
+    /// Right-hand side / solution for one dimension.
+    rhs: Vec<f64>,
+}
+
+impl CcrSolver {
+    /// An empty solver; its buffers grow on first use.
+    pub fn new() -> Self {
+        Self::default()
+    }
+
+    /// A solver whose buffers already fit `max_samples` samples and `max_free` free points.
+    pub fn with_capacity(max_samples: usize, max_free: usize) -> Self {
+        Self {
+            samples: Vec::with_capacity(max_samples),
+            normal: Vec::with_capacity(max_free * max_free),
+            rhs: Vec::with_capacity(max_free),
+        }
+    }
+
+    /// Refits and returns fresh control points (one allocation, for the result).
+    ///
+    /// # Errors
+    /// As [`CcrSolver::refit_into`].
+    pub fn refit(
+        &mut self,
+        basis: &BSplineBasis,
+        predicted: &DMatrix<f64>,
+        executed_u: &[f64],
+        executed: &DMatrix<f64>,
+        refit_dims: &[usize],
+        config: &CcrConfig,
+    ) -> Result<CcrResult, SplineError> {
+        let mut control_points = DMatrix::zeros(predicted.nrows(), predicted.ncols());
+        let residuals = self.refit_into(
+            basis,
+            predicted,
+            executed_u,
+            executed,
+            refit_dims,
+            config,
+            &mut control_points,
+        )?;
+        Ok(CcrResult {
+            control_points,
+            rms_residual: residuals.rms_residual,
+            max_abs_residual: residuals.max_abs_residual,
+        })
+    }
+
+    /// Refits `predicted` (N x D) to the executed samples (`executed` M x D, row m at `executed_u[m]`)
+    /// and writes the result into `out` (N x D). See the module docs for the objective.
+    ///
+    /// Columns of `executed` outside `refit_dims` are not read. With an empty `refit_dims` the result is
+    /// the prediction and the residuals are 0.
+    ///
+    /// # Errors
+    /// - [`SplineError::ShapeMismatch`]: `predicted` is not N x D with D >= 1, `executed` is not M x D,
+    ///   `executed_u` does not have M entries, or `out` is not N x D;
+    /// - [`SplineError::InvalidFreeCount`], [`SplineError::InvalidWeight`]: bad `config`;
+    /// - [`SplineError::DimensionOutOfRange`]: a refit dimension is not below D;
+    /// - [`SplineError::NonFinite`]: NaN or infinity in the inputs used;
+    /// - [`SplineError::OutOfDomain`]: an executed position outside `[0, domain_end]`;
+    /// - [`SplineError::Underdetermined`]: fewer samples touching a free point than free points
+    ///   (`n_free - 1` suffice when `w > 0`, which pins the last one);
+    /// - [`SplineError::RankDeficient`]: enough samples, but they do not determine every free point.
+    #[allow(clippy::too_many_arguments)] // mirrors ccr_refit plus the output buffer
+    pub fn refit_into(
+        &mut self,
+        basis: &BSplineBasis,
+        predicted: &DMatrix<f64>,
+        executed_u: &[f64],
+        executed: &DMatrix<f64>,
+        refit_dims: &[usize],
+        config: &CcrConfig,
+        out: &mut DMatrix<f64>,
+    ) -> Result<CcrResiduals, SplineError> {
+        let n = basis.num_control_points();
+        let dims = predicted.ncols();
+        validate_shapes(basis, predicted, executed_u, executed, out)?;
+        let n_free = config.n_free;
+        if n_free == 0 || n_free > n {
+            return Err(SplineError::InvalidFreeCount {
+                n_free,
+                num_control_points: n,
+            });
+        }
+        let weight = config.last_point_weight;
+        if !(weight.is_finite() && weight >= 0.0) {
+            return Err(SplineError::InvalidWeight { weight });
+        }
+        if let Some(&dim) = refit_dims.iter().find(|&&d| d >= dims) {
+            return Err(SplineError::DimensionOutOfRange {
+                dim,
+                num_dims: dims,
+            });
+        }
+        if predicted.iter().any(|v| !v.is_finite()) {
+            return Err(SplineError::NonFinite {
+                what: "predicted control points",
+            });
+        }
+        if refit_dims
+            .iter()
+            .any(|&d| executed.column(d).iter().any(|v| !v.is_finite()))
+        {
+            return Err(SplineError::NonFinite {
+                what: "executed samples",
+            });
+        }
+        out.copy_from(predicted);
+        if refit_dims.is_empty() {
+            return Ok(CcrResiduals {
+                rms_residual: 0.0,
+                max_abs_residual: 0.0,
+            });
+        }
+
+        // Basis values at every sample, and how many samples touch a free point.
+        let degree = basis.degree();
+        self.samples.clear();
+        let mut usable_samples = 0;
+        for &u in executed_u {
+            if !u.is_finite() {
+                return Err(SplineError::NonFinite { what: "executed_u" });
+            }
+            if !(0.0..=basis.domain_end()).contains(&u) {
+                return Err(SplineError::OutOfDomain {
+                    u,
+                    domain_end: basis.domain_end(),
+                });
+            }
+            let values = basis.evaluate(u, 0)?;
+            let touches_free =
+                (0..=degree).any(|j| values.first + j < n_free && values.values[j] != 0.0);
+            usable_samples += usize::from(touches_free);
+            self.samples.push(values);
+        }
+        let required = if weight > 0.0 { n_free - 1 } else { n_free };
+        if usable_samples < required {
+            return Err(SplineError::Underdetermined {
+                usable_samples,
+                required,
+            });
+        }
+
+        // Normal matrix A = B_freeᵀ B_free + w e eᵀ (row-major, lower triangle used), then its Cholesky.
+        self.normal.clear();
+        self.normal.resize(n_free * n_free, 0.0);
+        for sample in &self.samples {
+            for (j, &bj) in sample.values[..=degree].iter().enumerate() {
+                let row = sample.first + j;
+                if row >= n_free {
+                    break;
+                }
+                for (k, &bk) in sample.values[..=j].iter().enumerate() {
+                    self.normal[row * n_free + sample.first + k] += bj * bk;
+                }
+            }
+        }
+        self.normal[n_free * n_free - 1] += weight;
+        cholesky_in_place(&mut self.normal, n_free)?;
+
+        // One right-hand side and solve per refit dimension.
+        self.rhs.resize(n_free, 0.0);
+        for &d in refit_dims {
+            self.rhs.fill(0.0);
+            for (sample, &x) in self.samples.iter().zip(executed.column(d).iter()) {
+                let values = &sample.values[..=degree];
+                let fixed: f64 = values
+                    .iter()
+                    .enumerate()
+                    .filter(|(j, _)| sample.first + j >= n_free)
+                    .map(|(j, b)| b * predicted[(sample.first + j, d)])
+                    .sum();
+                let target = x - fixed;
+                for (j, b) in values.iter().enumerate() {
+                    let row = sample.first + j;
+                    if row >= n_free {
+                        break;
+                    }
+                    self.rhs[row] += b * target;
+                }
+            }
+            self.rhs[n_free - 1] += weight * predicted[(n_free - 1, d)];
+            cholesky_solve_in_place(&self.normal, n_free, &mut self.rhs);
+            for (i, &c) in self.rhs.iter().enumerate() {
+                out[(i, d)] = c;
+            }
+        }
+
+        // Residuals of the refitted curve against the history.
+        let mut sum_sq = 0.0;
+        let mut max_abs: f64 = 0.0;
+        for &d in refit_dims {
+            for (sample, &x) in self.samples.iter().zip(executed.column(d).iter()) {
+                let value: f64 = sample.values[..=degree]
+                    .iter()
+                    .enumerate()
+                    .map(|(j, b)| b * out[(sample.first + j, d)])
+                    .sum();
+                let r = value - x;
+                sum_sq += r * r;
+                max_abs = max_abs.max(r.abs());
+            }
+        }
+        let count = self.samples.len() * refit_dims.len();
+        let rms_residual = if count == 0 {
+            0.0
+        } else {
+            (sum_sq / count as f64).sqrt()
+        };
+        if !(rms_residual.is_finite() && out.iter().all(|v| v.is_finite())) {
+            return Err(SplineError::NonFinite {
+                what: "refitted control points",
+            });
+        }
+        Ok(CcrResiduals {
+            rms_residual,
+            max_abs_residual: max_abs,
+        })
+    }
+}
+
+/// CCR as one call (see the module docs for the objective): refits the first `config.n_free` control
+/// points of `predicted` in the `refit_dims` columns to `executed` (M x D, row m at `executed_u[m]`).
+/// Allocates a fresh workspace; a control loop should keep a [`CcrSolver`] instead.
+///
+/// # Errors
+/// As [`CcrSolver::refit_into`].
+pub fn ccr_refit(
+    basis: &BSplineBasis,
+    predicted: &DMatrix<f64>,
+    executed_u: &[f64],
+    executed: &DMatrix<f64>,
+    refit_dims: &[usize],
+    config: &CcrConfig,
+) -> Result<CcrResult, SplineError> {
+    CcrSolver::new().refit(basis, predicted, executed_u, executed, refit_dims, config)
+}
+
+fn validate_shapes(
+    basis: &BSplineBasis,
+    predicted: &DMatrix<f64>,
+    executed_u: &[f64],
+    executed: &DMatrix<f64>,
+    out: &DMatrix<f64>,
+) -> Result<(), SplineError> {
+    let n = basis.num_control_points();
+    let checks = [
+        ("predicted control point rows", n, predicted.nrows()),
+        (
+            "predicted control point columns (at least)",
+            1,
+            predicted.ncols().min(1),
+        ),
+        (
+            "executed sample rows (= executed_u length)",
+            executed_u.len(),
+            executed.nrows(),
+        ),
+        (
+            "executed sample columns (action dimensions)",
+            predicted.ncols(),
+            executed.ncols(),
+        ),
+        ("output control point rows", n, out.nrows()),
+        (
+            "output control point columns",
+            predicted.ncols(),
+            out.ncols(),
+        ),
+    ];
+    for (what, expected, actual) in checks {
+        if expected != actual {
+            return Err(SplineError::ShapeMismatch {
+                what,
+                expected,
+                actual,
+            });
+        }
+    }
+    Ok(())
+}
+
+/// Overwrites the lower triangle of the row-major `size x size` matrix `a` with its Cholesky factor L
+/// (A = L Lᵀ), checking every pivot against [`RANK_RTOL`] relative to the diagonal entry.
+fn cholesky_in_place(a: &mut [f64], size: usize) -> Result<(), SplineError> {
+    for i in 0..size {
+        for j in 0..=i {
+            let mut sum = a[i * size + j];
+            for k in 0..j {
+                sum -= a[i * size + k] * a[j * size + k];
+            }
+            if i == j {
+                let diagonal = a[i * size + i];
+                let relative_pivot = if diagonal > 0.0 { sum / diagonal } else { 0.0 };
+                if relative_pivot <= RANK_RTOL {
+                    return Err(SplineError::RankDeficient {
+                        unknown: i,
+                        relative_pivot,
+                    });
+                }
+                a[i * size + i] = sum.sqrt();
+            } else {
+                a[i * size + j] = sum / a[j * size + j];
+            }
+        }
+    }
+    Ok(())
+}
+
+/// Solves L Lᵀ x = b in place, L being the lower triangle written by [`cholesky_in_place`].
+fn cholesky_solve_in_place(l: &[f64], size: usize, b: &mut [f64]) {
+    for i in 0..size {
+        let mut sum = b[i];
+        for k in 0..i {
+            sum -= l[i * size + k] * b[k];
+        }
+        b[i] = sum / l[i * size + i];
+    }
+    for i in (0..size).rev() {
+        let mut sum = b[i];
+        for k in i + 1..size {
+            sum -= l[k * size + i] * b[k];
+        }
+        b[i] = sum / l[i * size + i];
+    }
+}
