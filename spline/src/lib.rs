@@ -10,6 +10,10 @@
 //!   without allocating;
 //! - [`fit`]: [`ChunkFitter`], least-squares fit of a T x D chunk through a precomputed pseudo-inverse;
 //! - [`ccr`]: continuity-constrained refitting of the leading control points to executed history;
+//! - [`metrics`]: trajectory metrics (velocity zero-crossing rate, p95 |acceleration|, MAE, SNR,
+//!   boundary jump), each defined in that module's docs;
+//! - [`repr`]: the paper's representation baselines (256-bin quantization, 8-coefficient DCT,
+//!   quantized and continuous B-splines) and their scoring, used by the `abp-repr` binary;
 //! - [`error`]: [`SplineError`], the one error type of the crate.
 //!
 //! All math is in `f64`; control points are `nalgebra::DMatrix<f64>`, N x D (row = control point).
@@ -19,6 +23,8 @@ pub mod ccr;
 pub mod curve;
 pub mod error;
 pub mod fit;
+pub mod metrics;
+pub mod repr;
 
 pub use basis::{BSplineBasis, BasisValues, DEFAULT_DEGREE, MAX_DEGREE};
 pub use ccr::{CcrConfig, CcrResiduals, CcrResult, CcrSolver, ccr_refit};
