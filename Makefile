@@ -16,7 +16,7 @@ DATA          ?= $(CURDIR)/../shared/data/g1_arm_real
 
 export ORT_DYLIB_PATH := $(ORT_LIB)
 
-.PHONY: help demo test ort venv build lint test-rust test-python bench repr fixtures clean
+.PHONY: help demo test ort venv venv-torch build lint test-rust test-python bench repr fixtures clean
 
 help:
 	@echo "make demo   - set up and run the main job on the bundled defaults"
@@ -42,6 +42,13 @@ $(VENV)/.ok: train/requirements.txt
 	$(PY) -m pip install --quiet -r train/requirements.txt
 	@touch $@
 
+## PyTorch, onnxscript, onnxruntime, timm, h5py, pyarrow, tqdm for training/export and the Python tests
+## (train/requirements-torch.txt; the PyPI torch wheel is a ~3 GB CUDA build that also runs on CPU).
+venv-torch: $(VENV)/.torch-ok
+$(VENV)/.torch-ok: train/requirements-torch.txt $(VENV)/.ok
+	$(PY) -m pip install --quiet -r train/requirements-torch.txt
+	@touch $@
+
 build: ort
 	$(CARGO) build --workspace --release --bins
 
@@ -52,7 +59,7 @@ lint:
 test-rust: ort
 	$(CARGO) test --workspace --quiet
 
-test-python: venv
+test-python: venv-torch
 	cd train && $(PY) -m pytest -q
 
 test: ort venv lint test-rust test-python

@@ -1,0 +1,152 @@
+"""The model package contract (DESIGN.md "Model package"): ``policy.json`` and the ONNX input/output names.
+
+Kept free of PyTorch so that readers of a package (tests, tools) need only numpy.
+"""
+
+from __future__ import annotations
+
+import json
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+#: File names inside a package directory.
+POLICY_JSON = "policy.json"
+ENCODER_ONNX = "encoder.onnx"
+VELOCITY_ONNX = "velocity.onnx"
+#: Encoder input names fixed by the contract (extras are named after themselves).
+STATE_INPUT = "state"
+IMAGES_INPUT = "images"
+#: Velocity input and output names fixed by the contract.
+X_INPUT = "x"
+T_INPUT = "t"
+V_OUTPUT = "v"
+#: CCR defaults of DESIGN.md ("Timing and CCR").
+DEFAULT_CCR_N_FREE = 4
+DEFAULT_CCR_LAST_POINT_WEIGHT = 0.05
+#: Default control rate of the client, Hz.
+DEFAULT_CONTROL_RATE_HZ = 30.0
+
+
+@dataclass
+class PolicySpec:
+    """Everything ``policy.json`` holds, with the normalization stats as arrays."""
+
+    name: str
+    version: str
+    action_names: list[str]
+    degree: int
+    num_control_points: int
+    history_steps: int
+    horizon_steps: int
+    control_rate_hz: float
+    state_dim: int
+    state_history: int
+    action_min: np.ndarray
+    action_max: np.ndarray
+    state_min: np.ndarray
+    state_max: np.ndarray
+    cameras: list[dict] = field(default_factory=list)  # [{"name", "width", "height"}]
+    extras: list[dict] = field(default_factory=list)  # [{"name", "shape"}]
+    sampler_steps: int = 10
+    refit_dims: list[int] = field(default_factory=list)
+    ccr_n_free: int = DEFAULT_CCR_N_FREE
+    ccr_last_point_weight: float = DEFAULT_CCR_LAST_POINT_WEIGHT
+
+    @property
+    def action_dim(self) -> int:
+        """D, the number of action dimensions."""
+        return len(self.action_names)
+
+    def encoder_input_names(self) -> list[str]:
+        """``state``, then ``images`` if there are cameras, then each extra's name, in policy.json order."""
+        names = [STATE_INPUT]
+        if self.cameras:
+            names.append(IMAGES_INPUT)
+        return names + [e["name"] for e in self.extras]
+
+    def to_json(self) -> dict:
+        """The ``policy.json`` object."""
+        return {
+            "name": self.name,
+            "version": self.version,
+            "action_dim": self.action_dim,
+            "action_names": list(self.action_names),
+            "spline": {
+                "degree": self.degree,
+                "num_control_points": self.num_control_points,
+                "history_steps": self.history_steps,
+                "horizon_steps": self.horizon_steps,
+            },
+            "control_rate_hz": self.control_rate_hz,
+            "observation": {
+                "state_dim": self.state_dim,
+                "state_history": self.state_history,
+                "cameras": [dict(c) for c in self.cameras],
+                "extras": [{"name": e["name"], "shape": list(e["shape"])} for e in self.extras],
+            },
+            "normalization": {
+                "type": "minmax",
+                "action_min": _floats(self.action_min),
+                "action_max": _floats(self.action_max),
+                "state_min": _floats(self.state_min),
+                "state_max": _floats(self.state_max),
+            },
+            "sampler": {"steps": self.sampler_steps},
+            "refit_dims": list(self.refit_dims),
+            "ccr": {"n_free": self.ccr_n_free, "last_point_weight": self.ccr_last_point_weight},
+        }
+
+    @staticmethod
+    def from_json(d: dict) -> "PolicySpec":
+        """Parse a ``policy.json`` object (KeyError names a missing key)."""
+        sp, ob, no = d["spline"], d["observation"], d["normalization"]
+        if no["type"] != "minmax":
+            raise ValueError(f"normalization type {no['type']!r} is not supported (only minmax)")
+        return PolicySpec(
+            name=d["name"],
+            version=d["version"],
+            action_names=list(d["action_names"]),
+            degree=sp["degree"],
+            num_control_points=sp["num_control_points"],
+            history_steps=sp["history_steps"],
+            horizon_steps=sp["horizon_steps"],
+            control_rate_hz=d["control_rate_hz"],
+            state_dim=ob["state_dim"],
+            state_history=ob["state_history"],
+            cameras=list(ob.get("cameras", [])),
+            extras=list(ob.get("extras", [])),
+            action_min=np.asarray(no["action_min"], dtype=np.float64),
+            action_max=np.asarray(no["action_max"], dtype=np.float64),
+            state_min=np.asarray(no["state_min"], dtype=np.float64),
+            state_max=np.asarray(no["state_max"], dtype=np.float64),
+            sampler_steps=d["sampler"]["steps"],
+            refit_dims=list(d["refit_dims"]),
+            ccr_n_free=d["ccr"]["n_free"],
+            ccr_last_point_weight=d["ccr"]["last_point_weight"],
+        )
+
+    def write(self, directory: Path) -> Path:
+        """Write ``policy.json`` into a package directory; returns its path."""
+        path = Path(directory) / POLICY_JSON
+        path.write_text(json.dumps(self.to_json(), indent=2) + "\n")
+        return path
+
+    @staticmethod
+    def read(directory: Path) -> "PolicySpec":
+        """Read ``policy.json`` from a package directory."""
+        return PolicySpec.from_json(json.loads((Path(directory) / POLICY_JSON).read_text()))
+
+    def normalize_state(self, state: np.ndarray) -> np.ndarray:
+        """Raw state -> [-1, 1] (what the server does before the encoder)."""
+        return 2.0 * (state - self.state_min) / (self.state_max - self.state_min) - 1.0
+
+    def denormalize_action(self, points: np.ndarray) -> np.ndarray:
+        """Normalized control points -> action units (what the server does after sampling)."""
+        return (points + 1.0) * 0.5 * (self.action_max - self.action_min) + self.action_min
+
+
+def _floats(a: np.ndarray) -> list[float]:
+    """A 1-D array as a list of Python floats, rounded to float32 so that server and Python agree."""
+    return [float(x) for x in np.asarray(a, dtype=np.float32)]
