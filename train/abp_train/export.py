@@ -18,6 +18,7 @@ import argparse
 import logging
 import sys
 import time
+import warnings
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -106,16 +107,20 @@ def _export(module: nn.Module, args: tuple, path: Path, input_names: list[str], 
     dynamic = tuple({0: batch} for _ in range(n_fixed))
     if len(args) > n_fixed:
         dynamic += (tuple({0: batch} for _ in args[n_fixed:]),)
-    program = torch.onnx.export(
-        module,
-        args,
-        input_names=input_names,
-        output_names=output_names,
-        dynamic_shapes=dynamic,
-        dynamo=True,
-        external_data=False,
-        optimize=True,
-    )
+    with warnings.catch_warnings():
+        # All inputs share one batch Dim on purpose; the exporter warns that it keeps one name for them.
+        warnings.filterwarnings("ignore", message=".*will not be used, since it shares the same shape constraints")
+        program = torch.onnx.export(
+            module,
+            args,
+            input_names=input_names,
+            output_names=output_names,
+            dynamic_shapes=dynamic,
+            dynamo=True,
+            external_data=False,
+            optimize=True,
+            verbose=False,
+        )
     program.save(str(path), external_data=False)
 
 
