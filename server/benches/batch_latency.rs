@@ -1,1 +1,2 @@
+//! Placeholder, replaced by the batch latency benchmark.
 fn main() {}

@@ -1,1 +1,25 @@
-//! Placeholder; see DESIGN.md.
+//! ABPolicy gRPC policy server: serves B-spline control points sampled by flow matching from an
+//! ONNX model package, batching the requests of many robots together.
+//!
+//! Layout (request path top to bottom):
+//! - [`config`]: command-line flags over a TOML file over defaults.
+//! - [`app`]: wiring and the one shutdown path (`prepare`, then `serve`).
+//! - [`service`]: the tonic `PolicyService` adapter (unary and streaming, in-band errors on streams).
+//! - [`validate`]: checks an observation against the served spec; decodes JPEG and RGB8 images.
+//! - [`batcher`]: bounded queue, batch gathering across streams, worker OS threads, admission control.
+//! - [`engine`]: one worker's ONNX sessions, the graph checks against `policy.json`, the batch run.
+//! - [`sampler`]: Euler flow sampling, seeded noise and min-max normalization (pure functions).
+//! - [`package`]: model package loading and `policy.json` checks.
+//! - [`runtime`]: loading ONNX Runtime and building sessions on CPU, CUDA or TensorRT.
+//! - [`metrics`]: Prometheus metrics and their HTTP endpoint.
+
+pub mod app;
+pub mod batcher;
+pub mod config;
+pub mod engine;
+pub mod metrics;
+pub mod package;
+pub mod runtime;
+pub mod sampler;
+pub mod service;
+pub mod validate;

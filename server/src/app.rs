@@ -1,0 +1,285 @@
+//! Wiring: ONNX Runtime, the package, one runner per worker, the batcher, the gRPC server (policy,
+//! health, reflection) and the metrics server, with one shutdown path.
+//!
+//! [`prepare`] does the blocking start-up work (library, sessions, checks) and fails with one clear
+//! error; [`serve`] binds, prints the bound addresses, serves until the shutdown future resolves,
+//! then drains: health goes NOT_SERVING, no new calls or stream requests are taken, in-flight
+//! requests are answered, workers finish their batches.
+
+use std::future::Future;
+use std::net::SocketAddr;
+use std::sync::Arc;
+
+use abp_proto::domain::PolicySpec;
+use abp_proto::v1::policy_service_server::PolicyServiceServer;
+use tokio_stream::wrappers::TcpListenerStream;
+use tokio_util::sync::CancellationToken;
+use tonic_health::ServingStatus;
+
+use crate::batcher::{Batcher, BatcherConfig, OutputShape};
+use crate::config::ServerConfig;
+use crate::engine::{PolicyRunner, RunnerError};
+use crate::metrics::{self, Metrics};
+use crate::package::{ModelPackage, PackageError};
+use crate::runtime::{OrtRuntime, RuntimeError, SessionOptions};
+use crate::sampler::SeedSource;
+use crate::service::PolicyServiceImpl;
+
+/// Stdout prefix of the bound gRPC address line (the test harness reads it).
+pub const GRPC_ADDR_LINE: &str = "abp-server: grpc listening on ";
+/// Stdout prefix of the bound metrics address line.
+pub const METRICS_ADDR_LINE: &str = "abp-server: metrics listening on ";
+
+/// Why the server could not start or stopped with an error.
+#[derive(Debug, thiserror::Error)]
+pub enum ServeError {
+    /// ONNX Runtime could not be loaded.
+    #[error(transparent)]
+    Runtime(#[from] RuntimeError),
+    /// The package is unusable.
+    #[error(transparent)]
+    Package(#[from] PackageError),
+    /// A worker's sessions could not be built.
+    #[error(transparent)]
+    Runner(#[from] RunnerError),
+    /// A listener could not be bound or a thread spawned.
+    #[error("{what}: {source}")]
+    Io {
+        /// What failed.
+        what: String,
+        /// The OS error.
+        source: std::io::Error,
+    },
+    /// The gRPC transport failed.
+    #[error("gRPC server: {0}")]
+    Transport(#[from] tonic::transport::Error),
+    /// Reflection could not be set up.
+    #[error("reflection: {0}")]
+    Reflection(String),
+}
+
+/// Everything built before serving.
+pub struct Prepared {
+    /// The merged configuration.
+    pub config: ServerConfig,
+    /// The served spec.
+    pub spec: PolicySpec,
+    /// The running batcher.
+    pub batcher: Arc<Batcher>,
+    /// The metrics.
+    pub metrics: Arc<Metrics>,
+    /// The ONNX Runtime library in use.
+    pub library: std::path::PathBuf,
+}
+
+/// Loads ONNX Runtime and the package, builds and checks one session pair per worker and starts
+/// the batcher. Blocking.
+pub fn prepare(config: ServerConfig) -> Result<Prepared, ServeError> {
+    let runtime = OrtRuntime::init(config.ort_lib.as_deref())?;
+    let mut pkg = ModelPackage::load(&config.model, config.steps)?;
+    pkg.spec.max_request_bytes = config.max_request_bytes as u64;
+    let opts = SessionOptions {
+        device: config.device,
+        tensorrt: config.tensorrt,
+        device_id: config.device_id,
+        intra_threads: config.intra_threads,
+    };
+    let seeds = Arc::new(SeedSource::from_entropy());
+    let runners = (0..config.workers)
+        .map(|_| PolicyRunner::new(&runtime, &pkg, &opts, config.max_batch, seeds.clone()))
+        .collect::<Result<Vec<_>, _>>()?;
+    let metrics = Arc::new(Metrics::new());
+    let batcher = Batcher::start(
+        runners,
+        BatcherConfig {
+            max_batch: config.max_batch,
+            max_wait: config.max_wait,
+            queue_capacity: config.queue_capacity,
+        },
+        OutputShape {
+            num_points: pkg.spec.num_control_points(),
+            action_dim: pkg.spec.action_dim(),
+            model_version: pkg.spec.model_version.clone(),
+        },
+        metrics.clone(),
+    )
+    .map_err(|source| ServeError::Io {
+        what: "starting batch workers".into(),
+        source,
+    })?;
+    Ok(Prepared {
+        config,
+        spec: pkg.spec,
+        batcher: Arc::new(batcher),
+        metrics,
+        library: runtime.library,
+    })
+}
+
+/// Human-readable lines describing what is served.
+pub fn describe(p: &Prepared) -> Vec<String> {
+    let s = &p.spec;
+    let o = &s.observation;
+    let cameras = if o.cameras.is_empty() {
+        "none".to_owned()
+    } else {
+        o.cameras
+            .iter()
+            .map(|c| format!("{} {}x{}", c.name, c.width, c.height))
+            .collect::<Vec<_>>()
+            .join(", ")
+    };
+    let extras = if o.extras.is_empty() {
+        "none".to_owned()
+    } else {
+        o.extras
+            .iter()
+            .map(|e| format!("{}{:?}", e.name, e.shape))
+            .collect::<Vec<_>>()
+            .join(", ")
+    };
+    let c = &p.config;
+    vec![
+        format!(
+            "abp-server: model {} {} from {}",
+            s.model_name,
+            s.model_version,
+            c.model.display()
+        ),
+        format!(
+            "abp-server: actions D={} {:?}, spline degree {} N={} P={} H={} at {} Hz, refit dims {:?}",
+            s.action_dim(),
+            s.action_names,
+            s.spline.degree,
+            s.spline.num_control_points,
+            s.spline.history_steps,
+            s.spline.horizon_steps,
+            s.control_rate_hz,
+            s.refit_dims
+        ),
+        format!(
+            "abp-server: observation state {}x{}, cameras {cameras}, extras {extras}; default steps {}",
+            o.state_history, o.state_dim, s.default_steps
+        ),
+        format!(
+            "abp-server: device {}{}, {} workers x {} intra threads, max batch {}, max wait {} ms, queue {}, ONNX Runtime {}",
+            c.device,
+            if c.tensorrt { " (TensorRT)" } else { "" },
+            c.workers,
+            c.intra_threads,
+            c.max_batch,
+            c.max_wait.as_secs_f64() * 1e3,
+            c.queue_capacity,
+            p.library.display()
+        ),
+    ]
+}
+
+async fn bind(addr: SocketAddr, what: &str) -> Result<tokio::net::TcpListener, ServeError> {
+    tokio::net::TcpListener::bind(addr)
+        .await
+        .map_err(|source| ServeError::Io {
+            what: format!("binding {what} on {addr}"),
+            source,
+        })
+}
+
+/// Serves until `shutdown` resolves, then drains (see the module docs).
+pub async fn serve(
+    prepared: Prepared,
+    shutdown: impl Future<Output = ()>,
+) -> Result<(), ServeError> {
+    for line in describe(&prepared) {
+        println!("{line}");
+    }
+    let Prepared {
+        config,
+        spec,
+        batcher,
+        metrics,
+        ..
+    } = prepared;
+    let grpc_listener = bind(config.listen, "gRPC").await?;
+    let metrics_listener = bind(config.metrics, "metrics").await?;
+    let local = |l: &tokio::net::TcpListener, what: &str| {
+        l.local_addr().map_err(|source| ServeError::Io {
+            what: format!("{what} address"),
+            source,
+        })
+    };
+    let (grpc_addr, metrics_addr) = (
+        local(&grpc_listener, "gRPC")?,
+        local(&metrics_listener, "metrics")?,
+    );
+
+    let stop = CancellationToken::new();
+    let metrics_task = tokio::spawn(metrics::serve(
+        metrics_listener,
+        metrics.clone(),
+        stop.clone().cancelled_owned(),
+    ));
+
+    let (health, health_service) = tonic_health::server::health_reporter();
+    let reflection = tonic_reflection::server::Builder::configure()
+        .register_encoded_file_descriptor_set(abp_proto::FILE_DESCRIPTOR_SET)
+        .register_encoded_file_descriptor_set(tonic_health::pb::FILE_DESCRIPTOR_SET)
+        .build_v1()
+        .map_err(|e| ServeError::Reflection(e.to_string()))?;
+    let policy = PolicyServiceServer::new(PolicyServiceImpl::new(
+        spec,
+        batcher.clone(),
+        metrics,
+        stop.clone(),
+    ))
+    .max_decoding_message_size(config.max_request_bytes);
+    let grpc = tonic::transport::Server::builder()
+        .add_service(health_service)
+        .add_service(reflection)
+        .add_service(policy)
+        .serve_with_incoming_shutdown(
+            TcpListenerStream::new(grpc_listener),
+            stop.clone().cancelled_owned(),
+        );
+    let grpc_task = tokio::spawn(grpc);
+    health
+        .set_serving::<PolicyServiceServer<PolicyServiceImpl>>()
+        .await;
+    health.set_service_status("", ServingStatus::Serving).await;
+    println!("{GRPC_ADDR_LINE}{grpc_addr}");
+    println!("{METRICS_ADDR_LINE}{metrics_addr}");
+
+    shutdown.await;
+    tracing::info!("shutdown requested: draining");
+    health
+        .set_not_serving::<PolicyServiceServer<PolicyServiceImpl>>()
+        .await;
+    health
+        .set_service_status("", ServingStatus::NotServing)
+        .await;
+    stop.cancel();
+    let result = match tokio::time::timeout(config.drain_timeout, grpc_task).await {
+        Ok(Ok(r)) => r.map_err(ServeError::from),
+        Ok(Err(join)) => {
+            tracing::error!(error = %join, "gRPC server task failed");
+            Ok(())
+        }
+        Err(_) => {
+            tracing::warn!(
+                timeout_s = config.drain_timeout.as_secs_f64(),
+                "drain timed out; closing connections"
+            );
+            Ok(())
+        }
+    };
+    let drained = tokio::task::spawn_blocking(move || batcher.shutdown()).await;
+    if let Err(e) = drained {
+        tracing::error!(error = %e, "batch workers did not stop cleanly");
+    }
+    match metrics_task.await {
+        Ok(Err(e)) => tracing::warn!(error = %e, "metrics server"),
+        Err(e) => tracing::warn!(error = %e, "metrics task"),
+        Ok(Ok(())) => {}
+    }
+    println!("abp-server: stopped");
+    result
+}

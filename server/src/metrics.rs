@@ -1,0 +1,272 @@
+//! Prometheus metrics (prometheus-client) and the small HTTP server that serves them at `/metrics`
+//! on their own port, apart from gRPC.
+
+use std::net::SocketAddr;
+use std::sync::Arc;
+
+use axum::Router;
+use axum::http::{StatusCode, header};
+use axum::response::IntoResponse;
+use axum::routing::get;
+use prometheus_client::encoding::EncodeLabelSet;
+use prometheus_client::metrics::counter::Counter;
+use prometheus_client::metrics::family::Family;
+use prometheus_client::metrics::gauge::Gauge;
+use prometheus_client::metrics::histogram::{Histogram, exponential_buckets};
+use prometheus_client::registry::Registry;
+use tokio::net::TcpListener;
+
+/// Content type of the OpenMetrics text format.
+const OPENMETRICS_CONTENT_TYPE: &str = "application/openmetrics-text; version=1.0.0; charset=utf-8";
+/// Batch size buckets: powers of two up to 256.
+const BATCH_SIZE_BUCKETS: [f64; 9] = [1.0, 2.0, 4.0, 8.0, 16.0, 32.0, 64.0, 128.0, 256.0];
+/// Smallest latency bucket: 50 µs.
+const LATENCY_BUCKET_START_S: f64 = 50e-6;
+/// Latency buckets grow by this factor.
+const LATENCY_BUCKET_FACTOR: f64 = 2.0;
+/// Number of latency buckets: 50 µs .. about 1.6 s.
+const LATENCY_BUCKETS: u16 = 16;
+
+/// Labels of a request counter.
+#[derive(Debug, Clone, Hash, PartialEq, Eq, EncodeLabelSet)]
+pub struct MethodLabels {
+    /// `predict` or `stream_predict`.
+    pub method: &'static str,
+}
+
+/// Labels of an error counter.
+#[derive(Debug, Clone, Hash, PartialEq, Eq, EncodeLabelSet)]
+pub struct ErrorLabels {
+    /// `predict` or `stream_predict`.
+    pub method: &'static str,
+    /// gRPC code name in snake case, e.g. `invalid_argument`.
+    pub code: String,
+}
+
+/// All server metrics; cheap to share behind an `Arc`.
+#[derive(Debug)]
+pub struct Metrics {
+    registry: Registry,
+    /// Requests received, by method.
+    pub requests: Family<MethodLabels, Counter>,
+    /// Requests refused or failed, by method and gRPC code.
+    pub errors: Family<ErrorLabels, Counter>,
+    /// Requests per executed batch.
+    pub batch_size: Histogram,
+    /// Seconds from admission to the start of the request's batch.
+    pub queue_wait_seconds: Histogram,
+    /// Seconds of each batch's encoder run.
+    pub encode_seconds: Histogram,
+    /// Seconds of each batch's K velocity runs.
+    pub denoise_seconds: Histogram,
+    /// Open `StreamPredict` sessions.
+    pub streams_in_flight: Gauge,
+    /// Requests admitted to the queue and not answered yet.
+    pub requests_in_flight: Gauge,
+}
+
+fn latency_histogram() -> Histogram {
+    Histogram::new(exponential_buckets(
+        LATENCY_BUCKET_START_S,
+        LATENCY_BUCKET_FACTOR,
+        LATENCY_BUCKETS,
+    ))
+}
+
+impl Default for Metrics {
+    fn default() -> Self {
+        Self::new()
+    }
+}
+
+impl Metrics {
+    /// Registers every metric under the `abp_` prefix.
+    pub fn new() -> Self {
+        let requests = Family::<MethodLabels, Counter>::default();
+        let errors = Family::<ErrorLabels, Counter>::default();
+        let batch_size = Histogram::new(BATCH_SIZE_BUCKETS);
+        let (queue_wait_seconds, encode_seconds, denoise_seconds) = (
+            latency_histogram(),
+            latency_histogram(),
+            latency_histogram(),
+        );
+        let (streams_in_flight, requests_in_flight) = (Gauge::default(), Gauge::default());
+        let mut registry = Registry::with_prefix("abp");
+        registry.register("requests", "Requests received, by method", requests.clone());
+        registry.register(
+            "errors",
+            "Requests refused or failed, by method and gRPC code",
+            errors.clone(),
+        );
+        registry.register(
+            "batch_size",
+            "Requests per executed batch",
+            batch_size.clone(),
+        );
+        registry.register(
+            "queue_wait_seconds",
+            "Time from admission to the start of the batch",
+            queue_wait_seconds.clone(),
+        );
+        registry.register(
+            "encode_seconds",
+            "Encoder time per batch",
+            encode_seconds.clone(),
+        );
+        registry.register(
+            "denoise_seconds",
+            "Time of the K velocity runs per batch",
+            denoise_seconds.clone(),
+        );
+        registry.register(
+            "streams_in_flight",
+            "Open StreamPredict sessions",
+            streams_in_flight.clone(),
+        );
+        registry.register(
+            "requests_in_flight",
+            "Requests admitted and not answered yet",
+            requests_in_flight.clone(),
+        );
+        Metrics {
+            registry,
+            requests,
+            errors,
+            batch_size,
+            queue_wait_seconds,
+            encode_seconds,
+            denoise_seconds,
+            streams_in_flight,
+            requests_in_flight,
+        }
+    }
+
+    /// Counts a received request.
+    pub fn request(&self, method: &'static str) {
+        self.requests.get_or_create(&MethodLabels { method }).inc();
+    }
+
+    /// Counts a refused or failed request.
+    pub fn error(&self, method: &'static str, code: tonic::Code) {
+        let code = code_label(code);
+        self.errors
+            .get_or_create(&ErrorLabels { method, code })
+            .inc();
+    }
+
+    /// The metrics in OpenMetrics text.
+    pub fn encode(&self) -> String {
+        let mut out = String::new();
+        if prometheus_client::encoding::text::encode(&mut out, &self.registry).is_err() {
+            out.clear();
+        }
+        out
+    }
+}
+
+/// `InvalidArgument` -> `invalid_argument`.
+fn code_label(code: tonic::Code) -> String {
+    let name = format!("{code:?}");
+    let mut out = String::with_capacity(name.len() + 4);
+    for (i, ch) in name.chars().enumerate() {
+        if ch.is_ascii_uppercase() && i > 0 {
+            out.push('_');
+        }
+        out.push(ch.to_ascii_lowercase());
+    }
+    out
+}
+
+/// Binds the metrics listener (so the bound address is known before serving).
+pub async fn bind(addr: SocketAddr) -> std::io::Result<TcpListener> {
+    TcpListener::bind(addr).await
+}
+
+/// Serves `/metrics` on `listener` until `shutdown` resolves.
+pub async fn serve(
+    listener: TcpListener,
+    metrics: Arc<Metrics>,
+    shutdown: impl std::future::Future<Output = ()> + Send + 'static,
+) -> std::io::Result<()> {
+    let app = Router::new().route(
+        "/metrics",
+        get(move || {
+            let metrics = metrics.clone();
+            async move {
+                let body = metrics.encode();
+                if body.is_empty() {
+                    (
+                        StatusCode::INTERNAL_SERVER_ERROR,
+                        [(header::CONTENT_TYPE, "text/plain")],
+                        String::new(),
+                    )
+                        .into_response()
+                } else {
+                    (
+                        StatusCode::OK,
+                        [(header::CONTENT_TYPE, OPENMETRICS_CONTENT_TYPE)],
+                        body,
+                    )
+                        .into_response()
+                }
+            }
+        }),
+    );
+    axum::serve(listener, app)
+        .with_graceful_shutdown(shutdown)
+        .await
+}
+
+#[cfg(test)]
+mod tests {
+    #![allow(clippy::unwrap_used, clippy::expect_used)] // tests fail loudly on purpose
+
+    use super::*;
+
+    #[test]
+    fn codes_become_snake_case_labels() {
+        assert_eq!(code_label(tonic::Code::InvalidArgument), "invalid_argument");
+        assert_eq!(code_label(tonic::Code::Ok), "ok");
+        assert_eq!(
+            code_label(tonic::Code::ResourceExhausted),
+            "resource_exhausted"
+        );
+    }
+
+    #[test]
+    fn encoded_text_has_every_family() {
+        let m = Metrics::new();
+        m.request("predict");
+        m.error("predict", tonic::Code::InvalidArgument);
+        m.batch_size.observe(3.0);
+        let text = m.encode();
+        assert!(
+            text.contains("abp_requests_total{method=\"predict\"} 1"),
+            "{text}"
+        );
+        assert!(
+            text.contains("abp_errors_total{method=\"predict\",code=\"invalid_argument\"} 1"),
+            "{text}"
+        );
+        assert!(
+            text.contains("abp_batch_size_bucket{le=\"2.0\"} 0"),
+            "{text}"
+        );
+        assert!(
+            text.contains("abp_batch_size_bucket{le=\"4.0\"} 1"),
+            "{text}"
+        );
+        for name in [
+            "queue_wait_seconds",
+            "encode_seconds",
+            "denoise_seconds",
+            "streams_in_flight",
+            "requests_in_flight",
+        ] {
+            assert!(
+                text.contains(&format!("abp_{name}")),
+                "{name} missing in {text}"
+            );
+        }
+    }
+}

@@ -1,0 +1,542 @@
+//! Model packages: a directory with `policy.json`, `encoder.onnx` and `velocity.onnx` (DESIGN.md,
+//! "Model package"). Loading parses and checks `policy.json`; the ONNX graphs are checked against
+//! it when the sessions are built (`engine::check_io`).
+
+use std::path::{Path, PathBuf};
+
+use abp_proto::domain::{
+    CameraSpec, CcrDefaults, ObservationSpec, PolicySpec, SplineSpec, TensorSpec,
+};
+use serde::Deserialize;
+
+use crate::sampler::MinMax;
+
+/// File name of the package's description.
+pub const POLICY_FILE: &str = "policy.json";
+/// File name of the observation encoder graph.
+pub const ENCODER_FILE: &str = "encoder.onnx";
+/// File name of the velocity graph.
+pub const VELOCITY_FILE: &str = "velocity.onnx";
+/// Largest step count a package or request may ask for; bounds the work of one request.
+pub const MAX_STEPS: u32 = 1000;
+/// Encoder input name of the normalized state history.
+pub const STATE_INPUT: &str = "state";
+/// Encoder input name of the stacked camera images.
+pub const IMAGES_INPUT: &str = "images";
+/// Velocity input name of the current sample.
+pub const X_INPUT: &str = "x";
+/// Velocity input name of the flow time.
+pub const T_INPUT: &str = "t";
+/// Velocity output name.
+pub const V_OUTPUT: &str = "v";
+
+/// Why a package cannot be served.
+#[derive(Debug, thiserror::Error)]
+pub enum PackageError {
+    /// A file of the package could not be read.
+    #[error("model package: cannot read {path}: {source}")]
+    Io {
+        /// The file.
+        path: PathBuf,
+        /// The OS error.
+        source: std::io::Error,
+    },
+    /// `policy.json` is not valid JSON of the expected schema.
+    #[error("model package: {path} does not match the policy.json schema: {source}")]
+    Json {
+        /// The file.
+        path: PathBuf,
+        /// Where and why parsing failed.
+        source: serde_json::Error,
+    },
+    /// `policy.json` parses but its values are inconsistent.
+    #[error("model package: {path}: {field}: {message}")]
+    Invalid {
+        /// The file.
+        path: PathBuf,
+        /// Dotted path of the field.
+        field: String,
+        /// What is wrong.
+        message: String,
+    },
+    /// An ONNX graph's inputs or outputs do not match `policy.json`.
+    #[error("model package {dir}: {file} does not match policy.json: {message}")]
+    GraphMismatch {
+        /// The package directory.
+        dir: PathBuf,
+        /// `encoder.onnx` or `velocity.onnx`.
+        file: &'static str,
+        /// Every mismatch found, separated by `; `.
+        message: String,
+    },
+}
+
+/// `policy.json` as written by the exporter.
+#[derive(Debug, Clone, Deserialize)]
+pub struct PolicyJson {
+    /// Model name.
+    pub name: String,
+    /// Model version.
+    pub version: String,
+    /// Number of action dimensions D.
+    pub action_dim: usize,
+    /// One name per action dimension.
+    pub action_names: Vec<String>,
+    /// The B-spline of the chunk.
+    pub spline: SplineJson,
+    /// Control rate in Hz.
+    pub control_rate_hz: f64,
+    /// What an observation holds.
+    pub observation: ObservationJson,
+    /// Min-max normalization bounds.
+    pub normalization: NormalizationJson,
+    /// Sampler defaults.
+    pub sampler: SamplerJson,
+    /// Action dimensions CCR refits.
+    pub refit_dims: Vec<usize>,
+    /// CCR defaults.
+    pub ccr: CcrJson,
+}
+
+/// `policy.json` `spline`.
+#[derive(Debug, Clone, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct SplineJson {
+    /// Degree p.
+    pub degree: usize,
+    /// Control points N.
+    pub num_control_points: usize,
+    /// History steps P.
+    pub history_steps: usize,
+    /// Horizon steps H.
+    pub horizon_steps: usize,
+}
+
+/// `policy.json` `observation`.
+#[derive(Debug, Clone, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ObservationJson {
+    /// Width of one state vector.
+    pub state_dim: usize,
+    /// State vectors per request.
+    pub state_history: usize,
+    /// Cameras in stacking order.
+    #[serde(default)]
+    pub cameras: Vec<CameraJson>,
+    /// Extra tensors.
+    #[serde(default)]
+    pub extras: Vec<ExtraJson>,
+}
+
+/// `policy.json` `observation.cameras[]`.
+#[derive(Debug, Clone, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct CameraJson {
+    /// Camera name.
+    pub name: String,
+    /// Width in pixels.
+    pub width: u32,
+    /// Height in pixels.
+    pub height: u32,
+}
+
+/// `policy.json` `observation.extras[]`.
+#[derive(Debug, Clone, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ExtraJson {
+    /// Tensor name (also the encoder input name).
+    pub name: String,
+    /// Shape without the batch axis.
+    pub shape: Vec<usize>,
+}
+
+/// `policy.json` `normalization`.
+#[derive(Debug, Clone, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct NormalizationJson {
+    /// Must be `minmax`.
+    #[serde(rename = "type")]
+    pub kind: String,
+    /// Per action dimension minimum.
+    pub action_min: Vec<f32>,
+    /// Per action dimension maximum.
+    pub action_max: Vec<f32>,
+    /// Per state dimension minimum.
+    pub state_min: Vec<f32>,
+    /// Per state dimension maximum.
+    pub state_max: Vec<f32>,
+}
+
+/// `policy.json` `sampler`.
+#[derive(Debug, Clone, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct SamplerJson {
+    /// Default denoising steps K.
+    pub steps: u32,
+}
+
+/// `policy.json` `ccr`.
+#[derive(Debug, Clone, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct CcrJson {
+    /// Leading control points CCR re-solves.
+    pub n_free: usize,
+    /// Penalty weight on the last free point.
+    pub last_point_weight: f64,
+}
+
+/// A loaded and checked model package.
+#[derive(Debug, Clone)]
+pub struct ModelPackage {
+    /// The package directory.
+    pub dir: PathBuf,
+    /// The served spec (built from `policy.json`).
+    pub spec: PolicySpec,
+    /// State normalization to [-1, 1].
+    pub state_norm: MinMax,
+    /// Action normalization to [-1, 1] (the sampler's output is denormalized with it).
+    pub action_norm: MinMax,
+}
+
+impl ModelPackage {
+    /// Reads and checks `dir/policy.json` and that both graphs exist. `steps_override` replaces
+    /// `sampler.steps` as the default step count (the `--steps` flag).
+    pub fn load(dir: &Path, steps_override: Option<u32>) -> Result<Self, PackageError> {
+        let path = dir.join(POLICY_FILE);
+        let text = std::fs::read_to_string(&path).map_err(|source| PackageError::Io {
+            path: path.clone(),
+            source,
+        })?;
+        let json: PolicyJson =
+            serde_json::from_str(&text).map_err(|source| PackageError::Json {
+                path: path.clone(),
+                source,
+            })?;
+        for file in [ENCODER_FILE, VELOCITY_FILE] {
+            let graph = dir.join(file);
+            std::fs::metadata(&graph).map_err(|source| PackageError::Io {
+                path: graph,
+                source,
+            })?;
+        }
+        Self::from_json(dir, &path, json, steps_override)
+    }
+
+    /// Builds the package from parsed `policy.json`, checking every value.
+    pub fn from_json(
+        dir: &Path,
+        path: &Path,
+        json: PolicyJson,
+        steps_override: Option<u32>,
+    ) -> Result<Self, PackageError> {
+        let invalid = |field: &str, message: String| PackageError::Invalid {
+            path: path.to_path_buf(),
+            field: field.to_owned(),
+            message,
+        };
+        let d = json.action_dim;
+        if d == 0 {
+            return Err(invalid("action_dim", "must be at least 1".into()));
+        }
+        if json.action_names.len() != d {
+            return Err(invalid(
+                "action_names",
+                format!("{} names for action_dim {d}", json.action_names.len()),
+            ));
+        }
+        let s = &json.spline;
+        if s.degree == 0 || s.num_control_points <= s.degree {
+            return Err(invalid(
+                "spline",
+                format!(
+                    "num_control_points {} must exceed degree {} >= 1",
+                    s.num_control_points, s.degree
+                ),
+            ));
+        }
+        let chunk_len = s.history_steps + s.horizon_steps;
+        if chunk_len < 2 {
+            return Err(invalid(
+                "spline",
+                "history_steps + horizon_steps must be at least 2".into(),
+            ));
+        }
+        if !(json.control_rate_hz.is_finite() && json.control_rate_hz > 0.0) {
+            return Err(invalid(
+                "control_rate_hz",
+                format!("{} must be positive", json.control_rate_hz),
+            ));
+        }
+        let obs = &json.observation;
+        if obs.state_dim == 0 || obs.state_history == 0 {
+            return Err(invalid(
+                "observation",
+                "state_dim and state_history must be at least 1".into(),
+            ));
+        }
+        let mut names: Vec<&str> = vec![STATE_INPUT, IMAGES_INPUT];
+        for (i, cam) in obs.cameras.iter().enumerate() {
+            if cam.width == 0 || cam.height == 0 {
+                return Err(invalid(
+                    &format!("observation.cameras[{i}]"),
+                    "width and height must be at least 1".into(),
+                ));
+            }
+            let first = &obs.cameras[0];
+            if (cam.width, cam.height) != (first.width, first.height) {
+                return Err(invalid(
+                    &format!("observation.cameras[{i}]"),
+                    format!(
+                        "{}x{} differs from {}x{}: images are stacked into one [B, cams, 3, H, W] tensor",
+                        cam.width, cam.height, first.width, first.height
+                    ),
+                ));
+            }
+            if obs.cameras[..i].iter().any(|c| c.name == cam.name) {
+                return Err(invalid(
+                    &format!("observation.cameras[{i}].name"),
+                    format!("duplicate `{}`", cam.name),
+                ));
+            }
+        }
+        for (i, extra) in obs.extras.iter().enumerate() {
+            if names.contains(&extra.name.as_str()) {
+                return Err(invalid(
+                    &format!("observation.extras[{i}].name"),
+                    format!(
+                        "`{}` is taken (by `state`, `images` or another extra)",
+                        extra.name
+                    ),
+                ));
+            }
+            names.push(&extra.name);
+            if extra.shape.is_empty() || extra.shape.contains(&0) {
+                return Err(invalid(
+                    &format!("observation.extras[{i}].shape"),
+                    format!("{:?} must be non-empty with dimensions >= 1", extra.shape),
+                ));
+            }
+        }
+        let n = &json.normalization;
+        if n.kind != "minmax" {
+            return Err(invalid(
+                "normalization.type",
+                format!("`{}` is not supported (only `minmax`)", n.kind),
+            ));
+        }
+        let action_norm = MinMax::try_new(n.action_min.clone(), n.action_max.clone(), d)
+            .map_err(|m| invalid("normalization.action_min/action_max", m))?;
+        let state_norm = MinMax::try_new(n.state_min.clone(), n.state_max.clone(), obs.state_dim)
+            .map_err(|m| invalid("normalization.state_min/state_max", m))?;
+        let steps = steps_override.unwrap_or(json.sampler.steps);
+        if steps == 0 || steps > MAX_STEPS {
+            return Err(invalid(
+                "sampler.steps",
+                format!("{steps} must be in 1..={MAX_STEPS}"),
+            ));
+        }
+        if let Some(dim) = json.refit_dims.iter().find(|&&r| r >= d) {
+            return Err(invalid(
+                "refit_dims",
+                format!("dimension {dim} out of range 0..{d}"),
+            ));
+        }
+        if json.ccr.n_free > s.num_control_points || !json.ccr.last_point_weight.is_finite() {
+            return Err(invalid(
+                "ccr",
+                format!(
+                    "n_free must be at most num_control_points ({}) and the weight finite",
+                    s.num_control_points
+                ),
+            ));
+        }
+        let spec = PolicySpec {
+            model_name: json.name,
+            model_version: json.version,
+            action_names: json.action_names,
+            spline: SplineSpec {
+                degree: s.degree,
+                num_control_points: s.num_control_points,
+                history_steps: s.history_steps,
+                horizon_steps: s.horizon_steps,
+                knots: SplineSpec::clamped_uniform_knots(s.degree, s.num_control_points, chunk_len),
+            },
+            control_rate_hz: json.control_rate_hz,
+            observation: ObservationSpec {
+                state_dim: obs.state_dim,
+                state_history: obs.state_history,
+                cameras: obs
+                    .cameras
+                    .iter()
+                    .map(|c| CameraSpec {
+                        name: c.name.clone(),
+                        width: c.width,
+                        height: c.height,
+                    })
+                    .collect(),
+                extras: obs
+                    .extras
+                    .iter()
+                    .map(|e| TensorSpec {
+                        name: e.name.clone(),
+                        shape: e.shape.clone(),
+                    })
+                    .collect(),
+            },
+            refit_dims: json.refit_dims,
+            default_steps: steps,
+            ccr: CcrDefaults {
+                n_free: json.ccr.n_free,
+                last_point_weight: json.ccr.last_point_weight,
+            },
+            action_min: n.action_min.clone(),
+            action_max: n.action_max.clone(),
+            max_request_bytes: 0,
+        };
+        Ok(ModelPackage {
+            dir: dir.to_path_buf(),
+            spec,
+            state_norm,
+            action_norm,
+        })
+    }
+
+    /// Path of the encoder graph.
+    pub fn encoder_path(&self) -> PathBuf {
+        self.dir.join(ENCODER_FILE)
+    }
+
+    /// Path of the velocity graph.
+    pub fn velocity_path(&self) -> PathBuf {
+        self.dir.join(VELOCITY_FILE)
+    }
+}
+
+#[cfg(test)]
+pub(crate) mod tests {
+    #![allow(clippy::unwrap_used, clippy::expect_used)] // tests fail loudly on purpose
+
+    use super::*;
+
+    /// The oracle package shipped in the repository.
+    pub(crate) fn oracle_dir() -> PathBuf {
+        Path::new(env!("CARGO_MANIFEST_DIR")).join("../models/oracle")
+    }
+
+    fn oracle_json() -> serde_json::Value {
+        serde_json::from_str(&std::fs::read_to_string(oracle_dir().join(POLICY_FILE)).unwrap())
+            .unwrap()
+    }
+
+    fn load_edited(
+        edit: impl FnOnce(&mut serde_json::Value),
+    ) -> Result<ModelPackage, PackageError> {
+        let mut v = oracle_json();
+        edit(&mut v);
+        let json: PolicyJson = serde_json::from_value(v).map_err(|source| PackageError::Json {
+            path: PathBuf::from(POLICY_FILE),
+            source,
+        })?;
+        ModelPackage::from_json(&oracle_dir(), Path::new(POLICY_FILE), json, None)
+    }
+
+    #[test]
+    fn oracle_loads_with_its_spec() {
+        let pkg = ModelPackage::load(&oracle_dir(), None).unwrap();
+        let s = &pkg.spec;
+        assert_eq!(
+            (
+                s.model_name.as_str(),
+                s.action_dim(),
+                s.num_control_points()
+            ),
+            ("oracle", 7, 8)
+        );
+        assert_eq!(
+            (
+                s.spline.history_steps,
+                s.spline.horizon_steps,
+                s.default_steps
+            ),
+            (8, 32, 10)
+        );
+        assert_eq!(
+            s.observation.extras,
+            vec![TensorSpec {
+                name: "goal".into(),
+                shape: vec![7]
+            }]
+        );
+        assert_eq!(s.spline.knots.len(), 12);
+        assert_eq!(s.action_min, vec![-2.0; 7]);
+    }
+
+    #[test]
+    fn steps_override_wins() {
+        assert_eq!(
+            ModelPackage::load(&oracle_dir(), Some(3))
+                .unwrap()
+                .spec
+                .default_steps,
+            3
+        );
+    }
+
+    #[test]
+    fn missing_package_names_the_file() {
+        let err = ModelPackage::load(Path::new("/nonexistent/pkg"), None).unwrap_err();
+        assert!(
+            err.to_string()
+                .starts_with("model package: cannot read /nonexistent/pkg/policy.json"),
+            "{err}"
+        );
+    }
+
+    type Edit = Box<dyn FnOnce(&mut serde_json::Value)>;
+
+    #[test]
+    fn inconsistent_values_are_refused_with_the_field() {
+        let cases: Vec<(Edit, &str)> = vec![
+            (
+                Box::new(|v| v["action_names"].as_array_mut().unwrap().truncate(6)),
+                "action_names",
+            ),
+            (
+                Box::new(|v| v["normalization"]["action_max"][2] = (-3.0).into()),
+                "normalization.action_min/action_max",
+            ),
+            (
+                Box::new(|v| v["normalization"]["type"] = "zscore".into()),
+                "normalization.type",
+            ),
+            (
+                Box::new(|v| v["sampler"]["steps"] = 0.into()),
+                "sampler.steps",
+            ),
+            (
+                Box::new(|v| v["refit_dims"] = serde_json::json!([7])),
+                "refit_dims",
+            ),
+            (
+                Box::new(|v| v["observation"]["extras"][0]["name"] = "state".into()),
+                "observation.extras[0].name",
+            ),
+            (
+                Box::new(|v| v["spline"]["num_control_points"] = 3.into()),
+                "spline",
+            ),
+        ];
+        for (edit, field) in cases {
+            match load_edited(edit) {
+                Err(PackageError::Invalid { field: f, .. }) => assert_eq!(f, field),
+                other => panic!("expected Invalid({field}), got {other:?}"),
+            }
+        }
+    }
+
+    #[test]
+    fn schema_errors_are_json_errors() {
+        let err = load_edited(|v| v["spline"]["degree"] = "three".into()).unwrap_err();
+        assert!(matches!(err, PackageError::Json { .. }), "{err}");
+    }
+}

@@ -1,0 +1,157 @@
+//! The gRPC `PolicyService`: a thin adapter from wire messages to validation and the batcher.
+//!
+//! `Predict` answers with a gRPC status on refusal. `StreamPredict` answers every request in order
+//! (a bounded number of them in flight per stream) and puts refusals in-band, so one bad request
+//! does not end a robot's session. On shutdown, streams stop reading, answer what is in flight and
+//! end with UNAVAILABLE so clients reconnect elsewhere.
+
+use std::pin::Pin;
+use std::sync::Arc;
+
+use abp_proto::ApiError;
+use abp_proto::convert::error_response;
+use abp_proto::domain::{Chunk, ImageEncoding, Observation, PolicySpec};
+use abp_proto::v1;
+use abp_proto::v1::policy_service_server::PolicyService;
+use futures::{Stream, StreamExt};
+use tokio_util::sync::CancellationToken;
+use tonic::{Request, Response, Status, Streaming};
+
+use crate::batcher::Batcher;
+use crate::metrics::Metrics;
+use crate::validate::validate;
+
+/// Requests of one stream that may be in the model at once; more wait unread in the stream
+/// (gRPC flow control pushes back on the client).
+pub const MAX_IN_FLIGHT_PER_STREAM: usize = 4;
+/// Metrics label of `Predict`.
+const PREDICT: &str = "predict";
+/// Metrics label of `StreamPredict`.
+const STREAM: &str = "stream_predict";
+
+/// The service state shared by every call.
+#[derive(Clone)]
+pub struct PolicyServiceImpl {
+    spec: Arc<PolicySpec>,
+    wire_spec: Arc<v1::PolicySpec>,
+    batcher: Arc<Batcher>,
+    metrics: Arc<Metrics>,
+    shutdown: CancellationToken,
+}
+
+impl PolicyServiceImpl {
+    /// A service answering for `spec` through `batcher`; `shutdown` ends the streams.
+    pub fn new(
+        spec: PolicySpec,
+        batcher: Arc<Batcher>,
+        metrics: Arc<Metrics>,
+        shutdown: CancellationToken,
+    ) -> Self {
+        let wire_spec = Arc::new(v1::PolicySpec::from(&spec));
+        PolicyServiceImpl {
+            spec: Arc::new(spec),
+            wire_spec,
+            batcher,
+            metrics,
+            shutdown,
+        }
+    }
+
+    /// Validates and runs one request.
+    async fn answer(&self, req: v1::PredictRequest) -> Result<Chunk, ApiError> {
+        if self.shutdown.is_cancelled() {
+            return Err(ApiError::Unavailable("server is shutting down".into()));
+        }
+        let obs = Observation::try_from(req)?;
+        // JPEG decoding is real work: keep it off the async threads.
+        let valid = if obs.images.iter().any(|i| i.encoding == ImageEncoding::Jpeg) {
+            let spec = self.spec.clone();
+            tokio::task::spawn_blocking(move || validate(obs, &spec))
+                .await
+                .map_err(|e| ApiError::Internal(format!("validation task: {e}")))??
+        } else {
+            validate(obs, &self.spec)?
+        };
+        self.batcher.predict(valid).await
+    }
+}
+
+/// Keeps the in-flight streams gauge right however a stream ends.
+struct StreamGuard(Arc<Metrics>);
+
+impl StreamGuard {
+    fn new(metrics: Arc<Metrics>) -> Self {
+        metrics.streams_in_flight.inc();
+        StreamGuard(metrics)
+    }
+}
+
+impl Drop for StreamGuard {
+    fn drop(&mut self) {
+        self.0.streams_in_flight.dec();
+    }
+}
+
+type ResponseStream =
+    Pin<Box<dyn Stream<Item = Result<v1::PredictResponse, Status>> + Send + 'static>>;
+
+#[tonic::async_trait]
+impl PolicyService for PolicyServiceImpl {
+    async fn get_policy_spec(
+        &self,
+        _req: Request<v1::GetPolicySpecRequest>,
+    ) -> Result<Response<v1::PolicySpec>, Status> {
+        Ok(Response::new((*self.wire_spec).clone()))
+    }
+
+    async fn predict(
+        &self,
+        req: Request<v1::PredictRequest>,
+    ) -> Result<Response<v1::PredictResponse>, Status> {
+        self.metrics.request(PREDICT);
+        match self.answer(req.into_inner()).await {
+            Ok(chunk) => Ok(Response::new(chunk.into())),
+            Err(e) => {
+                self.metrics.error(PREDICT, e.code());
+                Err(e.into())
+            }
+        }
+    }
+
+    type StreamPredictStream = ResponseStream;
+
+    async fn stream_predict(
+        &self,
+        req: Request<Streaming<v1::PredictRequest>>,
+    ) -> Result<Response<Self::StreamPredictStream>, Status> {
+        let guard = Arc::new(StreamGuard::new(self.metrics.clone()));
+        let this = self.clone();
+        let stop = self.shutdown.clone();
+        let answers = req
+            .into_inner()
+            .take_until(stop.clone().cancelled_owned())
+            .map(move |item| {
+                let this = this.clone();
+                let _guard = guard.clone();
+                async move {
+                    let req = item?;
+                    let id = req.request_id;
+                    this.metrics.request(STREAM);
+                    Ok(match this.answer(req).await {
+                        Ok(chunk) => chunk.into(),
+                        Err(e) => {
+                            this.metrics.error(STREAM, e.code());
+                            error_response(id, &this.spec.model_version, &e)
+                        }
+                    })
+                }
+            })
+            .buffered(MAX_IN_FLIGHT_PER_STREAM);
+        let farewell = futures::stream::once(async move { stop.is_cancelled() }).filter_map(
+            |stopped| async move {
+                stopped.then(|| Err(Status::unavailable("server is shutting down")))
+            },
+        );
+        Ok(Response::new(Box::pin(answers.chain(farewell))))
+    }
+}
