@@ -42,6 +42,14 @@ pub struct BSplineBasis {
     num_control_points: usize,
     domain_end: f64,
     knots: Arc<[f64]>,
+    /// Reciprocal knot differences of Cox–de Boor, per span: the u-independent denominators
+    /// `knots[s + r + 1] - knots[s + 1 + r - j]` for j in 1..=p, r in 0..j, so evaluation never divides.
+    inverse_differences: Arc<[f64]>,
+}
+
+/// Index of the (j, r) denominator within one span's block of reciprocal knot differences.
+const fn triangle_index(j: usize, r: usize) -> usize {
+    j * (j - 1) / 2 + r
 }
 
 impl BSplineBasis {
@@ -78,11 +86,24 @@ impl BSplineBasis {
         knots.extend(std::iter::repeat_n(0.0, degree + 1));
         knots.extend((1..segments).map(|i| i as f64 * step));
         knots.extend(std::iter::repeat_n(domain_end, degree + 1));
+        let block = triangle_index(degree + 1, 0);
+        let mut inverse_differences = vec![0.0; (num_control_points - degree) * block];
+        for span in degree..num_control_points {
+            for j in 1..=degree {
+                for r in 0..j {
+                    // Positive: the interval contains the non-empty span [knots[span], knots[span + 1]].
+                    let difference = knots[span + r + 1] - knots[span + 1 + r - j];
+                    inverse_differences[(span - degree) * block + triangle_index(j, r)] =
+                        1.0 / difference;
+                }
+            }
+        }
         Ok(Self {
             degree,
             num_control_points,
             domain_end,
             knots: knots.into(),
+            inverse_differences: inverse_differences.into(),
         })
     }
 
@@ -171,10 +192,12 @@ impl BSplineBasis {
     }
 
     /// Cox–de Boor (Piegl & Tiller, The NURBS Book, algorithm A2.2): the values of basis functions
-    /// `span - p ..= span` at `u`.
+    /// `span - p ..= span` at `u`, with the denominators' reciprocals precomputed.
     fn values_at_span(&self, span: usize, u: f64) -> [f64; MAX_ORDER] {
         let p = self.degree;
         let knots = &self.knots;
+        let block = triangle_index(p + 1, 0);
+        let inverse = &self.inverse_differences[(span - p) * block..(span - p + 1) * block];
         let mut values = [0.0; MAX_ORDER];
         let mut left = [0.0; MAX_ORDER];
         let mut right = [0.0; MAX_ORDER];
@@ -184,7 +207,8 @@ impl BSplineBasis {
             right[j] = knots[span + j] - u;
             let mut saved = 0.0;
             for r in 0..j {
-                let temp = values[r] / (right[r + 1] + left[j - r]);
+                // values[r] / (right[r + 1] + left[j - r]), the sum being a knot difference.
+                let temp = values[r] * inverse[triangle_index(j, r)];
                 values[r] = saved + right[r + 1] * temp;
                 saved = left[j - r] * temp;
             }

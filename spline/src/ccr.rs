@@ -26,7 +26,7 @@
 use nalgebra::DMatrix;
 
 use crate::SplineError;
-use crate::basis::{BSplineBasis, BasisValues};
+use crate::basis::{BSplineBasis, BasisValues, MAX_ORDER};
 
 /// DESIGN.md default: the first four control points are re-solved.
 pub const DEFAULT_N_FREE: usize = 4;
@@ -84,6 +84,8 @@ pub struct CcrSolver {
     normal: Vec<f64>,
     /// Right-hand side / solution for one dimension.
     rhs: Vec<f64>,
+    /// Reciprocals of the Cholesky factor's diagonal (so the solves multiply instead of divide).
+    inverse_diagonal: Vec<f64>,
 }
 
 impl CcrSolver {
@@ -98,6 +100,7 @@ impl CcrSolver {
             samples: Vec::with_capacity(max_samples),
             normal: Vec::with_capacity(max_free * max_free),
             rhs: Vec::with_capacity(max_free),
+            inverse_diagonal: Vec::with_capacity(max_free),
         }
     }
 
@@ -178,15 +181,17 @@ impl CcrSolver {
                 num_dims: dims,
             });
         }
-        if predicted.iter().any(|v| !v.is_finite()) {
+        if predicted.as_slice().iter().any(|v| !v.is_finite()) {
             return Err(SplineError::NonFinite {
                 what: "predicted control points",
             });
         }
-        if refit_dims
-            .iter()
-            .any(|&d| executed.column(d).iter().any(|v| !v.is_finite()))
-        {
+        let samples_count = executed.nrows();
+        if refit_dims.iter().any(|&d| {
+            executed.as_slice()[d * samples_count..(d + 1) * samples_count]
+                .iter()
+                .any(|v| !v.is_finite())
+        }) {
             return Err(SplineError::NonFinite {
                 what: "executed samples",
             });
@@ -243,57 +248,37 @@ impl CcrSolver {
         }
         self.normal[n_free * n_free - 1] += weight;
         cholesky_in_place(&mut self.normal, n_free)?;
+        self.inverse_diagonal.clear();
+        self.inverse_diagonal
+            .extend((0..n_free).map(|i| 1.0 / self.normal[i * n_free + i]));
 
-        // One right-hand side and solve per refit dimension.
+        // Solve and score per refit dimension, with the basis loops unrolled for the degree.
         self.rhs.resize(n_free, 0.0);
-        for &d in refit_dims {
-            self.rhs.fill(0.0);
-            for (sample, &x) in self.samples.iter().zip(executed.column(d).iter()) {
-                let values = &sample.values[..=degree];
-                let fixed: f64 = values
-                    .iter()
-                    .enumerate()
-                    .filter(|(j, _)| sample.first + j >= n_free)
-                    .map(|(j, b)| b * predicted[(sample.first + j, d)])
-                    .sum();
-                let target = x - fixed;
-                for (j, b) in values.iter().enumerate() {
-                    let row = sample.first + j;
-                    if row >= n_free {
-                        break;
-                    }
-                    self.rhs[row] += b * target;
-                }
-            }
-            self.rhs[n_free - 1] += weight * predicted[(n_free - 1, d)];
-            cholesky_solve_in_place(&self.normal, n_free, &mut self.rhs);
-            for (i, &c) in self.rhs.iter().enumerate() {
-                out[(i, d)] = c;
-            }
-        }
-
-        // Residuals of the refitted curve against the history.
-        let mut sum_sq = 0.0;
-        let mut max_abs: f64 = 0.0;
-        for &d in refit_dims {
-            for (sample, &x) in self.samples.iter().zip(executed.column(d).iter()) {
-                let value: f64 = sample.values[..=degree]
-                    .iter()
-                    .enumerate()
-                    .map(|(j, b)| b * out[(sample.first + j, d)])
-                    .sum();
-                let r = value - x;
-                sum_sq += r * r;
-                max_abs = max_abs.max(r.abs());
-            }
-        }
+        let problem = Problem {
+            n,
+            n_free,
+            weight,
+            predicted: predicted.as_slice(),
+            executed: executed.as_slice(),
+            refit_dims,
+        };
+        let out_slice = out.as_mut_slice();
+        let (sum_sq, max_abs) = match degree {
+            1 => self.solve_dims::<2>(&problem, out_slice),
+            2 => self.solve_dims::<3>(&problem, out_slice),
+            3 => self.solve_dims::<4>(&problem, out_slice),
+            4 => self.solve_dims::<5>(&problem, out_slice),
+            5 => self.solve_dims::<6>(&problem, out_slice),
+            6 => self.solve_dims::<7>(&problem, out_slice),
+            _ => self.solve_dims::<MAX_ORDER>(&problem, out_slice),
+        };
         let count = self.samples.len() * refit_dims.len();
         let rms_residual = if count == 0 {
             0.0
         } else {
             (sum_sq / count as f64).sqrt()
         };
-        if !(rms_residual.is_finite() && out.iter().all(|v| v.is_finite())) {
+        if !(rms_residual.is_finite() && out.as_slice().iter().all(|v| v.is_finite())) {
             return Err(SplineError::NonFinite {
                 what: "refitted control points",
             });
@@ -302,6 +287,67 @@ impl CcrSolver {
             rms_residual,
             max_abs_residual: max_abs,
         })
+    }
+
+    /// Builds each refit dimension's right-hand side, solves it with the factored normal matrix,
+    /// writes the free points into `out` (column-major N x D) and returns (Σ residual², max |residual|).
+    /// `ORDER` = degree + 1, so the loops over a sample's non-zero basis functions unroll.
+    fn solve_dims<const ORDER: usize>(
+        &mut self,
+        problem: &Problem<'_>,
+        out: &mut [f64],
+    ) -> (f64, f64) {
+        let Problem {
+            n,
+            n_free,
+            weight,
+            predicted,
+            executed,
+            refit_dims,
+        } = *problem;
+        let samples_count = self.samples.len();
+        let mut sum_sq = 0.0;
+        let mut max_abs: f64 = 0.0;
+        for &d in refit_dims {
+            let predicted_col = &predicted[d * n..(d + 1) * n];
+            let executed_col = &executed[d * samples_count..(d + 1) * samples_count];
+            self.rhs.fill(0.0);
+            for (sample, &x) in self.samples.iter().zip(executed_col) {
+                let first = sample.first;
+                let points = &predicted_col[first..first + ORDER];
+                let values = &sample.values[..ORDER];
+                let mut target = x;
+                for j in 0..ORDER {
+                    if first + j >= n_free {
+                        target -= values[j] * points[j];
+                    }
+                }
+                for j in 0..ORDER {
+                    // rhs has n_free entries: exactly the free points get a term.
+                    if let Some(r) = self.rhs.get_mut(first + j) {
+                        *r += values[j] * target;
+                    }
+                }
+            }
+            self.rhs[n_free - 1] += weight * predicted_col[n_free - 1];
+            cholesky_solve_in_place(&self.normal, &self.inverse_diagonal, &mut self.rhs);
+            let out_col = &mut out[d * n..(d + 1) * n];
+            out_col[..n_free].copy_from_slice(&self.rhs);
+
+            for (sample, &x) in self.samples.iter().zip(executed_col) {
+                let first = sample.first;
+                let points = &out_col[first..first + ORDER];
+                let values = &sample.values[..ORDER];
+                let mut value = 0.0;
+                for j in 0..ORDER {
+                    value += values[j] * points[j];
+                }
+                let r = value - x;
+                sum_sq += r * r;
+                max_abs = max_abs.max(r.abs());
+            }
+        }
+        (sum_sq, max_abs)
     }
 }
 
@@ -320,6 +366,16 @@ pub fn ccr_refit(
     config: &CcrConfig,
 ) -> Result<CcrResult, SplineError> {
     CcrSolver::new().refit(basis, predicted, executed_u, executed, refit_dims, config)
+}
+
+/// The inputs of one refit that every dimension shares (column-major slices).
+struct Problem<'a> {
+    n: usize,
+    n_free: usize,
+    weight: f64,
+    predicted: &'a [f64],
+    executed: &'a [f64],
+    refit_dims: &'a [usize],
 }
 
 fn validate_shapes(
@@ -393,20 +449,20 @@ fn cholesky_in_place(a: &mut [f64], size: usize) -> Result<(), SplineError> {
     Ok(())
 }
 
-/// Solves L Lᵀ x = b in place, L being the lower triangle written by [`cholesky_in_place`].
-fn cholesky_solve_in_place(l: &[f64], size: usize, b: &mut [f64]) {
+/// Solves L Lᵀ x = b in place, L being the lower triangle written by [`cholesky_in_place`] and
+/// `inverse_diagonal` the reciprocals of its diagonal.
+fn cholesky_solve_in_place(l: &[f64], inverse_diagonal: &[f64], b: &mut [f64]) {
+    let size = b.len();
     for i in 0..size {
-        let mut sum = b[i];
-        for k in 0..i {
-            sum -= l[i * size + k] * b[k];
-        }
-        b[i] = sum / l[i * size + i];
+        let row = &l[i * size..i * size + i];
+        let sum = b[i] - row.iter().zip(&b[..i]).map(|(a, x)| a * x).sum::<f64>();
+        b[i] = sum * inverse_diagonal[i];
     }
     for i in (0..size).rev() {
         let mut sum = b[i];
         for k in i + 1..size {
             sum -= l[k * size + i] * b[k];
         }
-        b[i] = sum / l[i * size + i];
+        b[i] = sum * inverse_diagonal[i];
     }
 }

@@ -119,15 +119,25 @@ impl ChunkFitter {
                 actual: out.nrows() * out.ncols(),
             });
         }
-        // out[:, d] = Σ_t pinv[:, t] · y[t, d]; pinv columns and out columns are contiguous (column-major).
+        // out[:, d] = Σ_t pinv[:, t] · y[t, d]; pinv, chunk and out columns are contiguous
+        // (column-major). Common sizes use a kernel whose accumulators stay in registers.
         let pinv = self.pseudo_inverse.as_slice();
-        for (d, col) in out.as_mut_slice().chunks_exact_mut(n).enumerate() {
-            let y = chunk.column(d);
-            col.fill(0.0);
-            for (weights, y_t) in pinv.chunks_exact(n).zip(y.iter()) {
-                for (c, w) in col.iter_mut().zip(weights) {
-                    *c += w * y_t;
-                }
+        let rows = self.chunk_len;
+        for (col, y) in out
+            .as_mut_slice()
+            .chunks_exact_mut(n)
+            .zip(chunk.as_slice().chunks_exact(rows))
+        {
+            match n {
+                4 => accumulate_fixed::<4>(pinv, y, col),
+                5 => accumulate_fixed::<5>(pinv, y, col),
+                6 => accumulate_fixed::<6>(pinv, y, col),
+                7 => accumulate_fixed::<7>(pinv, y, col),
+                8 => accumulate_fixed::<8>(pinv, y, col),
+                10 => accumulate_fixed::<10>(pinv, y, col),
+                12 => accumulate_fixed::<12>(pinv, y, col),
+                16 => accumulate_fixed::<16>(pinv, y, col),
+                _ => accumulate(pinv, y, col),
             }
         }
         // A NaN or infinite sample always reaches the output (its weights are never all zero).
@@ -144,4 +154,25 @@ impl ChunkFitter {
     pub fn fit_spline(&self, chunk: &DMatrix<f64>) -> Result<Spline, SplineError> {
         Spline::new(self.basis.clone(), self.fit(chunk)?)
     }
+}
+
+/// `out = Σ_t pinv[:, t] · y[t]` for any number of control points.
+fn accumulate(pinv: &[f64], y: &[f64], out: &mut [f64]) {
+    out.fill(0.0);
+    for (weights, y_t) in pinv.chunks_exact(out.len()).zip(y) {
+        for (c, w) in out.iter_mut().zip(weights) {
+            *c += w * y_t;
+        }
+    }
+}
+
+/// [`accumulate`] for exactly `N` control points: the accumulators live in registers.
+fn accumulate_fixed<const N: usize>(pinv: &[f64], y: &[f64], out: &mut [f64]) {
+    let mut acc = [0.0; N];
+    for (weights, y_t) in pinv.chunks_exact(N).zip(y) {
+        for i in 0..N {
+            acc[i] += weights[i] * y_t;
+        }
+    }
+    out.copy_from_slice(&acc);
 }
