@@ -44,7 +44,7 @@ pub enum BusError {
     },
     /// The controller went bus-off (too many errors); the bus needs a reconnect.
     #[error(
-        "CAN interface {interface} is bus-off (check wiring, termination and the 1 Mbit/s bitrate); reconnect needed"
+        "CAN interface {interface} is bus-off (check wiring, termination and the 1 Mbit/s bitrate); restart it (`ip link set {interface} down && ip link set {interface} up`, or set restart-ms), then recover"
     )]
     BusOff {
         /// The interface.
@@ -284,7 +284,15 @@ impl CanBus for SocketCanBus {
                         });
                     }
                     self.error_frames += 1;
-                    tracing::warn!(interface = %self.interface, error = %err, "CAN error frame");
+                    // Logged at 1, 2, 4, 8, ... so a noisy bus cannot flood the log.
+                    if self.error_frames.is_power_of_two() {
+                        tracing::warn!(
+                            interface = %self.interface,
+                            error = %err,
+                            count = self.error_frames,
+                            "CAN error frame"
+                        );
+                    }
                 }
             }
         }

@@ -128,13 +128,11 @@ pub fn check(config: &PiperConfig) -> Result<PiperCheckReport, RobotError> {
 pub const RATE_WINDOW: Duration = Duration::from_millis(250);
 
 /// The check on an opened driver: bring-up, firmware version, limits, state, then a quick stop (sent
-/// even when a query failed, and after a failed bring-up, which may have enabled some motors).
+/// even when a query failed).
 pub fn check_robot(robot: &mut PiperRobot) -> Result<PiperCheckReport, RobotError> {
     let t0 = robot.clock_now();
-    if let Err(e) = robot.start(t0) {
-        let _ = robot.quick_stop();
-        return Err(e);
-    }
+    // A failed bring-up stands the arm down itself.
+    robot.start(t0)?;
     // The check streams no commands; the arm holds where bring-up left it.
     robot.watchdog().disarm();
     let bring_up = robot.clock_now() - t0;

@@ -211,6 +211,8 @@ pub struct PiperRobot {
     phase: Phase,
     fault: Option<String>,
     bus_failed: bool,
+    /// Whether the current bring-up has sent the motor enable (so a failure must stand the arm down).
+    enable_sent: bool,
     watchdog: Watchdog,
     watchdog_thread: Option<WatchdogThread>,
     last_mode_sent: Duration,
@@ -297,6 +299,7 @@ impl PiperRobot {
             phase: Phase::Idle,
             fault: None,
             bus_failed: false,
+            enable_sent: false,
             watchdog,
             watchdog_thread: None,
             last_mode_sent: Duration::ZERO,
@@ -643,6 +646,7 @@ impl PiperRobot {
         .encode()
         .map_err(|e| RobotError::Refused(e.to_string()))?;
         let since = self.now();
+        self.enable_sent = true;
         let enabled = self.send_until(
             &[enable],
             self.config.enable_retry_period,
@@ -866,7 +870,9 @@ impl PiperRobot {
         watchdog
             .poll(now, self.bus.as_mut())
             .map_err(|e| self.bus_failure(e))?;
-        if let Some((stage, silence)) = watchdog.tripped() {
+        if watchdog.is_armed()
+            && let Some((stage, silence)) = watchdog.tripped()
+        {
             let what = match stage {
                 TripStage::Held => "held at its last target",
                 TripStage::QuickStopped => "quick-stopped",
@@ -1108,7 +1114,13 @@ impl Robot for PiperRobot {
             return Err(RobotError::Fault(format!("{fault} (recover first)")));
         }
         self.phase = Phase::Idle;
-        self.bring_up()
+        self.enable_sent = false;
+        let result = self.bring_up();
+        if result.is_err() && self.enable_sent {
+            // Some motors may be powered: stand the arm down rather than leave it unsupervised.
+            let _ = self.quick_stop();
+        }
+        result
     }
 
     fn read_state(&mut self, _now: Duration, state: &mut [f64]) -> Result<(), RobotError> {

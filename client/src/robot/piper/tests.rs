@@ -187,7 +187,15 @@ fn a_failed_enable_times_out_naming_the_motors() {
         )
     );
     assert_ne!(r.robot.phase(), Phase::Running);
-    // Nothing else was commanded: no mode, no joint targets.
+    // Nothing else was commanded (no mode, no joint targets), and the partly enabled arm was stood down.
+    r.clock.advance(ms(1));
+    let cmds: Vec<Command> = r.clock.sim().commands().map(|(_, c)| *c).collect();
+    assert_eq!(
+        cmds.last(),
+        Some(&Command::MotionCtrl1(super::codec::MotionCtrl1 {
+            action: MotionAction::QuickStop
+        }))
+    );
     assert!(
         !r.clock
             .sim()
@@ -515,6 +523,22 @@ fn the_watchdog_holds_then_quick_stops_when_ticks_stop() {
     r.clock.advance(ms(1));
     assert_eq!(r.clock.sim().status(), ArmStatusCode::EmergencyStop);
     assert_eq!(wd.tripped().unwrap().0, TripStage::QuickStopped);
+}
+
+#[test]
+fn after_a_watchdog_hold_stop_still_moves_to_rest() {
+    let mut r = started();
+    for _ in 0..30 {
+        r.tick(&[0.3, 0.4, -0.3, 0.0, 0.0, 0.0, 0.0]).unwrap();
+    }
+    r.clock.advance(ms(300));
+    let now = r.now();
+    assert!(r.robot.command(now, &[0.0; 7]).is_err());
+    r.robot.stop(now).unwrap();
+    let q = r.clock.sim().joints_rad();
+    assert!(q.iter().all(|v| v.abs() <= 0.02), "{q:?}");
+    r.clock.advance(ms(1));
+    assert_eq!(r.clock.sim().status(), ArmStatusCode::EmergencyStop);
 }
 
 #[test]
