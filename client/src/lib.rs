@@ -1,5 +1,41 @@
-//! ABPolicy robot-side runtime.
+//! ABPolicy robot-side runtime: drives an arm at a fixed rate (30 Hz by default) from B-spline chunks
+//! that a policy server streams back, re-anchoring every new chunk to what the arm really executed
+//! (CCR), whatever the network does.
 //!
-//! - [`robot`]: the robot driver trait and its implementations (simulated arm, AgileX Piper).
+//! Threads: the control loop runs on its own OS thread and never waits on the network, the model or
+//! the disk; the policy link is a tokio task; the recorder is a second OS thread. They meet only
+//! through lock-free hand-offs: an `ArcSwap` for the newest plan, a sequence-locked ring for the
+//! executed history, a `watch` channel for the newest observation, and a wait-free ring for records.
+//!
+//! Modules, one job each:
+//! - [`clock`]: the injected clock (monotonic with absolute-deadline sleep, or manual for tests);
+//! - [`control`]: the fixed-rate loop thread and the tick ([`control::Controller`]);
+//! - [`trajectory`]: a chunk on the client clock (u of a tick, staleness) and the plan the tick evaluates;
+//! - [`merge`]: how a new chunk takes over: `ccr`, `raw`, `fusion`, `ensemble`;
+//! - [`history`]: the executed-history ring, fixed capacity, lock-free;
+//! - [`observation`]: the newest observation and the state-history window;
+//! - [`safety`]: joint position, velocity and acceleration limits on every command;
+//! - [`link`]: the tokio policy link (spec check, one request in flight, reconnect with backoff);
+//! - [`recorder`]: per-tick CSV and the series the report needs;
+//! - [`report`]: the JSON run report;
+//! - [`session`]: the library entry point that runs all of the above;
+//! - [`config`]: TOML file plus command-line flags (flags win);
+//! - [`robot`]: the robot driver trait, the simulated arm and the AgileX Piper;
+//! - [`turntable`]: the turntable scene simulator used for training data and the demo.
 
+pub mod clock;
+pub mod config;
+pub mod control;
+pub mod history;
+pub mod link;
+pub mod merge;
+pub mod observation;
+pub mod recorder;
+pub mod report;
 pub mod robot;
+pub mod safety;
+pub mod session;
+pub mod trajectory;
+pub mod turntable;
+
+pub use session::{ClientError, Session, SessionConfig};

@@ -4,6 +4,9 @@
 //! Actions and states use the deployment's units: the 6 joint angles in radians, then the gripper
 //! aperture normalized to [0, 1].
 
+pub mod piper;
+pub mod sim;
+
 use std::time::Duration;
 
 /// Static facts about a robot that the control loop's safety layer enforces.
@@ -40,6 +43,7 @@ impl RobotProfile {
         max_velocity.push(MAX_GRIPPER_SPEED_PER_S);
         let mut max_acceleration = vec![MAX_JOINT_ACCEL_RAD_S2; 6];
         max_acceleration.push(MAX_GRIPPER_ACCEL_PER_S2);
+        #[allow(clippy::approx_constant)] // 3.14 is the vendor SDK's J2 soft limit, not pi
         Self {
             name: "agilex-piper".to_owned(),
             joint_names: ["j1", "j2", "j3", "j4", "j5", "j6", "gripper"]

@@ -1,0 +1,373 @@
+//! Tick-level tests on a manual clock with the simulated arm.
+#![allow(clippy::unwrap_used, clippy::expect_used)] // tests: a failed unwrap is a failed test
+
+use std::sync::Arc;
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::time::Duration;
+
+use abp_spline::{BSplineBasis, Spline};
+use approx::assert_abs_diff_eq;
+use arc_swap::ArcSwapOption;
+use nalgebra::DMatrix;
+use tokio::sync::watch;
+
+use super::*;
+use crate::clock::ManualClock;
+use crate::history::{ExecutedHistory, HistorySnapshot};
+use crate::observation::Observation;
+use crate::robot::sim::{SimArm, SimConfig};
+use crate::trajectory::{Blend, Plan, Trajectory};
+
+const RATE_HZ: f64 = 30.0;
+const P: f64 = 8.0;
+const DOF: usize = 7;
+
+struct Rig {
+    controller: Controller,
+    plans: Arc<ArcSwapOption<Plan>>,
+    history: Arc<ExecutedHistory>,
+    observations: watch::Receiver<Observation>,
+    records: rtrb::Consumer<record::TickRecord>,
+    live: Arc<LiveStats>,
+}
+
+fn rig(mode: ExecutionMode) -> Rig {
+    let sim = SimArm::piper(SimConfig {
+        joint_noise_rad: 0.0,
+        gripper_noise: 0.0,
+        initial_position: Some(vec![0.1, 0.5, -0.5, 0.0, 0.2, 0.0, 0.3]),
+        ..SimConfig::default()
+    })
+    .unwrap();
+    let plans = Arc::new(ArcSwapOption::empty());
+    let history = Arc::new(ExecutedHistory::new(64, DOF));
+    let (tx, rx) = watch::channel(Observation::empty(8, DOF));
+    let (producer, consumer) = rtrb::RingBuffer::new(1024);
+    let live = Arc::new(LiveStats::default());
+    let controller = Controller::new(
+        Box::new(sim),
+        ControllerConfig {
+            period_s: 1.0 / RATE_HZ,
+            mode,
+            state_history: 8,
+            history_steps: P,
+            execute_horizon: 4,
+        },
+        ControllerLinks {
+            plans: Arc::clone(&plans),
+            history: Arc::clone(&history),
+            observations: tx,
+            records: Some(producer),
+            live: Arc::clone(&live),
+        },
+    )
+    .unwrap();
+    Rig {
+        controller,
+        plans,
+        history,
+        observations: rx,
+        records: consumer,
+        live,
+    }
+}
+
+fn tick_time(k: u64) -> Duration {
+    Duration::from_nanos((k as f64 * 1e9 / RATE_HZ).round() as u64)
+}
+
+fn timing() -> TickTiming {
+    TickTiming {
+        wake_late: Duration::ZERO,
+        period: None,
+        prev_compute: None,
+    }
+}
+
+/// A plan whose every dimension follows `start + slope * (u - P)` (linear control points are exact).
+fn linear_plan(
+    id: u64,
+    start_tick: u64,
+    t_obs: Duration,
+    start: &[f64],
+    slope: f64,
+    seq: u64,
+) -> Plan {
+    let basis = BSplineBasis::for_chunk(3, 8, 40).unwrap();
+    let knots = basis.knots().to_vec();
+    let cps = DMatrix::from_fn(8, DOF, |i, d| {
+        let greville = (knots[i + 1] + knots[i + 2] + knots[i + 3]) / 3.0;
+        start[d] + slope * (greville - P)
+    });
+    Plan {
+        id,
+        start_tick,
+        request_seq: seq,
+        switch_u: P,
+        trajectory: Arc::new(Trajectory {
+            id,
+            spline: Spline::new(basis, cps).unwrap(),
+            t_ref: t_obs,
+            history_steps: P,
+            step_s: 1.0 / RATE_HZ,
+        }),
+        blend: Blend::Replace,
+    }
+}
+
+fn drain(records: &mut rtrb::Consumer<record::TickRecord>) -> Vec<record::TickRecord> {
+    let mut out = Vec::new();
+    while let Ok(r) = records.pop() {
+        out.push(r);
+    }
+    out
+}
+
+#[test]
+fn holds_the_start_pose_until_a_plan_arrives_and_publishes_repeated_first_states() {
+    let mut r = rig(ExecutionMode::Async);
+    r.controller.robot_mut().start(Duration::ZERO).unwrap();
+    for k in 0..3 {
+        r.controller.tick(k, tick_time(k), timing()).unwrap();
+    }
+    let recs = drain(&mut r.records);
+    assert_eq!(recs.len(), 3);
+    for rec in &recs {
+        assert!(rec.flags.waiting_first_plan);
+        assert_eq!(&rec.commanded[..DOF], &[0.1, 0.5, -0.5, 0.0, 0.2, 0.0, 0.3]);
+        assert!(rec.u.is_nan());
+    }
+    assert_eq!(r.live.startup_hold_ticks.load(Ordering::Relaxed), 3);
+    let obs = r.observations.borrow().clone();
+    assert_eq!(obs.tick, 2);
+    assert_eq!(obs.t_obs, tick_time(2));
+    // 8 states of 7, all the (held) start pose: never zeros.
+    assert_eq!(obs.state.len(), 8 * DOF);
+    for row in obs.state.chunks(DOF) {
+        assert_eq!(row, &[0.1, 0.5, -0.5, 0.0, 0.2, 0.0, 0.3]);
+    }
+    assert_eq!(obs.sync_request, 0);
+}
+
+#[test]
+fn takes_over_at_the_planned_tick_at_the_real_valued_u() {
+    let mut r = rig(ExecutionMode::Async);
+    r.controller.robot_mut().start(Duration::ZERO).unwrap();
+    let start = [0.1, 0.5, -0.5, 0.0, 0.2, 0.0, 0.3];
+    // Observation captured 1.5 ticks before tick 0's time reference: t_obs = tick 2 - 50 ms.
+    let t_obs = tick_time(2) - Duration::from_millis(50);
+    r.plans
+        .store(Some(Arc::new(linear_plan(42, 3, t_obs, &start, 0.001, 0))));
+    for k in 0..6 {
+        r.controller.tick(k, tick_time(k), timing()).unwrap();
+    }
+    let recs = drain(&mut r.records);
+    for rec in &recs[..3] {
+        assert_eq!(
+            rec.trajectory_id, 0,
+            "tick {} must not use a plan due at tick 3",
+            rec.tick
+        );
+    }
+    assert!(recs[3].flags.switched && !recs[3].flags.late_switch);
+    assert_eq!(recs[3].trajectory_id, 42);
+    let expected_u = P + (tick_time(3).as_secs_f64() - t_obs.as_secs_f64()) * RATE_HZ;
+    assert_abs_diff_eq!(recs[3].u, expected_u, epsilon = 1e-6);
+    assert_abs_diff_eq!(recs[3].u, 8.0 + 2.5, epsilon = 1e-6);
+    assert_abs_diff_eq!(recs[4].u - recs[3].u, 1.0, epsilon = 1e-6);
+    // The plan's action at u, within the velocity limit (a 0.001 rad/step ramp passes unchanged).
+    assert_abs_diff_eq!(
+        recs[5].planned[0],
+        0.1 + 0.001 * (recs[5].u - P),
+        epsilon = 1e-9
+    );
+    assert_eq!(r.live.chunk_switches.load(Ordering::Relaxed), 1);
+    // The executed-history ring holds exactly what was commanded.
+    let mut snap = HistorySnapshot::default();
+    r.history.snapshot(100, &mut snap);
+    assert_eq!(snap.len(), 6);
+    for (i, rec) in recs.iter().enumerate() {
+        assert_eq!(snap.row(i, DOF), &rec.commanded[..DOF]);
+        assert_eq!(snap.meta[i].tick, rec.tick);
+    }
+}
+
+#[test]
+fn a_plan_due_in_the_past_is_taken_late_and_counted() {
+    let mut r = rig(ExecutionMode::Async);
+    r.controller.robot_mut().start(Duration::ZERO).unwrap();
+    r.controller.tick(0, tick_time(0), timing()).unwrap();
+    r.controller.tick(1, tick_time(1), timing()).unwrap();
+    r.plans.store(Some(Arc::new(linear_plan(
+        5,
+        1,
+        Duration::ZERO,
+        &[0.1, 0.5, -0.5, 0.0, 0.2, 0.0, 0.3],
+        0.0,
+        0,
+    ))));
+    r.controller.tick(2, tick_time(2), timing()).unwrap();
+    let recs = drain(&mut r.records);
+    assert!(recs[2].flags.switched && recs[2].flags.late_switch);
+    assert_eq!(r.live.late_switches.load(Ordering::Relaxed), 1);
+}
+
+#[test]
+fn starves_by_holding_the_last_command_exactly() {
+    let mut r = rig(ExecutionMode::Async);
+    r.controller.robot_mut().start(Duration::ZERO).unwrap();
+    let start = [0.1, 0.5, -0.5, 0.0, 0.2, 0.0, 0.3];
+    r.plans.store(Some(Arc::new(linear_plan(
+        1,
+        0,
+        Duration::ZERO,
+        &start,
+        0.001,
+        0,
+    ))));
+    // The chunk covers u up to 39: 31 steps after t_obs = 0; run 40 ticks.
+    for k in 0..40 {
+        r.controller.tick(k, tick_time(k), timing()).unwrap();
+    }
+    let recs = drain(&mut r.records);
+    let last_active = recs.iter().rposition(|rec| !rec.flags.starved).unwrap();
+    assert_eq!(last_active, 31);
+    for rec in &recs[32..] {
+        assert!(rec.flags.starved);
+        assert_eq!(
+            rec.commanded, recs[31].commanded,
+            "tick {} must hold",
+            rec.tick
+        );
+    }
+    assert_eq!(r.live.starved_ticks.load(Ordering::Relaxed), 8);
+}
+
+#[test]
+fn sync_waits_executes_the_horizon_then_asks_again() {
+    let mut r = rig(ExecutionMode::Sync);
+    r.controller.robot_mut().start(Duration::ZERO).unwrap();
+    let start = [0.1, 0.5, -0.5, 0.0, 0.2, 0.0, 0.3];
+    r.controller.tick(0, tick_time(0), timing()).unwrap();
+    assert_eq!(r.observations.borrow().sync_request, 1);
+    // A plan for another request is ignored; the one for request 1 is taken at once, at u = P.
+    r.plans.store(Some(Arc::new(linear_plan(
+        9,
+        0,
+        Duration::ZERO,
+        &start,
+        0.002,
+        7,
+    ))));
+    r.controller.tick(1, tick_time(1), timing()).unwrap();
+    r.plans.store(Some(Arc::new(linear_plan(
+        10,
+        0,
+        Duration::ZERO,
+        &start,
+        0.002,
+        1,
+    ))));
+    for k in 2..9 {
+        r.controller.tick(k, tick_time(k), timing()).unwrap();
+    }
+    let recs = drain(&mut r.records);
+    assert!(recs[0].flags.waiting_first_plan && recs[1].flags.waiting_first_plan);
+    assert!(recs[2].flags.switched);
+    // Four executed steps at u = P, P+1, P+2, P+3, then waiting for request 2.
+    for (i, rec) in recs[2..6].iter().enumerate() {
+        assert_abs_diff_eq!(rec.u, P + i as f64, epsilon = 1e-6);
+        assert!(!rec.flags.sync_wait);
+    }
+    for rec in &recs[6..] {
+        assert!(rec.flags.sync_wait);
+        assert_eq!(rec.commanded, recs[5].commanded);
+    }
+    assert_eq!(r.observations.borrow().sync_request, 2);
+    assert_eq!(r.live.sync_wait_ticks.load(Ordering::Relaxed), 3);
+}
+
+#[test]
+fn loop_runs_exact_ticks_on_absolute_deadlines() {
+    let mut r = rig(ExecutionMode::Async);
+    let clock = ManualClock::new(Duration::from_millis(7));
+    let stop = AtomicBool::new(false);
+    let config = LoopConfig {
+        rate_hz: RATE_HZ,
+        duration: Some(Duration::from_secs(2)),
+        realtime_priority: None,
+    };
+    let (result, ticks) = run_loop(&mut r.controller, &clock, &config, &stop, &r.live);
+    result.unwrap();
+    assert_eq!(ticks, 60);
+    assert_eq!(r.live.missed_deadlines.load(Ordering::Relaxed), 0);
+    let recs = drain(&mut r.records);
+    assert_eq!(recs.len(), 60);
+    for (k, rec) in recs.iter().enumerate() {
+        assert_eq!(rec.tick, k as u64);
+        assert_abs_diff_eq!(rec.time_s, 0.007 + k as f64 / RATE_HZ, epsilon = 1e-9);
+        assert_eq!(rec.wake_late_s, 0.0);
+    }
+}
+
+/// Counts heap allocations made on the thread that armed the counter.
+mod alloc_counter {
+    #![allow(unsafe_code)] // a counting GlobalAlloc must implement the unsafe trait; it only forwards to System
+    use std::alloc::{GlobalAlloc, Layout, System};
+    use std::cell::Cell;
+
+    thread_local! {
+        static ARMED: Cell<bool> = const { Cell::new(false) };
+        static COUNT: Cell<u64> = const { Cell::new(0) };
+    }
+
+    pub struct Counting;
+
+    unsafe impl GlobalAlloc for Counting {
+        unsafe fn alloc(&self, layout: Layout) -> *mut u8 {
+            if ARMED.with(Cell::get) {
+                COUNT.with(|c| c.set(c.get() + 1));
+            }
+            // SAFETY: forwards the caller's layout to the system allocator unchanged.
+            unsafe { System.alloc(layout) }
+        }
+        unsafe fn dealloc(&self, ptr: *mut u8, layout: Layout) {
+            if ARMED.with(Cell::get) {
+                COUNT.with(|c| c.set(c.get() + 1));
+            }
+            // SAFETY: `ptr` came from `alloc` above with this layout.
+            unsafe { System.dealloc(ptr, layout) }
+        }
+    }
+
+    /// Runs `f` and returns how many allocations and frees it made on this thread.
+    pub fn count<F: FnOnce()>(f: F) -> u64 {
+        COUNT.with(|c| c.set(0));
+        ARMED.with(|a| a.set(true));
+        f();
+        ARMED.with(|a| a.set(false));
+        COUNT.with(Cell::get)
+    }
+}
+
+#[global_allocator]
+static ALLOCATOR: alloc_counter::Counting = alloc_counter::Counting;
+
+#[test]
+fn a_tick_neither_allocates_nor_frees_even_when_switching_plans() {
+    let mut r = rig(ExecutionMode::Async);
+    r.controller.robot_mut().start(Duration::ZERO).unwrap();
+    let start = [0.1, 0.5, -0.5, 0.0, 0.2, 0.0, 0.3];
+    // Warm-up: the first ArcSwap load on a thread sets up its debt slot.
+    r.controller.tick(0, tick_time(0), timing()).unwrap();
+    let mut kept = Vec::new();
+    for k in 1..40u64 {
+        let plan = Arc::new(linear_plan(k, k, tick_time(k), &start, 0.0005, 0));
+        // The test keeps every plan alive, as the link does, so a switch only moves reference counts.
+        kept.push(Arc::clone(&plan));
+        r.plans.store(Some(plan));
+        let n = alloc_counter::count(|| r.controller.tick(k, tick_time(k), timing()).unwrap());
+        assert_eq!(n, 0, "tick {k} allocated or freed {n} times");
+    }
+    assert_eq!(r.live.chunk_switches.load(Ordering::Relaxed), 39);
+}

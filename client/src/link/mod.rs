@@ -1,0 +1,715 @@
+//! The policy link: a tokio task that keeps one `StreamPredict` session with the server, one request
+//! in flight, always sending the newest observation; on each response it places the chunk on the
+//! client clock, drops it if stale, merges it (CCR by default) against the executed history and hands
+//! the new plan to the control tick through an `ArcSwap` (lock-free). A broken or silent stream is
+//! replaced with capped exponential backoff while the arm holds.
+//!
+//! - [`spec`]: the model spec and the checks that it fits the robot;
+//! - [`extras`]: the extra tensors (goal) per observation, with schedules and run-time changes;
+//! - this module: the session loop and its counters.
+
+pub mod extras;
+pub mod spec;
+
+use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
+use std::sync::{Arc, Mutex};
+use std::time::Duration;
+
+use abp_proto::v1;
+use abp_proto::v1::policy_service_client::PolicyServiceClient;
+use arc_swap::ArcSwapOption;
+use hdrhistogram::Histogram;
+use nalgebra::DMatrix;
+use tokio::sync::{mpsc, watch};
+use tokio_util::sync::CancellationToken;
+use tonic::transport::{Channel, Endpoint};
+
+use crate::clock::Clock;
+use crate::control::ExecutionMode;
+use crate::history::{ExecutedHistory, HistorySnapshot};
+use crate::merge::{ExecutedWindow, MergeOutcome, MergeSettings, Merger, Placement};
+use crate::observation::Observation;
+use crate::trajectory::{Plan, chunk_u, is_stale};
+use extras::{Extras, ExtrasSchedule};
+use spec::{ModelSpec, SpecError};
+
+/// First reconnect delay.
+pub const BACKOFF_INITIAL: Duration = Duration::from_millis(100);
+/// Longest reconnect delay.
+pub const BACKOFF_MAX: Duration = Duration::from_secs(2);
+/// TCP connect timeout.
+pub const CONNECT_TIMEOUT: Duration = Duration::from_secs(1);
+/// Timeout of `GetPolicySpec` and of opening the stream.
+pub const RPC_TIMEOUT: Duration = Duration::from_secs(2);
+/// HTTP/2 keep-alive ping interval and timeout: a dead connection is noticed within about twice this.
+pub const KEEPALIVE: Duration = Duration::from_millis(500);
+/// Margin past the stale horizon before a silent stream is declared broken.
+pub const RESPONSE_TIMEOUT_MARGIN: Duration = Duration::from_millis(200);
+/// Most attempts to place a plan before a racing tick; the last attempt is published anyway.
+pub const PLACE_ATTEMPTS: usize = 3;
+/// Longest wait for a running tick to finish before taking the history snapshot.
+pub const TICK_IDLE_WAIT: Duration = Duration::from_millis(2);
+/// Largest round trip the histogram records, µs (longer ones are clamped).
+pub const RTT_HISTOGRAM_MAX_US: u64 = 60_000_000;
+
+/// Why the link could not start or keep going.
+#[derive(Debug, thiserror::Error)]
+pub enum LinkError {
+    /// The server URL is invalid.
+    #[error("invalid server URL `{url}`: {reason}")]
+    BadUrl {
+        /// The URL given.
+        url: String,
+        /// Why it is invalid.
+        reason: String,
+    },
+    /// Could not connect or call the server.
+    #[error("server {url}: {reason}")]
+    Unreachable {
+        /// The URL.
+        url: String,
+        /// What failed.
+        reason: String,
+    },
+    /// The served model does not fit.
+    #[error(transparent)]
+    Spec(#[from] SpecError),
+}
+
+/// Settings of the link.
+#[derive(Debug, Clone, PartialEq)]
+pub struct LinkConfig {
+    /// Server URL, e.g. `http://127.0.0.1:50051`.
+    pub server: String,
+    /// Execution mode.
+    pub mode: ExecutionMode,
+    /// Merge settings.
+    pub merge: MergeSettings,
+    /// Control loop period, s.
+    pub period_s: f64,
+    /// Seed base: request `id` is sent with seed `seed + id` (`None`: server-chosen noise).
+    pub seed: Option<u64>,
+    /// Denoising steps per request (`None`: the model's default).
+    pub steps: Option<u32>,
+    /// First reconnect delay.
+    pub backoff_initial: Duration,
+    /// Longest reconnect delay.
+    pub backoff_max: Duration,
+}
+
+/// Counters of the link (relaxed atomics, read by the status line and the report).
+#[derive(Debug, Default)]
+pub struct LinkCounters {
+    /// Requests sent.
+    pub requests: AtomicU64,
+    /// Chunks received and handed to the tick (inferences).
+    pub inferences: AtomicU64,
+    /// Chunks dropped because u_sw was past their end.
+    pub stale_responses: AtomicU64,
+    /// Responses carrying an error in place of control points.
+    pub error_responses: AtomicU64,
+    /// Responses that broke the protocol (wrong id, shape, non-finite values).
+    pub invalid_responses: AtomicU64,
+    /// CCR refits that could not be solved (the raw chunk was used).
+    pub ccr_fallbacks: AtomicU64,
+    /// Plans published after their start tick had already begun.
+    pub late_plans: AtomicU64,
+    /// Sessions re-established after a break.
+    pub reconnects: AtomicU64,
+    /// Failed connection attempts.
+    pub connect_failures: AtomicU64,
+    /// Sessions that ended (stream error, close, timeout).
+    pub stream_breaks: AtomicU64,
+    /// Sessions that ended because no response came within the stale horizon.
+    pub response_timeouts: AtomicU64,
+    /// Reconnects refused because the model's contract changed.
+    pub spec_mismatches: AtomicU64,
+    /// Whether a session is up.
+    pub connected: AtomicBool,
+    /// Bits of the largest CCR max-abs residual seen (f64).
+    pub ccr_max_residual_bits: AtomicU64,
+}
+
+/// What the link shares with the session: counters and the round-trip histogram.
+#[derive(Debug)]
+pub struct LinkShared {
+    /// Counters.
+    pub counters: LinkCounters,
+    /// Round trips, µs (written once per response, read by the status line and report).
+    pub round_trip_us: Mutex<Histogram<u64>>,
+}
+
+impl LinkShared {
+    /// Fresh counters.
+    pub fn new() -> Self {
+        #[allow(clippy::expect_used)]
+        // constant bounds (1 <= 2 * 1 <= max, 3 digits) that cannot fail
+        let hist =
+            Histogram::new_with_bounds(1, RTT_HISTOGRAM_MAX_US, 3).expect("valid histogram bounds");
+        Self {
+            counters: LinkCounters::default(),
+            round_trip_us: Mutex::new(hist),
+        }
+    }
+
+    /// (p50, p99, max) round trip in ms, `None` before the first response.
+    pub fn round_trip_ms(&self) -> Option<(f64, f64, f64)> {
+        let h = self.round_trip_us.lock().ok()?;
+        if h.is_empty() {
+            return None;
+        }
+        Some((
+            h.value_at_quantile(0.5) as f64 / 1e3,
+            h.value_at_quantile(0.99) as f64 / 1e3,
+            h.max() as f64 / 1e3,
+        ))
+    }
+}
+
+impl Default for LinkShared {
+    fn default() -> Self {
+        Self::new()
+    }
+}
+
+/// The channels the link talks through.
+pub struct LinkContext {
+    /// Where plans go.
+    pub plans: Arc<ArcSwapOption<Plan>>,
+    /// What the tick executed.
+    pub history: Arc<ExecutedHistory>,
+    /// The newest observation.
+    pub observations: watch::Receiver<Observation>,
+    /// Extras schedule.
+    pub extras: ExtrasSchedule,
+    /// Run-time extras overrides.
+    pub extras_overrides: watch::Receiver<Extras>,
+    /// The client clock.
+    pub clock: Arc<dyn Clock>,
+    /// Counters.
+    pub shared: Arc<LinkShared>,
+}
+
+/// Builds the channel to `url` (lazy: it connects on first use).
+///
+/// # Errors
+/// [`LinkError::BadUrl`].
+pub fn endpoint(url: &str) -> Result<Endpoint, LinkError> {
+    Endpoint::from_shared(url.to_owned())
+        .map(|e| {
+            e.connect_timeout(CONNECT_TIMEOUT)
+                .tcp_nodelay(true)
+                .http2_keep_alive_interval(KEEPALIVE)
+                .keep_alive_timeout(KEEPALIVE)
+                .keep_alive_while_idle(true)
+        })
+        .map_err(|e| LinkError::BadUrl {
+            url: url.to_owned(),
+            reason: e.to_string(),
+        })
+}
+
+/// Connects and fetches the model spec.
+///
+/// # Errors
+/// [`LinkError::Unreachable`] if the server cannot be reached in time; [`LinkError::Spec`] if the spec
+/// is malformed.
+pub async fn fetch_spec(url: &str) -> Result<(ModelSpec, Channel), LinkError> {
+    let unreachable = |reason: String| LinkError::Unreachable {
+        url: url.to_owned(),
+        reason,
+    };
+    let channel = tokio::time::timeout(RPC_TIMEOUT, endpoint(url)?.connect())
+        .await
+        .map_err(|_| unreachable("connect timed out".to_owned()))?
+        .map_err(|e| unreachable(format!("connect: {e}")))?;
+    let mut client = PolicyServiceClient::new(channel.clone());
+    let spec = tokio::time::timeout(
+        RPC_TIMEOUT,
+        client.get_policy_spec(v1::GetPolicySpecRequest {}),
+    )
+    .await
+    .map_err(|_| unreachable("GetPolicySpec timed out".to_owned()))?
+    .map_err(|s| unreachable(format!("GetPolicySpec: {}", s.message())))?
+    .into_inner();
+    Ok((ModelSpec::from_wire(spec)?, channel))
+}
+
+/// A request in flight.
+#[derive(Debug, Clone, Copy)]
+struct InFlight {
+    id: u64,
+    t_obs: Duration,
+    t_sent: Duration,
+    sync_request: u64,
+}
+
+/// How a session ended.
+enum SessionEnd {
+    Shutdown,
+    Broken,
+}
+
+/// The link task's state.
+pub struct Link {
+    config: LinkConfig,
+    spec: ModelSpec,
+    ctx: LinkContext,
+    merger: Merger,
+    current: Option<Arc<Plan>>,
+    retired: Vec<Arc<Plan>>,
+    snapshot: HistorySnapshot,
+    next_id: u64,
+    last_sent_tick: Option<u64>,
+    last_sync_request: u64,
+}
+
+impl Link {
+    /// A link for `spec` (already checked to fit the robot).
+    ///
+    /// # Errors
+    /// [`LinkError::Spec`] if the spec's basis cannot be built.
+    pub fn new(config: LinkConfig, spec: ModelSpec, ctx: LinkContext) -> Result<Self, LinkError> {
+        let merger = Merger::new(config.merge.clone(), spec.basis()?);
+        Ok(Self {
+            config,
+            spec,
+            ctx,
+            merger,
+            current: None,
+            retired: Vec::new(),
+            snapshot: HistorySnapshot::default(),
+            next_id: 1,
+            last_sent_tick: None,
+            last_sync_request: 0,
+        })
+    }
+
+    /// Runs until `shutdown`, or until the control loop drops its observation channel.
+    /// `channel` is an already connected channel to reuse for the first session.
+    pub async fn run(mut self, mut channel: Option<Channel>, shutdown: CancellationToken) {
+        let counters = Arc::clone(&self.ctx.shared);
+        let counters = &counters.counters;
+        let mut backoff = self.config.backoff_initial;
+        let mut sessions: u64 = 0;
+        loop {
+            if shutdown.is_cancelled() {
+                break;
+            }
+            let ch = match channel.take() {
+                Some(ch) => Ok(ch),
+                None => self.reconnect().await,
+            };
+            let ended = match ch {
+                Ok(ch) => {
+                    sessions += 1;
+                    if sessions > 1 {
+                        counters.reconnects.fetch_add(1, Ordering::Relaxed);
+                        tracing::info!("policy link reconnected to {}", self.config.server);
+                    }
+                    counters.connected.store(true, Ordering::Relaxed);
+                    let (end, served) = self.session(ch, &shutdown).await;
+                    counters.connected.store(false, Ordering::Relaxed);
+                    if served {
+                        backoff = self.config.backoff_initial;
+                    }
+                    end
+                }
+                Err(e) => {
+                    counters.connect_failures.fetch_add(1, Ordering::Relaxed);
+                    tracing::debug!("policy link: {e}");
+                    SessionEnd::Broken
+                }
+            };
+            match ended {
+                SessionEnd::Shutdown => break,
+                SessionEnd::Broken => {
+                    tokio::select! {
+                        () = shutdown.cancelled() => break,
+                        () = tokio::time::sleep(backoff) => {}
+                    }
+                    backoff = (backoff * 2).min(self.config.backoff_max);
+                }
+            }
+            if self.ctx.observations.has_changed().is_err() {
+                break; // the control loop is gone
+            }
+        }
+        self.ctx.plans.store(None);
+        self.current = None;
+        self.retired.clear();
+    }
+
+    /// Connects again and checks that the model still has the same contract.
+    async fn reconnect(&mut self) -> Result<Channel, LinkError> {
+        let (spec, channel) = fetch_spec(&self.config.server).await?;
+        if !self.spec.same_contract(&spec) {
+            self.ctx
+                .shared
+                .counters
+                .spec_mismatches
+                .fetch_add(1, Ordering::Relaxed);
+            tracing::error!(
+                "server now serves {} {} with a different contract; holding the arm",
+                spec.name,
+                spec.version
+            );
+            return Err(
+                SpecError::Mismatch("model contract changed on reconnect".to_owned()).into(),
+            );
+        }
+        if spec.version != self.spec.version {
+            tracing::warn!(
+                "server model version changed: {} -> {}",
+                self.spec.version,
+                spec.version
+            );
+        }
+        Ok(channel)
+    }
+
+    /// One stream session; returns how it ended and whether any chunk was served.
+    async fn session(
+        &mut self,
+        channel: Channel,
+        shutdown: &CancellationToken,
+    ) -> (SessionEnd, bool) {
+        let shared = Arc::clone(&self.ctx.shared);
+        let counters = &shared.counters;
+        let mut client = PolicyServiceClient::new(channel);
+        let (tx, rx) = mpsc::channel::<v1::PredictRequest>(1);
+        let call = client.stream_predict(tokio_stream::wrappers::ReceiverStream::new(rx));
+        let mut responses = tokio::select! {
+            () = shutdown.cancelled() => return (SessionEnd::Shutdown, false),
+            r = tokio::time::timeout(RPC_TIMEOUT, call) => match r {
+                Ok(Ok(resp)) => resp.into_inner(),
+                Ok(Err(status)) => {
+                    tracing::debug!("StreamPredict refused: {}", status.message());
+                    counters.stream_breaks.fetch_add(1, Ordering::Relaxed);
+                    return (SessionEnd::Broken, false);
+                }
+                Err(_) => {
+                    counters.stream_breaks.fetch_add(1, Ordering::Relaxed);
+                    return (SessionEnd::Broken, false);
+                }
+            }
+        };
+        let stale_horizon = Duration::from_secs_f64(
+            (self.spec.chunk_len() as f64 - 1.0 - self.spec.history_steps as f64)
+                * self.spec.step_s(),
+        );
+        let response_timeout = stale_horizon + RESPONSE_TIMEOUT_MARGIN;
+        let mut served = false;
+        loop {
+            let Some(obs) = self.next_observation(shutdown).await else {
+                return (SessionEnd::Shutdown, served);
+            };
+            let in_flight = InFlight {
+                id: self.next_id,
+                t_obs: obs.t_obs,
+                t_sent: self.ctx.clock.now(),
+                sync_request: obs.sync_request,
+            };
+            self.next_id += 1;
+            let request = self.request(&obs, in_flight.id);
+            if tx.send(request).await.is_err() {
+                counters.stream_breaks.fetch_add(1, Ordering::Relaxed);
+                return (SessionEnd::Broken, served);
+            }
+            counters.requests.fetch_add(1, Ordering::Relaxed);
+            let message = tokio::select! {
+                () = shutdown.cancelled() => return (SessionEnd::Shutdown, served),
+                r = tokio::time::timeout(response_timeout, responses.message()) => r,
+            };
+            let response = match message {
+                Ok(Ok(Some(response))) => response,
+                Ok(Ok(None)) | Ok(Err(_)) => {
+                    counters.stream_breaks.fetch_add(1, Ordering::Relaxed);
+                    tracing::warn!(
+                        "policy stream to {} broke; holding and reconnecting",
+                        self.config.server
+                    );
+                    return (SessionEnd::Broken, served);
+                }
+                Err(_) => {
+                    counters.stream_breaks.fetch_add(1, Ordering::Relaxed);
+                    counters.response_timeouts.fetch_add(1, Ordering::Relaxed);
+                    tracing::warn!(
+                        "no response from {} within {:?}; reconnecting",
+                        self.config.server,
+                        response_timeout
+                    );
+                    return (SessionEnd::Broken, served);
+                }
+            };
+            match self.handle_response(response, in_flight) {
+                Ok(()) => served = true,
+                Err(ProtocolViolation) => {
+                    counters.stream_breaks.fetch_add(1, Ordering::Relaxed);
+                    return (SessionEnd::Broken, served);
+                }
+            }
+        }
+    }
+
+    /// Waits for an observation worth sending: any newer tick (async), or a new chunk request (sync).
+    async fn next_observation(&mut self, shutdown: &CancellationToken) -> Option<Observation> {
+        loop {
+            {
+                let obs = self.ctx.observations.borrow_and_update();
+                let fresh = obs.is_valid()
+                    && match self.config.mode {
+                        ExecutionMode::Async => self.last_sent_tick != Some(obs.tick),
+                        ExecutionMode::Sync => obs.sync_request > self.last_sync_request,
+                    };
+                if fresh {
+                    let obs = obs.clone();
+                    self.last_sent_tick = Some(obs.tick);
+                    self.last_sync_request = self.last_sync_request.max(obs.sync_request);
+                    return Some(obs);
+                }
+            }
+            tokio::select! {
+                () = shutdown.cancelled() => return None,
+                r = self.ctx.observations.changed() => if r.is_err() { return None },
+            }
+        }
+    }
+
+    fn request(&self, obs: &Observation, id: u64) -> v1::PredictRequest {
+        let overrides = self.ctx.extras_overrides.borrow().clone();
+        let extras = self.ctx.extras.at(obs.t_obs, &overrides);
+        let shapes = &self.spec.extras;
+        abp_proto::domain::Observation {
+            request_id: id,
+            state: obs.state.iter().map(|&v| v as f32).collect(),
+            images: vec![],
+            extras: extras
+                .into_iter()
+                .map(|(name, data)| {
+                    let shape = shapes
+                        .iter()
+                        .find(|e| e.name == name)
+                        .map_or_else(|| vec![data.len()], |e| e.shape.clone());
+                    abp_proto::domain::Tensor { name, shape, data }
+                })
+                .collect(),
+            seed: self.config.seed.map(|s| s.wrapping_add(id)),
+            steps: self.config.steps,
+        }
+        .into()
+    }
+
+    /// Turns a response into a plan. Refusals and stale chunks are counted and dropped; a response that
+    /// breaks the protocol ends the session.
+    fn handle_response(
+        &mut self,
+        response: v1::PredictResponse,
+        sent: InFlight,
+    ) -> Result<(), ProtocolViolation> {
+        let shared = Arc::clone(&self.ctx.shared);
+        let counters = &shared.counters;
+        let arrival = self.ctx.clock.now();
+        if let Ok(mut h) = shared.round_trip_us.lock() {
+            let us = arrival.saturating_sub(sent.t_sent).as_micros() as u64;
+            // Saturates at the histogram's bound instead of failing.
+            h.saturating_record(us.clamp(1, RTT_HISTOGRAM_MAX_US));
+        }
+        if response.request_id != sent.id {
+            counters.invalid_responses.fetch_add(1, Ordering::Relaxed);
+            tracing::error!(
+                "response id {} for request {}: stream out of order",
+                response.request_id,
+                sent.id
+            );
+            return Err(ProtocolViolation);
+        }
+        let chunk = match abp_proto::domain::Chunk::try_from(response) {
+            Ok(chunk) => chunk,
+            Err(e @ abp_proto::ApiError::Malformed { .. }) => {
+                counters.invalid_responses.fetch_add(1, Ordering::Relaxed);
+                tracing::error!("response {} is malformed: {e}", sent.id);
+                return Err(ProtocolViolation);
+            }
+            Err(e) => {
+                counters.error_responses.fetch_add(1, Ordering::Relaxed);
+                tracing::warn!("server refused request {}: {e}", sent.id);
+                return Ok(());
+            }
+        };
+        let points = chunk.control_points;
+        let (n, d) = (self.spec.num_control_points, self.spec.action_dim);
+        if points.num_points != n || points.action_dim != d {
+            counters.invalid_responses.fetch_add(1, Ordering::Relaxed);
+            tracing::error!(
+                "response {} has {} x {} control points, expected {n} x {d}",
+                sent.id,
+                points.num_points,
+                points.action_dim,
+            );
+            return Err(ProtocolViolation);
+        }
+        let predicted = DMatrix::from_row_iterator(n, d, points.data.iter().map(|&v| f64::from(v)));
+        self.place(predicted, sent);
+        Ok(())
+    }
+
+    /// Picks the switch tick, checks staleness, merges and publishes.
+    fn place(&mut self, predicted: DMatrix<f64>, sent: InFlight) {
+        let shared = Arc::clone(&self.ctx.shared);
+        let counters = &shared.counters;
+        let p = self.spec.history_steps as f64;
+        let step_s = self.spec.step_s();
+        let period = Duration::from_secs_f64(self.config.period_s);
+        let domain_end = self.spec.chunk_len() as f64 - 1.0;
+        for attempt in 1..=PLACE_ATTEMPTS {
+            self.wait_tick_idle();
+            self.ctx
+                .history
+                .snapshot(self.ctx.history.capacity(), &mut self.snapshot);
+            let Some(last) = self.snapshot.meta.last().copied() else {
+                return; // no tick ran yet: nothing to place against
+            };
+            let start_tick = last.tick + 1;
+            let t_sw = last.time + period;
+            let t_ref = match self.config.mode {
+                ExecutionMode::Async => sent.t_obs,
+                // The arm waited: the chunk's first future step is the switch tick.
+                ExecutionMode::Sync => t_sw,
+            };
+            let u_sw = chunk_u(p, t_ref, step_s, t_sw);
+            if is_stale(u_sw, domain_end) {
+                counters.stale_responses.fetch_add(1, Ordering::Relaxed);
+                tracing::debug!(
+                    "response {} stale: u_sw = {u_sw:.2} > {domain_end}",
+                    sent.id
+                );
+                return;
+            }
+            let window = self.executed_window(t_ref, u_sw, period);
+            let placement = Placement {
+                id: sent.id,
+                t_ref,
+                history_steps: p,
+                step_s,
+                start_tick,
+                switch_u: u_sw,
+                request_seq: sent.sync_request,
+            };
+            let built =
+                self.merger
+                    .build(predicted.clone(), placement, &window, self.current.as_ref());
+            let (plan, outcome) = match built {
+                Ok(b) => b,
+                Err(e) => {
+                    counters.invalid_responses.fetch_add(1, Ordering::Relaxed);
+                    tracing::error!("response {}: {e}", sent.id);
+                    return;
+                }
+            };
+            let raced = self
+                .ctx
+                .history
+                .last_started()
+                .is_some_and(|s| s >= start_tick);
+            if raced && attempt < PLACE_ATTEMPTS {
+                continue;
+            }
+            if raced {
+                counters.late_plans.fetch_add(1, Ordering::Relaxed);
+            }
+            match outcome {
+                MergeOutcome::CcrFailed => {
+                    counters.ccr_fallbacks.fetch_add(1, Ordering::Relaxed);
+                }
+                MergeOutcome::Refitted {
+                    max_abs_residual, ..
+                } => {
+                    let prev =
+                        f64::from_bits(counters.ccr_max_residual_bits.load(Ordering::Relaxed));
+                    if max_abs_residual > prev {
+                        counters
+                            .ccr_max_residual_bits
+                            .store(max_abs_residual.to_bits(), Ordering::Relaxed);
+                    }
+                }
+                MergeOutcome::Predicted => {}
+            }
+            self.publish(plan);
+            counters.inferences.fetch_add(1, Ordering::Relaxed);
+            return;
+        }
+    }
+
+    /// The CCR window `[0, u_sw)` from the snapshot. Before the first tick the arm held its start pose,
+    /// so when the snapshot reaches back to the first tick, earlier ticks are filled in with the first
+    /// command at the loop period (as the observation repeats the first state).
+    fn executed_window(&self, t_ref: Duration, u_sw: f64, period: Duration) -> ExecutedWindow {
+        let p = self.spec.history_steps as f64;
+        let step_s = self.spec.step_s();
+        let dim = self.ctx.history.dim();
+        let snap = &self.snapshot;
+        let mut rows: Vec<(f64, usize)> = Vec::with_capacity(snap.len() + self.spec.chunk_len());
+        if snap.reaches_start
+            && let Some(first) = snap.meta.first()
+        {
+            // In seconds: padded ticks may lie before the clock's epoch.
+            let first_u = chunk_u(p, t_ref, step_s, first.time);
+            let ticks_per_step = period.as_secs_f64() / step_s;
+            for back in 1u32.. {
+                let u = first_u - f64::from(back) * ticks_per_step;
+                if u < 0.0 {
+                    break;
+                }
+                if u < u_sw {
+                    rows.push((u, 0));
+                }
+            }
+            rows.reverse();
+        }
+        for (i, meta) in snap.meta.iter().enumerate() {
+            let u = chunk_u(p, t_ref, step_s, meta.time);
+            if u >= 0.0 && u < u_sw {
+                rows.push((u, i));
+            }
+        }
+        let values = DMatrix::from_fn(rows.len(), dim, |r, c| snap.row(rows[r].1, dim)[c]);
+        ExecutedWindow {
+            u: rows.iter().map(|r| r.0).collect(),
+            values,
+        }
+    }
+
+    /// Waits (briefly, spinning) until the tick that began last has written its sample.
+    fn wait_tick_idle(&self) {
+        let start = std::time::Instant::now();
+        while !self.ctx.history.is_idle() && start.elapsed() < TICK_IDLE_WAIT {
+            std::thread::yield_now();
+        }
+    }
+
+    /// Swaps the plan in and retires the old one; a retired plan is freed here once nobody else holds
+    /// it, so the control thread never frees one.
+    fn publish(&mut self, plan: Plan) {
+        let plan = Arc::new(plan);
+        self.ctx.plans.store(Some(Arc::clone(&plan)));
+        if let Some(old) = self.current.replace(plan) {
+            self.retired.push(old);
+        }
+        // Freeing a plan can release the last holder of an older one: sweep until nothing changes.
+        loop {
+            let before = self.retired.len();
+            self.retired.retain(|p| Arc::strong_count(p) > 1);
+            if self.retired.len() == before {
+                break;
+            }
+        }
+    }
+}
+
+/// A response broke the protocol; the session must be replaced.
+#[derive(Debug)]
+struct ProtocolViolation;
+
+#[cfg(test)]
+mod tests;

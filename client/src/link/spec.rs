@@ -1,0 +1,419 @@
+//! The model spec as the client uses it, converted from the wire `PolicySpec` and checked against the
+//! robot and the extras the user gives. A model that does not fit is refused before streaming.
+
+use std::collections::BTreeMap;
+
+use abp_proto::domain::PolicySpec;
+use abp_proto::v1;
+use abp_spline::{BSplineBasis, CcrConfig};
+
+use crate::robot::RobotProfile;
+
+/// Largest relative difference between the spec's knots and the clamped uniform knots of DESIGN.md.
+pub const KNOT_TOLERANCE: f64 = 1e-9;
+
+/// Why a model spec is malformed or does not fit this robot.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum SpecError {
+    /// The spec is inconsistent in itself.
+    #[error("policy spec is malformed: {0}")]
+    Malformed(String),
+    /// The spec does not fit the robot or the given extras.
+    #[error("model does not fit this robot: {0}")]
+    Mismatch(String),
+}
+
+/// Name and shape of an extra input the model takes.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct ExtraSpec {
+    /// Tensor name (e.g. `goal`).
+    pub name: String,
+    /// Shape without the batch axis.
+    pub shape: Vec<usize>,
+}
+
+impl ExtraSpec {
+    /// Number of values (product of the shape).
+    pub fn len(&self) -> usize {
+        self.shape.iter().product()
+    }
+
+    /// Whether the tensor has no values.
+    pub fn is_empty(&self) -> bool {
+        self.len() == 0
+    }
+}
+
+/// What the served model expects and returns.
+#[derive(Debug, Clone, PartialEq)]
+pub struct ModelSpec {
+    /// Model name.
+    pub name: String,
+    /// Model version.
+    pub version: String,
+    /// Action dimensions D.
+    pub action_dim: usize,
+    /// Spline degree p.
+    pub degree: usize,
+    /// Control points N.
+    pub num_control_points: usize,
+    /// History steps P.
+    pub history_steps: usize,
+    /// Horizon steps H.
+    pub horizon_steps: usize,
+    /// Chunk rate, Hz (one u step is 1 / rate).
+    pub control_rate_hz: f64,
+    /// State width.
+    pub state_dim: usize,
+    /// States per observation.
+    pub state_history: usize,
+    /// Camera names (the client has none to offer).
+    pub cameras: Vec<String>,
+    /// Extra inputs.
+    pub extras: Vec<ExtraSpec>,
+    /// Dimensions CCR refits.
+    pub refit_dims: Vec<usize>,
+    /// Recommended CCR settings.
+    pub ccr: CcrConfig,
+    /// Largest request in bytes (0 = unknown).
+    pub max_request_bytes: u64,
+}
+
+impl ModelSpec {
+    /// Converts and checks a wire spec: abp-proto's structural checks, then every dimension positive
+    /// and the knot vector equal to DESIGN.md's clamped uniform one.
+    ///
+    /// # Errors
+    /// [`SpecError::Malformed`].
+    pub fn from_wire(spec: v1::PolicySpec) -> Result<Self, SpecError> {
+        let domain = PolicySpec::try_from(spec).map_err(|e| SpecError::Malformed(e.to_string()))?;
+        Self::from_domain(&domain)
+    }
+
+    /// Converts and checks abp-proto's domain spec (see [`ModelSpec::from_wire`]).
+    ///
+    /// # Errors
+    /// [`SpecError::Malformed`].
+    pub fn from_domain(spec: &PolicySpec) -> Result<Self, SpecError> {
+        let out = Self {
+            name: spec.model_name.clone(),
+            version: spec.model_version.clone(),
+            action_dim: spec.action_dim(),
+            degree: spec.spline.degree,
+            num_control_points: spec.spline.num_control_points,
+            history_steps: spec.spline.history_steps,
+            horizon_steps: spec.spline.horizon_steps,
+            control_rate_hz: spec.control_rate_hz,
+            state_dim: spec.observation.state_dim,
+            state_history: spec.observation.state_history,
+            cameras: spec
+                .observation
+                .cameras
+                .iter()
+                .map(|c| c.name.clone())
+                .collect(),
+            extras: spec
+                .observation
+                .extras
+                .iter()
+                .map(|e| ExtraSpec {
+                    name: e.name.clone(),
+                    shape: e.shape.clone(),
+                })
+                .collect(),
+            refit_dims: spec.refit_dims.clone(),
+            ccr: CcrConfig {
+                n_free: spec.ccr.n_free,
+                last_point_weight: spec.ccr.last_point_weight,
+            },
+            max_request_bytes: spec.max_request_bytes,
+        };
+        let positive = [
+            ("action_dim", out.action_dim),
+            ("spline.num_control_points", out.num_control_points),
+            ("spline.horizon_steps", out.horizon_steps),
+            ("observation.state_dim", out.state_dim),
+            ("observation.state_history", out.state_history),
+        ];
+        for (name, v) in positive {
+            if v == 0 {
+                return Err(SpecError::Malformed(format!("{name} is 0")));
+            }
+        }
+        if !(out.control_rate_hz.is_finite() && out.control_rate_hz > 0.0) {
+            return Err(SpecError::Malformed(format!(
+                "control_rate_hz = {} must be > 0",
+                out.control_rate_hz
+            )));
+        }
+        if let Some(&d) = out.refit_dims.iter().find(|&&d| d >= out.action_dim) {
+            return Err(SpecError::Malformed(format!(
+                "refit dimension {d} is not below action_dim {}",
+                out.action_dim
+            )));
+        }
+        let basis = out.basis()?;
+        let knots = &spec.spline.knots;
+        if knots.len() != basis.knots().len()
+            || knots
+                .iter()
+                .zip(basis.knots())
+                .any(|(a, b)| (a - b).abs() > KNOT_TOLERANCE * (1.0 + b.abs()))
+        {
+            return Err(SpecError::Malformed(format!(
+                "knots {:?} are not the clamped uniform knots {:?} of degree {}, N = {}, T = {}",
+                knots,
+                basis.knots(),
+                out.degree,
+                out.num_control_points,
+                out.chunk_len()
+            )));
+        }
+        Ok(out)
+    }
+
+    /// Chunk length T = P + H.
+    pub fn chunk_len(&self) -> usize {
+        self.history_steps + self.horizon_steps
+    }
+
+    /// Seconds per chunk step.
+    pub fn step_s(&self) -> f64 {
+        1.0 / self.control_rate_hz
+    }
+
+    /// The chunk's basis, `[0, T - 1]`.
+    ///
+    /// # Errors
+    /// [`SpecError::Malformed`] if degree, N and T do not make a clamped basis.
+    pub fn basis(&self) -> Result<BSplineBasis, SpecError> {
+        BSplineBasis::for_chunk(self.degree, self.num_control_points, self.chunk_len())
+            .map_err(|e| SpecError::Malformed(e.to_string()))
+    }
+
+    /// Checks that the model drives this robot with these extras: D and the state width equal the
+    /// robot's dimensions, no camera is required, and every extra is given with the right size (and no
+    /// unknown one is).
+    ///
+    /// # Errors
+    /// [`SpecError::Mismatch`] naming what differs.
+    pub fn check_fits(
+        &self,
+        profile: &RobotProfile,
+        extras: &BTreeMap<String, Vec<f32>>,
+    ) -> Result<(), SpecError> {
+        let dof = profile.dof();
+        if self.action_dim != dof {
+            return Err(SpecError::Mismatch(format!(
+                "model {} has {} action dimensions, robot {} has {dof}",
+                self.name, self.action_dim, profile.name
+            )));
+        }
+        if self.state_dim != dof {
+            return Err(SpecError::Mismatch(format!(
+                "model {} takes states of {} values, robot {} measures {dof}",
+                self.name, self.state_dim, profile.name
+            )));
+        }
+        if !self.cameras.is_empty() {
+            return Err(SpecError::Mismatch(format!(
+                "model {} needs cameras {:?}; this client has no camera source",
+                self.name, self.cameras
+            )));
+        }
+        self.check_extras(extras)
+    }
+
+    /// Checks one set of extras: each model extra present with its size, nothing unknown.
+    ///
+    /// # Errors
+    /// [`SpecError::Mismatch`] naming the extra.
+    pub fn check_extras(&self, extras: &BTreeMap<String, Vec<f32>>) -> Result<(), SpecError> {
+        for e in &self.extras {
+            match extras.get(&e.name) {
+                None => {
+                    return Err(SpecError::Mismatch(format!(
+                        "model {} needs extra `{}` of shape {:?} ({} values); give it with --{} or --extra {}=V,V,...",
+                        self.name,
+                        e.name,
+                        e.shape,
+                        e.len(),
+                        if e.name == "goal" { "goal" } else { "extra" },
+                        e.name
+                    )));
+                }
+                Some(v) if v.len() != e.len() => {
+                    return Err(SpecError::Mismatch(format!(
+                        "extra `{}` has {} values, model {} expects shape {:?} ({} values)",
+                        e.name,
+                        v.len(),
+                        self.name,
+                        e.shape,
+                        e.len()
+                    )));
+                }
+                Some(v) if v.iter().any(|x| !x.is_finite()) => {
+                    return Err(SpecError::Mismatch(format!(
+                        "extra `{}` holds a non-finite value",
+                        e.name
+                    )));
+                }
+                Some(_) => {}
+            }
+        }
+        if let Some(unknown) = extras
+            .keys()
+            .find(|k| !self.extras.iter().any(|e| &e.name == *k))
+        {
+            let known: Vec<&str> = self.extras.iter().map(|e| e.name.as_str()).collect();
+            return Err(SpecError::Mismatch(format!(
+                "model {} takes no extra `{unknown}` (it takes {known:?})",
+                self.name
+            )));
+        }
+        Ok(())
+    }
+
+    /// Whether `other` has the same shapes and timing (a reconnect may land on a new model version of
+    /// the same contract, never on a different one).
+    pub fn same_contract(&self, other: &Self) -> bool {
+        self.action_dim == other.action_dim
+            && self.degree == other.degree
+            && self.num_control_points == other.num_control_points
+            && self.history_steps == other.history_steps
+            && self.horizon_steps == other.horizon_steps
+            && self.control_rate_hz == other.control_rate_hz
+            && self.state_dim == other.state_dim
+            && self.state_history == other.state_history
+            && self.cameras == other.cameras
+            && self.extras == other.extras
+    }
+}
+
+#[cfg(test)]
+pub(crate) mod tests {
+    #![allow(clippy::unwrap_used)] // tests: a failed unwrap is a failed test
+    use super::*;
+
+    /// The oracle's spec as DESIGN.md states it.
+    pub(crate) fn oracle_wire_spec() -> v1::PolicySpec {
+        let basis = BSplineBasis::for_chunk(3, 8, 40).unwrap();
+        v1::PolicySpec {
+            model_name: "oracle".into(),
+            model_version: "1".into(),
+            action_dim: 7,
+            action_names: (0..7).map(|i| format!("a{i}")).collect(),
+            spline: Some(v1::SplineSpec {
+                degree: 3,
+                num_control_points: 8,
+                history_steps: 8,
+                horizon_steps: 32,
+                knots: basis.knots().to_vec(),
+            }),
+            control_rate_hz: 30.0,
+            observation: Some(v1::ObservationSpec {
+                state_dim: 7,
+                state_history: 8,
+                cameras: vec![],
+                extras: vec![v1::TensorSpec {
+                    name: "goal".into(),
+                    shape: vec![7],
+                }],
+            }),
+            refit_dims: (0..6).collect(),
+            default_steps: 10,
+            ccr: Some(v1::CcrDefaults {
+                n_free: 4,
+                last_point_weight: 0.05,
+            }),
+            action_min: vec![-2.0; 7],
+            action_max: vec![2.0; 7],
+            max_request_bytes: 4 << 20,
+        }
+    }
+
+    fn goal(n: usize) -> BTreeMap<String, Vec<f32>> {
+        BTreeMap::from([("goal".to_owned(), vec![0.1; n])])
+    }
+
+    #[test]
+    fn accepts_the_oracle_for_the_piper() {
+        let spec = ModelSpec::from_wire(oracle_wire_spec()).unwrap();
+        assert_eq!(spec.chunk_len(), 40);
+        assert_eq!(spec.refit_dims, vec![0, 1, 2, 3, 4, 5]);
+        assert_eq!(spec.ccr, CcrConfig::default());
+        spec.check_fits(&RobotProfile::piper(), &goal(7)).unwrap();
+    }
+
+    #[test]
+    fn refuses_what_does_not_fit() {
+        let spec = ModelSpec::from_wire(oracle_wire_spec()).unwrap();
+        let piper = RobotProfile::piper();
+        let e = spec.check_fits(&piper, &BTreeMap::new()).unwrap_err();
+        assert!(
+            e.to_string().contains("needs extra `goal` of shape [7]"),
+            "{e}"
+        );
+        let e = spec.check_fits(&piper, &goal(6)).unwrap_err();
+        assert!(e.to_string().contains("has 6 values"), "{e}");
+        let mut extra = goal(7);
+        extra.insert("speed".into(), vec![1.0]);
+        assert!(
+            spec.check_fits(&piper, &extra)
+                .unwrap_err()
+                .to_string()
+                .contains("no extra `speed`")
+        );
+        let mut wire = oracle_wire_spec();
+        wire.action_dim = 6;
+        wire.action_names.truncate(6);
+        wire.action_min.truncate(6);
+        wire.action_max.truncate(6);
+        wire.refit_dims = vec![0];
+        let six = ModelSpec::from_wire(wire.clone()).unwrap();
+        assert!(
+            six.check_fits(&piper, &goal(7))
+                .unwrap_err()
+                .to_string()
+                .contains("6 action dimensions")
+        );
+        let mut wire = oracle_wire_spec();
+        wire.observation
+            .as_mut()
+            .unwrap()
+            .cameras
+            .push(v1::CameraSpec {
+                name: "wrist".into(),
+                width: 224,
+                height: 224,
+            });
+        let cam = ModelSpec::from_wire(wire.clone()).unwrap();
+        assert!(
+            cam.check_fits(&piper, &goal(7))
+                .unwrap_err()
+                .to_string()
+                .contains("cameras")
+        );
+    }
+
+    #[test]
+    fn refuses_a_malformed_spec() {
+        let mut wire = oracle_wire_spec();
+        wire.spline.as_mut().unwrap().knots[5] += 0.5;
+        assert!(matches!(
+            ModelSpec::from_wire(wire.clone()),
+            Err(SpecError::Malformed(_))
+        ));
+        let mut wire = oracle_wire_spec();
+        wire.refit_dims = vec![7];
+        assert!(matches!(
+            ModelSpec::from_wire(wire.clone()),
+            Err(SpecError::Malformed(_))
+        ));
+        let mut wire = oracle_wire_spec();
+        wire.spline = None;
+        assert!(
+            matches!(ModelSpec::from_wire(wire), Err(SpecError::Malformed(m)) if m.contains("spec.spline"))
+        );
+    }
+}

@@ -1,0 +1,189 @@
+//! Placement of responses on the client clock: switch tick, u_sw, stale drops, the CCR window.
+#![allow(clippy::unwrap_used, clippy::expect_used)] // tests: a failed unwrap is a failed test
+
+use super::*;
+use crate::clock::ManualClock;
+use crate::merge::MergeMode;
+use approx::assert_abs_diff_eq;
+use spec::tests::oracle_wire_spec;
+
+const PERIOD_S: f64 = 1.0 / 30.0;
+
+fn link(
+    mode: MergeMode,
+    exec: ExecutionMode,
+) -> (Link, Arc<ArcSwapOption<Plan>>, Arc<ExecutedHistory>) {
+    let spec = ModelSpec::from_wire(oracle_wire_spec()).unwrap();
+    let plans = Arc::new(ArcSwapOption::empty());
+    let history = Arc::new(ExecutedHistory::new(256, 7));
+    let (_obs_tx, obs_rx) = watch::channel(Observation::empty(8, 7));
+    let (_ov_tx, ov_rx) = watch::channel(Extras::new());
+    let ctx = LinkContext {
+        plans: Arc::clone(&plans),
+        history: Arc::clone(&history),
+        observations: obs_rx,
+        extras: ExtrasSchedule::default(),
+        extras_overrides: ov_rx,
+        clock: Arc::new(ManualClock::new(Duration::ZERO)),
+        shared: Arc::new(LinkShared::new()),
+    };
+    let config = LinkConfig {
+        server: "http://127.0.0.1:1".into(),
+        mode: exec,
+        merge: MergeSettings {
+            mode,
+            ccr: spec.ccr,
+            refit_dims: spec.refit_dims.clone(),
+            fusion_window_steps: 8.0,
+            ensemble_decay: 0.01,
+        },
+        period_s: PERIOD_S,
+        seed: None,
+        steps: None,
+        backoff_initial: BACKOFF_INITIAL,
+        backoff_max: BACKOFF_MAX,
+    };
+    (Link::new(config, spec, ctx).unwrap(), plans, history)
+}
+
+fn tick_time(k: u64) -> Duration {
+    Duration::from_secs_f64(k as f64 * PERIOD_S)
+}
+
+fn run_ticks(history: &ExecutedHistory, ticks: std::ops::Range<u64>, value: f64) {
+    for k in ticks {
+        history.begin_tick(k);
+        history.push(k, tick_time(k), &[value; 7]);
+    }
+}
+
+fn oracle_chunk(s: f64, g: f64) -> DMatrix<f64> {
+    DMatrix::from_fn(8, 7, |i, _| s + (g - s) * i as f64 / 7.0)
+}
+
+fn sent(id: u64, t_obs: Duration) -> InFlight {
+    InFlight {
+        id,
+        t_obs,
+        t_sent: t_obs,
+        sync_request: 0,
+    }
+}
+
+#[test]
+fn places_the_chunk_at_the_next_tick_with_the_exact_u_sw() {
+    let (mut link, plans, history) = link(MergeMode::Raw, ExecutionMode::Async);
+    run_ticks(&history, 0..20, 0.2);
+    // Observation at tick 14; the response lands after tick 19 ran.
+    let t_obs = tick_time(14) + Duration::from_micros(130);
+    link.place(oracle_chunk(0.2, 0.6), sent(3, t_obs));
+    let plan = plans.load_full().unwrap();
+    assert_eq!(plan.start_tick, 20);
+    assert_eq!(plan.id, 3);
+    let expected = 8.0 + (tick_time(20).as_secs_f64() - t_obs.as_secs_f64()) * 30.0;
+    assert_abs_diff_eq!(plan.switch_u, expected, epsilon = 1e-6);
+    assert_eq!(
+        link.ctx.shared.counters.inferences.load(Ordering::Relaxed),
+        1
+    );
+}
+
+#[test]
+fn drops_and_counts_a_stale_response() {
+    let (mut link, plans, history) = link(MergeMode::Ccr, ExecutionMode::Async);
+    run_ticks(&history, 0..60, 0.0);
+    // u_sw = 8 + (60 - 28) = 40 > 39: stale. One tick more recent is still usable (u_sw = 39).
+    link.place(oracle_chunk(0.0, 1.0), sent(1, tick_time(28)));
+    assert!(plans.load().is_none());
+    assert_eq!(
+        link.ctx
+            .shared
+            .counters
+            .stale_responses
+            .load(Ordering::Relaxed),
+        1
+    );
+    link.place(oracle_chunk(0.0, 1.0), sent(2, tick_time(29)));
+    assert_eq!(plans.load_full().unwrap().id, 2);
+}
+
+#[test]
+fn ccr_window_takes_ticks_in_0_to_u_sw_and_pads_before_the_first_tick() {
+    let (mut link, _plans, history) = link(MergeMode::Ccr, ExecutionMode::Async);
+    run_ticks(&history, 0..5, 0.3);
+    let t_obs = tick_time(1);
+    history.snapshot(256, &mut link.snapshot);
+    let u_sw = chunk_u(8.0, t_obs, 1.0 / 30.0, tick_time(5));
+    let window = link.executed_window(t_obs, u_sw, Duration::from_secs_f64(PERIOD_S));
+    // Ticks 0..4 are at u = 7..11; u_sw = 12. Padding adds u = 0..6 (the arm held before tick 0).
+    let expected: Vec<f64> = (0..12).map(f64::from).collect();
+    assert_eq!(window.u.len(), expected.len(), "{:?}", window.u);
+    for (u, e) in window.u.iter().zip(&expected) {
+        assert_abs_diff_eq!(*u, *e, epsilon = 1e-6);
+    }
+    assert!(window.values.iter().all(|&v| v == 0.3));
+}
+
+#[test]
+fn ccr_plan_continues_from_the_executed_history() {
+    let (mut link, plans, history) = link(MergeMode::Ccr, ExecutionMode::Async);
+    run_ticks(&history, 0..30, 0.25);
+    let t_obs = tick_time(26);
+    link.place(oracle_chunk(0.25, 1.0), sent(1, t_obs));
+    let plan = plans.load_full().unwrap();
+    let mut out = [0.0; 7];
+    let mut scratch = [0.0; 7 * 8];
+    plan.sample_into(tick_time(30), &mut out, &mut scratch)
+        .unwrap();
+    // Raw starts about 0.27 above the held 0.25; CCR starts far closer to it (the penalty on the last
+    // free point keeps it from meeting a long hold exactly).
+    let raw_offset = 0.27;
+    assert!(
+        (out[0] - 0.25).abs() < 0.25 * raw_offset,
+        "ccr start {}",
+        out[0]
+    );
+    // The gripper (dim 6) is not refitted: it follows the prediction.
+    let raw = abp_spline::Spline::new(link.spec.basis().unwrap(), oracle_chunk(0.25, 1.0)).unwrap();
+    let mut raw_out = [0.0; 7];
+    raw.eval_into(plan.trajectory.u_at(tick_time(30)), &mut raw_out)
+        .unwrap();
+    assert_abs_diff_eq!(out[6], raw_out[6], epsilon = 1e-12);
+}
+
+#[test]
+fn retires_plans_only_once_nobody_else_holds_them() {
+    let (mut link, plans, history) = link(MergeMode::Raw, ExecutionMode::Async);
+    run_ticks(&history, 0..10, 0.0);
+    link.place(oracle_chunk(0.0, 1.0), sent(1, tick_time(9)));
+    // The tick holds plan 1 (as the controller's `current` would).
+    let held_by_tick = plans.load_full().unwrap();
+    link.place(oracle_chunk(0.0, 1.0), sent(2, tick_time(9)));
+    assert_eq!(link.retired.len(), 1, "plan 1 is still held by the tick");
+    drop(held_by_tick);
+    link.place(oracle_chunk(0.0, 1.0), sent(3, tick_time(9)));
+    // Plan 1 freed (only the link held it), plan 2 (never adopted) freed too.
+    assert!(link.retired.is_empty());
+}
+
+#[test]
+fn sync_places_the_chunk_start_at_the_switch_tick() {
+    let (mut link, plans, history) = link(MergeMode::Raw, ExecutionMode::Sync);
+    run_ticks(&history, 0..12, 0.0);
+    link.place(
+        oracle_chunk(0.0, 1.0),
+        InFlight {
+            id: 4,
+            t_obs: tick_time(2),
+            t_sent: tick_time(2),
+            sync_request: 2,
+        },
+    );
+    let plan = plans.load_full().unwrap();
+    assert_eq!(plan.request_seq, 2);
+    assert_abs_diff_eq!(plan.switch_u, 8.0, epsilon = 1e-9);
+    assert_eq!(
+        plan.trajectory.t_ref,
+        tick_time(11) + Duration::from_secs_f64(PERIOD_S)
+    );
+}

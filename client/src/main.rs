@@ -1,0 +1,117 @@
+//! `abp-client`: drive a robot from an ABPolicy server (`run`), or check an AgileX Piper (`piper check`).
+
+use std::io::{IsTerminal, Write};
+
+use abp_client::Session;
+use abp_client::config::{Cli, Command, PiperCommand, resolve};
+use abp_client::robot::piper::{self, PiperConfig};
+use anyhow::Context;
+use clap::Parser;
+
+fn main() -> std::process::ExitCode {
+    tracing_subscriber::fmt()
+        .with_env_filter(
+            tracing_subscriber::EnvFilter::try_from_default_env()
+                .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new("info")),
+        )
+        .with_writer(std::io::stderr)
+        .init();
+    let cli = Cli::parse();
+    let result = match cli.command {
+        Command::Run(args) => run(&args),
+        Command::Piper {
+            command: PiperCommand::Check { can },
+        } => piper_check(&can),
+    };
+    match result {
+        Ok(code) => code,
+        Err(e) => {
+            eprintln!("abp-client: {e:#}");
+            std::process::ExitCode::FAILURE
+        }
+    }
+}
+
+fn piper_check(can: &str) -> anyhow::Result<std::process::ExitCode> {
+    let report =
+        piper::check(&PiperConfig::new(can)).with_context(|| format!("piper check on {can}"))?;
+    println!("{report}");
+    Ok(std::process::ExitCode::SUCCESS)
+}
+
+fn run(args: &abp_client::config::RunArgs) -> anyhow::Result<std::process::ExitCode> {
+    let plan = resolve(args)?;
+    let robot = plan.robot.open().context("opening the robot")?;
+    // Two workers: the link and the gRPC transport; the control loop has its own thread.
+    let runtime = tokio::runtime::Builder::new_multi_thread()
+        .worker_threads(2)
+        .enable_all()
+        .thread_name("abp-link")
+        .build()
+        .context("starting the tokio runtime")?;
+    let report = runtime.block_on(async {
+        let session = Session::start(plan.session.clone(), robot).await?;
+        let spec = session.spec();
+        eprintln!(
+            "abp-client: {} {} from {} (D = {}, N = {}, P = {}, H = {}, {} Hz), {} {}",
+            spec.name,
+            spec.version,
+            plan.session.server,
+            spec.action_dim,
+            spec.num_control_points,
+            spec.history_steps,
+            spec.horizon_steps,
+            spec.control_rate_hz,
+            plan.session.mode.as_str(),
+            plan.session.merge.as_str()
+        );
+        let tty = std::io::stderr().is_terminal();
+        let mut ticker = plan.status_interval.map(tokio::time::interval);
+        let ctrl_c = tokio::signal::ctrl_c();
+        tokio::pin!(ctrl_c);
+        let mut stopping = false;
+        while !session.is_finished() {
+            tokio::select! {
+                r = &mut ctrl_c, if !stopping => {
+                    if r.is_ok() {
+                        eprintln!("\nabp-client: stopping (Ctrl-C)");
+                    }
+                    session.stop();
+                    stopping = true;
+                }
+                () = async {
+                    match ticker.as_mut() {
+                        Some(t) => { t.tick().await; }
+                        None => tokio::time::sleep(std::time::Duration::from_millis(100)).await,
+                    }
+                } => {
+                    if plan.status_interval.is_some() {
+                        let line = session.status();
+                        if tty {
+                            eprint!("\r{line}");
+                        } else {
+                            eprintln!("{line}");
+                        }
+                        let _ = std::io::stderr().flush();
+                    }
+                }
+            }
+        }
+        if tty && plan.status_interval.is_some() {
+            eprintln!();
+        }
+        anyhow::Ok(session.finish().await?)
+    })?;
+    println!("{}", report.summary());
+    if let Some(path) = &plan.report {
+        let json = serde_json::to_string_pretty(&report).context("encoding the report")?;
+        std::fs::write(path, json)
+            .with_context(|| format!("writing the report to {}", path.display()))?;
+        eprintln!("abp-client: report written to {}", path.display());
+    }
+    if let Some(e) = &report.error {
+        eprintln!("abp-client: the run ended early: {e}");
+        return Ok(std::process::ExitCode::FAILURE);
+    }
+    Ok(std::process::ExitCode::SUCCESS)
+}

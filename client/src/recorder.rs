@@ -1,0 +1,278 @@
+//! The recorder thread: drains the tick records, writes every tick to CSV (time, u, trajectory id,
+//! flags, commanded action, measured state, planned action) and keeps what the run report needs
+//! (timing histograms, the commanded series, the switch ticks).
+//!
+//! It runs on its own OS thread and polls the wait-free ring, so file I/O never reaches the tick.
+
+use std::fs::File;
+use std::io::BufWriter;
+use std::path::PathBuf;
+use std::sync::Arc;
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::time::Duration;
+
+use hdrhistogram::Histogram;
+
+use crate::control::record::TickRecord;
+
+/// How often the recorder drains the ring.
+pub const RECORDER_POLL: Duration = Duration::from_millis(10);
+/// Largest duration the timing histograms record, ns (longer values are clamped).
+pub const TIMING_HISTOGRAM_MAX_NS: u64 = 10_000_000_000;
+
+/// Why recording failed.
+#[derive(Debug, thiserror::Error)]
+pub enum RecorderError {
+    /// The CSV file could not be created or written.
+    #[error("recording to {path}: {source}")]
+    Csv {
+        /// The file.
+        path: PathBuf,
+        /// The cause.
+        source: csv::Error,
+    },
+}
+
+/// What the recorder kept of a run.
+#[derive(Debug, Clone)]
+pub struct Recording {
+    /// Records received.
+    pub ticks: u64,
+    /// |tick interval - nominal period|, ns.
+    pub period_error_ns: Histogram<u64>,
+    /// Wake-up lateness after the deadline, ns.
+    pub wake_late_ns: Histogram<u64>,
+    /// Work time per tick, ns.
+    pub compute_ns: Histogram<u64>,
+    /// Commanded series, one `Vec` per dimension.
+    pub commanded: Vec<Vec<f64>>,
+    /// Planned (pre-safety) series, one `Vec` per dimension.
+    pub planned: Vec<Vec<f64>>,
+    /// Measured series, one `Vec` per dimension.
+    pub measured: Vec<Vec<f64>>,
+    /// Record indices (into the series) of the ticks where a new plan took over.
+    pub switch_indices: Vec<usize>,
+    /// Time of each record, s.
+    pub time_s: Vec<f64>,
+}
+
+impl Recording {
+    fn new(dim: usize) -> Self {
+        #[allow(clippy::expect_used)]
+        // constant bounds (1 <= 2 * 1 <= max, 3 digits) that cannot fail
+        let hist = || {
+            Histogram::new_with_bounds(1, TIMING_HISTOGRAM_MAX_NS, 3)
+                .expect("valid histogram bounds")
+        };
+        Self {
+            ticks: 0,
+            period_error_ns: hist(),
+            wake_late_ns: hist(),
+            compute_ns: hist(),
+            commanded: vec![Vec::new(); dim],
+            planned: vec![Vec::new(); dim],
+            measured: vec![Vec::new(); dim],
+            switch_indices: Vec::new(),
+            time_s: Vec::new(),
+        }
+    }
+
+    fn add(&mut self, rec: &TickRecord, nominal_period_s: f64) {
+        let ns = |s: f64| ((s * 1e9).round().max(1.0) as u64).min(TIMING_HISTOGRAM_MAX_NS);
+        if rec.period_s.is_finite() {
+            self.period_error_ns
+                .saturating_record(ns((rec.period_s - nominal_period_s).abs()));
+        }
+        self.wake_late_ns.saturating_record(ns(rec.wake_late_s));
+        if rec.prev_compute_s.is_finite() {
+            self.compute_ns.saturating_record(ns(rec.prev_compute_s));
+        }
+        let index = self.time_s.len();
+        if rec.flags.switched {
+            self.switch_indices.push(index);
+        }
+        self.time_s.push(rec.time_s);
+        for d in 0..rec.dim.min(self.commanded.len()) {
+            self.commanded[d].push(rec.commanded[d]);
+            self.planned[d].push(rec.planned[d]);
+            self.measured[d].push(rec.measured[d]);
+        }
+        self.ticks += 1;
+    }
+}
+
+/// Settings of the recorder.
+#[derive(Debug, Clone)]
+pub struct RecorderConfig {
+    /// CSV file to write (`None`: keep the series in memory only).
+    pub csv: Option<PathBuf>,
+    /// Dimension names for the CSV header.
+    pub names: Vec<String>,
+    /// The loop's nominal period, s.
+    pub period_s: f64,
+}
+
+/// Spawns the recorder thread. It drains `records` until `stop` is set and the ring is empty.
+///
+/// # Errors
+/// If the OS refuses the thread.
+pub fn spawn_recorder(
+    mut records: rtrb::Consumer<TickRecord>,
+    config: RecorderConfig,
+    stop: Arc<AtomicBool>,
+) -> std::io::Result<std::thread::JoinHandle<Result<Recording, RecorderError>>> {
+    std::thread::Builder::new()
+        .name("abp-recorder".to_owned())
+        .spawn(move || {
+            let dim = config.names.len();
+            let mut recording = Recording::new(dim);
+            let mut writer = match &config.csv {
+                Some(path) => {
+                    let mut w = csv::Writer::from_writer(BufWriter::new(
+                        File::create(path).map_err(|e| RecorderError::Csv {
+                            path: path.clone(),
+                            source: e.into(),
+                        })?,
+                    ));
+                    w.write_record(header(&config.names))
+                        .map_err(|source| RecorderError::Csv {
+                            path: path.clone(),
+                            source,
+                        })?;
+                    Some((w, path.clone()))
+                }
+                None => None,
+            };
+            let mut row: Vec<String> = Vec::new();
+            loop {
+                let finishing = stop.load(Ordering::Acquire);
+                while let Ok(rec) = records.pop() {
+                    recording.add(&rec, config.period_s);
+                    if let Some((w, path)) = writer.as_mut() {
+                        fill_row(&rec, &mut row);
+                        w.write_record(&row).map_err(|source| RecorderError::Csv {
+                            path: path.clone(),
+                            source,
+                        })?;
+                    }
+                }
+                if finishing || records.is_abandoned() && records.is_empty() {
+                    break;
+                }
+                std::thread::sleep(RECORDER_POLL);
+            }
+            if let Some((mut w, path)) = writer {
+                w.flush().map_err(|e| RecorderError::Csv {
+                    path,
+                    source: e.into(),
+                })?;
+            }
+            Ok(recording)
+        })
+}
+
+/// The CSV header for dimensions named `names`.
+pub fn header(names: &[String]) -> Vec<String> {
+    let mut h: Vec<String> = [
+        "tick",
+        "time_s",
+        "u",
+        "trajectory_id",
+        "switched",
+        "starved",
+        "sync_wait",
+        "limited",
+        "wake_late_us",
+    ]
+    .map(str::to_owned)
+    .to_vec();
+    for prefix in ["cmd", "meas", "plan"] {
+        h.extend(names.iter().map(|n| format!("{prefix}_{n}")));
+    }
+    h
+}
+
+fn fill_row(rec: &TickRecord, row: &mut Vec<String>) {
+    row.clear();
+    let flag = |b: bool| if b { "1" } else { "0" }.to_owned();
+    row.push(rec.tick.to_string());
+    row.push(format!("{:.6}", rec.time_s));
+    row.push(if rec.u.is_finite() {
+        format!("{:.6}", rec.u)
+    } else {
+        String::new()
+    });
+    row.push(rec.trajectory_id.to_string());
+    row.push(flag(rec.flags.switched));
+    row.push(flag(rec.flags.starved));
+    row.push(flag(rec.flags.sync_wait || rec.flags.waiting_first_plan));
+    row.push(flag(rec.flags.limited));
+    row.push(format!("{:.1}", rec.wake_late_s * 1e6));
+    for values in [&rec.commanded, &rec.measured, &rec.planned] {
+        row.extend(values[..rec.dim].iter().map(|v| format!("{v:.7}")));
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    #![allow(clippy::unwrap_used)] // tests: a failed unwrap is a failed test
+    use super::*;
+
+    #[test]
+    fn writes_every_tick_and_keeps_the_series() {
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("run.csv");
+        let (mut producer, consumer) = rtrb::RingBuffer::new(64);
+        let stop = Arc::new(AtomicBool::new(false));
+        let names = vec!["j1".to_owned(), "gripper".to_owned()];
+        let handle = spawn_recorder(
+            consumer,
+            RecorderConfig {
+                csv: Some(path.clone()),
+                names,
+                period_s: 0.1,
+            },
+            Arc::clone(&stop),
+        )
+        .unwrap();
+        for k in 0..5u64 {
+            let mut rec = TickRecord::empty(2);
+            rec.tick = k;
+            rec.time_s = 0.1 * k as f64;
+            rec.u = 8.0 + k as f64;
+            rec.trajectory_id = 1;
+            rec.flags.switched = k == 2;
+            rec.period_s = if k == 0 {
+                f64::NAN
+            } else {
+                0.1 + 1e-5 * k as f64
+            };
+            rec.commanded[0] = k as f64;
+            rec.measured[0] = k as f64 - 0.5;
+            producer.push(rec).unwrap();
+        }
+        stop.store(true, Ordering::Release);
+        let rec = handle.join().unwrap().unwrap();
+        assert_eq!(rec.ticks, 5);
+        assert_eq!(rec.switch_indices, vec![2]);
+        assert_eq!(rec.commanded[0], vec![0.0, 1.0, 2.0, 3.0, 4.0]);
+        assert_eq!(rec.period_error_ns.len(), 4);
+        // 10, 20, 30, 40 µs errors.
+        assert!((rec.period_error_ns.max() as f64 - 40_000.0).abs() < 50.0);
+        let text = std::fs::read_to_string(&path).unwrap();
+        let lines: Vec<&str> = text.lines().collect();
+        assert_eq!(lines.len(), 6);
+        assert!(lines[0].starts_with("tick,time_s,u,trajectory_id,switched"));
+        assert!(lines[0].ends_with("cmd_j1,cmd_gripper,meas_j1,meas_gripper,plan_j1,plan_gripper"));
+        assert!(
+            lines[3].starts_with("2,0.200000,10.000000,1,1,0,0,0,"),
+            "{}",
+            lines[3]
+        );
+        assert!(
+            lines[3].contains(",2.0000000,0.0000000,1.5000000,"),
+            "{}",
+            lines[3]
+        );
+    }
+}

@@ -1,0 +1,372 @@
+//! The JSON run report: every figure of a run in one place (timing, link, queue, smoothness, safety),
+//! computed after the run from the recorder's series, the tick counters and the link counters.
+
+use std::collections::BTreeMap;
+use std::sync::atomic::Ordering;
+
+use hdrhistogram::Histogram;
+use serde::Serialize;
+
+use crate::control::{LiveStats, RealtimeStatus};
+use crate::link::LinkShared;
+use crate::recorder::Recording;
+use crate::robot::RobotProfile;
+
+/// Relative slack when checking recorded commands against the profile's limits (float rounding).
+pub const LIMIT_CHECK_SLACK: f64 = 1e-9;
+
+/// p50, p99 and max of a distribution.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Serialize)]
+pub struct Percentiles {
+    /// Median.
+    pub p50: f64,
+    /// 99th percentile.
+    pub p99: f64,
+    /// Largest value.
+    pub max: f64,
+}
+
+impl Percentiles {
+    /// From a histogram in ns, scaled to µs.
+    pub fn ns_to_us(h: &Histogram<u64>) -> Self {
+        if h.is_empty() {
+            return Self::default();
+        }
+        Self {
+            p50: h.value_at_quantile(0.5) as f64 / 1e3,
+            p99: h.value_at_quantile(0.99) as f64 / 1e3,
+            max: h.max() as f64 / 1e3,
+        }
+    }
+}
+
+/// Mean and max of the boundary jumps over the chunk switches.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Serialize)]
+pub struct JumpStats {
+    /// Switches measured (those with a tick before and after).
+    pub count: usize,
+    /// Mean over switches of the largest jump over dimensions, units per tick².
+    pub mean: f64,
+    /// Largest jump, units per tick².
+    pub max: f64,
+}
+
+/// Run settings echoed in the report.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct ReportSettings {
+    /// Server URL.
+    pub server: String,
+    /// Loop rate, Hz.
+    pub rate_hz: f64,
+    /// Merge mode.
+    pub merge: String,
+    /// Execution mode.
+    pub mode: String,
+    /// Sync mode: steps executed per chunk.
+    pub execute_horizon: usize,
+    /// Model name.
+    pub model: String,
+    /// Model version.
+    pub model_version: String,
+}
+
+/// The run report.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct RunReport {
+    /// Settings.
+    pub settings: ReportSettings,
+    /// Real-time scheduling of the control thread.
+    pub realtime: RealtimeStatus,
+    /// Run length on the client clock, s.
+    pub duration_s: f64,
+    /// Ticks executed.
+    pub ticks: u64,
+    /// Deadlines skipped after an overrun of a full period.
+    pub missed_deadlines: u64,
+    /// |tick interval - period|, µs.
+    pub tick_period_error_us: Percentiles,
+    /// Wake-up lateness after the deadline, µs.
+    pub wake_latency_us: Percentiles,
+    /// Work per tick, µs.
+    pub tick_compute_us: Percentiles,
+    /// Requests sent.
+    pub requests: u64,
+    /// Chunks received and handed to the tick.
+    pub inferences: u64,
+    /// Round trip per request, ms.
+    pub round_trip_ms: Percentiles,
+    /// Chunks dropped as stale.
+    pub stale_responses: u64,
+    /// Requests the server refused on the stream.
+    pub error_responses: u64,
+    /// Responses that broke the protocol.
+    pub invalid_responses: u64,
+    /// Ticks that held because the trajectory ran out.
+    pub starved_ticks: u64,
+    /// Ticks that held the start pose before the first chunk.
+    pub startup_hold_ticks: u64,
+    /// Sync-mode ticks spent waiting for a chunk.
+    pub sync_wait_ticks: u64,
+    /// Sessions re-established after a break.
+    pub reconnects: u64,
+    /// Failed connection attempts.
+    pub connect_failures: u64,
+    /// Sessions that ended.
+    pub stream_breaks: u64,
+    /// Sessions ended by a silent stream.
+    pub response_timeouts: u64,
+    /// Plans taken over.
+    pub chunk_switches: u64,
+    /// Plans taken over after their planned tick.
+    pub late_switches: u64,
+    /// CCR refits that fell back to the raw chunk.
+    pub ccr_fallbacks: u64,
+    /// Largest CCR residual against executed history.
+    pub ccr_max_residual: f64,
+    /// Boundary jump of the commanded actions at chunk switches (after safety), over the model's CCR
+    /// refit dimensions (the joints; a gripper that CCR leaves alone switches the same in every mode).
+    pub boundary_jump: JumpStats,
+    /// Boundary jump of the planned actions at chunk switches (before safety), same dimensions.
+    pub planned_boundary_jump: JumpStats,
+    /// Largest commanded boundary jump per dimension, all dimensions.
+    pub boundary_jump_max: BTreeMap<String, f64>,
+    /// Velocity zero-crossing rate of the commanded actions, per dimension.
+    pub velocity_zcr: BTreeMap<String, f64>,
+    /// 95th percentile |acceleration| of the commanded actions, units per s², per dimension.
+    pub acceleration_p95: BTreeMap<String, f64>,
+    /// Largest |velocity| commanded, units per s, per dimension.
+    pub max_velocity: BTreeMap<String, f64>,
+    /// Largest |acceleration| commanded, units per s², per dimension.
+    pub max_acceleration: BTreeMap<String, f64>,
+    /// Commands outside the joint limits (must be 0).
+    pub position_limit_violations: u64,
+    /// Commands faster than the velocity limit (must be 0).
+    pub velocity_limit_violations: u64,
+    /// Ticks whose command a safety limit changed.
+    pub limited_ticks: u64,
+    /// Ticks whose command equals the previous one exactly (the arm standing still).
+    pub still_ticks: u64,
+    /// Pauses after the first chunk: runs of 2+ still ticks followed by motion (stop-and-go).
+    pub stop_and_go_pauses: u64,
+    /// Tick records the recorder dropped.
+    pub dropped_records: u64,
+    /// Plan evaluations that failed.
+    pub eval_errors: u64,
+    /// The last measured state.
+    pub final_measured: Vec<f64>,
+    /// The last command.
+    pub final_commanded: Vec<f64>,
+    /// Why the run ended early, if it did.
+    pub error: Option<String>,
+}
+
+/// Inputs of [`build_report`].
+pub struct ReportInputs<'a> {
+    /// Settings echo.
+    pub settings: ReportSettings,
+    /// Robot profile (names and limits).
+    pub profile: &'a RobotProfile,
+    /// Recorder output.
+    pub recording: &'a Recording,
+    /// Tick counters.
+    pub live: &'a LiveStats,
+    /// Link counters.
+    pub link: &'a LinkShared,
+    /// Real-time status.
+    pub realtime: RealtimeStatus,
+    /// Dimensions the boundary-jump figures cover (the refit dimensions).
+    pub jump_dims: &'a [usize],
+    /// Early-end reason.
+    pub error: Option<String>,
+}
+
+fn jumps(series: &[Vec<f64>], dims: &[usize], switches: &[usize]) -> JumpStats {
+    let mut values = Vec::with_capacity(switches.len());
+    for &s in switches {
+        let jump = dims
+            .iter()
+            .filter_map(|&d| series.get(d))
+            .filter_map(|x| abp_spline::metrics::boundary_jump(x, s).ok())
+            .fold(None, |m: Option<f64>, j| Some(m.map_or(j, |m| m.max(j))));
+        if let Some(j) = jump {
+            values.push(j);
+        }
+    }
+    if values.is_empty() {
+        return JumpStats::default();
+    }
+    JumpStats {
+        count: values.len(),
+        mean: values.iter().sum::<f64>() / values.len() as f64,
+        max: values.iter().copied().fold(0.0, f64::max),
+    }
+}
+
+/// Builds the report.
+pub fn build_report(inputs: ReportInputs<'_>) -> RunReport {
+    let rec = inputs.recording;
+    let profile = inputs.profile;
+    let names = &profile.joint_names;
+    let rate = inputs.settings.rate_hz;
+    let counters = &inputs.link.counters;
+    let load = |a: &std::sync::atomic::AtomicU64| a.load(Ordering::Relaxed);
+    let per_dim = |f: &dyn Fn(&[f64]) -> Option<f64>| -> BTreeMap<String, f64> {
+        names
+            .iter()
+            .zip(&rec.commanded)
+            .filter_map(|(n, x)| f(x).map(|v| (n.clone(), v)))
+            .collect()
+    };
+    let velocity_zcr = per_dim(&|x| abp_spline::metrics::velocity_zcr(x).ok());
+    let acceleration_p95 = per_dim(&|x| abp_spline::metrics::acceleration_p95(x, rate).ok());
+    let max_velocity = per_dim(&|x| {
+        (x.len() >= 2).then(|| {
+            x.windows(2)
+                .map(|w| (w[1] - w[0]).abs() * rate)
+                .fold(0.0, f64::max)
+        })
+    });
+    let max_acceleration = per_dim(&|x| {
+        (x.len() >= 3).then(|| {
+            x.windows(3)
+                .map(|w| (w[2] - 2.0 * w[1] + w[0]).abs() * rate * rate)
+                .fold(0.0, f64::max)
+        })
+    });
+    let mut position_limit_violations = 0;
+    let mut velocity_limit_violations = 0;
+    for (d, x) in rec.commanded.iter().enumerate() {
+        let (lo, hi) = (profile.position_min[d], profile.position_max[d]);
+        position_limit_violations += x.iter().filter(|v| **v < lo || **v > hi).count() as u64;
+        let v_max = profile.max_velocity[d] / rate * (1.0 + LIMIT_CHECK_SLACK);
+        velocity_limit_violations +=
+            x.windows(2).filter(|w| (w[1] - w[0]).abs() > v_max).count() as u64;
+    }
+    let n = rec.time_s.len();
+    let still: Vec<bool> = (0..n)
+        .map(|i| i > 0 && rec.commanded.iter().all(|x| x[i] == x[i - 1]))
+        .collect();
+    let first_switch = rec.switch_indices.first().copied().unwrap_or(n);
+    let mut pauses = 0;
+    let mut run = 0usize;
+    for (i, s) in still.iter().enumerate() {
+        if *s {
+            run += 1;
+        } else {
+            if run >= 2 && i > first_switch {
+                pauses += 1;
+            }
+            run = 0;
+        }
+    }
+    let last = |series: &[Vec<f64>]| {
+        series
+            .iter()
+            .map(|x| x.last().copied().unwrap_or(f64::NAN))
+            .collect()
+    };
+    let round_trip_ms = inputs
+        .link
+        .round_trip_ms()
+        .map(|(p50, p99, max)| Percentiles { p50, p99, max })
+        .unwrap_or_default();
+    RunReport {
+        duration_s: match (rec.time_s.first(), rec.time_s.last()) {
+            (Some(a), Some(b)) => b - a + 1.0 / rate,
+            _ => 0.0,
+        },
+        realtime: inputs.realtime,
+        ticks: load(&inputs.live.ticks),
+        missed_deadlines: load(&inputs.live.missed_deadlines),
+        tick_period_error_us: Percentiles::ns_to_us(&rec.period_error_ns),
+        wake_latency_us: Percentiles::ns_to_us(&rec.wake_late_ns),
+        tick_compute_us: Percentiles::ns_to_us(&rec.compute_ns),
+        requests: load(&counters.requests),
+        inferences: load(&counters.inferences),
+        round_trip_ms,
+        stale_responses: load(&counters.stale_responses),
+        error_responses: load(&counters.error_responses),
+        invalid_responses: load(&counters.invalid_responses),
+        starved_ticks: load(&inputs.live.starved_ticks),
+        startup_hold_ticks: load(&inputs.live.startup_hold_ticks),
+        sync_wait_ticks: load(&inputs.live.sync_wait_ticks),
+        reconnects: load(&counters.reconnects),
+        connect_failures: load(&counters.connect_failures),
+        stream_breaks: load(&counters.stream_breaks),
+        response_timeouts: load(&counters.response_timeouts),
+        chunk_switches: load(&inputs.live.chunk_switches),
+        late_switches: load(&inputs.live.late_switches),
+        ccr_fallbacks: load(&counters.ccr_fallbacks),
+        ccr_max_residual: f64::from_bits(load(&counters.ccr_max_residual_bits)),
+        boundary_jump: jumps(&rec.commanded, inputs.jump_dims, &rec.switch_indices),
+        planned_boundary_jump: jumps(&rec.planned, inputs.jump_dims, &rec.switch_indices),
+        boundary_jump_max: names
+            .iter()
+            .enumerate()
+            .map(|(d, n)| {
+                (
+                    n.clone(),
+                    jumps(&rec.commanded, &[d], &rec.switch_indices).max,
+                )
+            })
+            .collect(),
+        velocity_zcr,
+        acceleration_p95,
+        max_velocity,
+        max_acceleration,
+        position_limit_violations,
+        velocity_limit_violations,
+        limited_ticks: load(&inputs.live.limited_ticks),
+        still_ticks: still.iter().filter(|s| **s).count() as u64,
+        stop_and_go_pauses: pauses,
+        dropped_records: load(&inputs.live.dropped_records),
+        eval_errors: load(&inputs.live.eval_errors),
+        final_measured: last(&rec.measured),
+        final_commanded: last(&rec.commanded),
+        error: inputs.error,
+        settings: inputs.settings,
+    }
+}
+
+impl RunReport {
+    /// A short human summary (a few lines) for the end of a run.
+    pub fn summary(&self) -> String {
+        format!(
+            "{} ticks in {:.1} s ({} {} at {} Hz, model {} {}), missed deadlines {}\n\
+             tick period error p50/p99/max {:.1}/{:.1}/{:.1} us; tick work p99 {:.1} us\n\
+             inferences {} of {} requests, round trip p50/p99/max {:.1}/{:.1}/{:.1} ms\n\
+             stale {}, refused {}, starved ticks {}, sync waits {}, reconnects {} ({} breaks)\n\
+             chunk switches {}, boundary jump mean/max {:.2e}/{:.2e} (planned {:.2e}/{:.2e}), limited ticks {}, limit violations {}",
+            self.ticks,
+            self.duration_s,
+            self.settings.mode,
+            self.settings.merge,
+            self.settings.rate_hz,
+            self.settings.model,
+            self.settings.model_version,
+            self.missed_deadlines,
+            self.tick_period_error_us.p50,
+            self.tick_period_error_us.p99,
+            self.tick_period_error_us.max,
+            self.tick_compute_us.p99,
+            self.inferences,
+            self.requests,
+            self.round_trip_ms.p50,
+            self.round_trip_ms.p99,
+            self.round_trip_ms.max,
+            self.stale_responses,
+            self.error_responses,
+            self.starved_ticks,
+            self.sync_wait_ticks,
+            self.reconnects,
+            self.stream_breaks,
+            self.chunk_switches,
+            self.boundary_jump.mean,
+            self.boundary_jump.max,
+            self.planned_boundary_jump.mean,
+            self.planned_boundary_jump.max,
+            self.limited_ticks,
+            self.position_limit_violations + self.velocity_limit_violations,
+        )
+    }
+}

@@ -1,0 +1,494 @@
+//! A client session, the library entry point: fetch and check the model spec, then run the control
+//! thread, the recorder thread and the policy link task together until the duration is over or the
+//! session is stopped, and build the run report.
+//!
+//! `abp-client run` is a thin layer over this; tests run it in-process and change the goal at run time
+//! through [`Session::set_extra`].
+
+use std::path::PathBuf;
+use std::sync::Arc;
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::time::Duration;
+
+use arc_swap::ArcSwapOption;
+use tokio::sync::{oneshot, watch};
+use tokio_util::sync::CancellationToken;
+
+use crate::clock::{Clock, MonotonicClock};
+use crate::control::{
+    Controller, ControllerConfig, ControllerLinks, ExecutionMode, LiveStats, LoopConfig,
+    LoopOutcome, RealtimeStatus, spawn_control_thread,
+};
+use crate::history::ExecutedHistory;
+use crate::link::extras::{Extras, ExtrasSchedule};
+use crate::link::spec::{ModelSpec, SpecError};
+use crate::link::{Link, LinkConfig, LinkError, LinkShared, fetch_spec};
+use crate::merge::{MergeMode, MergeSettings};
+use crate::observation::Observation;
+use crate::recorder::{RecorderConfig, RecorderError, spawn_recorder};
+use crate::report::{ReportInputs, ReportSettings, RunReport, build_report};
+use crate::robot::{Robot, RobotError};
+
+/// Tick records the ring between the tick and the recorder holds (34 s at 30 Hz).
+pub const RECORD_RING_CAPACITY: usize = 1024;
+/// Smallest executed-history ring, ticks.
+pub const MIN_HISTORY_CAPACITY: usize = 256;
+/// Default wait for the server at start-up.
+pub const DEFAULT_STARTUP_TIMEOUT: Duration = Duration::from_secs(10);
+/// Delay between spec fetch attempts at start-up.
+pub const STARTUP_RETRY: Duration = Duration::from_millis(200);
+
+/// Why a session could not start or ended badly.
+#[derive(Debug, thiserror::Error)]
+pub enum ClientError {
+    /// A setting is invalid.
+    #[error("invalid configuration: {0}")]
+    Config(String),
+    /// The policy link failed at start-up.
+    #[error(transparent)]
+    Link(#[from] LinkError),
+    /// The model does not fit.
+    #[error(transparent)]
+    Spec(#[from] SpecError),
+    /// The robot failed.
+    #[error(transparent)]
+    Robot(#[from] RobotError),
+    /// The recorder failed.
+    #[error(transparent)]
+    Recorder(#[from] RecorderError),
+    /// A thread could not be created or died.
+    #[error("thread: {0}")]
+    Thread(String),
+}
+
+/// Everything a session needs, resolved from file and flags.
+#[derive(Debug, Clone, PartialEq)]
+pub struct SessionConfig {
+    /// Server URL.
+    pub server: String,
+    /// Loop rate, Hz.
+    pub rate_hz: f64,
+    /// Execution mode.
+    pub mode: ExecutionMode,
+    /// Merge mode.
+    pub merge: MergeMode,
+    /// Run length (`None`: until stopped).
+    pub duration: Option<Duration>,
+    /// Extras and their schedule.
+    pub extras: ExtrasSchedule,
+    /// CSV file for every tick.
+    pub record_csv: Option<PathBuf>,
+    /// Sync mode: steps per chunk (`None`: half the model's horizon).
+    pub execute_horizon: Option<usize>,
+    /// Fusion cross-fade, chunk steps.
+    pub fusion_window_steps: f64,
+    /// Ensemble decay per chunk.
+    pub ensemble_decay: f64,
+    /// CCR free points (`None`: the model's default).
+    pub ccr_n_free: Option<usize>,
+    /// CCR penalty weight (`None`: the model's default).
+    pub ccr_last_point_weight: Option<f64>,
+    /// `SCHED_FIFO` priority to ask for.
+    pub realtime_priority: Option<u8>,
+    /// Seed base for request noise.
+    pub seed: Option<u64>,
+    /// Denoising steps per request.
+    pub steps: Option<u32>,
+    /// First reconnect delay.
+    pub backoff_initial: Duration,
+    /// Longest reconnect delay.
+    pub backoff_max: Duration,
+    /// How long to wait for the server at start-up.
+    pub startup_timeout: Duration,
+}
+
+/// One line of live status.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Status {
+    /// Seconds since the start.
+    pub elapsed_s: f64,
+    /// Ticks run.
+    pub ticks: u64,
+    /// Chunk position of the last tick.
+    pub u: f64,
+    /// Trajectory in use.
+    pub trajectory_id: u64,
+    /// Chunks received.
+    pub inferences: u64,
+    /// Median round trip, ms.
+    pub round_trip_p50_ms: f64,
+    /// Stale chunks.
+    pub stale: u64,
+    /// Starved ticks.
+    pub starved: u64,
+    /// Reconnects.
+    pub reconnects: u64,
+    /// Whether the link is up.
+    pub connected: bool,
+}
+
+impl std::fmt::Display for Status {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        write!(
+            f,
+            "t {:6.1} s  ticks {:6}  u {:5.1}  traj {:5}  inferences {:5}  rtt p50 {:6.1} ms  stale {:3}  starved {:4}  reconnects {:2}  {}",
+            self.elapsed_s,
+            self.ticks,
+            self.u,
+            self.trajectory_id,
+            self.inferences,
+            self.round_trip_p50_ms,
+            self.stale,
+            self.starved,
+            self.reconnects,
+            if self.connected {
+                "link up"
+            } else {
+                "LINK DOWN (holding)"
+            }
+        )
+    }
+}
+
+/// A running session.
+pub struct Session {
+    config: SessionConfig,
+    spec: ModelSpec,
+    profile: crate::robot::RobotProfile,
+    clock: Arc<dyn Clock>,
+    live: Arc<LiveStats>,
+    link_shared: Arc<LinkShared>,
+    overrides: watch::Sender<Extras>,
+    stop_loop: Arc<AtomicBool>,
+    stop_recorder: Arc<AtomicBool>,
+    link_shutdown: CancellationToken,
+    loop_done: Option<oneshot::Receiver<LoopOutcome>>,
+    control_thread: Option<std::thread::JoinHandle<()>>,
+    recorder: Option<std::thread::JoinHandle<Result<crate::recorder::Recording, RecorderError>>>,
+    link_task: Option<tokio::task::JoinHandle<()>>,
+}
+
+impl Session {
+    /// Connects, checks the model against `robot` and the extras, and starts the run. Must be called
+    /// inside a tokio runtime.
+    ///
+    /// # Errors
+    /// [`ClientError::Config`] for bad settings; [`ClientError::Link`] if the server stays unreachable
+    /// for `startup_timeout`; [`ClientError::Spec`] if the model does not fit; thread errors.
+    pub async fn start(config: SessionConfig, robot: Box<dyn Robot>) -> Result<Self, ClientError> {
+        validate(&config)?;
+        let (spec, channel) = fetch_spec_with_retry(&config.server, config.startup_timeout).await?;
+        let profile = robot.profile().clone();
+        for state in config.extras.all_states() {
+            spec.check_fits(&profile, &state)?;
+        }
+        let execute_horizon = config
+            .execute_horizon
+            .unwrap_or(spec.horizon_steps / 2)
+            .max(1);
+        if execute_horizon > spec.horizon_steps {
+            return Err(ClientError::Config(format!(
+                "execute_horizon {execute_horizon} exceeds the model's horizon of {} steps",
+                spec.horizon_steps
+            )));
+        }
+        if (spec.control_rate_hz - config.rate_hz).abs() > 1e-9 {
+            tracing::warn!(
+                "loop rate {} Hz differs from the model's {} Hz: chunks are sampled at fractional u",
+                config.rate_hz,
+                spec.control_rate_hz
+            );
+        }
+        let period_s = 1.0 / config.rate_hz;
+        let dof = profile.dof();
+        let chunk_span_s = spec.chunk_len() as f64 * spec.step_s();
+        let history_capacity =
+            MIN_HISTORY_CAPACITY.max((4.0 * chunk_span_s / period_s).ceil() as usize);
+        let plans = Arc::new(ArcSwapOption::empty());
+        let history = Arc::new(ExecutedHistory::new(history_capacity, dof));
+        let (obs_tx, obs_rx) =
+            watch::channel(Observation::empty(spec.state_history, spec.state_dim));
+        let (overrides, overrides_rx) = watch::channel(Extras::new());
+        let (producer, consumer) = rtrb::RingBuffer::new(RECORD_RING_CAPACITY);
+        let live = Arc::new(LiveStats::default());
+        let link_shared = Arc::new(LinkShared::new());
+
+        let controller = Controller::new(
+            robot,
+            ControllerConfig {
+                period_s,
+                mode: config.mode,
+                state_history: spec.state_history,
+                history_steps: spec.history_steps as f64,
+                execute_horizon,
+            },
+            ControllerLinks {
+                plans: Arc::clone(&plans),
+                history: Arc::clone(&history),
+                observations: obs_tx,
+                records: Some(producer),
+                live: Arc::clone(&live),
+            },
+        )?;
+        let stop_recorder = Arc::new(AtomicBool::new(false));
+        let recorder = spawn_recorder(
+            consumer,
+            RecorderConfig {
+                csv: config.record_csv.clone(),
+                names: profile.joint_names.clone(),
+                period_s,
+            },
+            Arc::clone(&stop_recorder),
+        )
+        .map_err(|e| ClientError::Thread(format!("recorder: {e}")))?;
+
+        let clock: Arc<dyn Clock> = Arc::new(MonotonicClock::new());
+        let link = Link::new(
+            LinkConfig {
+                server: config.server.clone(),
+                mode: config.mode,
+                merge: MergeSettings {
+                    mode: config.merge,
+                    ccr: abp_spline::CcrConfig {
+                        n_free: config.ccr_n_free.unwrap_or(spec.ccr.n_free),
+                        last_point_weight: config
+                            .ccr_last_point_weight
+                            .unwrap_or(spec.ccr.last_point_weight),
+                    },
+                    refit_dims: spec.refit_dims.clone(),
+                    fusion_window_steps: config.fusion_window_steps,
+                    ensemble_decay: config.ensemble_decay,
+                },
+                period_s,
+                seed: config.seed,
+                steps: config.steps,
+                backoff_initial: config.backoff_initial,
+                backoff_max: config.backoff_max,
+            },
+            spec.clone(),
+            crate::link::LinkContext {
+                plans,
+                history,
+                observations: obs_rx,
+                extras: config.extras.clone(),
+                extras_overrides: overrides_rx,
+                clock: Arc::clone(&clock),
+                shared: Arc::clone(&link_shared),
+            },
+        )?;
+        let link_shutdown = CancellationToken::new();
+        let link_task = tokio::spawn(link.run(Some(channel), link_shutdown.clone()));
+
+        let stop_loop = Arc::new(AtomicBool::new(false));
+        let (done_tx, done_rx) = oneshot::channel();
+        let control_thread = spawn_control_thread(
+            controller,
+            Arc::clone(&clock),
+            LoopConfig {
+                rate_hz: config.rate_hz,
+                duration: config.duration,
+                realtime_priority: config.realtime_priority,
+            },
+            Arc::clone(&stop_loop),
+            Arc::clone(&live),
+            done_tx,
+        )
+        .map_err(|e| ClientError::Thread(format!("control: {e}")))?;
+        tracing::info!(
+            "running {} {} against {} {} at {} Hz ({} refit dims, CCR n_free {}, w {})",
+            config.mode.as_str(),
+            config.merge.as_str(),
+            spec.name,
+            spec.version,
+            config.rate_hz,
+            spec.refit_dims.len(),
+            config.ccr_n_free.unwrap_or(spec.ccr.n_free),
+            config
+                .ccr_last_point_weight
+                .unwrap_or(spec.ccr.last_point_weight),
+        );
+        Ok(Self {
+            config,
+            spec,
+            profile,
+            clock,
+            live,
+            link_shared,
+            overrides,
+            stop_loop,
+            stop_recorder,
+            link_shutdown,
+            loop_done: Some(done_rx),
+            control_thread: Some(control_thread),
+            recorder: Some(recorder),
+            link_task: Some(link_task),
+        })
+    }
+
+    /// The served model's spec.
+    pub fn spec(&self) -> &ModelSpec {
+        &self.spec
+    }
+
+    /// The session's clock (time since the start).
+    pub fn now(&self) -> Duration {
+        self.clock.now()
+    }
+
+    /// The live counters.
+    pub fn status(&self) -> Status {
+        let c = &self.link_shared.counters;
+        Status {
+            elapsed_s: self.clock.now().as_secs_f64(),
+            ticks: self.live.ticks.load(Ordering::Relaxed),
+            u: self.live.last_u(),
+            trajectory_id: self.live.trajectory_id.load(Ordering::Relaxed),
+            inferences: c.inferences.load(Ordering::Relaxed),
+            round_trip_p50_ms: self.link_shared.round_trip_ms().map_or(f64::NAN, |r| r.0),
+            stale: c.stale_responses.load(Ordering::Relaxed),
+            starved: self.live.starved_ticks.load(Ordering::Relaxed),
+            reconnects: c.reconnects.load(Ordering::Relaxed),
+            connected: c.connected.load(Ordering::Relaxed),
+        }
+    }
+
+    /// Sets an extra (e.g. the goal) for every observation from now on; overrides the schedule.
+    ///
+    /// # Errors
+    /// [`ClientError::Spec`] if the model takes no such extra or the size is wrong.
+    pub fn set_extra(&self, name: &str, values: Vec<f32>) -> Result<(), ClientError> {
+        let mut next = self.overrides.borrow().clone();
+        next.insert(name.to_owned(), values);
+        let merged = self.config.extras.at(self.clock.now(), &next);
+        self.spec.check_extras(&merged)?;
+        self.overrides.send_replace(next);
+        Ok(())
+    }
+
+    /// Asks the loop to stop at its next tick (the run then finishes as after its duration).
+    pub fn stop(&self) {
+        self.stop_loop.store(true, Ordering::Release);
+    }
+
+    /// Whether the control loop has ended.
+    pub fn is_finished(&self) -> bool {
+        self.control_thread.as_ref().is_none_or(|t| t.is_finished())
+    }
+
+    /// Waits for the loop to end (duration, [`Session::stop`] or a robot error), then stops the link and
+    /// the recorder and returns the report. A robot failure is reported in `error`, not as `Err`.
+    ///
+    /// # Errors
+    /// [`ClientError::Recorder`] if the CSV could not be written; [`ClientError::Thread`] if a thread died.
+    pub async fn finish(mut self) -> Result<RunReport, ClientError> {
+        let outcome = match self.loop_done.take() {
+            Some(rx) => rx.await.ok(),
+            None => None,
+        };
+        if let Some(t) = self.control_thread.take()
+            && t.join().is_err()
+        {
+            return Err(ClientError::Thread(
+                "the control thread panicked".to_owned(),
+            ));
+        }
+        self.link_shutdown.cancel();
+        if let Some(task) = self.link_task.take() {
+            let _ = task.await;
+        }
+        self.stop_recorder.store(true, Ordering::Release);
+        let recording = match self.recorder.take() {
+            Some(handle) => handle
+                .join()
+                .map_err(|_| ClientError::Thread("the recorder thread panicked".to_owned()))??,
+            None => return Err(ClientError::Thread("recorder already joined".to_owned())),
+        };
+        let (realtime, error) = match outcome {
+            Some(o) => (o.realtime, o.result.err().map(|e| e.to_string())),
+            None => (
+                RealtimeStatus::NotRequested,
+                Some("the control thread ended without an outcome".to_owned()),
+            ),
+        };
+        Ok(build_report(ReportInputs {
+            settings: ReportSettings {
+                server: self.config.server.clone(),
+                rate_hz: self.config.rate_hz,
+                merge: self.config.merge.as_str().to_owned(),
+                mode: self.config.mode.as_str().to_owned(),
+                execute_horizon: self
+                    .config
+                    .execute_horizon
+                    .unwrap_or(self.spec.horizon_steps / 2)
+                    .max(1),
+                model: self.spec.name.clone(),
+                model_version: self.spec.version.clone(),
+            },
+            profile: &self.profile,
+            recording: &recording,
+            live: &self.live,
+            link: &self.link_shared,
+            realtime,
+            jump_dims: &self.spec.refit_dims,
+            error,
+        }))
+    }
+}
+
+impl Drop for Session {
+    fn drop(&mut self) {
+        // A session dropped without `finish` still stops its threads and task.
+        self.stop_loop.store(true, Ordering::Release);
+        self.link_shutdown.cancel();
+        self.stop_recorder.store(true, Ordering::Release);
+    }
+}
+
+fn validate(config: &SessionConfig) -> Result<(), ClientError> {
+    if !(config.rate_hz.is_finite() && config.rate_hz > 0.0 && config.rate_hz <= 1000.0) {
+        return Err(ClientError::Config(format!(
+            "rate_hz = {} must be in (0, 1000]",
+            config.rate_hz
+        )));
+    }
+    if config.mode == ExecutionMode::Sync
+        && matches!(config.merge, MergeMode::Fusion | MergeMode::Ensemble)
+    {
+        return Err(ClientError::Config(format!(
+            "merge mode {} blends overlapping chunks and needs --mode async (sync runs ccr or raw)",
+            config.merge.as_str()
+        )));
+    }
+    if !(config.fusion_window_steps.is_finite() && config.fusion_window_steps >= 0.0) {
+        return Err(ClientError::Config(
+            "fusion_window_steps must be >= 0".to_owned(),
+        ));
+    }
+    if !(config.ensemble_decay.is_finite() && config.ensemble_decay >= 0.0) {
+        return Err(ClientError::Config(
+            "ensemble_decay must be >= 0".to_owned(),
+        ));
+    }
+    if config.backoff_initial.is_zero() || config.backoff_max < config.backoff_initial {
+        return Err(ClientError::Config(
+            "backoff_initial must be > 0 and backoff_max >= backoff_initial".to_owned(),
+        ));
+    }
+    Ok(())
+}
+
+async fn fetch_spec_with_retry(
+    url: &str,
+    timeout: Duration,
+) -> Result<(ModelSpec, tonic::transport::Channel), ClientError> {
+    let deadline = tokio::time::Instant::now() + timeout;
+    loop {
+        match fetch_spec(url).await {
+            Ok(found) => return Ok(found),
+            Err(LinkError::Unreachable { .. }) if tokio::time::Instant::now() < deadline => {
+                tokio::time::sleep(STARTUP_RETRY).await;
+            }
+            Err(e) => return Err(e.into()),
+        }
+    }
+}

@@ -1,0 +1,383 @@
+//! The active trajectory: a chunk's spline placed on the client clock, and the plan the control tick
+//! evaluates (one spline, or a blend of the newest with older ones for the `fusion` and `ensemble`
+//! merge modes).
+//!
+//! Timing model (DESIGN.md, "Timing and CCR"): chunk index `u = k` is the action at
+//! `t_obs + (k - P) * dt`, so at client time `t` the chunk is at `u = P + (t - t_obs) / dt`, a real
+//! number. A plan is exhausted once `u` passes the chunk's end; the control tick then holds the last
+//! command (never extrapolates).
+
+use std::sync::Arc;
+use std::time::Duration;
+
+use abp_spline::{Spline, SplineError};
+
+/// Tolerance on `u` at the chunk's end (33 ns at 30 Hz), so that a tick landing on the end by nanosecond rounding still counts.
+pub const END_TOLERANCE_STEPS: f64 = 1e-6;
+
+/// Chunk position `u = P + (t - t_ref) / dt` of client time `t` (DESIGN.md's u_sw formula when `t` is
+/// the switch tick). Real-valued; never rounded.
+pub fn chunk_u(history_steps: f64, t_ref: Duration, step_s: f64, t: Duration) -> f64 {
+    history_steps + (t.as_secs_f64() - t_ref.as_secs_f64()) / step_s
+}
+
+/// Whether a chunk whose domain ends at `domain_end` is stale at position `u` (past its end).
+pub fn is_stale(u: f64, domain_end: f64) -> bool {
+    u.is_nan() || u > domain_end + END_TOLERANCE_STEPS
+}
+
+/// One chunk on the client clock.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Trajectory {
+    /// Request id of the response the chunk came from.
+    pub id: u64,
+    /// The chunk's spline (control points after merging, e.g. CCR).
+    pub spline: Spline,
+    /// Reference time: the observation's capture time `t_obs` (async), or the planned start (sync).
+    pub t_ref: Duration,
+    /// History steps P of the chunk (u < P is the past).
+    pub history_steps: f64,
+    /// Seconds between consecutive u (1 / the model's control rate).
+    pub step_s: f64,
+}
+
+impl Trajectory {
+    /// Chunk position of client time `t`.
+    pub fn u_at(&self, t: Duration) -> f64 {
+        chunk_u(self.history_steps, self.t_ref, self.step_s, t)
+    }
+
+    /// End of the chunk's domain (T - 1).
+    pub fn domain_end(&self) -> f64 {
+        self.spline.basis().domain_end()
+    }
+
+    /// Whether the chunk still covers position `u`.
+    pub fn covers(&self, u: f64) -> bool {
+        !is_stale(u, self.domain_end())
+    }
+
+    /// Writes the action at `u` into `out` (allocation-free).
+    ///
+    /// # Errors
+    /// As [`Spline::eval_into`] (wrong `out` length, NaN `u`).
+    pub fn eval_into(&self, u: f64, out: &mut [f64]) -> Result<(), SplineError> {
+        self.spline.eval_into(u, out)
+    }
+}
+
+/// How a plan combines its newest trajectory with older ones.
+#[derive(Debug, Clone)]
+pub enum Blend {
+    /// The newest trajectory alone (`ccr` and `raw`).
+    Replace,
+    /// Linear cross-fade from the previous plan to this one over `window_steps` chunk steps after the
+    /// switch (SmolVLA / RTC-style fusion).
+    Fusion {
+        /// The plan that was active when this one arrived.
+        previous: Arc<Plan>,
+        /// Length of the cross-fade in chunk steps.
+        window_steps: f64,
+    },
+    /// ACT temporal ensembling: the weighted mean of every chunk that still covers the tick.
+    Ensemble {
+        /// Weight of the newest trajectory.
+        newest_weight: f64,
+        /// Older trajectories, newest first, with their weights.
+        older: Vec<(Arc<Trajectory>, f64)>,
+    },
+}
+
+/// What the control tick evaluates: built by the policy link, handed over through an `ArcSwap`.
+#[derive(Debug, Clone)]
+pub struct Plan {
+    /// Id of the newest trajectory (the response's request id).
+    pub id: u64,
+    /// The first tick allowed to use this plan (the switch tick the link planned for).
+    pub start_tick: u64,
+    /// Sync mode: the observation request this plan answers (0 in async mode).
+    pub request_seq: u64,
+    /// Chunk position of the planned switch tick (u_sw).
+    pub switch_u: f64,
+    /// The newest trajectory.
+    pub trajectory: Arc<Trajectory>,
+    /// How older trajectories take part.
+    pub blend: Blend,
+}
+
+/// The result of evaluating a plan at one tick.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum PlanSample {
+    /// `out` holds the action; `u` is the newest trajectory's position.
+    Active {
+        /// Newest trajectory's chunk position.
+        u: f64,
+    },
+    /// The newest trajectory has run out at `u`; `out` is untouched and the tick must hold.
+    Exhausted {
+        /// Newest trajectory's chunk position.
+        u: f64,
+    },
+}
+
+impl Plan {
+    /// Number of action dimensions.
+    pub fn dim(&self) -> usize {
+        self.trajectory.spline.dim()
+    }
+
+    /// Evaluates the plan at client time `t` into `out` (length D). `scratch` must hold
+    /// `D * (fusion depth + 1)` values; a fusion chain deeper than the scratch allows is cut there (the
+    /// newer plan wins). Allocates nothing.
+    ///
+    /// # Errors
+    /// As [`Spline::eval_into`].
+    pub fn sample_into(
+        &self,
+        t: Duration,
+        out: &mut [f64],
+        scratch: &mut [f64],
+    ) -> Result<PlanSample, SplineError> {
+        let u = self.trajectory.u_at(t);
+        if !self.trajectory.covers(u) {
+            return Ok(PlanSample::Exhausted { u });
+        }
+        self.trajectory.eval_into(u, out)?;
+        let dim = out.len();
+        match &self.blend {
+            Blend::Replace => {}
+            Blend::Fusion {
+                previous,
+                window_steps,
+            } => {
+                let alpha = fusion_weight(u, self.switch_u, *window_steps);
+                if alpha < 1.0 && scratch.len() >= dim {
+                    let (mine, rest) = scratch.split_at_mut(dim);
+                    if let PlanSample::Active { .. } = previous.sample_into(t, mine, rest)? {
+                        for (o, p) in out.iter_mut().zip(mine.iter()) {
+                            *o = alpha * *o + (1.0 - alpha) * p;
+                        }
+                    }
+                }
+            }
+            Blend::Ensemble {
+                newest_weight,
+                older,
+            } => {
+                if scratch.len() >= dim {
+                    let mine = &mut scratch[..dim];
+                    let mut weight_sum = *newest_weight;
+                    for o in out.iter_mut() {
+                        *o *= newest_weight;
+                    }
+                    for (trajectory, weight) in older {
+                        let u_old = trajectory.u_at(t);
+                        if !trajectory.covers(u_old) {
+                            continue;
+                        }
+                        trajectory.eval_into(u_old, mine)?;
+                        for (o, m) in out.iter_mut().zip(mine.iter()) {
+                            *o += weight * m;
+                        }
+                        weight_sum += weight;
+                    }
+                    if weight_sum > 0.0 {
+                        for o in out.iter_mut() {
+                            *o /= weight_sum;
+                        }
+                    }
+                }
+            }
+        }
+        Ok(PlanSample::Active { u })
+    }
+
+    /// Number of plans in this plan's fusion chain (1 without fusion).
+    pub fn fusion_depth(&self) -> usize {
+        let mut depth = 1;
+        let mut node = self;
+        while let Blend::Fusion { previous, .. } = &node.blend {
+            depth += 1;
+            node = previous;
+        }
+        depth
+    }
+}
+
+/// Weight of the new chunk in a fusion cross-fade at position `u`: 0 at the switch, rising linearly to
+/// 1 after `window_steps` steps (1 at once for a window of 0).
+pub fn fusion_weight(u: f64, switch_u: f64, window_steps: f64) -> f64 {
+    if window_steps <= 0.0 {
+        return 1.0;
+    }
+    ((u - switch_u) / window_steps).clamp(0.0, 1.0)
+}
+
+#[cfg(test)]
+mod tests {
+    #![allow(clippy::unwrap_used)] // tests: a failed unwrap is a failed test
+    use super::*;
+    use abp_spline::BSplineBasis;
+    use approx::assert_abs_diff_eq;
+    use nalgebra::DMatrix;
+
+    const P: f64 = 8.0;
+    const DT: f64 = 1.0 / 30.0;
+
+    /// A 1-D chunk with all control points at `value` (a constant curve).
+    fn constant(id: u64, value: f64, t_ref: Duration) -> Trajectory {
+        let basis = BSplineBasis::for_chunk(3, 8, 40).unwrap();
+        Trajectory {
+            id,
+            spline: Spline::new(basis, DMatrix::from_element(8, 1, value)).unwrap(),
+            t_ref,
+            history_steps: P,
+            step_s: DT,
+        }
+    }
+
+    /// A 1-D chunk along the line value = u (linear control points reproduce it exactly).
+    fn ramp(id: u64, t_ref: Duration) -> Trajectory {
+        let basis = BSplineBasis::for_chunk(3, 8, 40).unwrap();
+        // Greville abscissae of the clamped cubic basis reproduce the identity exactly.
+        let knots = basis.knots().to_vec();
+        let cps = DMatrix::from_fn(8, 1, |i, _| {
+            (knots[i + 1] + knots[i + 2] + knots[i + 3]) / 3.0
+        });
+        Trajectory {
+            id,
+            spline: Spline::new(basis, cps).unwrap(),
+            t_ref,
+            history_steps: P,
+            step_s: DT,
+        }
+    }
+
+    #[test]
+    fn u_sw_is_real_valued_and_not_rounded() {
+        let t_obs = Duration::from_millis(1000);
+        // 110 ms after the observation at 30 Hz: 3.3 steps past P.
+        let u = chunk_u(P, t_obs, DT, Duration::from_millis(1110));
+        assert_abs_diff_eq!(u, 8.0 + 0.110 * 30.0, epsilon = 1e-12);
+        assert_abs_diff_eq!(u, 11.3, epsilon = 1e-9);
+        // At the observation itself u = P exactly.
+        assert_eq!(chunk_u(P, t_obs, DT, t_obs), P);
+    }
+
+    #[test]
+    fn stale_exactly_past_the_chunk_end() {
+        assert!(!is_stale(39.0, 39.0));
+        assert!(!is_stale(39.0 + 1e-9, 39.0));
+        assert!(is_stale(39.001, 39.0));
+        assert!(is_stale(f64::NAN, 39.0));
+        // A response for an observation 31 steps (P + 31 = 39) old is the last one still usable.
+        let t_obs = Duration::from_secs(2);
+        let last_ok = t_obs + Duration::from_secs_f64(31.0 * DT);
+        assert!(!is_stale(chunk_u(P, t_obs, DT, last_ok), 39.0));
+        let too_late = last_ok + Duration::from_millis(1);
+        assert!(is_stale(chunk_u(P, t_obs, DT, too_late), 39.0));
+    }
+
+    #[test]
+    fn replace_plan_follows_the_clock_and_runs_out() {
+        let t_obs = Duration::from_secs(1);
+        let plan = Plan {
+            id: 1,
+            start_tick: 0,
+            request_seq: 0,
+            switch_u: P,
+            trajectory: Arc::new(ramp(1, t_obs)),
+            blend: Blend::Replace,
+        };
+        let mut out = [0.0];
+        let mut scratch = [0.0; 4];
+        let t = t_obs + Duration::from_millis(500);
+        let s = plan.sample_into(t, &mut out, &mut scratch).unwrap();
+        assert!(matches!(s, PlanSample::Active { u } if (u - 23.0).abs() < 1e-9));
+        assert_abs_diff_eq!(out[0], 23.0, epsilon = 1e-9);
+        let late = t_obs + Duration::from_secs_f64(31.5 * DT);
+        let s = plan.sample_into(late, &mut out, &mut scratch).unwrap();
+        assert!(matches!(s, PlanSample::Exhausted { u } if (u - 39.5).abs() < 1e-9));
+        assert_abs_diff_eq!(out[0], 23.0, epsilon = 1e-9); // untouched
+    }
+
+    #[test]
+    fn fusion_cross_fades_from_the_previous_plan() {
+        let t_obs = Duration::from_secs(1);
+        let old = Arc::new(Plan {
+            id: 1,
+            start_tick: 0,
+            request_seq: 0,
+            switch_u: P,
+            trajectory: Arc::new(constant(1, 0.0, t_obs)),
+            blend: Blend::Replace,
+        });
+        let new = Plan {
+            id: 2,
+            start_tick: 3,
+            request_seq: 0,
+            switch_u: 10.0,
+            trajectory: Arc::new(constant(2, 1.0, t_obs)),
+            blend: Blend::Fusion {
+                previous: old,
+                window_steps: 4.0,
+            },
+        };
+        assert_eq!(new.fusion_depth(), 2);
+        let mut out = [0.0];
+        let mut scratch = [0.0; 2];
+        for (u, expected) in [
+            (10.0, 0.0),
+            (11.0, 0.25),
+            (13.0, 0.75),
+            (14.0, 1.0),
+            (20.0, 1.0),
+        ] {
+            let t = t_obs + Duration::from_secs_f64((u - P) * DT);
+            new.sample_into(t, &mut out, &mut scratch).unwrap();
+            assert_abs_diff_eq!(out[0], expected, epsilon = 1e-6);
+        }
+    }
+
+    #[test]
+    fn ensemble_weights_every_chunk_that_covers_the_tick() {
+        // ACT: weights exp(-k i), i = 0 the oldest. Three chunks 0, 1, 2 of constant value 0, 3, 6.
+        let k: f64 = 0.5;
+        let t0 = Duration::from_secs(1);
+        let chunk = |id: u64, v: f64, dt_ms: u64| {
+            Arc::new(constant(id, v, t0 + Duration::from_millis(dt_ms)))
+        };
+        let plan = Plan {
+            id: 3,
+            start_tick: 0,
+            request_seq: 0,
+            switch_u: P,
+            trajectory: chunk(3, 6.0, 200),
+            blend: Blend::Ensemble {
+                newest_weight: (-2.0 * k).exp(),
+                older: vec![(chunk(2, 3.0, 100), (-k).exp()), (chunk(1, 0.0, 0), 1.0)],
+            },
+        };
+        let mut out = [0.0];
+        let mut scratch = [0.0; 1];
+        let t = t0 + Duration::from_millis(300);
+        plan.sample_into(t, &mut out, &mut scratch).unwrap();
+        let w = [1.0, (-k).exp(), (-2.0 * k).exp()];
+        let expected = (w[1] * 3.0 + w[2] * 6.0) / (w[0] + w[1] + w[2]);
+        assert_abs_diff_eq!(out[0], expected, epsilon = 1e-12);
+        // Once the oldest chunk has run out, only the two newer ones count.
+        let t = t0 + Duration::from_secs_f64(31.5 * DT);
+        plan.sample_into(t, &mut out, &mut scratch).unwrap();
+        let expected = (w[1] * 3.0 + w[2] * 6.0) / (w[1] + w[2]);
+        assert_abs_diff_eq!(out[0], expected, epsilon = 1e-12);
+    }
+
+    #[test]
+    fn fusion_weight_ramps_linearly() {
+        assert_eq!(fusion_weight(5.0, 5.0, 10.0), 0.0);
+        assert_eq!(fusion_weight(7.5, 5.0, 10.0), 0.25);
+        assert_eq!(fusion_weight(4.0, 5.0, 10.0), 0.0);
+        assert_eq!(fusion_weight(99.0, 5.0, 10.0), 1.0);
+        assert_eq!(fusion_weight(5.0, 5.0, 0.0), 1.0);
+    }
+}
