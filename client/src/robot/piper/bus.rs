@@ -320,6 +320,8 @@ pub const MEMORY_BUS_DEFAULT_CAPACITY: usize = 16_384;
 struct Faults {
     bus_off: bool,
     cut: bool,
+    /// Sends still to refuse with a full transmit queue, per end.
+    tx_full_sends: [u32; 2],
 }
 
 #[derive(Debug)]
@@ -379,6 +381,11 @@ impl MemoryBus {
         lock(&self.shared.faults).bus_off = true;
     }
 
+    /// Makes the next `sends` sends from this end fail with [`BusError::TxQueueFull`].
+    pub fn fill_tx_queue(&self, sends: u32) {
+        lock(&self.shared.faults).tx_full_sends[self.side] = sends;
+    }
+
     /// Cuts (`true`) or restores the wire: while cut, frames are lost without an error.
     pub fn cut(&self, cut: bool) {
         lock(&self.shared.faults).cut = cut;
@@ -414,9 +421,15 @@ fn lock<T>(m: &Mutex<T>) -> MutexGuard<'_, T> {
 
 impl CanBus for MemoryBus {
     fn send(&mut self, frame: &RawFrame) -> Result<(), BusError> {
-        let faults = lock(&self.shared.faults);
+        let mut faults = lock(&self.shared.faults);
         if faults.bus_off {
             return Err(self.bus_off_error());
+        }
+        if faults.tx_full_sends[self.side] > 0 {
+            faults.tx_full_sends[self.side] -= 1;
+            return Err(BusError::TxQueueFull {
+                interface: self.shared.name.clone(),
+            });
         }
         if faults.cut {
             return Ok(());

@@ -33,6 +33,10 @@ const WAIT_POLL: Duration = Duration::from_millis(1);
 const REST_COMMAND_PERIOD: Duration = Duration::from_millis(10);
 /// Most frames read in one drain (about 30 ms of the arm's 3000 frames/s, several times over).
 const MAX_DRAIN_FRAMES: usize = 8_192;
+/// Retries of a send that found the transmit queue full.
+const TX_FULL_RETRIES: u32 = 3;
+/// Wait before each of those retries (a classic CAN frame takes about 0.13 ms at 1 Mbit/s).
+const TX_FULL_BACKOFF: Duration = Duration::from_millis(1);
 /// Most firmware reply bytes kept while looking for the version string.
 const MAX_FIRMWARE_BYTES: usize = 64;
 
@@ -387,8 +391,21 @@ impl PiperRobot {
         }
     }
 
+    /// Sends one frame. A full transmit queue (a burst, such as the limit queries, meeting the CAN
+    /// device's short queue) is retried a few times 1 ms apart before it counts as a bus failure.
     fn send(&mut self, frame: &RawFrame) -> Result<(), RobotError> {
-        self.bus.send(frame).map_err(|e| self.bus_failure(e))
+        let mut retries = 0;
+        loop {
+            match self.bus.send(frame) {
+                Ok(()) => return Ok(()),
+                Err(BusError::TxQueueFull { .. }) if retries < TX_FULL_RETRIES => {
+                    retries += 1;
+                    let now = self.now();
+                    self.clock.sleep_until(now + TX_FULL_BACKOFF);
+                }
+                Err(e) => return Err(self.bus_failure(e)),
+            }
+        }
     }
 
     /// Reads every frame waiting on the bus into the estimate.

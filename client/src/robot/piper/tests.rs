@@ -583,6 +583,21 @@ fn bus_off_is_detected_and_recovered_by_reconnecting() {
 }
 
 #[test]
+fn a_briefly_full_transmit_queue_is_retried_a_persistently_full_one_is_a_fault() {
+    let mut r = started();
+    r.tick(&[0.0; 7]).unwrap();
+    r.bus.fill_tx_queue(3);
+    r.tick(&[0.1, 0.1, -0.1, 0.0, 0.0, 0.0, 0.0]).unwrap();
+    r.bus.fill_tx_queue(4);
+    let err = r.tick(&[0.1, 0.1, -0.1, 0.0, 0.0, 0.0, 0.0]).unwrap_err();
+    assert_eq!(
+        err.to_string(),
+        "robot fault: CAN interface sim-can0: transmit queue full, frames are not acknowledged \
+         (is the arm powered and connected?)"
+    );
+}
+
+#[test]
 fn a_lost_bus_is_detected_as_missing_feedback() {
     let mut r = started();
     r.tick(&[0.0; 7]).unwrap();
