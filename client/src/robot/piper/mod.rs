@@ -8,6 +8,31 @@
 //! - [`watchdog`]: stops the arm if the control loop stops commanding it.
 //! - [`check`](mod@check): `abp-client piper check`: bring-up, firmware version, limits and state, stand down.
 //!
+//! The control loop sees only [`crate::robot::Robot`]. On the bench, the same driver runs against the
+//! simulated arm in simulated time:
+//!
+//! ```
+//! use abp_client::clock::Clock;
+//! use abp_client::robot::Robot;
+//! use abp_client::robot::piper::sim::{SimConfig, SimSetup};
+//! use abp_client::robot::piper::{PiperConfig, PiperRobot};
+//!
+//! let sim = SimSetup::new(SimConfig::default());
+//! let mut config = PiperConfig::new("sim-can0");
+//! config.watchdog.run_thread = false; // simulated time: the test polls the watchdog itself
+//! let clock = sim.clock.clone();
+//! let mut arm = PiperRobot::with_bus(sim.bus, config, clock.clone())?;
+//! arm.start(clock.now())?;
+//! let mut state = [0.0; 7];
+//! for _ in 0..30 {
+//!     clock.advance(std::time::Duration::from_millis(33));
+//!     arm.read_state(clock.now(), &mut state)?;
+//!     arm.command(clock.now(), &[0.1, 0.2, -0.2, 0.0, 0.0, 0.0, 0.5])?;
+//! }
+//! arm.stop(clock.now())?; // rest pose, then quick stop
+//! # Ok::<(), abp_client::robot::RobotError>(())
+//! ```
+//!
 //! All facts (ids, layouts, units, sequences) come from `shared/docs/piper.md`; the 0x473 / 0x47C reply
 //! layouts, which it does not spell out, follow the vendor SDK (angle limits in 0.1°, speed in
 //! 0.001 rad/s, acceleration in 0.001 rad/s²).
