@@ -12,7 +12,6 @@ use std::sync::Arc;
 
 use abp_proto::domain::PolicySpec;
 use abp_proto::v1::policy_service_server::PolicyServiceServer;
-use tokio_stream::wrappers::TcpListenerStream;
 use tokio_util::sync::CancellationToken;
 use tonic_health::ServingStatus;
 
@@ -237,7 +236,8 @@ pub async fn serve(
         .add_service(reflection)
         .add_service(policy)
         .serve_with_incoming_shutdown(
-            TcpListenerStream::new(grpc_listener),
+            // Small messages both ways: Nagle plus delayed ACKs would add ~40 ms per request.
+            tonic::transport::server::TcpIncoming::from(grpc_listener).with_nodelay(Some(true)),
             stop.clone().cancelled_owned(),
         );
     let grpc_task = tokio::spawn(grpc);

@@ -3,7 +3,9 @@
 //! - [`ServerProcess`] starts `target/<profile>/abp-server` with a model package on
 //!   `127.0.0.1:0` (gRPC and metrics), reads the addresses it actually bound from its stdout, waits
 //!   until `grpc.health.v1` reports SERVING, and terminates the process when dropped.
-//! - [`oracle_model_dir`] is the repository's oracle package; [`oracle_control_points`] its closed form.
+//! - [`run_to_exit`] runs the binary with arguments that must make it fail, and captures its output.
+//! - [`oracle_model_dir`] is the repository's oracle package; [`oracle_control_points`] its closed
+//!   form and [`oracle_request`] a random request with the answer it must get.
 //!
 //! The tests themselves live in `tests/tests/*.rs`.
 
@@ -14,6 +16,7 @@ use std::process::{Child, Command, ExitStatus, Stdio};
 use std::sync::mpsc;
 use std::time::{Duration, Instant};
 
+use abp_proto::v1;
 use abp_proto::v1::policy_service_client::PolicyServiceClient;
 use nix::sys::signal::{Signal, kill};
 use nix::unistd::Pid;
@@ -109,6 +112,162 @@ pub fn oracle_control_points(newest_state: &[f32], goal: &[f32], num_points: usi
         }
     }
     out
+}
+
+/// Action dimensions D of the oracle.
+pub const ORACLE_DIM: usize = 7;
+/// Control points N of the oracle.
+pub const ORACLE_POINTS: usize = 8;
+/// State history length of the oracle.
+pub const ORACLE_HISTORY: usize = 8;
+/// Tolerance on served oracle control points (DESIGN.md: exact to 1e-5).
+pub const ORACLE_TOLERANCE: f32 = 1e-5;
+
+/// A random oracle request (states and goal uniform in the normalization range [-2, 2], a random
+/// seed) and the control points it must be answered with.
+pub fn oracle_request(rng: &mut impl rand::Rng, request_id: u64) -> (v1::PredictRequest, Vec<f32>) {
+    let state: Vec<f32> = (0..ORACLE_HISTORY * ORACLE_DIM)
+        .map(|_| rng.random_range(-2.0..=2.0))
+        .collect();
+    let goal: Vec<f32> = (0..ORACLE_DIM)
+        .map(|_| rng.random_range(-2.0..=2.0))
+        .collect();
+    let want = oracle_control_points(
+        &state[(ORACLE_HISTORY - 1) * ORACLE_DIM..],
+        &goal,
+        ORACLE_POINTS,
+    );
+    let req = v1::PredictRequest {
+        request_id,
+        state,
+        images: vec![],
+        extras: vec![v1::NamedTensor {
+            name: "goal".into(),
+            shape: vec![ORACLE_DIM as u32],
+            data: goal,
+        }],
+        seed: Some(rng.random()),
+        steps: None,
+    };
+    (req, want)
+}
+
+/// Checks a response carries `request_id` and control points within [`ORACLE_TOLERANCE`] of `want`.
+pub fn check_oracle_response(
+    resp: &v1::PredictResponse,
+    request_id: u64,
+    want: &[f32],
+) -> Result<(), String> {
+    if resp.request_id != request_id {
+        return Err(format!(
+            "response for request {} where {request_id} was expected",
+            resp.request_id
+        ));
+    }
+    let cp = match &resp.result {
+        Some(v1::predict_response::Result::ControlPoints(cp)) => cp,
+        other => {
+            return Err(format!(
+                "request {request_id}: expected control points, got {other:?}"
+            ));
+        }
+    };
+    if (cp.num_points as usize, cp.action_dim as usize) != (ORACLE_POINTS, ORACLE_DIM)
+        || cp.data.len() != want.len()
+    {
+        return Err(format!(
+            "request {request_id}: shape {}x{} with {} values",
+            cp.num_points,
+            cp.action_dim,
+            cp.data.len()
+        ));
+    }
+    for (i, (g, w)) in cp.data.iter().zip(want).enumerate() {
+        if (g - w).abs() > ORACLE_TOLERANCE {
+            return Err(format!(
+                "request {request_id}: control value {i} is {g}, closed form {w}"
+            ));
+        }
+    }
+    Ok(())
+}
+
+/// What a server run that ended by itself printed.
+#[derive(Debug)]
+pub struct ExitOutput {
+    /// Exit status.
+    pub status: ExitStatus,
+    /// Standard output.
+    pub stdout: String,
+    /// Standard error.
+    pub stderr: String,
+}
+
+/// Runs `abp-server ARGS` with extra environment `envs`, expecting it to exit by itself (a start-up
+/// failure); killed after [`STARTUP_TIMEOUT`] if it does not.
+pub fn run_to_exit(args: &[&str], envs: &[(&str, &str)]) -> Result<ExitOutput, HarnessError> {
+    let bin = server_binary()?;
+    let mut child = Command::new(&bin)
+        .args(args)
+        .envs(envs.iter().copied())
+        .env("RUST_LOG", "warn")
+        .stdin(Stdio::null())
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .spawn()
+        .map_err(|e| HarnessError::Process(format!("spawn {}: {e}", bin.display())))?;
+    let (tx, rx) = mpsc::channel();
+    let (out_tx, err_tx) = (tx.clone(), tx);
+    let stdout = child.stdout.take();
+    let stderr = child.stderr.take();
+    let read_all =
+        |src: Option<Box<dyn Read + Send>>, tx: mpsc::Sender<(bool, String)>, is_out: bool| {
+            std::thread::spawn(move || {
+                let mut text = String::new();
+                if let Some(mut s) = src {
+                    let _ = s.read_to_string(&mut text);
+                }
+                let _ = tx.send((is_out, text));
+            })
+        };
+    read_all(
+        stdout.map(|s| Box::new(s) as Box<dyn Read + Send>),
+        out_tx,
+        true,
+    );
+    read_all(
+        stderr.map(|s| Box::new(s) as Box<dyn Read + Send>),
+        err_tx,
+        false,
+    );
+    let deadline = Instant::now() + STARTUP_TIMEOUT;
+    let status = loop {
+        match child.try_wait() {
+            Ok(Some(status)) => break status,
+            Ok(None) if Instant::now() < deadline => std::thread::sleep(HEALTH_POLL_INTERVAL),
+            Ok(None) => {
+                let _ = child.kill();
+                let _ = child.wait();
+                return Err(HarnessError::Process(format!(
+                    "still running after {STARTUP_TIMEOUT:?}"
+                )));
+            }
+            Err(e) => return Err(HarnessError::Process(format!("wait: {e}"))),
+        }
+    };
+    let (mut out, mut err) = (String::new(), String::new());
+    for _ in 0..2 {
+        match rx.recv_timeout(EXIT_TIMEOUT) {
+            Ok((true, text)) => out = text,
+            Ok((false, text)) => err = text,
+            Err(_) => break,
+        }
+    }
+    Ok(ExitOutput {
+        status,
+        stdout: out,
+        stderr: err,
+    })
 }
 
 /// A running `abp-server` process; SIGTERM then SIGKILL when dropped.
