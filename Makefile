@@ -16,12 +16,13 @@ DATA          ?= $(CURDIR)/../shared/data/g1_arm_real
 
 export ORT_DYLIB_PATH := $(ORT_LIB)
 
-.PHONY: help demo test ort venv venv-torch build lint test-rust test-python bench repr fixtures clean
+.PHONY: help demo test ort venv venv-torch build lint test-rust test-python bench repr fixtures clean oracle check-oracle
 
 help:
 	@echo "make demo   - set up and run the main job on the bundled defaults"
 	@echo "make test   - run every check and test"
-	@echo "make bench  - run the criterion benchmarks"
+	@echo "make bench  - run the benchmarks (abp-server: batch latency per batch size)"
+	@echo "make oracle - regenerate models/oracle (checked by make test)"
 	@echo "make repr   - the representation tables (paper Tables 2 and 3) on $(DATA)"
 
 ## ONNX Runtime shared library, unpacked from the official wheel (the build downloads nothing else).
@@ -56,13 +57,25 @@ lint:
 	$(CARGO) fmt --all --check
 	$(CARGO) clippy --workspace --all-targets --quiet -- -D warnings
 
+# The end-to-end tests run the real binaries from target/debug: build them first.
 test-rust: ort
+	$(CARGO) build --workspace --bins --quiet
 	$(CARGO) test --workspace --quiet
+
+## The oracle model package is generated (train/scripts/make_oracle.py, onnx only) and committed.
+oracle: venv
+	$(PY) train/scripts/make_oracle.py --out models/oracle
+
+check-oracle: venv
+	@tmp=$$(mktemp -d) && trap 'rm -rf "$$tmp"' EXIT && \
+	  $(PY) train/scripts/make_oracle.py --out "$$tmp/oracle" >/dev/null && \
+	  diff -r "$$tmp/oracle" models/oracle && echo "models/oracle is up to date" || \
+	  { echo "models/oracle is stale: run \`make oracle\` and commit it"; exit 1; }
 
 test-python: venv-torch
 	cd train && $(PY) -m pytest -q
 
-test: ort venv lint test-rust test-python
+test: ort venv lint check-oracle test-rust test-python
 	@echo "make test: all checks passed"
 
 bench: ort
