@@ -8,6 +8,7 @@ use std::time::Duration;
 use super::PiperConfig;
 use super::codec::{ArmStatus, LowSpeedFeedback, NUM_JOINTS};
 use super::driver::{FeedbackAges, FirmwareJointLimits, PiperRobot};
+use super::kinematics::{FlangePose, flange_pose};
 use crate::robot::{Robot, RobotError};
 
 /// What `piper check` found.
@@ -25,6 +26,8 @@ pub struct PiperCheckReport {
     pub soft_limits_rad: [(f64, f64); NUM_JOINTS],
     /// Measured joint angles, rad.
     pub joints_rad: [f64; NUM_JOINTS],
+    /// The flange pose at the measured angles (forward kinematics).
+    pub flange: Option<FlangePose>,
     /// Measured gripper opening, mm (`None` without a gripper).
     pub gripper_mm: Option<f64>,
     /// The last 0x2A1 status.
@@ -94,6 +97,20 @@ impl fmt::Display for PiperCheckReport {
                 k + 1,
                 self.joints_rad[k],
                 fw
+            )?;
+        }
+        if let Some(pose) = &self.flange {
+            let p = pose.position_mm;
+            let (r, pt, y) = pose.rpy_rad();
+            writeln!(
+                f,
+                "flange: ({:.1}, {:.1}, {:.1}) mm, rpy ({:.1}, {:.1}, {:.1})°",
+                p.x,
+                p.y,
+                p.z,
+                r.to_degrees(),
+                pt.to_degrees(),
+                y.to_degrees()
             )?;
         }
         if let Some(mm) = self.gripper_mm {
@@ -177,7 +194,9 @@ fn gather(robot: &mut PiperRobot, bring_up: Duration) -> Result<PiperCheckReport
         }
     }
     let est = robot.estimate();
-    let joints_rad = est.joints_rad().unwrap_or([f64::NAN; NUM_JOINTS]);
+    let measured = est.joints_rad();
+    let joints_rad = measured.unwrap_or([f64::NAN; NUM_JOINTS]);
+    let flange = measured.as_ref().map(flange_pose);
     let gripper_mm = if cfg.gripper {
         est.gripper
             .as_ref()
@@ -192,6 +211,7 @@ fn gather(robot: &mut PiperRobot, bring_up: Duration) -> Result<PiperCheckReport
         limits,
         soft_limits_rad,
         joints_rad,
+        flange,
         gripper_mm,
         status: est.status.map(|s| s.value),
         motors: est.low_speed.map(|m| m.map(|m| m.value)),

@@ -6,6 +6,7 @@
 //! - [`driver`]: [`PiperRobot`]: bring-up, steady-state commands, rest pose, quick stop, recovery, the
 //!   state estimate with feedback ages, and the safety checks the firmware does not make.
 //! - [`watchdog`]: stops the arm if the control loop stops commanding it.
+//! - [`kinematics`]: forward kinematics from the modified DH table (flange pose, Cartesian metrics).
 //! - [`check`](mod@check): `abp-client piper check`: bring-up, firmware version, limits and state, stand down.
 //!
 //! The control loop sees only [`crate::robot::Robot`]. On the bench, the same driver runs against the
@@ -41,6 +42,7 @@ pub mod bus;
 pub mod check;
 pub mod codec;
 pub mod driver;
+pub mod kinematics;
 pub mod sim;
 pub mod watchdog;
 

@@ -747,6 +747,11 @@ fn check_reports_firmware_limits_and_state_then_stands_down() {
         report.joints_rad
     );
     assert_eq!(report.gripper_mm, Some(12.5));
+    let flange = report.flange.unwrap();
+    assert_eq!(
+        flange.position_mm,
+        super::kinematics::flange_pose(&report.joints_rad).position_mm
+    );
     assert!(report.warnings.is_empty(), "{:?}", report.warnings);
     // 11 high-rate frames every 5 ms and 6 low-speed frames every 10 ms.
     assert!(

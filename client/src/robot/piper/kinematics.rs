@@ -1,0 +1,180 @@
+//! Forward kinematics of the Piper from its modified (Craig) Denavit–Hartenberg table (piper.md), for
+//! Cartesian metrics and for reporting where the flange is.
+//!
+//! Link i is `RotX(alpha_i) · TransX(a_i) · RotZ(q_i + theta_i) · TransZ(d_i)`; lengths are in mm, the
+//! table is the firmware's default (with the 2° J2/J3 offset).
+
+use nalgebra::{Matrix3, Matrix4, Rotation3, Vector3};
+
+use super::codec::NUM_JOINTS;
+
+/// One row of the modified DH table.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct DhLink {
+    /// Link length along the previous x axis, mm.
+    pub a_mm: f64,
+    /// Twist about the previous x axis, rad.
+    pub alpha_rad: f64,
+    /// Joint angle offset, rad.
+    pub theta_offset_rad: f64,
+    /// Offset along the new z axis, mm.
+    pub d_mm: f64,
+}
+
+const HALF_PI: f64 = std::f64::consts::FRAC_PI_2;
+
+/// The Piper's table (firmware with the 2° J2/J3 offset, the current default).
+pub const PIPER_DH: [DhLink; NUM_JOINTS] = [
+    DhLink {
+        a_mm: 0.0,
+        alpha_rad: 0.0,
+        theta_offset_rad: 0.0,
+        d_mm: 123.0,
+    },
+    DhLink {
+        a_mm: 0.0,
+        alpha_rad: -HALF_PI,
+        theta_offset_rad: -172.22 * std::f64::consts::PI / 180.0,
+        d_mm: 0.0,
+    },
+    DhLink {
+        a_mm: 285.03,
+        alpha_rad: 0.0,
+        theta_offset_rad: -102.78 * std::f64::consts::PI / 180.0,
+        d_mm: 0.0,
+    },
+    DhLink {
+        a_mm: -21.98,
+        alpha_rad: HALF_PI,
+        theta_offset_rad: 0.0,
+        d_mm: 250.75,
+    },
+    DhLink {
+        a_mm: 0.0,
+        alpha_rad: -HALF_PI,
+        theta_offset_rad: 0.0,
+        d_mm: 0.0,
+    },
+    DhLink {
+        a_mm: 0.0,
+        alpha_rad: HALF_PI,
+        theta_offset_rad: 0.0,
+        d_mm: 91.0,
+    },
+];
+
+impl DhLink {
+    /// `prev_from_this` at joint angle `q_rad` (homogeneous, mm).
+    pub fn transform(&self, q_rad: f64) -> Matrix4<f64> {
+        let (st, ct) = (q_rad + self.theta_offset_rad).sin_cos();
+        let (sa, ca) = self.alpha_rad.sin_cos();
+        let d = self.d_mm;
+        #[rustfmt::skip]
+        let m = Matrix4::new(
+            ct,      -st,      0.0, self.a_mm,
+            st * ca, ct * ca, -sa,  -sa * d,
+            st * sa, ct * sa,  ca,   ca * d,
+            0.0,     0.0,      0.0,  1.0,
+        );
+        m
+    }
+}
+
+/// Where the flange is: position in the base frame (mm) and orientation.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct FlangePose {
+    /// Flange origin in the base frame, mm.
+    pub position_mm: Vector3<f64>,
+    /// `base_from_flange` rotation.
+    pub rotation: Rotation3<f64>,
+}
+
+impl FlangePose {
+    /// Roll, pitch, yaw (rad) with `R = Rz(yaw) · Ry(pitch) · Rx(roll)`.
+    pub fn rpy_rad(&self) -> (f64, f64, f64) {
+        self.rotation.euler_angles()
+    }
+}
+
+/// `base_from_flange` as a homogeneous matrix (mm) at joint angles `q_rad`.
+pub fn base_from_flange_matrix(q_rad: &[f64; NUM_JOINTS]) -> Matrix4<f64> {
+    PIPER_DH
+        .iter()
+        .zip(q_rad)
+        .fold(Matrix4::identity(), |acc, (link, &q)| {
+            acc * link.transform(q)
+        })
+}
+
+/// The flange pose at joint angles `q_rad`.
+pub fn flange_pose(q_rad: &[f64; NUM_JOINTS]) -> FlangePose {
+    let m = base_from_flange_matrix(q_rad);
+    let r: Matrix3<f64> = m.fixed_view::<3, 3>(0, 0).into_owned();
+    FlangePose {
+        position_mm: Vector3::new(m[(0, 3)], m[(1, 3)], m[(2, 3)]),
+        rotation: Rotation3::from_matrix_unchecked(r),
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use proptest::prelude::*;
+
+    #[test]
+    fn zero_pose_matches_the_documented_flange() {
+        // piper.md: at q = 0 the flange is at about (56.1, 0, 213.3) mm with rpy (0, 85°, 0).
+        let pose = flange_pose(&[0.0; NUM_JOINTS]);
+        let p = pose.position_mm;
+        assert!((p.x - 56.1275).abs() < 1e-3, "{p}");
+        assert!(p.y.abs() < 1e-9, "{p}");
+        assert!((p.z - 213.2663).abs() < 1e-3, "{p}");
+        let (roll, pitch, yaw) = pose.rpy_rad();
+        assert!(roll.abs() < 1e-9 && yaw.abs() < 1e-9, "{roll} {yaw}");
+        assert!((pitch - 85f64.to_radians()).abs() < 1e-9, "{pitch}");
+    }
+
+    #[test]
+    fn matches_an_independent_numpy_evaluation() {
+        // numpy, the same table composed link by link, at the codec's golden q.
+        let m = base_from_flange_matrix(&[0.2, 0.2, -0.2, 0.3, -0.2, 0.5]);
+        #[rustfmt::skip]
+        let expected = [
+            [8.68176233e-02, -2.92464242e-01, 9.52327343e-01, 6.58536644e+01],
+            [7.44270344e-01, 6.54473088e-01, 1.33141398e-01, 7.89785170e+00],
+            [-6.62211715e-01, 6.97229979e-01, 2.74492260e-01, 2.85650250e+02],
+            [0.0, 0.0, 0.0, 1.0],
+        ];
+        for (i, row) in expected.iter().enumerate() {
+            for (j, &v) in row.iter().enumerate() {
+                // The reference is printed to 9 significant digits.
+                assert!(
+                    (m[(i, j)] - v).abs() < 1e-6 * v.abs().max(1.0),
+                    "({i},{j}) {} vs {v}",
+                    m[(i, j)]
+                );
+            }
+        }
+    }
+
+    proptest! {
+        #[test]
+        fn rotations_stay_orthonormal_and_j1_only_turns_about_z(
+            q in proptest::array::uniform6(-2.5f64..2.5),
+            dq1 in -1.0f64..1.0,
+        ) {
+            let pose = flange_pose(&q);
+            let r = pose.rotation.matrix();
+            prop_assert!((r * r.transpose() - Matrix3::identity()).norm() < 1e-12);
+            prop_assert!((r.determinant() - 1.0).abs() < 1e-12);
+            // J1 is the base yaw: turning it rotates the flange position about z, keeping height
+            // and distance from the axis.
+            let mut q2 = q;
+            q2[0] += dq1;
+            let p1 = pose.position_mm;
+            let p2 = flange_pose(&q2).position_mm;
+            prop_assert!((p1.z - p2.z).abs() < 1e-9);
+            prop_assert!((p1.xy().norm() - p2.xy().norm()).abs() < 1e-9);
+        }
+    }
+}
