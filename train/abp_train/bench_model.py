@@ -129,9 +129,14 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--time", action="store_true", help="time batch 1/4/16/64 in ONNX Runtime afterwards")
     parser.add_argument("--threads", type=int, default=0, help="ONNX Runtime intra-op threads for --time (0 = all)")
     parser.add_argument("--no-check", action="store_true", help="skip the ONNX-vs-PyTorch parity check")
+    parser.add_argument("--time-only", action="store_true", help="only time the package already in --out")
+    parser.add_argument("--repeats", type=int, default=5, help="timed runs per batch size (median reported)")
     args = parser.parse_args(argv)
     logging.basicConfig(level=logging.WARNING, format="%(message)s")
     logging.getLogger("abp_train").setLevel(logging.INFO)
+    if args.time_only:
+        _print_timings(args.out, args.threads, args.repeats)
+        return 0
     model = build_bench_model()
     spec = bench_spec(args.steps)
     n_params = sum(p.numel() for p in model.parameters())
@@ -149,12 +154,23 @@ def main(argv: list[str] | None = None) -> int:
             print("error: ONNX and PyTorch disagree beyond the tolerance", file=sys.stderr)
             return 1
     if args.time:
-        print(f"ONNX Runtime (Python, CPU, {args.threads or 'all'} threads), encoder + {spec.sampler_steps} velocity steps:")
-        print("| batch | per batch (ms) | per request (ms) | encoder alone (ms) |")
-        print("|---:|---:|---:|---:|")
-        for row in time_package(args.out, threads=args.threads):
-            print(f"| {row['batch']} | {row['batch_ms']:.1f} | {row['per_request_ms']:.2f} | {row['encoder_ms']:.1f} |")
+        _print_timings(args.out, args.threads, args.repeats)
     return 0
+
+
+def _print_timings(package_dir: Path, threads: int, repeats: int) -> None:
+    """A markdown table of :func:`time_package`."""
+    spec = PolicySpec.read(package_dir)
+    rows = time_package(package_dir, threads=threads, repeats=repeats)
+    print(f"ONNX Runtime (Python, CPU, {threads or 'all'} threads), encoder + {spec.sampler_steps} velocity steps:")
+    print("| batch | per batch (ms) | per request (ms) | x batch 1 | encoder alone (ms) |")
+    print("|---:|---:|---:|---:|---:|")
+    base = rows[0]["batch_ms"]
+    for row in rows:
+        print(
+            f"| {row['batch']} | {row['batch_ms']:.1f} | {row['per_request_ms']:.2f} |"
+            f" {row['batch_ms'] / base:.2f} | {row['encoder_ms']:.1f} |"
+        )
 
 
 if __name__ == "__main__":

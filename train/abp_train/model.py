@@ -34,6 +34,8 @@ IMAGENET_STD = (0.229, 0.224, 0.225)
 TIME_EMBED_SCALE = 1000.0
 #: Width of the sinusoidal time embedding fed to the time MLP.
 TIME_EMBED_FREQ_DIM = 256
+#: Encoder input names of the contract, which an extra must not take.
+RESERVED_INPUT_NAMES = frozenset({"state", "images"})
 
 
 @dataclass
@@ -83,6 +85,12 @@ class ModelConfig:
         self.extras = {k: [int(s) for s in v] for k, v in sorted(self.extras.items())}
         if isinstance(self.vit, dict):
             self.vit = VitConfig(**self.vit)
+        for name in self.extras:
+            if name in RESERVED_INPUT_NAMES or not name.isidentifier():
+                raise ValueError(
+                    f"extra name {name!r} must be an identifier other than {sorted(RESERVED_INPUT_NAMES)}"
+                    " (it becomes an encoder input name)"
+                )
         if self.hidden % self.heads:
             raise ValueError(f"hidden ({self.hidden}) must be divisible by heads ({self.heads})")
         sizes = {(c.width, c.height) for c in self.cameras}

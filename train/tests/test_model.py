@@ -116,6 +116,10 @@ def test_config_round_trip_and_validation() -> None:
     cfg = ModelConfig(**SMALL, cameras=[{"name": "top", "width": 32, "height": 24}], extras={"goal": [3]})
     again = ModelConfig.from_dict(cfg.to_dict())
     assert again == cfg
+    with pytest.raises(ValueError, match="extra name 'state' must be an identifier other than"):
+        ModelConfig(**SMALL, extras={"state": [3]})
+    with pytest.raises(ValueError, match="extra name 'my goal'"):
+        ModelConfig(**SMALL, extras={"my goal": [3]})
     with pytest.raises(ValueError, match="divisible"):
         ModelConfig(**{**SMALL, "heads": 5})
     with pytest.raises(ValueError, match="one frame size"):

@@ -114,3 +114,11 @@ def test_unknown_config_key_is_named(tmp_path: Path) -> None:
     config.write_text("hiden = 3\n")
     with pytest.raises(ValueError, match=r"unknown config keys \['hiden'\]"):
         TrainConfig.from_toml(config)
+
+
+def test_shipped_configs_parse() -> None:
+    configs = sorted((FIXTURES.parents[1] / "configs").glob("*.toml"))
+    assert configs
+    for path in configs:
+        cfg = TrainConfig.from_toml(path)
+        assert cfg.history_steps + cfg.horizon_steps >= cfg.num_control_points
