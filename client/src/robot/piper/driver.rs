@@ -21,6 +21,7 @@ use super::codec::{
     MotorLimits, MotorMaxAccel, MotorSelect, NUM_JOINTS, ParamQuery, ParamQueryKind, RawFrame,
     driver_bits, gripper_bits,
 };
+use super::sim::{RealtimeSim, SimConfig};
 use super::watchdog::{TripStage, Watchdog, WatchdogThread};
 use crate::clock::{Clock, MonotonicClock};
 use crate::robot::{Robot, RobotError, RobotProfile};
@@ -219,6 +220,8 @@ pub struct PiperRobot {
     enable_sent: bool,
     watchdog: Watchdog,
     watchdog_thread: Option<WatchdogThread>,
+    /// The simulated arm behind [`PiperRobot::open_simulated`]; dropped after the driver's own drop.
+    simulated: Option<RealtimeSim>,
     last_mode_sent: Duration,
     firmware_bytes: Vec<u8>,
     motor_limits: [Option<MotorLimits>; NUM_JOINTS],
@@ -281,6 +284,24 @@ impl PiperRobot {
         Self::with_bus(bus, config.clone(), clock)
     }
 
+    /// The driver on a simulated arm stepped in real time on `clock` by its own thread: the whole driver
+    /// (bring-up, checks, watchdog) runs as on the real arm, without hardware.
+    pub fn open_simulated(
+        config: &PiperConfig,
+        sim: SimConfig,
+        clock: Arc<dyn Clock>,
+    ) -> Result<Self, RobotError> {
+        let (bus, simulated) = RealtimeSim::spawn(sim, Arc::clone(&clock))?;
+        let mut robot = Self::with_bus(bus, config.clone(), clock)?;
+        robot.simulated = Some(simulated);
+        Ok(robot)
+    }
+
+    /// The simulated arm, when opened with [`PiperRobot::open_simulated`].
+    pub fn simulated(&self) -> Option<&RealtimeSim> {
+        self.simulated.as_ref()
+    }
+
     /// A driver over any bus (the in-memory bus and [`super::sim::SimPiper`] in tests).
     pub fn with_bus(
         bus: impl CanBus + 'static,
@@ -306,6 +327,7 @@ impl PiperRobot {
             enable_sent: false,
             watchdog,
             watchdog_thread: None,
+            simulated: None,
             last_mode_sent: Duration::ZERO,
             firmware_bytes: Vec::new(),
             motor_limits: [None; NUM_JOINTS],

@@ -11,10 +11,13 @@
 //! holds the joints instead of the arm's damped descent.
 //!
 //! [`SimClock`] ties it to the driver: a clock whose `sleep_until` steps the arm to the deadline, so the
-//! driver's bring-up waits run in simulated time and tests stay deterministic.
+//! driver's bring-up waits run in simulated time and tests stay deterministic. [`RealtimeSim`] instead
+//! steps the arm on its own thread against a running clock, to run the real driver without hardware.
 
 use std::collections::VecDeque;
+use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::{Arc, Mutex, MutexGuard, PoisonError};
+use std::thread::JoinHandle;
 use std::time::Duration;
 
 use super::bus::{CanBus, MEMORY_BUS_DEFAULT_CAPACITY, MemoryBus};
@@ -181,6 +184,16 @@ impl SimPiper {
     /// Simulated time.
     pub fn now(&self) -> Duration {
         self.now
+    }
+
+    /// Moves simulated time to `t` without stepping (as if the arm had been powered on at `t`), so a
+    /// simulation can join a clock that is already running; earlier times are ignored.
+    pub fn skip_to(&mut self, t: Duration) {
+        if t > self.now {
+            self.next_feedback += t - self.now;
+            self.next_low_speed += t - self.now;
+            self.now = t;
+        }
     }
 
     /// Steps the arm to `t`: commands are read and feedback sent at every step on the way.
@@ -535,6 +548,62 @@ impl SimPiper {
                 bus_current_ma: if self.enabled[k] { 250 } else { 20 },
             };
             self.emit_feedback(Feedback::LowSpeed(ls));
+        }
+    }
+}
+
+/// A simulated arm stepped by its own thread against a running clock (real time), for running the real
+/// driver without hardware (e.g. `abp-client run --robot piper-sim`). Dropping it stops the thread.
+#[derive(Debug)]
+pub struct RealtimeSim {
+    sim: Arc<Mutex<SimPiper>>,
+    stop: Arc<AtomicBool>,
+    thread: Option<JoinHandle<()>>,
+}
+
+impl RealtimeSim {
+    /// Powers on an arm with `config` at `clock.now()` and steps it every `config.step` of that clock;
+    /// returns the host end of its bus.
+    pub fn spawn(config: SimConfig, clock: Arc<dyn Clock>) -> std::io::Result<(MemoryBus, Self)> {
+        let (host, device) = MemoryBus::pair("sim-can0", MEMORY_BUS_DEFAULT_CAPACITY);
+        let step = config.step;
+        let mut arm = SimPiper::new(device, config);
+        arm.skip_to(clock.now());
+        let sim = Arc::new(Mutex::new(arm));
+        let stop = Arc::new(AtomicBool::new(false));
+        let (sim_t, stop_t) = (Arc::clone(&sim), Arc::clone(&stop));
+        let thread = std::thread::Builder::new()
+            .name("piper-sim".to_owned())
+            .spawn(move || {
+                while !stop_t.load(Ordering::Acquire) {
+                    let now = clock.now();
+                    lock_sim(&sim_t).advance_to(now);
+                    clock.sleep_until(now + step);
+                }
+            })?;
+        Ok((
+            host,
+            Self {
+                sim,
+                stop,
+                thread: Some(thread),
+            },
+        ))
+    }
+
+    /// The arm, to inspect it or inject faults.
+    pub fn sim(&self) -> MutexGuard<'_, SimPiper> {
+        lock_sim(&self.sim)
+    }
+}
+
+impl Drop for RealtimeSim {
+    fn drop(&mut self) {
+        self.stop.store(true, Ordering::Release);
+        if let Some(thread) = self.thread.take()
+            && thread.join().is_err()
+        {
+            tracing::error!("simulated Piper thread panicked");
         }
     }
 }

@@ -806,6 +806,31 @@ fn opening_a_real_interface_on_this_host_fails_with_one_clear_line() {
 }
 
 #[test]
+fn the_driver_runs_on_a_simulated_arm_in_real_time() {
+    // Real time on a shared machine: timeouts are generous so that only a failure to come up at all
+    // fails the test; nothing here asserts how fast anything happens.
+    let mut cfg = PiperConfig::new("sim-can0");
+    cfg.feedback_timeout = Duration::from_secs(5);
+    cfg.low_speed_timeout = Duration::from_secs(5);
+    cfg.first_feedback_timeout = Duration::from_secs(5);
+    cfg.enable_timeout = Duration::from_secs(10);
+    cfg.mode_timeout = Duration::from_secs(10);
+    cfg.watchdog.hold_after = Duration::from_secs(10);
+    cfg.rest_pose_rad = None;
+    let clock: Arc<dyn Clock> = Arc::new(crate::clock::MonotonicClock::new());
+    let mut robot = PiperRobot::open_simulated(&cfg, SimConfig::default(), clock.clone()).unwrap();
+    robot.start(clock.now()).unwrap();
+    let sim = robot.simulated().unwrap();
+    assert_eq!(sim.sim().motors_enabled(), [true; 6]);
+    assert_eq!(sim.sim().modes(), (1, 1));
+    let mut state = [0.0; 7];
+    robot.read_state(clock.now(), &mut state).unwrap();
+    robot.command(clock.now(), &[0.0; 7]).unwrap();
+    robot.stop(clock.now()).unwrap();
+    assert_eq!(robot.phase(), Phase::Stopped);
+}
+
+#[test]
 fn bad_configurations_are_refused() {
     let mut c = test_config();
     c.speed_rate_pct = 120;
