@@ -9,6 +9,8 @@
 //!
 //! The tests themselves live in `tests/tests/*.rs`.
 
+pub mod proxy;
+
 use std::io::{BufRead, BufReader, Read, Write};
 use std::net::{SocketAddr, TcpStream};
 use std::path::{Path, PathBuf};

@@ -1,0 +1,216 @@
+//! Shared pieces of the client end-to-end tests: run settings, goals, the tick CSV reader and the
+//! checks every run must pass.
+#![allow(dead_code)] // each test binary uses its own subset
+#![allow(clippy::unwrap_used, clippy::expect_used)] // a failed test should fail loudly
+
+use std::path::{Path, PathBuf};
+use std::time::Duration;
+
+use abp_client::SessionConfig;
+use abp_client::control::ExecutionMode;
+use abp_client::link::extras::{Extras, ExtrasSchedule};
+use abp_client::merge::MergeMode;
+use abp_client::report::RunReport;
+use abp_client::robot::sim::{SimArm, SimConfig};
+use abp_client::robot::{Robot, RobotProfile};
+
+/// Joints then gripper; the gripper stays closed (CCR does not refit it).
+pub const GOAL_A: [f32; 7] = [0.4, 0.8, -0.6, 0.3, 0.2, -0.3, 0.0];
+/// The second goal of a run.
+pub const GOAL_B: [f32; 7] = [-0.3, 1.3, -1.0, -0.2, -0.3, 0.4, 0.0];
+/// How close the measured joints must come to a goal (noise is 2e-4 rad).
+pub const REACH_TOLERANCE_RAD: f64 = 0.03;
+/// The loop rate of every run.
+pub const RATE_HZ: f64 = 30.0;
+
+/// Session settings for a run against `url`.
+pub fn session(
+    url: &str,
+    merge: MergeMode,
+    mode: ExecutionMode,
+    duration_s: f64,
+    csv: &Path,
+) -> SessionConfig {
+    SessionConfig {
+        server: url.to_owned(),
+        rate_hz: RATE_HZ,
+        mode,
+        merge,
+        duration: Some(Duration::from_secs_f64(duration_s)),
+        extras: ExtrasSchedule::new(Extras::from([("goal".to_owned(), GOAL_A.to_vec())]), vec![]),
+        record_csv: Some(csv.to_owned()),
+        execute_horizon: None,
+        fusion_window_steps: 8.0,
+        ensemble_decay: 0.01,
+        ccr_n_free: None,
+        ccr_last_point_weight: None,
+        // Tests share the machine with other tests: no real-time priority.
+        realtime_priority: None,
+        seed: Some(1),
+        steps: None,
+        backoff_initial: Duration::from_millis(100),
+        backoff_max: Duration::from_secs(1),
+        startup_timeout: Duration::from_secs(10),
+    }
+}
+
+/// A simulated Piper with seeded noise.
+pub fn sim(seed: u64) -> Box<dyn Robot> {
+    Box::new(
+        SimArm::piper(SimConfig {
+            seed,
+            ..SimConfig::default()
+        })
+        .unwrap(),
+    )
+}
+
+/// One CSV row of the recorder.
+#[derive(Debug, Clone)]
+pub struct Row {
+    /// Tick index.
+    pub tick: u64,
+    /// Client time, s.
+    pub time_s: f64,
+    /// Trajectory id.
+    pub trajectory_id: u64,
+    /// A new plan took over.
+    pub switched: bool,
+    /// Held: trajectory ran out.
+    pub starved: bool,
+    /// Held: waiting (sync or start-up).
+    pub waiting: bool,
+    /// Commanded action.
+    pub cmd: Vec<f64>,
+    /// Measured state.
+    pub meas: Vec<f64>,
+    /// Planned action (before safety).
+    pub plan: Vec<f64>,
+}
+
+/// Reads the recorder's CSV.
+pub fn read_csv(path: &Path) -> Vec<Row> {
+    let text = std::fs::read_to_string(path).unwrap();
+    let mut lines = text.lines();
+    let header: Vec<&str> = lines.next().unwrap().split(',').collect();
+    let col = |name: &str| header.iter().position(|h| *h == name).unwrap();
+    let cols = |prefix: &str| -> Vec<usize> {
+        header
+            .iter()
+            .enumerate()
+            .filter(|(_, h)| h.starts_with(prefix))
+            .map(|(i, _)| i)
+            .collect()
+    };
+    let (cmd, meas, plan) = (cols("cmd_"), cols("meas_"), cols("plan_"));
+    let (tick, time, id, sw, st, wait) = (
+        col("tick"),
+        col("time_s"),
+        col("trajectory_id"),
+        col("switched"),
+        col("starved"),
+        col("sync_wait"),
+    );
+    lines
+        .map(|line| {
+            let f: Vec<&str> = line.split(',').collect();
+            let num = |i: usize| f[i].parse::<f64>().unwrap();
+            Row {
+                tick: f[tick].parse().unwrap(),
+                time_s: num(time),
+                trajectory_id: f[id].parse().unwrap(),
+                switched: f[sw] == "1",
+                starved: f[st] == "1",
+                waiting: f[wait] == "1",
+                cmd: cmd.iter().map(|&i| num(i)).collect(),
+                meas: meas.iter().map(|&i| num(i)).collect(),
+                plan: plan.iter().map(|&i| num(i)).collect(),
+            }
+        })
+        .collect()
+}
+
+/// The last row at or before `t_s`.
+pub fn row_at(rows: &[Row], t_s: f64) -> &Row {
+    rows.iter().rev().find(|r| r.time_s <= t_s).unwrap()
+}
+
+/// Largest |measured joint - goal| over the six joints.
+pub fn joint_error(row: &Row, goal: &[f32; 7]) -> f64 {
+    row.meas[..6]
+        .iter()
+        .zip(goal)
+        .map(|(m, g)| (m - f64::from(*g)).abs())
+        .fold(0.0, f64::max)
+}
+
+/// Checks every figure a healthy run must show, whatever the network did.
+pub fn assert_sound(report: &RunReport, rows: &[Row], duration_s: f64) {
+    assert_eq!(report.error, None, "run ended early");
+    let expected_ticks = (duration_s * RATE_HZ).round() as u64;
+    assert_eq!(report.ticks, expected_ticks, "every tick ran");
+    assert_eq!(rows.len() as u64, expected_ticks, "every tick recorded");
+    assert_eq!(report.dropped_records, 0);
+    assert_eq!(
+        report.position_limit_violations, 0,
+        "command outside the joint limits"
+    );
+    assert_eq!(
+        report.velocity_limit_violations, 0,
+        "command faster than the velocity limit"
+    );
+    assert_eq!(report.invalid_responses, 0);
+    assert_eq!(report.eval_errors, 0);
+    // Independent check from the CSV: every command inside the Piper's limits, every step within
+    // v_max / rate.
+    let profile = RobotProfile::piper();
+    for w in rows.windows(2) {
+        for d in 0..7 {
+            let x = w[1].cmd[d];
+            assert!(
+                x >= profile.position_min[d] - 1e-6 && x <= profile.position_max[d] + 1e-6,
+                "tick {} dim {d}: {x} outside the limits",
+                w[1].tick
+            );
+            let step = (x - w[0].cmd[d]).abs();
+            assert!(
+                step <= profile.max_velocity[d] / RATE_HZ + 1e-6,
+                "tick {} dim {d}: step {step}",
+                w[1].tick
+            );
+        }
+    }
+}
+
+/// Prints the report's figures a reader of the test log wants.
+pub fn print_report(label: &str, r: &RunReport) {
+    println!(
+        "{label}: ticks {} inferences {} rtt p50/p99/max {:.1}/{:.1}/{:.1} ms, starved {}, stale {}, reconnects {}, \
+         breaks {}, timeouts {}, connect failures {}, switches {}, boundary jump mean/max {:.3e}/{:.3e}, \
+         planned {:.3e}/{:.3e}, still ticks {}, pauses {}, sync waits {}",
+        r.ticks,
+        r.inferences,
+        r.round_trip_ms.p50,
+        r.round_trip_ms.p99,
+        r.round_trip_ms.max,
+        r.starved_ticks,
+        r.stale_responses,
+        r.reconnects,
+        r.stream_breaks,
+        r.response_timeouts,
+        r.connect_failures,
+        r.chunk_switches,
+        r.boundary_jump.mean,
+        r.boundary_jump.max,
+        r.planned_boundary_jump.mean,
+        r.planned_boundary_jump.max,
+        r.still_ticks,
+        r.stop_and_go_pauses,
+        r.sync_wait_ticks,
+    );
+}
+
+/// A CSV path in `dir`.
+pub fn csv_in(dir: &Path, name: &str) -> PathBuf {
+    dir.join(format!("{name}.csv"))
+}
