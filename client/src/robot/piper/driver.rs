@@ -976,8 +976,9 @@ impl PiperRobot {
         Ok((q, g))
     }
 
-    /// Moves to the configured rest pose at `rest_speed_rad_s` (joint-space line, the slowest joint sets
-    /// the pace), then returns once every joint is within `rest_tolerance_rad`.
+    /// Moves to the configured rest pose along a joint-space line with a smoothstep profile
+    /// (`3s² - 2s³`: zero speed at both ends), timed so the joint with the largest excursion peaks at
+    /// `rest_speed_rad_s`; returns once every joint is within `rest_tolerance_rad`.
     pub fn move_to_rest(&mut self) -> Result<(), RobotError> {
         self.ensure_running()?;
         let rest = self
@@ -993,7 +994,11 @@ impl PiperRobot {
             .zip(&rest)
             .map(|(a, b)| (a - b).abs())
             .fold(0.0, f64::max);
-        let duration = Duration::from_secs_f64(span / self.config.rest_speed_rad_s);
+        // Smoothstep peaks at 1.5 times the mean speed.
+        const SMOOTHSTEP_PEAK_OVER_MEAN: f64 = 1.5;
+        let duration = Duration::from_secs_f64(
+            SMOOTHSTEP_PEAK_OVER_MEAN * span / self.config.rest_speed_rad_s,
+        );
         let t0 = self.now();
         let deadline = t0 + duration + self.config.rest_timeout;
         tracing::info!(
@@ -1007,7 +1012,9 @@ impl PiperRobot {
             } else {
                 ((now - t0).as_secs_f64() / duration.as_secs_f64()).min(1.0)
             };
-            let q: [f64; NUM_JOINTS] = std::array::from_fn(|k| start[k] + s * (rest[k] - start[k]));
+            let blend = s * s * (3.0 - 2.0 * s);
+            let q: [f64; NUM_JOINTS] =
+                std::array::from_fn(|k| start[k] + blend * (rest[k] - start[k]));
             let targets = JointTargets::from_rad(&q, self.config.angle_factor)
                 .map_err(|e| RobotError::Refused(e.to_string()))?;
             for frame in targets.encode() {

@@ -656,10 +656,26 @@ fn stop_moves_to_rest_then_quick_stops_and_the_next_start_resets_at_rest() {
     r.robot.stop(t).unwrap();
     let q = r.clock.sim().joints_rad();
     assert!(q.iter().all(|v| v.abs() <= 0.02), "{q:?}");
-    // 0.8 rad at 0.5 rad/s takes 1.6 s.
-    assert!(r.now() - t >= ms(1600), "{:?}", r.now() - t);
+    // 0.8 rad peaking at 0.5 rad/s on a smoothstep takes 1.5 * 0.8 / 0.5 = 2.4 s.
+    assert!(r.now() - t >= ms(2400), "{:?}", r.now() - t);
+    assert!(r.now() - t < ms(2500), "{:?}", r.now() - t);
     r.clock.advance(ms(1));
     let cmds = r.sent_after(t);
+    // The rest move never commands j2 faster than 0.5 rad/s (10 ms apart: 5 mrad, 286.5 mdeg).
+    let j2: Vec<i32> = cmds
+        .iter()
+        .filter_map(|c| match c {
+            Command::Joints(0, j) => Some(j.second_mdeg),
+            _ => None,
+        })
+        .collect();
+    assert!(j2.len() > 200, "{}", j2.len());
+    let max_step = j2.windows(2).map(|w| (w[1] - w[0]).abs()).max().unwrap();
+    assert!(max_step <= 287, "{max_step}");
+    assert!(
+        max_step >= 280,
+        "the profile should peak near the limit: {max_step}"
+    );
     assert_eq!(
         cmds.last(),
         Some(&Command::MotionCtrl1(super::codec::MotionCtrl1 {
