@@ -37,6 +37,18 @@
 //! All facts (ids, layouts, units, sequences) come from `shared/docs/piper.md`; the 0x473 / 0x47C reply
 //! layouts, which it does not spell out, follow the vendor SDK (angle limits in 0.1°, speed in
 //! 0.001 rad/s, acceleration in 0.001 rad/s²).
+//!
+//! Decisions the notes leave open, made here on the side of safety:
+//! - Bring-up never moves the arm: it holds the measured angles (raw feedback units, exact) before and
+//!   after the mode change. A bring-up that fails after the enable stands the arm down (quick stop).
+//! - Any fault (status code, over-limit or comms bits, driver or gripper fault bits, stale feedback,
+//!   bus-off) is latched: the arm is held at its measured angles and every call returns the fault
+//!   until [`PiperRobot::recover`]. `stop` after a fault skips the rest move and quick-stops.
+//! - A reset cuts motor power (the arm drops), so the driver resets on its own only when the arm sits
+//!   at the rest pose (the e-stop left by the previous run's stop); anywhere else it refuses and says so.
+//! - Feedback ages count from when the driver read a frame (the control thread drains the bus every
+//!   call), so a stalled control loop is the watchdog's business, not a feedback fault.
+//! - The simulator assumes low-speed driver frames at 100 Hz and that a quick stop reports status 1.
 
 pub mod bus;
 pub mod check;
