@@ -161,8 +161,12 @@ pub fn assert_sound(report: &RunReport, rows: &[Row], duration_s: f64) {
     );
     assert_eq!(report.invalid_responses, 0);
     assert_eq!(report.eval_errors, 0);
-    // Independent check from the CSV: every command inside the Piper's limits, every step within
-    // v_max / rate.
+    check_rows_within_limits(rows);
+}
+
+/// Independent check from the CSV: every command inside the Piper's limits, every step within
+/// v_max / rate.
+pub fn check_rows_within_limits(rows: &[Row]) {
     let profile = RobotProfile::piper();
     for w in rows.windows(2) {
         for d in 0..7 {
@@ -213,4 +217,30 @@ pub fn print_report(label: &str, r: &RunReport) {
 /// A CSV path in `dir`.
 pub fn csv_in(dir: &Path, name: &str) -> PathBuf {
     dir.join(format!("{name}.csv"))
+}
+
+/// Path of the `abp-client` binary built into the same target directory as the running test.
+pub fn client_binary() -> PathBuf {
+    let exe = std::env::current_exe().unwrap();
+    let deps = exe.parent().unwrap();
+    let profile_dir = if deps.ends_with("deps") {
+        deps.parent().unwrap()
+    } else {
+        deps
+    };
+    let bin = profile_dir.join("abp-client");
+    assert!(
+        bin.is_file(),
+        "{} not built: run `cargo build --workspace --bins`",
+        bin.display()
+    );
+    bin
+}
+
+/// `V,V,...` of a goal, for the command line.
+pub fn goal_arg(goal: &[f32; 7]) -> String {
+    goal.iter()
+        .map(f32::to_string)
+        .collect::<Vec<_>>()
+        .join(",")
 }
