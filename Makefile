@@ -16,7 +16,7 @@ DATA          ?= $(CURDIR)/../shared/data/g1_arm_real
 
 export ORT_DYLIB_PATH := $(ORT_LIB)
 
-.PHONY: help demo test ort venv venv-torch build lint test-rust test-python bench repr fixtures clean oracle check-oracle
+.PHONY: help demo test ort venv venv-torch build lint test-rust test-python bench repr fixtures clean oracle check-oracle deploy-check
 
 help:
 	@echo "make demo   - set up and run the main job on the bundled defaults"
@@ -75,7 +75,18 @@ check-oracle: venv
 test-python: venv-torch
 	cd train && $(PY) -m pytest -q
 
-test: ort venv lint check-oracle test-rust test-python
+## Deployment manifests (deploy/): Helm is not installable here, so the chart is rendered by a small Go
+## program on text/template (the engine Helm uses); pytest then checks every rendered manifest, the
+## compose file, the Dockerfiles and the systemd unit. Installs Go (Debian golang-go) if it is missing.
+GO            ?= go
+HELM_RENDER   := $(CACHE)/bin/helm-render
+deploy-check: venv
+	@command -v $(GO) >/dev/null || { apt-get update -qq && DEBIAN_FRONTEND=noninteractive apt-get install -y -qq golang-go; }
+	cd deploy/helm/render && unformatted=$$(gofmt -l .) && { test -z "$$unformatted" || { echo "gofmt: $$unformatted"; exit 1; }; } \
+	  && $(GO) vet ./... && $(GO) test -count=1 ./... && $(GO) build -o $(HELM_RENDER) .
+	ABP_HELM_RENDER=$(HELM_RENDER) $(PY) -m pytest -q deploy/tests
+
+test: ort venv lint check-oracle deploy-check test-rust test-python
 	@echo "make test: all checks passed"
 
 bench: ort

@@ -1,0 +1,107 @@
+# Local policy server on the CPU plus mock robots, for trying the stack and load testing without a GPU.
+#   docker compose -f deploy/compose.yaml up --build                       # server + 16 mock robots, 60 s
+#   ROBOTS=64 DURATION_S=120 docker compose -f deploy/compose.yaml up --build loadtest
+#   docker compose -f deploy/compose.yaml --profile sim up --build --scale robot=4  # full clients, sim arm
+#   docker compose -f deploy/compose.yaml --profile replicas up --build     # two replicas; then
+#     docker compose -f deploy/compose.yaml stop server                      # and watch the robots fail over
+# The load test writes its JSON report into the `reports` volume:
+#   docker compose -f deploy/compose.yaml cp loadtest:/var/lib/abp/loadtest.json .
+# Plaintext on a private bridge network only; see deploy/README.md for TLS.
+name: abpolicy
+
+x-server: &server
+  build:
+    context: ..
+    dockerfile: deploy/docker/server.Dockerfile
+    target: cpu
+  image: abp-server:cpu
+  command:
+    - --model=/models/oracle
+    - --device=cpu
+    - --listen=0.0.0.0:50051
+    - --metrics=0.0.0.0:9464
+    - --max-batch=16
+    - --max-wait-ms=2
+    - --plaintext
+  environment:
+    RUST_LOG: info,ort=warn
+  healthcheck:
+    test: ["CMD", "grpc_health_probe", "-addr=127.0.0.1:50051", "-service=abpolicy.v1.PolicyService"]
+    interval: 5s
+    timeout: 3s
+    start_period: 30s
+    retries: 5
+  user: "10001:10001"
+  read_only: true
+  tmpfs:
+    - /tmp
+  cap_drop:
+    - ALL
+  security_opt:
+    - no-new-privileges:true
+  stop_grace_period: 40s
+  restart: unless-stopped
+
+x-client: &client
+  build:
+    context: ..
+    dockerfile: deploy/docker/client.Dockerfile
+  image: abp-client:latest
+  environment:
+    RUST_LOG: info
+  user: "10001:10001"
+  read_only: true
+  cap_drop:
+    - ALL
+  security_opt:
+    - no-new-privileges:true
+
+services:
+  server:
+    <<: *server
+    ports:
+      - "50051:50051"
+      - "9464:9464"
+
+  # A second replica for failover tests (profile `replicas`; set ABP_SERVERS to both URLs).
+  server-2:
+    <<: *server
+    profiles: ["replicas"]
+    ports:
+      - "50052:50051"
+      - "9465:9464"
+
+  # N mock robots in one process, each a full policy link streaming at the control rate.
+  loadtest:
+    <<: *client
+    depends_on:
+      server:
+        condition: service_healthy
+      server-2:
+        condition: service_healthy
+        required: false
+    command:
+      - loadtest
+      - --server=${ABP_SERVERS:-http://server:50051}
+      - --robots=${ROBOTS:-16}
+      - --duration=${DURATION_S:-60}
+      - --rate=30
+      - --report=/var/lib/abp/loadtest.json
+    volumes:
+      - reports:/var/lib/abp
+
+  # The real edge client with the simulated arm (profile `sim`; scale with --scale robot=N).
+  robot:
+    <<: *client
+    profiles: ["sim"]
+    depends_on:
+      server:
+        condition: service_healthy
+    command:
+      - run
+      - --server=${ABP_SERVERS:-http://server:50051}
+      - --robot=sim
+    restart: on-failure
+
+volumes:
+  reports: {}

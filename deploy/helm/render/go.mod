@@ -1,0 +1,3 @@
+module abpolicy.invalid/deploy/helm/render
+
+go 1.19

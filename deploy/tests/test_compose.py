@@ -1,0 +1,107 @@
+"""Structure of deploy/compose.yaml: a CPU server and mock robots that can actually reach it."""
+
+from __future__ import annotations
+
+from typing import Any
+from urllib.parse import urlparse
+
+import pytest
+
+import chart
+import contract
+import dockerfile
+
+COMPOSE = contract.REPO / "deploy" / "compose.yaml"
+
+
+@pytest.fixture(scope="module")
+def compose() -> dict[str, Any]:
+    return chart.load_yaml(COMPOSE)
+
+
+def flag_values(args: list[str]) -> dict[str, str]:
+    out = {}
+    for a in args:
+        assert a.startswith("--"), a
+        k, _, v = a.partition("=")
+        out[k] = v
+    return out
+
+
+def resolve_default(value: str) -> str:
+    """`${VAR:-default}` as compose resolves it with VAR unset."""
+    if value.startswith("${") and ":-" in value:
+        return value[value.index(":-") + 2 : -1]
+    return value
+
+
+def test_services_and_profiles(compose: dict[str, Any]) -> None:
+    services = compose["services"]
+    assert set(services) == {"server", "server-2", "loadtest", "robot"}
+    assert "profiles" not in services["server"] and "profiles" not in services["loadtest"]
+    assert services["server-2"]["profiles"] == ["replicas"]
+    assert services["robot"]["profiles"] == ["sim"]
+    assert compose["volumes"] == {"reports": {}}
+
+
+@pytest.mark.parametrize(("service", "dockerfile_name"), [("server", "server"), ("loadtest", "client")])
+def test_images_build_from_the_repository_with_the_deploy_dockerfiles(
+    compose: dict[str, Any], service: str, dockerfile_name: str
+) -> None:
+    build = compose["services"][service]["build"]
+    context = (COMPOSE.parent / build["context"]).resolve()
+    assert context == contract.REPO
+    path = context / build["dockerfile"]
+    assert path == contract.REPO / "deploy" / "docker" / f"{dockerfile_name}.Dockerfile"
+    df = dockerfile.parse(path)
+    if "target" in build:
+        assert build["target"] in [s.name for s in df.stages]
+
+
+def test_server_runs_on_the_cpu_with_known_flags(compose: dict[str, Any]) -> None:
+    server = compose["services"]["server"]
+    assert server["build"]["target"] == "cpu"
+    args = server["command"]
+    assert contract.flags_in(args) <= contract.server_flags()
+    v = flag_values(args)
+    assert v["--device"] == "cpu" and v["--model"] == "/models/oracle" and "--plaintext" in v
+    grpc, metrics = contract.server_default_ports()
+    assert v["--listen"] == f"0.0.0.0:{grpc}" and v["--metrics"] == f"0.0.0.0:{metrics}"
+    assert server["ports"] == [f"{grpc}:{grpc}", f"{metrics}:{metrics}"]
+    health = server["healthcheck"]["test"]
+    assert health[:2] == ["CMD", "grpc_health_probe"]
+    assert f"-addr=127.0.0.1:{grpc}" in health
+    assert f"-service={contract.policy_service_name()}" in health
+    # Same unprivileged user as the image, read-only root with a writable /tmp.
+    assert server["user"] == "10001:10001" and server["read_only"] is True and server["tmpfs"] == ["/tmp"]
+    assert server["cap_drop"] == ["ALL"]
+    # Longer than the server's default drain (30 s), so SIGTERM's drain is not cut short.
+    assert server["stop_grace_period"] == "40s"
+    # The second replica is the same server on other host ports.
+    second = compose["services"]["server-2"]
+    assert second["command"] == args
+    assert second["ports"] == [f"50052:{grpc}", f"9465:{metrics}"]
+
+
+def test_mock_robots_wait_for_a_healthy_server_and_dial_it(compose: dict[str, Any]) -> None:
+    services = compose["services"]
+    lt = services["loadtest"]
+    assert lt["depends_on"]["server"] == {"condition": "service_healthy"}
+    assert lt["depends_on"]["server-2"] == {"condition": "service_healthy", "required": False}
+    args = lt["command"]
+    assert args[0] == "loadtest"
+    assert contract.flags_in(args[1:]) <= contract.client_loadtest_flags()
+    v = flag_values(args[1:])
+    assert int(resolve_default(v["--robots"])) >= 1
+    assert float(resolve_default(v["--duration"])) > 0 and v["--rate"] == "30"
+    grpc, _ = contract.server_default_ports()
+    for url in resolve_default(v["--server"]).split(","):
+        u = urlparse(url)
+        assert u.scheme == "http" and u.hostname in services and u.port == grpc, url
+    assert v["--report"].startswith("/var/lib/abp/")
+    assert lt["volumes"] == ["reports:/var/lib/abp"]
+    robot = services["robot"]
+    assert robot["command"][0] == "run"
+    assert contract.flags_in(robot["command"][1:]) <= contract.client_run_flags()
+    assert flag_values(robot["command"][1:])["--robot"] == "sim"
+    assert robot["depends_on"]["server"] == {"condition": "service_healthy"}

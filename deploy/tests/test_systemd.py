@@ -1,0 +1,176 @@
+"""The edge client's systemd unit, its environment file, its config and the CAN network file."""
+
+from __future__ import annotations
+
+import re
+import shlex
+import tomllib
+from pathlib import Path
+from urllib.parse import urlparse
+
+import pytest
+
+import contract
+
+SYSTEMD = contract.REPO / "deploy" / "systemd"
+
+
+def parse_unit(path: Path) -> dict[str, dict[str, list[str]]]:
+    """systemd's INI dialect: sections, `Key=value`, repeated keys accumulate (configparser rejects them)."""
+    sections: dict[str, dict[str, list[str]]] = {}
+    current = None
+    for n, raw in enumerate(path.read_text(encoding="utf-8").splitlines(), 1):
+        line = raw.strip()
+        if not line or line.startswith(("#", ";")):
+            continue
+        if line.startswith("[") and line.endswith("]"):
+            current = sections.setdefault(line[1:-1], {})
+            continue
+        assert current is not None, f"{path.name}:{n}: key outside a section"
+        assert "=" in line, f"{path.name}:{n}: not Key=value: {line}"
+        key, _, value = line.partition("=")
+        assert re.fullmatch(r"[A-Za-z][A-Za-z0-9]*", key.strip()), f"{path.name}:{n}: bad key {key!r}"
+        current.setdefault(key.strip(), []).append(value.strip())
+    return sections
+
+
+def parse_env(path: Path) -> dict[str, str]:
+    out = {}
+    for n, raw in enumerate(path.read_text(encoding="utf-8").splitlines(), 1):
+        line = raw.strip()
+        if not line or line.startswith("#"):
+            continue
+        key, sep, value = line.partition("=")
+        assert sep and re.fullmatch(r"[A-Z_][A-Z0-9_]*", key), f"{path.name}:{n}: {line}"
+        out[key] = value
+    return out
+
+
+@pytest.fixture(scope="module")
+def unit() -> dict[str, dict[str, list[str]]]:
+    return parse_unit(SYSTEMD / "abp-client.service")
+
+
+@pytest.fixture(scope="module")
+def env() -> dict[str, str]:
+    return parse_env(SYSTEMD / "abp-client.env")
+
+
+def one(unit: dict[str, dict[str, list[str]]], section: str, key: str) -> str:
+    values = unit[section][key]
+    assert len(values) == 1, f"{key} set {len(values)} times"
+    return values[0]
+
+
+def test_sections_and_start_order(unit: dict[str, dict[str, list[str]]]) -> None:
+    assert set(unit) == {"Unit", "Service", "Install"}
+    assert one(unit, "Unit", "Description")
+    assert "network-online.target" in unit["Unit"]["Wants"]
+    after = " ".join(unit["Unit"]["After"]).split()
+    assert {"network-online.target", "sys-subsystem-net-devices-can0.device"} <= set(after)
+    assert one(unit, "Unit", "BindsTo") == "sys-subsystem-net-devices-can0.device"
+    assert one(unit, "Install", "WantedBy") == "multi-user.target"
+
+
+def test_exec_start_runs_the_client_with_known_flags_and_defined_variables(
+    unit: dict[str, dict[str, list[str]]], env: dict[str, str]
+) -> None:
+    assert one(unit, "Service", "EnvironmentFile") == "/etc/abp/abp-client.env"
+    cmd = shlex.split(one(unit, "Service", "ExecStart"))
+    assert cmd[:2] == ["/usr/local/bin/abp-client", "run"]
+    flags = [w for w in cmd if w.startswith("--")]
+    assert set(flags) <= contract.client_run_flags()
+    assert {"--config", "--server", "--robot", "--can"} <= set(flags)
+    assert cmd[cmd.index("--config") + 1] == "/etc/abp/client.toml"
+    used = set(re.findall(r"\$\{?(\w+)\}?", one(unit, "Service", "ExecStart")))
+    assert used == {"ABP_SERVER", "ABP_ROBOT", "ABP_CAN", "ABP_SECURITY_ARGS", "ABP_EXTRA_ARGS"}
+    assert used <= set(env), used - set(env)
+    # Optional flag groups are unbraced ($X: split on spaces, gone when empty); values are braced.
+    assert "$ABP_SECURITY_ARGS $ABP_EXTRA_ARGS" in one(unit, "Service", "ExecStart")
+
+
+def test_restart_policy(unit: dict[str, dict[str, list[str]]]) -> None:
+    assert one(unit, "Service", "Restart") == "on-failure"
+    assert one(unit, "Service", "RestartSec") == "2s"
+    assert int(one(unit, "Unit", "StartLimitBurst")) >= 1
+    assert one(unit, "Service", "Type") == "exec"
+    assert one(unit, "Service", "User") == "abp" != "root"
+
+
+def test_real_time_settings_are_consistent_with_the_client_config(unit: dict[str, dict[str, list[str]]]) -> None:
+    svc = "Service"
+    assert one(unit, svc, "CPUSchedulingPolicy") == "fifo"
+    process_prio = int(one(unit, svc, "CPUSchedulingPriority"))
+    rtprio = int(one(unit, svc, "LimitRTPRIO"))
+    config = tomllib.loads((SYSTEMD / "client.toml").read_text())
+    thread_prio = config["realtime_priority"]
+    # The control thread outranks the rest of the process and stays within the limit.
+    assert 1 <= process_prio < thread_prio <= rtprio <= 99
+    assert one(unit, svc, "LimitMEMLOCK") == "infinity"
+    cpus = [int(c) for c in one(unit, svc, "CPUAffinity").split()]
+    assert cpus == [2, 3]
+    assert one(unit, svc, "RestrictRealtime") == "no"  # "yes" forbids SCHED_FIFO
+    assert int(one(unit, svc, "OOMScoreAdjust")) < 0
+
+
+def test_hardening_keeps_can_and_scheduling_working(unit: dict[str, dict[str, list[str]]]) -> None:
+    svc = unit["Service"]
+    families = " ".join(svc["RestrictAddressFamilies"]).split()
+    assert {"AF_CAN", "AF_INET", "AF_INET6", "AF_UNIX"} <= set(families)
+    assert "PrivateNetwork" not in svc  # CAN interfaces live in the host's network namespace
+    for key, value in {
+        "NoNewPrivileges": "yes",
+        "ProtectSystem": "strict",
+        "ProtectHome": "yes",
+        "PrivateTmp": "yes",
+        "ProtectKernelModules": "yes",
+        "ProtectKernelTunables": "yes",
+        "ProtectControlGroups": "yes",
+        "LockPersonality": "yes",
+        "MemoryDenyWriteExecute": "yes",
+        "SystemCallArchitectures": "native",
+        "StateDirectory": "abp",
+    }.items():
+        assert svc[key] == [value], key
+    assert svc["CapabilityBoundingSet"] == [""]
+    # The filter allows @system-service (with @resources: sched_setscheduler, setrlimit) and denies
+    # nothing that the real-time setup or CAN sockets use.
+    filters = svc["SystemCallFilter"]
+    assert filters[0] == "@system-service"
+    denied = {s for f in filters[1:] for s in f.lstrip("~").split()}
+    assert all(f.startswith("~") for f in filters[1:])
+    assert not denied & {"@resources", "@memlock", "@network-io", "sched_setscheduler", "setrlimit", "socket"}
+    # The state directory is writable under ProtectSystem=strict, and it is where the client writes.
+    config = tomllib.loads((SYSTEMD / "client.toml").read_text())
+    assert one(unit, "Service", "WorkingDirectory") == "/var/lib/abp"
+    for key in ("record", "report"):
+        assert config[key].startswith("/var/lib/abp/")
+
+
+def test_client_config_uses_only_keys_the_client_accepts() -> None:
+    config = tomllib.loads((SYSTEMD / "client.toml").read_text())
+    keys = contract.client_file_config_keys()
+    assert {"server", "realtime_priority", "rate_hz"} <= keys  # the parser sees the real struct
+    assert set(config) <= keys, set(config) - keys
+    assert config["mode"] == "async" and config["merge"] == "ccr" and config["rate_hz"] == 30.0
+
+
+def test_env_file_values(env: dict[str, str]) -> None:
+    for url in env["ABP_SERVER"].split(","):
+        u = urlparse(url)
+        assert u.scheme == "https" and u.hostname and u.port, url
+    assert env["ABP_ROBOT"] in {"piper", "sim"}
+    assert env["ABP_CAN"] == "can0"
+    security = shlex.split(env["ABP_SECURITY_ARGS"])
+    assert [w for w in security if w.startswith("--")] == ["--tls-ca", "--tls-cert", "--tls-key", "--token-file"]
+    assert set(security[0::2]) <= contract.client_run_flags()
+    assert all(p.startswith("/etc/abp/") for p in security[1::2])
+
+
+def test_can_network_matches_the_unit_and_the_piper_bitrate(env: dict[str, str]) -> None:
+    net = parse_unit(SYSTEMD / "80-can0.network")
+    assert net["Match"]["Name"] == [env["ABP_CAN"]]
+    assert net["CAN"]["BitRate"] == ["1M"]
+    # The Piper driver's own hint names the same bitrate.
+    assert "bitrate 1000000" in contract.read("client/src/robot/piper/bus.rs")
+    assert net["CAN"]["RestartSec"] == ["100ms"]
