@@ -79,11 +79,13 @@ test-python: venv-torch
 ## program on text/template (the engine Helm uses); pytest then checks every rendered manifest, the
 ## compose file, the Dockerfiles and the systemd unit. Installs Go (Debian golang-go) if it is missing.
 GO            ?= go
+GOENV_DEPLOY  := GOCACHE=$(CACHE)/go-build GOPATH=$(CACHE)/go
 HELM_RENDER   := $(CACHE)/bin/helm-render
 deploy-check: venv
 	@command -v $(GO) >/dev/null || { apt-get update -qq && DEBIAN_FRONTEND=noninteractive apt-get install -y -qq golang-go; }
 	cd deploy/helm/render && unformatted=$$(gofmt -l .) && { test -z "$$unformatted" || { echo "gofmt: $$unformatted"; exit 1; }; } \
-	  && $(GO) vet ./... && $(GO) test -count=1 ./... && $(GO) build -o $(HELM_RENDER) .
+	  && $(GOENV_DEPLOY) $(GO) vet ./... && $(GOENV_DEPLOY) $(GO) test -count=1 ./... \
+	  && $(GOENV_DEPLOY) $(GO) build -o $(HELM_RENDER) .
 	ABP_HELM_RENDER=$(HELM_RENDER) $(PY) -m pytest -q deploy/tests
 
 test: ort venv lint check-oracle deploy-check test-rust test-python

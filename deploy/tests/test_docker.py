@@ -191,3 +191,4 @@ def test_context_copies_name_existing_paths(server: dockerfile.Dockerfile) -> No
             if src is None:
                 for p in paths:
                     assert (REPO / p).exists(), p
+
