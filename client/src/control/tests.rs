@@ -371,3 +371,91 @@ fn a_tick_neither_allocates_nor_frees_even_when_switching_plans() {
     }
     assert_eq!(r.live.chunk_switches.load(Ordering::Relaxed), 39);
 }
+
+/// A robot whose tick `slow_tick` takes `stall` of (manual) time, to overrun deadlines.
+struct SlowRobot {
+    inner: SimArm,
+    clock: Arc<ManualClock>,
+    reads: u64,
+    slow_tick: u64,
+    stall: Duration,
+}
+
+impl crate::robot::Robot for SlowRobot {
+    fn profile(&self) -> &crate::robot::RobotProfile {
+        self.inner.profile()
+    }
+    fn start(&mut self, now: Duration) -> Result<(), crate::robot::RobotError> {
+        self.inner.start(now)
+    }
+    fn read_state(
+        &mut self,
+        now: Duration,
+        state: &mut [f64],
+    ) -> Result<(), crate::robot::RobotError> {
+        if self.reads == self.slow_tick {
+            self.clock.advance(self.stall);
+        }
+        self.reads += 1;
+        self.inner.read_state(now, state)
+    }
+    fn command(&mut self, now: Duration, target: &[f64]) -> Result<(), crate::robot::RobotError> {
+        self.inner.command(now, target)
+    }
+    fn stop(&mut self, now: Duration) -> Result<(), crate::robot::RobotError> {
+        self.inner.stop(now)
+    }
+}
+
+#[test]
+fn an_overrun_skips_the_deadlines_it_missed_and_counts_them() {
+    let clock = Arc::new(ManualClock::new(Duration::ZERO));
+    let robot = SlowRobot {
+        inner: SimArm::piper(SimConfig::default()).unwrap(),
+        clock: Arc::clone(&clock),
+        reads: 0,
+        slow_tick: 10,
+        // 2.5 periods: deadlines 11 and 12 pass during tick 10's work.
+        stall: Duration::from_secs_f64(2.5 / RATE_HZ),
+    };
+    let plans = Arc::new(ArcSwapOption::empty());
+    let history = Arc::new(ExecutedHistory::new(64, DOF));
+    let (tx, _rx) = watch::channel(Observation::empty(8, DOF));
+    let (producer, mut consumer) = rtrb::RingBuffer::new(1024);
+    let live = Arc::new(LiveStats::default());
+    let mut controller = Controller::new(
+        Box::new(robot),
+        ControllerConfig {
+            period_s: 1.0 / RATE_HZ,
+            mode: ExecutionMode::Async,
+            state_history: 8,
+            history_steps: P,
+            execute_horizon: 4,
+        },
+        ControllerLinks {
+            plans,
+            history,
+            observations: tx,
+            records: Some(producer),
+            live: Arc::clone(&live),
+        },
+    )
+    .unwrap();
+    let config = LoopConfig {
+        rate_hz: RATE_HZ,
+        duration: Some(Duration::from_secs(1)),
+        realtime_priority: None,
+    };
+    let stop = AtomicBool::new(false);
+    let (result, ticks) = run_loop(&mut controller, clock.as_ref(), &config, &stop, &live);
+    result.unwrap();
+    // Tick 10's work ended 2.5 periods after its deadline, past deadline 12: deadline 11 is skipped
+    // (missed) and tick 12 runs at once, half a period late; tick 13 is on time again.
+    assert_eq!(live.missed_deadlines.load(Ordering::Relaxed), 1);
+    assert_eq!(ticks, 29);
+    let recs = drain(&mut consumer);
+    let indices: Vec<u64> = recs.iter().map(|r| r.tick).collect();
+    assert_eq!(&indices[9..13], &[9, 10, 12, 13]);
+    assert_abs_diff_eq!(recs[11].wake_late_s, 0.5 / RATE_HZ, epsilon = 1e-6);
+    assert_eq!(recs[12].wake_late_s, 0.0);
+}
