@@ -124,8 +124,28 @@ def _export(module: nn.Module, args: tuple, path: Path, input_names: list[str], 
     program.save(str(path), external_data=False)
 
 
+def check_spec_matches_model(model: ABPolicyModel, spec: PolicySpec) -> None:
+    """Refuse a policy.json that describes another network than the one exported (ValueError names it)."""
+    cfg = model.cfg
+    pairs = {
+        "action_dim": (spec.action_dim, cfg.action_dim),
+        "num_control_points": (spec.num_control_points, cfg.num_control_points),
+        "state_dim": (spec.state_dim, cfg.state_dim),
+        "state_history": (spec.state_history, cfg.state_history),
+        "extras": ([(e["name"], list(e["shape"])) for e in spec.extras], [(k, v) for k, v in cfg.extras.items()]),
+        "cameras": (
+            [(c["name"], c["width"], c["height"]) for c in spec.cameras],
+            [(c.name, c.width, c.height) for c in cfg.cameras],
+        ),
+    }
+    for key, (in_spec, in_model) in pairs.items():
+        if in_spec != in_model:
+            raise ValueError(f"policy.json {key} is {in_spec} but the model has {in_model}")
+
+
 def export_package(model: ABPolicyModel, spec: PolicySpec, out_dir: Path) -> Path:
     """Write encoder.onnx, velocity.onnx and policy.json for a model into out_dir (created if needed)."""
+    check_spec_matches_model(model, spec)
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
     model = model.eval().cpu()

@@ -180,3 +180,17 @@ def test_checkpoint_to_package_cli(tmp_path: Path, capsys) -> None:
     assert spec.name == "npy-policy" and spec.sampler_steps == 7 and spec.extras == [] and spec.cameras == []
     enc = onnx.load(pkg / "encoder.onnx")
     assert [i.name for i in enc.graph.input] == ["state"]
+
+
+def test_spec_that_does_not_describe_the_model_is_refused(tmp_path: Path) -> None:
+    cfg = ModelConfig(**CFG)
+    model = ABPolicyModel(cfg)
+    spec = spec_for(cfg)
+    spec.extras = list(reversed(spec.extras))  # the encoder's inputs would be fed in the wrong order
+    with pytest.raises(ValueError, match="policy.json extras is"):
+        export_package(model, spec, tmp_path)
+    spec = spec_for(cfg)
+    spec.state_history = 4
+    with pytest.raises(ValueError, match="policy.json state_history is 4 but the model has 5"):
+        export_package(model, spec, tmp_path)
+    assert list(tmp_path.iterdir()) == []

@@ -11,6 +11,7 @@ import pytest
 import torch
 
 from abp_train.data import load_episodes
+from abp_train.evaluate import evaluate
 from abp_train.train import ChunkDataset, TrainConfig, build, load_checkpoint, main, split_episodes, train
 
 from conftest import FIXTURES
@@ -61,6 +62,11 @@ def test_training_lowers_validation_loss_and_checkpoints_reload(tmp_path: Path) 
     phase = np.concatenate([ep.extras["phase"] for ep in train_eps.episodes])
     np.testing.assert_allclose(model.encoder.extra_low_phase.numpy(), phase.min(0), rtol=1e-6)
     np.testing.assert_allclose(model.encoder.extra_high_phase.numpy(), phase.max(0), rtol=1e-6)
+    # Sampled chunks on the held-out episodes beat holding the current action for the whole horizon.
+    report = evaluate(Path(summary["last"]), stride=2)
+    assert report.chunks == 3 * 20
+    assert report.fit_mae < 0.01  # a sinusoid over 40 steps is nearly a cubic spline with 6 points
+    assert report.policy_mae < 0.6 * report.hold_mae, report
     best, _, best_ckpt = load_checkpoint(Path(summary["best"]))
     assert best_ckpt["val_loss"] == pytest.approx(min(r["val_loss"] for r in summary["history"][1:]))
 
