@@ -7,7 +7,12 @@ from pathlib import Path
 
 import pytest
 
-sys.path.insert(0, str(Path(__file__).resolve().parent))
+HERE = Path(__file__).resolve().parent
+sys.path.insert(0, str(HERE))
+# Where `make deploy-check` installs kubernetes-validate (deploy/tests/requirements.txt).
+DEPLOY_PY = HERE.parents[1] / ".cache" / "deploy-py"
+if DEPLOY_PY.is_dir() and str(DEPLOY_PY) not in sys.path:
+    sys.path.append(str(DEPLOY_PY))
 
 import chart  # noqa: E402
 
