@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import re
 import shlex
+import shutil
+import subprocess
 import tomllib
 from pathlib import Path
 from urllib.parse import urlparse
@@ -174,3 +176,49 @@ def test_can_network_matches_the_unit_and_the_piper_bitrate(env: dict[str, str])
     # The Piper driver's own hint names the same bitrate.
     assert "bitrate 1000000" in contract.read("client/src/robot/piper/bus.rs")
     assert net["CAN"]["RestartSec"] == ["100ms"]
+
+
+def analyzable_copy(tmp_path: Path) -> Path:
+    """The unit with ExecStart's binary swapped for a stub (verify insists the executable exists)."""
+    stub = tmp_path / "abp-client"
+    stub.write_text("#!/bin/sh\n")
+    stub.chmod(0o755)
+    unit = tmp_path / "abp-client.service"
+    unit.write_text((SYSTEMD / "abp-client.service").read_text().replace("/usr/local/bin/abp-client", str(stub)))
+    return unit
+
+
+def systemd_analyze() -> str:
+    exe = shutil.which("systemd-analyze")
+    if exe is None:
+        pytest.fail("systemd-analyze is missing: `make deploy-check` installs Debian's systemd")
+    return exe
+
+
+def test_systemd_analyze_verify_accepts_every_line(tmp_path: Path) -> None:
+    unit = analyzable_copy(tmp_path)
+    proc = subprocess.run(
+        [systemd_analyze(), "verify", "--man=no", str(unit)], capture_output=True, text=True, timeout=60
+    )
+    # verify exits 0 on unknown keys and bad values (it only warns), so any output is a failure.
+    assert proc.returncode == 0 and proc.stdout == "" and proc.stderr == "", proc.stderr
+    # And it does report a misspelt key, so an empty output means something.
+    unit.write_text(unit.read_text().replace("RestrictRealtime=no", "RestrictRealtme=no"))
+    bad = subprocess.run(
+        [systemd_analyze(), "verify", "--man=no", str(unit)], capture_output=True, text=True, timeout=60
+    )
+    assert "Unknown key 'RestrictRealtme'" in bad.stderr
+
+
+def test_systemd_security_exposure_is_low(tmp_path: Path) -> None:
+    unit = analyzable_copy(tmp_path)
+    proc = subprocess.run(
+        [systemd_analyze(), "security", "--offline=yes", "--no-pager", str(unit)],
+        capture_output=True,
+        text=True,
+        timeout=60,
+    )
+    m = re.search(r"Overall exposure level for abp-client\.service: (\d+\.\d+)", proc.stdout + proc.stderr)
+    assert m, proc.stdout[-2000:]
+    # 10 is unconfined; what is left is inherent: host network (CAN), SCHED_FIFO, @resources for it.
+    assert float(m.group(1)) <= 2.0, proc.stdout
