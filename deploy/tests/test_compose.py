@@ -2,6 +2,11 @@
 
 from __future__ import annotations
 
+import importlib.util
+import os
+import subprocess
+import sys
+from pathlib import Path
 from typing import Any
 from urllib.parse import urlparse
 
@@ -105,3 +110,26 @@ def test_mock_robots_wait_for_a_healthy_server_and_dial_it(compose: dict[str, An
     assert contract.flags_in(robot["command"][1:]) <= contract.client_run_flags()
     assert flag_values(robot["command"][1:])["--robot"] == "sim"
     assert robot["depends_on"]["server"] == {"condition": "service_healthy"}
+
+
+def check_jsonschema(path: Path) -> subprocess.CompletedProcess[str]:
+    """Validates a compose file against the Compose Specification schema that check-jsonschema vendors."""
+    if importlib.util.find_spec("check_jsonschema") is None:
+        pytest.fail("check-jsonschema is missing: `make deploy-check` installs deploy/tests/requirements.txt")
+    env = dict(os.environ, PYTHONPATH=os.pathsep.join(p for p in sys.path if p))
+    return subprocess.run(
+        [sys.executable, "-m", "check_jsonschema", "--builtin-schema", "vendor.compose-spec", str(path)],
+        capture_output=True,
+        text=True,
+        timeout=120,
+        env=env,
+    )
+
+
+def test_compose_file_matches_the_compose_specification(tmp_path: Path) -> None:
+    ok = check_jsonschema(COMPOSE)
+    assert ok.returncode == 0 and "ok -- validation done" in ok.stdout, ok.stdout + ok.stderr
+    bad = tmp_path / "compose.yaml"
+    bad.write_text(COMPOSE.read_text().replace("condition: service_healthy", "condition: service_healty", 1))
+    refused = check_jsonschema(bad)
+    assert refused.returncode != 0 and "service_healty" in refused.stdout
