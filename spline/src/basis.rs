@@ -42,6 +42,8 @@ pub struct BSplineBasis {
     num_control_points: usize,
     domain_end: f64,
     knots: Arc<[f64]>,
+    /// Segments per unit of u, `(N - p) / domain_end`, for the direct span lookup.
+    inverse_step: f64,
     /// Reciprocal knot differences of Cox–de Boor, per span: the u-independent denominators
     /// `knots[s + r + 1] - knots[s + 1 + r - j]` for j in 1..=p, r in 0..j, so evaluation never divides.
     inverse_differences: Arc<[f64]>,
@@ -103,6 +105,7 @@ impl BSplineBasis {
             num_control_points,
             domain_end,
             knots: knots.into(),
+            inverse_step: segments as f64 / domain_end,
             inverse_differences: inverse_differences.into(),
         })
     }
@@ -152,21 +155,30 @@ impl BSplineBasis {
     /// to the last non-empty span, as in scipy. `u` must already be clamped and not NaN.
     fn span(&self, u: f64) -> usize {
         let knots = &self.knots;
-        let n = self.num_control_points;
+        let (p, n) = (self.degree, self.num_control_points);
         if u >= knots[n] {
             return n - 1;
         }
-        // Invariant: knots[lo] <= u < knots[hi].
-        let (mut lo, mut hi) = (self.degree, n);
-        while hi - lo > 1 {
-            let mid = (lo + hi) / 2;
-            if u < knots[mid] {
-                hi = mid;
-            } else {
-                lo = mid;
-            }
+        // The breakpoints are uniform: guess the span directly, then correct the rounding (at most a
+        // step either way) against the stored knots, so the answer is exactly the knot search's.
+        let guess = (u * self.inverse_step) as usize; // saturating: u >= 0 here
+        let mut span = (p + guess).min(n - 1);
+        while span > p && u < knots[span] {
+            span -= 1;
         }
-        lo
+        while span < n - 1 && u >= knots[span + 1] {
+            span += 1;
+        }
+        span
+    }
+
+    /// The basis values at a finite `u` already inside the domain (CCR validates its positions once).
+    pub(crate) fn values_in_domain(&self, u: f64) -> BasisValues {
+        let span = self.span(u);
+        BasisValues {
+            first: span - self.degree,
+            values: self.values_at_span(span, u),
+        }
     }
 
     /// The non-zero basis functions' `order`-th derivative with respect to `u` at `u` (clamped into the
@@ -194,17 +206,31 @@ impl BSplineBasis {
     /// Cox–de Boor (Piegl & Tiller, The NURBS Book, algorithm A2.2): the values of basis functions
     /// `span - p ..= span` at `u`, with the denominators' reciprocals precomputed.
     fn values_at_span(&self, span: usize, u: f64) -> [f64; MAX_ORDER] {
-        let p = self.degree;
-        let knots = &self.knots;
-        let block = triangle_index(p + 1, 0);
-        let inverse = &self.inverse_differences[(span - p) * block..(span - p + 1) * block];
+        // One instance per degree, so that the triangular loops unroll completely.
+        match self.degree {
+            1 => self.values_at_span_fixed::<1>(span, u),
+            2 => self.values_at_span_fixed::<2>(span, u),
+            3 => self.values_at_span_fixed::<3>(span, u),
+            4 => self.values_at_span_fixed::<4>(span, u),
+            5 => self.values_at_span_fixed::<5>(span, u),
+            6 => self.values_at_span_fixed::<6>(span, u),
+            _ => self.values_at_span_fixed::<MAX_DEGREE>(span, u),
+        }
+    }
+
+    /// [`BSplineBasis::values_at_span`] for degree `P` (= `self.degree`).
+    fn values_at_span_fixed<const P: usize>(&self, span: usize, u: f64) -> [f64; MAX_ORDER] {
+        let block = triangle_index(P + 1, 0);
+        // knots[span + 1 - P ..= span + P], re-indexed from 0: knot span + i - P + 1 is local[i].
+        let local = &self.knots[span + 1 - P..span + P + 1];
+        let inverse = &self.inverse_differences[(span - P) * block..(span - P + 1) * block];
         let mut values = [0.0; MAX_ORDER];
         let mut left = [0.0; MAX_ORDER];
         let mut right = [0.0; MAX_ORDER];
         values[0] = 1.0;
-        for j in 1..=p {
-            left[j] = u - knots[span + 1 - j];
-            right[j] = knots[span + j] - u;
+        for j in 1..=P {
+            left[j] = u - local[P - j];
+            right[j] = local[P + j - 1] - u;
             let mut saved = 0.0;
             for r in 0..j {
                 // values[r] / (right[r + 1] + left[j - r]), the sum being a knot difference.

@@ -16,7 +16,9 @@
 //! `n_free x n_free` normal equations
 //! `(B_freeᵀ B_free + w e eᵀ) c_free = B_freeᵀ (x - B_fixed c_fixed) + w c_pred,last e`
 //! (e = the last free unit vector) by Cholesky; the matrix is the same for every dimension, so it is
-//! factored once per call.
+//! factored once per call. It is solved in the equivalent correction form: with the prediction's
+//! errors `e_m = x_m - pred(u_m)` and `δ = c_free - c_pred,free`,
+//! `(B_freeᵀ B_free + w e eᵀ) δ = B_freeᵀ e`, so a history drawn from the prediction gives δ = 0.
 //!
 //! Conditioning: the Cholesky pivot of unknown i, divided by the diagonal entry `A_ii`, is
 //! `1 - R²_i`, the part of free column i (in the normal-equation metric) not explained by the columns
@@ -82,10 +84,12 @@ pub struct CcrSolver {
     samples: Vec<BasisValues>,
     /// Row-major n_free x n_free normal matrix, overwritten by its Cholesky factor (lower triangle).
     normal: Vec<f64>,
-    /// Right-hand side / solution for one dimension.
+    /// One dimension's right-hand side, then its correction δ (padded to N entries).
     rhs: Vec<f64>,
     /// Reciprocals of the Cholesky factor's diagonal (so the solves multiply instead of divide).
     inverse_diagonal: Vec<f64>,
+    /// One dimension's prediction errors `x_m - pred(u_m)`.
+    errors: Vec<f64>,
 }
 
 impl CcrSolver {
@@ -101,6 +105,7 @@ impl CcrSolver {
             normal: Vec::with_capacity(max_free * max_free),
             rhs: Vec::with_capacity(max_free),
             inverse_diagonal: Vec::with_capacity(max_free),
+            errors: Vec::with_capacity(max_samples),
         }
     }
 
@@ -218,7 +223,7 @@ impl CcrSolver {
                     domain_end: basis.domain_end(),
                 });
             }
-            let values = basis.evaluate(u, 0)?;
+            let values = basis.values_in_domain(u);
             let touches_free =
                 (0..=degree).any(|j| values.first + j < n_free && values.values[j] != 0.0);
             usable_samples += usize::from(touches_free);
@@ -253,11 +258,9 @@ impl CcrSolver {
             .extend((0..n_free).map(|i| 1.0 / self.normal[i * n_free + i]));
 
         // Solve and score per refit dimension, with the basis loops unrolled for the degree.
-        self.rhs.resize(n_free, 0.0);
         let problem = Problem {
             n,
             n_free,
-            weight,
             predicted: predicted.as_slice(),
             executed: executed.as_slice(),
             refit_dims,
@@ -289,9 +292,15 @@ impl CcrSolver {
         })
     }
 
-    /// Builds each refit dimension's right-hand side, solves it with the factored normal matrix,
-    /// writes the free points into `out` (column-major N x D) and returns (Σ residual², max |residual|).
-    /// `ORDER` = degree + 1, so the loops over a sample's non-zero basis functions unroll.
+    /// Builds each refit dimension's right-hand side, solves it for the correction δ with the factored
+    /// normal matrix, writes the free points into `out` (column-major N x D, already holding the
+    /// prediction) and returns (Σ residual², max |residual|).
+    ///
+    /// Solving for δ = c_free - c_pred,free against the prediction's errors e_m = x_m - pred(u_m)
+    /// gives the penalty a zero right-hand side and an exact history δ = 0 exactly. `ORDER` =
+    /// degree + 1, so the loops over a sample's non-zero basis functions unroll; `rhs` is padded to N
+    /// entries so they need no branch (the fixed points' slots are zeroed before use as δ).
+    #[allow(clippy::needless_range_loop)] // j indexes several fixed-size arrays in step
     fn solve_dims<const ORDER: usize>(
         &mut self,
         problem: &Problem<'_>,
@@ -300,7 +309,6 @@ impl CcrSolver {
         let Problem {
             n,
             n_free,
-            weight,
             predicted,
             executed,
             refit_dims,
@@ -308,43 +316,46 @@ impl CcrSolver {
         let samples_count = self.samples.len();
         let mut sum_sq = 0.0;
         let mut max_abs: f64 = 0.0;
+        self.rhs.resize(n, 0.0);
+        self.errors.resize(samples_count, 0.0);
         for &d in refit_dims {
             let predicted_col = &predicted[d * n..(d + 1) * n];
             let executed_col = &executed[d * samples_count..(d + 1) * samples_count];
             self.rhs.fill(0.0);
-            for (sample, &x) in self.samples.iter().zip(executed_col) {
+            for ((sample, &x), e) in self.samples.iter().zip(executed_col).zip(&mut self.errors) {
                 let first = sample.first;
-                let points = &predicted_col[first..first + ORDER];
-                let values = &sample.values[..ORDER];
-                let mut target = x;
+                let values = fixed_array::<ORDER>(&sample.values);
+                let points = fixed_array::<ORDER>(&predicted_col[first..]);
+                let mut prediction = 0.0;
                 for j in 0..ORDER {
-                    if first + j >= n_free {
-                        target -= values[j] * points[j];
-                    }
+                    prediction += values[j] * points[j];
                 }
+                *e = x - prediction;
+                let rhs = fixed_array_mut::<ORDER>(&mut self.rhs[first..]);
                 for j in 0..ORDER {
-                    // rhs has n_free entries: exactly the free points get a term.
-                    if let Some(r) = self.rhs.get_mut(first + j) {
-                        *r += values[j] * target;
-                    }
+                    rhs[j] += values[j] * *e;
                 }
             }
-            self.rhs[n_free - 1] += weight * predicted_col[n_free - 1];
-            cholesky_solve_in_place(&self.normal, &self.inverse_diagonal, &mut self.rhs);
+            let (delta, unused) = self.rhs.split_at_mut(n_free);
+            unused.fill(0.0);
+            cholesky_solve_in_place(&self.normal, &self.inverse_diagonal, delta);
             let out_col = &mut out[d * n..(d + 1) * n];
-            out_col[..n_free].copy_from_slice(&self.rhs);
-
-            for (sample, &x) in self.samples.iter().zip(executed_col) {
-                let first = sample.first;
-                let points = &out_col[first..first + ORDER];
-                let values = &sample.values[..ORDER];
-                let mut value = 0.0;
+            for ((c, p), dc) in out_col.iter_mut().zip(predicted_col).zip(delta.iter()) {
+                *c = p + dc;
+            }
+            for (sample, &e) in self.samples.iter().zip(&self.errors) {
+                let values = fixed_array::<ORDER>(&sample.values);
+                let delta = fixed_array::<ORDER>(&self.rhs[sample.first..]);
+                let mut correction = 0.0;
                 for j in 0..ORDER {
-                    value += values[j] * points[j];
+                    correction += values[j] * delta[j];
                 }
-                let r = value - x;
+                let r = correction - e;
                 sum_sq += r * r;
-                max_abs = max_abs.max(r.abs());
+                // Plain comparison (f64::max also orders NaN; a NaN result is rejected by the caller).
+                if r.abs() > max_abs {
+                    max_abs = r.abs();
+                }
             }
         }
         (sum_sq, max_abs)
@@ -368,11 +379,27 @@ pub fn ccr_refit(
     CcrSolver::new().refit(basis, predicted, executed_u, executed, refit_dims, config)
 }
 
+/// The first `ORDER` entries of `values` as an array reference (the callers' slices always hold them:
+/// a sample's basis functions `first..first + ORDER` are control points, so `first + ORDER <= N`).
+fn fixed_array<const ORDER: usize>(values: &[f64]) -> &[f64; ORDER] {
+    match values.first_chunk::<ORDER>() {
+        Some(array) => array,
+        None => unreachable!("basis span beyond the control points"),
+    }
+}
+
+/// [`fixed_array`] for a mutable slice.
+fn fixed_array_mut<const ORDER: usize>(values: &mut [f64]) -> &mut [f64; ORDER] {
+    match values.first_chunk_mut::<ORDER>() {
+        Some(array) => array,
+        None => unreachable!("basis span beyond the control points"),
+    }
+}
+
 /// The inputs of one refit that every dimension shares (column-major slices).
 struct Problem<'a> {
     n: usize,
     n_free: usize,
-    weight: f64,
     predicted: &'a [f64],
     executed: &'a [f64],
     refit_dims: &'a [usize],
@@ -452,6 +479,19 @@ fn cholesky_in_place(a: &mut [f64], size: usize) -> Result<(), SplineError> {
 /// Solves L Lᵀ x = b in place, L being the lower triangle written by [`cholesky_in_place`] and
 /// `inverse_diagonal` the reciprocals of its diagonal.
 fn cholesky_solve_in_place(l: &[f64], inverse_diagonal: &[f64], b: &mut [f64]) {
+    // The usual free-point counts get fully unrolled instances.
+    match b.len() {
+        2 => cholesky_solve_fixed::<2>(l, inverse_diagonal, b),
+        3 => cholesky_solve_fixed::<3>(l, inverse_diagonal, b),
+        4 => cholesky_solve_fixed::<4>(l, inverse_diagonal, b),
+        5 => cholesky_solve_fixed::<5>(l, inverse_diagonal, b),
+        6 => cholesky_solve_fixed::<6>(l, inverse_diagonal, b),
+        _ => cholesky_solve_any(l, inverse_diagonal, b),
+    }
+}
+
+/// [`cholesky_solve_in_place`] for any size.
+fn cholesky_solve_any(l: &[f64], inverse_diagonal: &[f64], b: &mut [f64]) {
     let size = b.len();
     for i in 0..size {
         let row = &l[i * size..i * size + i];
@@ -465,4 +505,32 @@ fn cholesky_solve_in_place(l: &[f64], inverse_diagonal: &[f64], b: &mut [f64]) {
         }
         b[i] = sum * inverse_diagonal[i];
     }
+}
+
+/// [`cholesky_solve_in_place`] for exactly `SIZE` unknowns.
+fn cholesky_solve_fixed<const SIZE: usize>(l: &[f64], inverse_diagonal: &[f64], b: &mut [f64]) {
+    let (Some(l), Some(inverse_diagonal), Some(b)) = (
+        l.get(..SIZE * SIZE),
+        inverse_diagonal.first_chunk::<SIZE>(),
+        b.first_chunk_mut::<SIZE>(),
+    ) else {
+        cholesky_solve_any(l, inverse_diagonal, b);
+        return;
+    };
+    let mut x = *b;
+    for i in 0..SIZE {
+        let mut sum = x[i];
+        for k in 0..i {
+            sum -= l[i * SIZE + k] * x[k];
+        }
+        x[i] = sum * inverse_diagonal[i];
+    }
+    for i in (0..SIZE).rev() {
+        let mut sum = x[i];
+        for k in i + 1..SIZE {
+            sum -= l[k * SIZE + i] * x[k];
+        }
+        x[i] = sum * inverse_diagonal[i];
+    }
+    *b = x;
 }
