@@ -177,6 +177,19 @@ pub fn derive_seed(seed: u64, stream: u64) -> u64 {
     z ^ (z >> 31)
 }
 
+/// The scene of episode `seed`: the block start the expert episodes with that seed use, so a policy
+/// can be evaluated on exactly the expert's block positions.
+///
+/// # Errors
+/// [`SceneError::Config`] for bad scene settings.
+pub fn episode_scene(config: &EpisodeConfig, seed: u64) -> Result<TurntableScene, SceneError> {
+    TurntableScene::seeded(
+        config.scene.clone(),
+        PiperKinematics::piper(),
+        derive_seed(seed, BLOCK_SEED_STREAM),
+    )
+}
+
 /// Runs one expert episode on the simulated Piper ([`SimArm`]) with `seed` choosing the block's start
 /// and the arm's measurement noise.
 ///
@@ -204,11 +217,7 @@ pub fn run_episode_with<R: Robot>(
 ) -> Result<EpisodeOutcome, EpisodeError> {
     config.validate()?;
     let kinematics = PiperKinematics::piper();
-    let mut scene = TurntableScene::seeded(
-        config.scene.clone(),
-        kinematics.clone(),
-        derive_seed(seed, BLOCK_SEED_STREAM),
-    )?;
+    let mut scene = episode_scene(config, seed)?;
     let profile: RobotProfile = robot.profile().clone();
     let mut expert = ScriptedExpert::new(
         config.expert.clone(),

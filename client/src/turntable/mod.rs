@@ -17,7 +17,9 @@
 //! - [`episode`]: one episode on the simulated arm ([`crate::robot::sim::SimArm`]) at a fixed rate,
 //!   and the summary over many;
 //! - [`recording`]: `meta.json` + `episode_*.csv` in the format `abp_train.data.load_sim_recordings`
-//!   reads; the `abp-sim` binary writes them.
+//!   reads; the `abp-sim` binary writes them;
+//! - [`robot`]: [`robot::TurntableRobot`], any arm driver with the scene stepped on each state read,
+//!   and its lock-free [`robot::SceneMonitor`], for running the task under the real control loop.
 //!
 //! Observation and action: the state is the arm's measured 6 joints (rad) and gripper aperture [0, 1];
 //! the action is the commanded 6 joints and aperture; the block reaches the policy as the extra tensor
@@ -27,22 +29,28 @@
 //!
 //! # Driving the scene from the control loop (policy evaluation)
 //! The scene needs nothing but the measured state and the loop's clock, so `abp-client` with a trained
-//! policy runs the same task by owning a [`scene::TurntableScene`] beside its robot:
+//! policy runs the same task by stepping a [`scene::TurntableScene`] once per tick, after reading the
+//! state and before building the observation:
 //! ```text
-//! let mut scene = TurntableScene::seeded(SceneConfig::dynamic(), PiperKinematics::piper(), seed)?;
+//! let mut scene = episode::episode_scene(&EpisodeConfig::with_rps(0.1), seed)?;  // the expert's block
 //! each tick (now = time since the loop started):
 //!     robot.read_state(now, &mut state)?;
-//!     let s = scene.step(now, &state)?;                   // block motion, grasp, success
-//!     observation.extras["block"] = scene.block_extra();  // [f32; 6], shape [6]
+//!     scene.step(now, &state)?;                           // block motion, grasp, success
+//!     extras["block"] = scene.block_extra();              // [f32; 6], shape [6]
 //!     ... policy / trajectory / safety -> robot.command(now, &target) ...
 //!     if scene.success() || now >= timeout { end the episode }
 //! afterwards: scene.success(), scene.completion_time_s(), scene.outcome()
 //! ```
-//! Step the scene once per tick after reading the state and before building the observation, on the
-//! same clock the robot is driven with; [`episode::run_episode_with`] is the reference loop.
+//! [`robot::TurntableRobot`] packages exactly that for the existing session: pass
+//! `Box::new(TurntableRobot::new(sim_arm, scene).0)` as the session's robot, start the session with
+//! `block` in its base extras (`monitor.latest().block`, the pose at t = 0), and each tick period call
+//! `session.set_extra("block", monitor.latest().block.to_vec())` and stop on
+//! `monitor.latest().outcome != Outcome::Running` or the timeout. [`episode::run_episode_with`] is the
+//! reference loop (the expert in place of the policy).
 
 pub mod episode;
 pub mod expert;
 pub mod kinematics;
 pub mod recording;
+pub mod robot;
 pub mod scene;

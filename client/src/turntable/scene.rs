@@ -446,14 +446,28 @@ impl TurntableScene {
     }
 
     /// The `block` extra observation after the last step: position (m) then velocity (m/s) in the base
-    /// frame, as f32 for the wire; zeros before the first step.
+    /// frame, as f32 for the wire. Before the first step: the block's resting pose and velocity at
+    /// t = 0, so the first observation of a run already shows where the block is.
     pub fn block_extra(&self) -> [f32; BLOCK_EXTRA_DIM] {
-        let mut out = [0.0f32; BLOCK_EXTRA_DIM];
-        if let Some(s) = &self.last {
-            for i in 0..3 {
-                out[i] = s.block_position_m[i] as f32;
-                out[3 + i] = s.block_velocity_m_s[i] as f32;
+        let (position, velocity) = match (&self.last, self.motion) {
+            (Some(s), _) => (s.block_position_m, s.block_velocity_m_s),
+            (
+                None,
+                BlockMotion::OnTable {
+                    angle_rad,
+                    radius_m,
+                    since_s,
+                },
+            ) => {
+                let p = self.on_table_position(angle_rad, radius_m, since_s, 0.0);
+                (p, self.config.turntable_velocity(&p))
             }
+            (None, BlockMotion::Held { .. }) => (Vector3::zeros(), Vector3::zeros()),
+        };
+        let mut out = [0.0f32; BLOCK_EXTRA_DIM];
+        for i in 0..3 {
+            out[i] = position[i] as f32;
+            out[3 + i] = velocity[i] as f32;
         }
         out
     }
@@ -703,6 +717,24 @@ mod tests {
         nan[2] = f64::NAN;
         assert_eq!(scene.step(secs(0.0), &nan), Err(SceneError::NotFinite));
         assert!(scene.last_state().is_none());
+        // Before any step the extra already shows the block at rest at t = 0.
+        let start = BlockStart::random(&SceneConfig::dynamic(), 1);
+        let a = start.angle_rad;
+        let extra = scene.block_extra();
+        let expected = [
+            0.27 + start.radius_m * a.cos(),
+            start.radius_m * a.sin(),
+            -0.02,
+            -std::f64::consts::TAU * 0.1 * start.radius_m * a.sin(),
+            std::f64::consts::TAU * 0.1 * start.radius_m * a.cos(),
+            0.0,
+        ];
+        for (got, want) in extra.iter().zip(expected) {
+            assert!(
+                (f64::from(*got) - want).abs() < 1e-6,
+                "{extra:?} vs {expected:?}"
+            );
+        }
         let mut bad = SceneConfig::dynamic();
         bad.block_size_m = 0.08;
         assert!(matches!(
