@@ -114,7 +114,9 @@ ENV ORT_DYLIB_PATH=/opt/onnxruntime/lib/libonnxruntime.so.${ORT_VERSION} \
     ABP_GRPC_PORT=50051 \
     ABP_HEALTH_PROBE_ARGS="" \
     NVIDIA_VISIBLE_DEVICES=all \
-    NVIDIA_DRIVER_CAPABILITIES=compute,utility
+    NVIDIA_DRIVER_CAPABILITIES=compute,utility \
+    CUDA_CACHE_PATH=/tmp/cuda-cache
+# The root filesystem may be read-only (the Helm chart makes it so): CUDA's JIT cache goes to /tmp.
 USER 10001:10001
 EXPOSE 50051 9464
 HEALTHCHECK --interval=10s --timeout=5s --start-period=120s --retries=3 \

@@ -95,6 +95,8 @@ def test_gpu_runtime_is_cuda_cudnn_with_the_gpu_wheels_libraries(server: dockerf
     assert ("ort-gpu", ["/ort/lib/"], "/opt/onnxruntime/lib/") in copies(gpu)
     assert env(gpu, server)["ORT_DYLIB_PATH"] == f"/opt/onnxruntime/lib/libonnxruntime.so.{version}"
     assert env(gpu, server)["NVIDIA_DRIVER_CAPABILITIES"] == "compute,utility"
+    # A read-only root (the chart's default) leaves /tmp as the only place CUDA can keep its JIT cache.
+    assert env(gpu, server)["CUDA_CACHE_PATH"].startswith("/tmp/")
 
 
 def test_cpu_runtime_uses_the_cpu_wheel_that_make_ort_uses(server: dockerfile.Dockerfile) -> None:

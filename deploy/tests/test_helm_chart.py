@@ -377,7 +377,7 @@ def test_pod_runs_unprivileged_with_a_read_only_root(default: chart.Rendered) ->
     assert csc["allowPrivilegeEscalation"] is False
     assert csc["capabilities"]["drop"] == ["ALL"]
     assert spec["automountServiceAccountToken"] is False
-    assert mounts(default)["tmp"] == "/tmp" and "emptyDir" in volumes(default)["tmp"]
+    assert mounts(default)["tmp"] == "/tmp" and volumes(default)["tmp"]["emptyDir"] == {"sizeLimit": "1Gi"}
     assert spec["serviceAccountName"] == default.one("ServiceAccount")["metadata"]["name"]
 
 

@@ -160,6 +160,9 @@ serviceAccount:
   name: ""
   annotations: {}
 
+# Writable /tmp (the root filesystem is read-only); CUDA keeps its JIT cache there.
+tmpSizeLimit: 1Gi
+
 podAnnotations: {}
 podLabels: {}
 

@@ -188,7 +188,7 @@ spec:
             name: {{ include "abp-server.fullname" . }}
         - name: tmp
           emptyDir:
-            sizeLimit: 256Mi
+            sizeLimit: {{ .Values.tmpSizeLimit }}
         {{- with .Values.model.volume }}
         - name: models
           {{- toYaml . | nindent 10 }}
