@@ -101,6 +101,8 @@ services:
       - run
       - --server=${ABP_SERVERS:-http://server:50051}
       - --robot=sim
+      # The oracle model's `goal` extra: target joint angles (rad) and gripper opening (m).
+      - --goal=${GOAL:-0.2,0.4,-0.4,0.1,0.3,-0.2,0.03}
     restart: on-failure
 
 volumes:

@@ -108,7 +108,13 @@ def test_mock_robots_wait_for_a_healthy_server_and_dial_it(compose: dict[str, An
     robot = services["robot"]
     assert robot["command"][0] == "run"
     assert contract.flags_in(robot["command"][1:]) <= contract.client_run_flags()
-    assert flag_values(robot["command"][1:])["--robot"] == "sim"
+    robot_flags = flag_values(robot["command"][1:])
+    assert robot_flags["--robot"] == "sim"
+    # The oracle (the image's bundled model) needs its 7-value goal extra.
+    goal = [float(x) for x in resolve_default(robot_flags["--goal"]).split(",")]
+    oracle = chart.load_yaml(contract.REPO / "models" / "oracle" / "policy.json")
+    assert len(goal) == oracle["action_dim"] == 7
+    assert [e["name"] for e in oracle["observation"]["extras"]] == ["goal"]
     assert robot["depends_on"]["server"] == {"condition": "service_healthy"}
 
 
