@@ -64,7 +64,7 @@ RUN echo "onnxruntime==${ORT_VERSION} --hash=sha256:${ORT_CPU_SHA256}" > /tmp/or
       --dest /wheels -r /tmp/ort.txt \
  && python -m zipfile -e /wheels/onnxruntime-${ORT_VERSION}-*.whl /whl \
  && mkdir -p /ort/lib \
- && cp /whl/onnxruntime/capi/libonnxruntime.so* /ort/lib/ \
+ && cp /whl/onnxruntime/capi/libonnxruntime*.so* /ort/lib/ \
  && ln -s libonnxruntime.so.${ORT_VERSION} /ort/lib/libonnxruntime.so.1 \
  && test -f /ort/lib/libonnxruntime.so.${ORT_VERSION}
 

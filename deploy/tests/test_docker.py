@@ -93,6 +93,7 @@ def test_gpu_runtime_is_cuda_cudnn_with_the_gpu_wheels_libraries(server: dockerf
     for lib in (f"libonnxruntime.so.{version}", "libonnxruntime_providers_cuda.so", "libonnxruntime_providers_shared.so"):
         assert f"test -f /ort/lib/{lib}" in text, lib
     assert ("ort-gpu", ["/ort/lib/"], "/opt/onnxruntime/lib/") in copies(gpu)
+    assert "cp /whl/onnxruntime/capi/libonnxruntime*.so* /ort/lib/" in text
     assert env(gpu, server)["ORT_DYLIB_PATH"] == f"/opt/onnxruntime/lib/libonnxruntime.so.{version}"
     assert env(gpu, server)["NVIDIA_DRIVER_CAPABILITIES"] == "compute,utility"
     # A read-only root (the chart's default) leaves /tmp as the only place CUDA can keep its JIT cache.
@@ -106,6 +107,8 @@ def test_cpu_runtime_uses_the_cpu_wheel_that_make_ort_uses(server: dockerfile.Do
     sha = server.args["ORT_CPU_SHA256"]
     assert f"onnxruntime=={version} --hash=sha256:{sha}" in text
     assert ("ort-cpu", ["/ort/lib/"], "/opt/onnxruntime/lib/") in copies(cpu)
+    # Every library the wheel ships under capi/, as `make ort` unpacks them.
+    assert "cp /whl/onnxruntime/capi/libonnxruntime*.so* /ort/lib/" in text
     assert env(cpu, server)["ORT_DYLIB_PATH"] == f"/opt/onnxruntime/lib/libonnxruntime.so.{version}"
     # The pinned hash is the one of the wheel `make ort` downloaded, when it is here.
     wheel = REPO / ".cache" / "wheels" / f"onnxruntime-{version}-cp311-cp311-manylinux_2_28_x86_64.whl"
