@@ -56,7 +56,7 @@ fn bench_ccr(c: &mut Criterion) {
         let u_sw = 8.0 + 2.6;
         let us: Vec<f64> = (0..count).map(|m| u_sw * m as f64 / count as f64).collect();
         let history = DMatrix::from_fn(count, DIMS, |m, d| 0.05 * m as f64 - 0.2 * d as f64);
-        let mut solver = CcrSolver::with_capacity(count, config.n_free);
+        let mut solver = CcrSolver::with_capacity(count, NUM_CONTROL_POINTS);
         let mut out = DMatrix::zeros(NUM_CONTROL_POINTS, DIMS);
         group.bench_with_input(BenchmarkId::new("solver_into", count), &count, |b, _| {
             b.iter(|| {

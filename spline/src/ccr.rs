@@ -98,13 +98,14 @@ impl CcrSolver {
         Self::default()
     }
 
-    /// A solver whose buffers already fit `max_samples` samples and `max_free` free points.
-    pub fn with_capacity(max_samples: usize, max_free: usize) -> Self {
+    /// A solver whose buffers already fit `max_samples` samples for splines of up to
+    /// `num_control_points` control points, so that even the first refit allocates nothing.
+    pub fn with_capacity(max_samples: usize, num_control_points: usize) -> Self {
         Self {
             samples: Vec::with_capacity(max_samples),
-            normal: Vec::with_capacity(max_free * max_free),
-            rhs: Vec::with_capacity(max_free),
-            inverse_diagonal: Vec::with_capacity(max_free),
+            normal: Vec::with_capacity(num_control_points * num_control_points),
+            rhs: Vec::with_capacity(num_control_points),
+            inverse_diagonal: Vec::with_capacity(num_control_points),
             errors: Vec::with_capacity(max_samples),
         }
     }

@@ -27,7 +27,7 @@ impl ChunkFitter {
     /// Precomputes the least-squares solve for chunks of `chunk_len` steps.
     ///
     /// # Errors
-    /// [`SplineError::ShapeMismatch`] if `chunk_len` is below N (fewer samples than unknowns);
+    /// [`SplineError::Underdetermined`] if `chunk_len` is below N (fewer samples than unknowns);
     /// [`SplineError::OutOfDomain`] if the last step `chunk_len - 1` lies past the basis domain;
     /// [`SplineError::RankDeficient`] if the samples do not determine every control point.
     pub fn new(basis: BSplineBasis, chunk_len: usize) -> Result<Self, SplineError> {

@@ -221,7 +221,7 @@ fn large_weight_pins_the_last_free_point() {
 #[test]
 fn solver_reuse_matches_one_shot_and_leaves_non_refit_dims() {
     let pred = predicted();
-    let mut solver = CcrSolver::with_capacity(20, 4);
+    let mut solver = CcrSolver::with_capacity(20, N);
     let mut out = DMatrix::zeros(N, D);
     for count in [8, 20, 12] {
         let us = executed_u(count, 9.4);
