@@ -8,14 +8,15 @@
 //! Both show a progress bar and end with the success rate and completion times.
 
 use std::path::PathBuf;
+use std::process::ExitCode;
 
 use abp_client::robot::RobotProfile;
 use abp_client::turntable::episode::{
     DEFAULT_RATE_HZ, EPISODE_TIMEOUT_S, EpisodeConfig, EpisodeReport, Summary, run_expert_episode,
 };
-use abp_client::turntable::recording::{RecordingMeta, RecordingWriter};
+use abp_client::turntable::recording::{RecordingError, RecordingMeta, RecordingWriter};
 use abp_client::turntable::scene::DYNAMIC_TURNTABLE_RPS;
-use anyhow::{Context, Result, bail};
+use anyhow::{Context, Result, anyhow, bail};
 use clap::{Args, Parser, Subcommand};
 use indicatif::{ProgressBar, ProgressStyle};
 
@@ -122,7 +123,7 @@ fn run(
     Ok(reports)
 }
 
-fn main() -> Result<()> {
+fn main() -> ExitCode {
     tracing_subscriber::fmt()
         .with_env_filter(
             tracing_subscriber::EnvFilter::try_from_default_env()
@@ -130,7 +131,17 @@ fn main() -> Result<()> {
         )
         .with_writer(std::io::stderr)
         .init();
-    let cli = Cli::parse();
+    match run_cli(Cli::parse()) {
+        Ok(()) => ExitCode::SUCCESS,
+        Err(err) => {
+            // One line: the error and its causes.
+            eprintln!("abp-sim: {err:#}");
+            ExitCode::FAILURE
+        }
+    }
+}
+
+fn run_cli(cli: Cli) -> Result<()> {
     match cli.command {
         Command::Expert(task) => {
             let config = task.config()?;
@@ -145,8 +156,14 @@ fn main() -> Result<()> {
             let config = args.task.config()?;
             let names = RobotProfile::piper().joint_names;
             let meta = RecordingMeta::new(&config, &names, args.task.seed, args.keep_failures);
-            let mut writer = RecordingWriter::create(&args.out, meta, args.overwrite)
-                .with_context(|| format!("cannot start the recording in {}", args.out.display()))?;
+            let mut writer = RecordingWriter::create(&args.out, meta, args.overwrite).map_err(
+                |err| match err {
+                    RecordingError::NotEmpty(_) => {
+                        anyhow!("{err} (--overwrite replaces them)")
+                    }
+                    other => anyhow::Error::new(other).context("cannot start the recording"),
+                },
+            )?;
             let keep_failures = args.keep_failures;
             let reports = run(&args.task, &config, |outcome| {
                 if keep_failures || outcome.report.success() {

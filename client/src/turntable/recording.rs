@@ -35,26 +35,26 @@ pub const EPISODE_FILE_PREFIX: &str = "episode_";
 #[derive(Debug, thiserror::Error)]
 pub enum RecordingError {
     /// A file or directory operation failed.
-    #[error("{path}: {source}")]
+    #[error("{path}: {error}")]
     Io {
         /// The path involved.
         path: PathBuf,
         /// The error.
-        source: std::io::Error,
+        error: std::io::Error,
     },
     /// The CSV writer failed.
-    #[error("{path}: {source}")]
+    #[error("{path}: {error}")]
     Csv {
         /// The file.
         path: PathBuf,
         /// The error.
-        source: csv::Error,
+        error: csv::Error,
     },
     /// The metadata could not be serialized.
     #[error("meta.json: {0}")]
     Json(#[from] serde_json::Error),
     /// The directory already holds episodes and overwriting was not asked for.
-    #[error("{0} already holds episode files; pass overwrite to replace them")]
+    #[error("{0} already holds episode files")]
     NotEmpty(PathBuf),
 }
 
@@ -175,9 +175,9 @@ pub fn write_episode_csv<W: Write>(
     path: &Path,
     outcome: &EpisodeOutcome,
 ) -> Result<(), RecordingError> {
-    let csv_err = |source| RecordingError::Csv {
+    let csv_err = |error| RecordingError::Csv {
         path: path.to_owned(),
-        source,
+        error,
     };
     let mut out = csv::Writer::from_writer(writer);
     out.write_record(episode_header()).map_err(csv_err)?;
@@ -193,9 +193,9 @@ pub fn write_episode_csv<W: Write>(
         row.push(u8::from(step.success).to_string());
         out.write_record(&row).map_err(csv_err)?;
     }
-    out.flush().map_err(|source| RecordingError::Io {
+    out.flush().map_err(|error| RecordingError::Io {
         path: path.to_owned(),
-        source,
+        error,
     })?;
     Ok(())
 }
@@ -221,7 +221,7 @@ impl RecordingWriter {
     ) -> Result<Self, RecordingError> {
         let io = |path: &Path| {
             let path = path.to_owned();
-            move |source| RecordingError::Io { path, source }
+            move |error| RecordingError::Io { path, error }
         };
         fs::create_dir_all(dir).map_err(io(dir))?;
         let mut old = Vec::new();
@@ -265,9 +265,9 @@ impl RecordingWriter {
         let path = self
             .dir
             .join(format!("{EPISODE_FILE_PREFIX}{:06}.csv", self.written));
-        let file = fs::File::create(&path).map_err(|source| RecordingError::Io {
+        let file = fs::File::create(&path).map_err(|error| RecordingError::Io {
             path: path.clone(),
-            source,
+            error,
         })?;
         write_episode_csv(std::io::BufWriter::new(file), &path, outcome)?;
         self.written += 1;
@@ -288,7 +288,7 @@ impl RecordingWriter {
         let path = self.dir.join(META_FILE);
         let mut text = serde_json::to_string_pretty(&self.meta)?;
         text.push('\n');
-        fs::write(&path, text).map_err(|source| RecordingError::Io { path, source })
+        fs::write(&path, text).map_err(|error| RecordingError::Io { path, error })
     }
 }
 
