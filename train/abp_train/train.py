@@ -6,7 +6,8 @@ chunk to control points (:mod:`abp_train.targets`), and trains the encoder + DiT
 (:mod:`abp_train.model`) with the flow-matching loss, AdamW and a cosine learning-rate schedule with
 linear warmup. A progress bar shows the loss; the validation loss (fixed noise, so comparable across
 evaluations) is computed every ``val_every`` steps. Checkpoints: ``OUT/checkpoints/last.pt`` and
-``best.pt`` (lowest validation loss); ``OUT/train_log.csv`` has one row per evaluation. Configuration
+``best.pt`` (lowest validation loss), with the optimizer state; ``--resume CKPT`` continues a run from one
+(same model and data) up to ``steps``. ``OUT/train_log.csv`` has one row per evaluation. Configuration
 comes from a TOML file whose keys are the :class:`TrainConfig` fields; command-line flags win.
 """
 
@@ -81,6 +82,7 @@ class TrainConfig:
     val_batches: int = 4
     seed: int = 0
     threads: int = 0
+    resume: str = ""
     # Package defaults written into policy.json.
     sampler_steps: int = DEFAULT_SAMPLER_STEPS
     refit_dims: list[int] | None = None
@@ -229,6 +231,19 @@ def build(cfg: TrainConfig, episodes: EpisodeSet) -> tuple[ABPolicyModel, Policy
     return model, spec, state_norm, action_norm
 
 
+def _resume(path: Path, model: ABPolicyModel, spec: PolicySpec, opt: torch.optim.Optimizer) -> tuple[int, float]:
+    """Load weights and optimizer state of a checkpoint of the same run; returns (step, best val loss)."""
+    ckpt = torch.load(path, map_location="cpu", weights_only=False)
+    if ckpt["model_config"] != model.cfg.to_dict():
+        raise ValueError(f"{path}: the checkpoint's model config differs from this run's")
+    if ckpt["spec"]["normalization"] != spec.to_json()["normalization"]:
+        raise ValueError(f"{path}: the checkpoint's normalization stats differ (another dataset or split?)")
+    model.load_state_dict(ckpt["state_dict"])
+    if "optimizer" in ckpt:
+        opt.load_state_dict(ckpt["optimizer"])
+    return int(ckpt.get("step", 0)), float(ckpt.get("best_val_loss", math.inf))
+
+
 def save_checkpoint(path: Path, model: ABPolicyModel, spec: PolicySpec, cfg: TrainConfig, **extra) -> None:
     """Model weights, its config, the package spec and the training config (plus optimizer state etc.)."""
     path.parent.mkdir(parents=True, exist_ok=True)
@@ -271,7 +286,7 @@ def validation_loss(model: ABPolicyModel, data: ChunkDataset, cfg: TrainConfig) 
 
 
 def train(cfg: TrainConfig, progress: bool = True) -> dict:
-    """Run one training; returns a summary (final losses, checkpoint paths, steps, seconds)."""
+    """Run one training; returns a summary (final losses, checkpoint paths, steps run here, seconds)."""
     from tqdm import tqdm
 
     if cfg.threads:
@@ -294,22 +309,29 @@ def train(cfg: TrainConfig, progress: bool = True) -> dict:
         model.encoder.num_tokens, n_params / 1e6,
     )
     opt = torch.optim.AdamW(model.trainable_parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay)
-    sched = torch.optim.lr_scheduler.LambdaLR(
-        opt, lambda s: lr_lambda(s, cfg.warmup_steps, cfg.steps, cfg.min_lr_ratio)
-    )
-    gen = torch.Generator().manual_seed(cfg.seed)
-    ckpt_dir = out / "checkpoints"
+    start = 0
     best_val = math.inf
+    if cfg.resume:
+        start, best_val = _resume(Path(cfg.resume), model, spec, opt)
+        log.info("resumed %s at step %d", cfg.resume, start)
+    sched = torch.optim.lr_scheduler.LambdaLR(
+        opt, lambda s: lr_lambda(s + start, cfg.warmup_steps, cfg.steps, cfg.min_lr_ratio)
+    )
+    gen = torch.Generator().manual_seed(cfg.seed + start)
+    ckpt_dir = out / "checkpoints"
     val = math.nan
     history = []
     started = time.perf_counter()
     model.train()
-    bar = tqdm(range(cfg.steps), desc="train", unit="step", disable=not progress, dynamic_ncols=True, mininterval=1.0)
+    bar = tqdm(
+        range(start, cfg.steps), desc="train", unit="step", disable=not progress, dynamic_ncols=True,
+        mininterval=1.0, initial=start, total=cfg.steps,
+    )
     running = None
     if val_data is not None:
         initial = validation_loss(model, val_data, cfg)
-        history.append({"step": 0, "train_loss": math.nan, "val_loss": initial, "lr": sched.get_last_lr()[0]})
-        log.info("validation loss before training: %.4f", initial)
+        history.append({"step": start, "train_loss": math.nan, "val_loss": initial, "lr": sched.get_last_lr()[0]})
+        log.info("validation loss at step %d: %.4f", start, initial)
     for step in bar:
         idx = torch.randint(len(train_data), (min(cfg.batch_size, len(train_data)),), generator=gen)
         state, images, extras, target = train_data.batch(idx)
@@ -325,10 +347,11 @@ def train(cfg: TrainConfig, progress: bool = True) -> dict:
         if (step + 1) % cfg.val_every == 0 or last:
             val = validation_loss(model, val_data, cfg) if val_data else math.nan
             history.append({"step": step + 1, "train_loss": running, "val_loss": val, "lr": sched.get_last_lr()[0]})
-            state_extra = {"step": step + 1, "val_loss": val, "optimizer": opt.state_dict()}
+            if val_data is not None and val < best_val:
+                best_val = val
+            state_extra = {"step": step + 1, "val_loss": val, "best_val_loss": best_val, "optimizer": opt.state_dict()}
             save_checkpoint(ckpt_dir / "last.pt", model, spec, cfg, **state_extra)
-            if val_data is None or val < best_val:
-                best_val = val if val_data else best_val
+            if val_data is None or val <= best_val:
                 save_checkpoint(ckpt_dir / "best.pt", model, spec, cfg, **state_extra)
         bar.set_postfix(loss=f"{running:.4f}", val=f"{val:.4f}", lr=f"{sched.get_last_lr()[0]:.1e}")
     bar.close()
@@ -337,7 +360,7 @@ def train(cfg: TrainConfig, progress: bool = True) -> dict:
         writer.writeheader()
         writer.writerows(history)
     return {
-        "steps": cfg.steps,
+        "steps": cfg.steps - start,
         "seconds": time.perf_counter() - started,
         "train_loss": running,
         "val_loss": val,

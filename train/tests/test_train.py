@@ -128,3 +128,17 @@ def test_shipped_configs_parse() -> None:
     for path in configs:
         cfg = TrainConfig.from_toml(path)
         assert cfg.history_steps + cfg.horizon_steps >= cfg.num_control_points
+
+
+def test_resume_continues_from_the_checkpoint(tmp_path: Path) -> None:
+    common = dict(data=str(FIXTURES / "npy"), val_every=10, batch_size=8, warmup_steps=2, val_fraction=0.34, **SMALL)
+    first = train(TrainConfig(out=str(tmp_path / "a"), steps=20, **common), progress=False)
+    resumed = train(TrainConfig(out=str(tmp_path / "b"), steps=40, resume=first["last"], **common), progress=False)
+    assert resumed["steps"] == 20
+    assert [r["step"] for r in resumed["history"]] == [20, 30, 40]
+    # The resumed run starts from the first run's weights: same validation loss at step 20.
+    assert resumed["history"][0]["val_loss"] == pytest.approx(first["history"][-1]["val_loss"], rel=1e-6)
+    _, _, ckpt = load_checkpoint(Path(resumed["last"]))
+    assert ckpt["step"] == 40
+    with pytest.raises(ValueError, match="model config differs"):
+        train(TrainConfig(out=str(tmp_path / "c"), steps=40, resume=first["last"], **{**common, "hidden": 16}), progress=False)
