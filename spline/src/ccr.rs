@@ -144,7 +144,11 @@ impl CcrSolver {
     /// and writes the result into `out` (N x D). See the module docs for the objective.
     ///
     /// Columns of `executed` outside `refit_dims` are not read. With an empty `refit_dims` the result is
-    /// the prediction and the residuals are 0.
+    /// the prediction and the residuals are 0. Allocates nothing once the buffers have grown to the
+    /// sizes in use (see [`CcrSolver::with_capacity`]).
+    ///
+    /// If the shapes are wrong `out` is left untouched; on every other error it holds the prediction,
+    /// so a caller can fall back to switching without refitting.
     ///
     /// # Errors
     /// - [`SplineError::ShapeMismatch`]: `predicted` is not N x D with D >= 1, `executed` is not M x D,
@@ -170,6 +174,8 @@ impl CcrSolver {
         let n = basis.num_control_points();
         let dims = predicted.ncols();
         validate_shapes(basis, predicted, executed_u, executed, out)?;
+        // From here on every error leaves `out` holding the prediction, a safe fallback.
+        out.copy_from(predicted);
         let n_free = config.n_free;
         if n_free == 0 || n_free > n {
             return Err(SplineError::InvalidFreeCount {
@@ -202,7 +208,6 @@ impl CcrSolver {
                 what: "executed samples",
             });
         }
-        out.copy_from(predicted);
         if refit_dims.is_empty() {
             return Ok(CcrResiduals {
                 rms_residual: 0.0,
@@ -283,6 +288,7 @@ impl CcrSolver {
             (sum_sq / count as f64).sqrt()
         };
         if !(rms_residual.is_finite() && out.as_slice().iter().all(|v| v.is_finite())) {
+            out.copy_from(predicted);
             return Err(SplineError::NonFinite {
                 what: "refitted control points",
             });

@@ -427,7 +427,20 @@ fn bad_input_is_an_error_not_a_panic() {
             what: "predicted control points"
         }
     );
+    // After a shape-valid call fails, the output holds the prediction (a safe fallback).
     let mut solver = CcrSolver::new();
+    let mut out = DMatrix::from_element(N, D, 9.0);
+    let err = solver.refit_into(
+        &b,
+        &pred,
+        &[2.5; 6],
+        &DMatrix::zeros(6, D),
+        &ALL_DIMS,
+        &config(4, 0.0),
+        &mut out,
+    );
+    assert!(matches!(err, Err(SplineError::RankDeficient { .. })));
+    assert_eq!(out, pred);
     let mut wrong_out = DMatrix::zeros(N, D - 1);
     assert!(matches!(
         solver.refit_into(&b, &pred, &us, &history, &ALL_DIMS, &cfg, &mut wrong_out),

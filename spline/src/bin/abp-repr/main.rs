@@ -30,7 +30,7 @@ const DEFAULT_RATE_HZ: f64 = 30.0;
 
 /// Reproduces the paper's representation accuracy (Table 2) and smoothness (Table 3) tables.
 #[derive(Debug, Parser)]
-#[command(version, about)]
+#[command(version)]
 struct Args {
     /// Directory of episode_*_action.npy or episode_*_action.csv files.
     #[arg(long)]
