@@ -52,12 +52,10 @@ fn exact_history_changes_nothing() {
         for w in [0.0, 0.05, 10.0] {
             let result =
                 ccr_refit(&basis(), &pred, &us, &history, &ALL_DIMS, &config(4, w)).unwrap();
-            let change = (&result.control_points - &pred).abs().max();
-            assert!(
-                change <= 1e-9,
-                "M={count} w={w}: control points moved by {change:e}"
-            );
-            assert!(result.rms_residual <= 1e-10 && result.max_abs_residual <= 1e-10);
+            // CCR solves for the correction against the prediction's errors, which are exactly zero
+            // here (the history was evaluated with the same basis arithmetic): nothing moves at all.
+            assert_eq!(result.control_points, pred, "M={count} w={w}");
+            assert_eq!((result.rms_residual, result.max_abs_residual), (0.0, 0.0));
         }
     }
 }
