@@ -157,6 +157,10 @@ fn bad_arguments_fail_with_a_message() {
     assert!(err.contains("empty column range"), "{err}");
     let err = run_failing(&["--data", data, "--chunk", "600"]);
     assert!(err.contains("no chunk of 600 steps"), "{err}");
+    let err = run_failing(&["--data", data, "--samples", "0"]);
+    assert!(err.contains("--samples must be at least 1"), "{err}");
+    let err = run_failing(&["--data", data, "--stride", "0"]);
+    assert!(err.contains("--stride must be at least 1"), "{err}");
     let err = run_failing(&["--data", data, "--stride", "4", "--samples", "3"]);
     assert!(err.contains("cannot be used with"), "{err}");
     let empty = tempfile::tempdir().unwrap();

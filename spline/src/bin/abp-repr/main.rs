@@ -203,6 +203,9 @@ fn run(args: &Args) -> Result<()> {
     if args.stride == Some(0) {
         bail!("--stride must be at least 1");
     }
+    if args.samples == Some(0) {
+        bail!("--samples must be at least 1");
+    }
     let episodes = load_episodes(&args.data)?;
     let total_cols = episodes.first().map_or(0, |e| e.actions.ncols());
     let steps: usize = episodes.iter().map(|e| e.actions.nrows()).sum();
