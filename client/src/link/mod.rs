@@ -415,6 +415,8 @@ impl Link {
         );
         let response_timeout = stale_horizon + RESPONSE_TIMEOUT_MARGIN;
         let mut served = false;
+        // A sync request sent on a previous session may have been lost with it: ask again.
+        self.last_sync_request = 0;
         loop {
             let Some(obs) = self.next_observation(shutdown).await else {
                 return (SessionEnd::Shutdown, served);
@@ -458,12 +460,29 @@ impl Link {
                 }
             };
             match self.handle_response(response, in_flight) {
-                Ok(()) => served = true,
+                Ok(Served::Plan) => served = true,
+                Ok(unserved) => {
+                    self.forget_sync_request(in_flight);
+                    if unserved == Served::Refused {
+                        // Do not hammer a server that refuses: wait a tick before the next request.
+                        tokio::select! {
+                            () = shutdown.cancelled() => return (SessionEnd::Shutdown, served),
+                            () = tokio::time::sleep(Duration::from_secs_f64(self.config.period_s)) => {}
+                        }
+                    }
+                }
                 Err(ProtocolViolation) => {
                     counters.stream_breaks.fetch_add(1, Ordering::Relaxed);
                     return (SessionEnd::Broken, served);
                 }
             }
+        }
+    }
+
+    /// Sync mode: a request that produced no plan must be asked again, or the arm would wait forever.
+    fn forget_sync_request(&mut self, sent: InFlight) {
+        if sent.sync_request > 0 && self.last_sync_request == sent.sync_request {
+            self.last_sync_request = sent.sync_request - 1;
         }
     }
 
@@ -521,7 +540,7 @@ impl Link {
         &mut self,
         response: v1::PredictResponse,
         sent: InFlight,
-    ) -> Result<(), ProtocolViolation> {
+    ) -> Result<Served, ProtocolViolation> {
         let shared = Arc::clone(&self.ctx.shared);
         let counters = &shared.counters;
         let arrival = self.ctx.clock.now();
@@ -549,7 +568,7 @@ impl Link {
             Err(e) => {
                 counters.error_responses.fetch_add(1, Ordering::Relaxed);
                 tracing::warn!("server refused request {}: {e}", sent.id);
-                return Ok(());
+                return Ok(Served::Refused);
             }
         };
         let points = chunk.control_points;
@@ -565,12 +584,15 @@ impl Link {
             return Err(ProtocolViolation);
         }
         let predicted = DMatrix::from_row_iterator(n, d, points.data.iter().map(|&v| f64::from(v)));
-        self.place(predicted, sent);
-        Ok(())
+        Ok(if self.place(predicted, sent) {
+            Served::Plan
+        } else {
+            Served::Dropped
+        })
     }
 
-    /// Picks the switch tick, checks staleness, merges and publishes.
-    fn place(&mut self, predicted: DMatrix<f64>, sent: InFlight) {
+    /// Picks the switch tick, checks staleness, merges and publishes; `false` if no plan was published.
+    fn place(&mut self, predicted: DMatrix<f64>, sent: InFlight) -> bool {
         let shared = Arc::clone(&self.ctx.shared);
         let counters = &shared.counters;
         let p = self.spec.history_steps as f64;
@@ -583,7 +605,7 @@ impl Link {
                 .history
                 .snapshot(self.ctx.history.capacity(), &mut self.snapshot);
             let Some(last) = self.snapshot.meta.last().copied() else {
-                return; // no tick ran yet: nothing to place against
+                return false; // no tick ran yet: nothing to place against
             };
             let start_tick = last.tick + 1;
             let t_sw = last.time + period;
@@ -599,7 +621,7 @@ impl Link {
                     "response {} stale: u_sw = {u_sw:.2} > {domain_end}",
                     sent.id
                 );
-                return;
+                return false;
             }
             let window = self.executed_window(t_ref, u_sw, period);
             let placement = Placement {
@@ -619,7 +641,7 @@ impl Link {
                 Err(e) => {
                     counters.invalid_responses.fetch_add(1, Ordering::Relaxed);
                     tracing::error!("response {}: {e}", sent.id);
-                    return;
+                    return false;
                 }
             };
             let raced = self
@@ -652,8 +674,9 @@ impl Link {
             }
             self.publish(plan);
             counters.inferences.fetch_add(1, Ordering::Relaxed);
-            return;
+            return true;
         }
+        false
     }
 
     /// The CCR window `[0, u_sw)` from the snapshot. Before the first tick the arm held its start pose,
@@ -720,6 +743,17 @@ impl Link {
             }
         }
     }
+}
+
+/// What became of a well-formed response.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+enum Served {
+    /// A plan was published.
+    Plan,
+    /// The chunk was dropped (stale, or it could not be placed).
+    Dropped,
+    /// The server refused the request in-band.
+    Refused,
 }
 
 /// A response broke the protocol; the session must be replaced.

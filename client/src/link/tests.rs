@@ -9,14 +9,26 @@ use spec::tests::oracle_wire_spec;
 
 const PERIOD_S: f64 = 1.0 / 30.0;
 
-fn link(
+type Rig = (Link, Arc<ArcSwapOption<Plan>>, Arc<ExecutedHistory>);
+
+fn link(mode: MergeMode, exec: ExecutionMode) -> Rig {
+    let (link, plans, history, _obs_tx) = link_with_observations(mode, exec);
+    (link, plans, history)
+}
+
+fn link_with_observations(
     mode: MergeMode,
     exec: ExecutionMode,
-) -> (Link, Arc<ArcSwapOption<Plan>>, Arc<ExecutedHistory>) {
+) -> (
+    Link,
+    Arc<ArcSwapOption<Plan>>,
+    Arc<ExecutedHistory>,
+    watch::Sender<Observation>,
+) {
     let spec = ModelSpec::from_wire(oracle_wire_spec()).unwrap();
     let plans = Arc::new(ArcSwapOption::empty());
     let history = Arc::new(ExecutedHistory::new(256, 7));
-    let (_obs_tx, obs_rx) = watch::channel(Observation::empty(8, 7));
+    let (obs_tx, obs_rx) = watch::channel(Observation::empty(8, 7));
     let (_ov_tx, ov_rx) = watch::channel(Extras::new());
     let ctx = LinkContext {
         plans: Arc::clone(&plans),
@@ -43,7 +55,12 @@ fn link(
         backoff_initial: BACKOFF_INITIAL,
         backoff_max: BACKOFF_MAX,
     };
-    (Link::new(config, spec, ctx).unwrap(), plans, history)
+    (
+        Link::new(config, spec, ctx).unwrap(),
+        plans,
+        history,
+        obs_tx,
+    )
 }
 
 fn tick_time(k: u64) -> Duration {
@@ -186,4 +203,50 @@ fn sync_places_the_chunk_start_at_the_switch_tick() {
         plan.trajectory.t_ref,
         tick_time(11) + Duration::from_secs_f64(PERIOD_S)
     );
+}
+
+#[tokio::test]
+async fn sync_asks_again_for_a_chunk_that_produced_no_plan() {
+    let (mut link, _plans, _history, obs_tx) =
+        link_with_observations(MergeMode::Raw, ExecutionMode::Sync);
+    let shutdown = CancellationToken::new();
+    obs_tx.send_modify(|o| {
+        o.tick = 4;
+        o.sync_request = 1;
+    });
+    let first = link.next_observation(&shutdown).await.unwrap();
+    assert_eq!(first.sync_request, 1);
+    // The same request is not sent twice while it is in flight...
+    obs_tx.send_modify(|o| o.tick = 5);
+    let again =
+        tokio::time::timeout(Duration::from_millis(50), link.next_observation(&shutdown)).await;
+    assert!(again.is_err(), "request 1 sent twice");
+    // ...but after it produced no plan (refused, dropped), the newest observation for it goes out again.
+    link.forget_sync_request(sent(first.tick, first.t_obs).with_sync(1));
+    let resent = link.next_observation(&shutdown).await.unwrap();
+    assert_eq!((resent.sync_request, resent.tick), (1, 5));
+}
+
+#[tokio::test]
+async fn async_sends_each_tick_at_most_once() {
+    let (mut link, _plans, _history, obs_tx) =
+        link_with_observations(MergeMode::Ccr, ExecutionMode::Async);
+    let shutdown = CancellationToken::new();
+    obs_tx.send_modify(|o| o.tick = 10);
+    assert_eq!(link.next_observation(&shutdown).await.unwrap().tick, 10);
+    let again =
+        tokio::time::timeout(Duration::from_millis(50), link.next_observation(&shutdown)).await;
+    assert!(again.is_err(), "tick 10 sent twice");
+    obs_tx.send_modify(|o| o.tick = 12);
+    assert_eq!(link.next_observation(&shutdown).await.unwrap().tick, 12);
+    // The control loop gone: the link stops waiting.
+    drop(obs_tx);
+    assert!(link.next_observation(&shutdown).await.is_none());
+}
+
+impl InFlight {
+    fn with_sync(mut self, seq: u64) -> Self {
+        self.sync_request = seq;
+        self
+    }
 }
