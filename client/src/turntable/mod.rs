@@ -23,7 +23,7 @@
 //!
 //! Observation and action: the state is the arm's measured 6 joints (rad) and gripper aperture [0, 1];
 //! the action is the commanded 6 joints and aperture; the block reaches the policy as the extra tensor
-//! `block` of shape [6] ([`scene::BLOCK_EXTRA_NAME`]): position x, y, z in metres then velocity in m/s,
+//! `block` of shape `[6]` ([`scene::BLOCK_EXTRA_NAME`]): position x, y, z in metres then velocity in m/s,
 //! in the arm base frame. The velocity is there because a state history alone cannot tell the policy
 //! where a turning block is going (extras carry one time step, not a history).
 //!
