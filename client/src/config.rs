@@ -592,6 +592,17 @@ seed = 9
     }
 
     #[test]
+    fn the_example_config_parses() {
+        let path = Path::new(env!("CARGO_MANIFEST_DIR")).join("client.example.toml");
+        let plan = resolve(&parse(&["--config", path.to_str().unwrap()])).unwrap();
+        assert_eq!(plan.session.server, "http://127.0.0.1:50051");
+        assert_eq!(plan.session.duration, Some(Duration::from_secs(20)));
+        assert_eq!(plan.session.extras.changes().len(), 1);
+        assert_eq!(plan.session.backoff_max, Duration::from_secs(2));
+        assert!(matches!(&plan.robot, RobotChoice::Sim(sim) if sim.natural_frequency_hz == 4.0));
+    }
+
+    #[test]
     fn piper_check_parses() {
         let cli = Cli::try_parse_from(["abp-client", "piper", "check", "--can", "can0"]).unwrap();
         assert!(

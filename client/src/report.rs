@@ -95,6 +95,8 @@ pub struct RunReport {
     pub inferences: u64,
     /// Round trip per request, ms.
     pub round_trip_ms: Percentiles,
+    /// Response arrival to plan published (decode, history snapshot, merge/CCR, swap), µs.
+    pub handoff_us: Percentiles,
     /// Chunks dropped as stale.
     pub stale_responses: u64,
     /// Requests the server refused on the stream.
@@ -284,6 +286,12 @@ pub fn build_report(inputs: ReportInputs<'_>) -> RunReport {
         requests: load(&counters.requests),
         inferences: load(&counters.inferences),
         round_trip_ms,
+        handoff_us: inputs
+            .link
+            .handoff_ns
+            .lock()
+            .map(|h| Percentiles::ns_to_us(&h))
+            .unwrap_or_default(),
         stale_responses: load(&counters.stale_responses),
         error_responses: load(&counters.error_responses),
         invalid_responses: load(&counters.invalid_responses),
@@ -334,7 +342,7 @@ impl RunReport {
         format!(
             "{} ticks in {:.1} s ({} {} at {} Hz, model {} {}), missed deadlines {}\n\
              tick period error p50/p99/max {:.1}/{:.1}/{:.1} us; tick work p99 {:.1} us\n\
-             inferences {} of {} requests, round trip p50/p99/max {:.1}/{:.1}/{:.1} ms\n\
+             inferences {} of {} requests, round trip p50/p99/max {:.1}/{:.1}/{:.1} ms, CCR hand-off p99 {:.1} us\n\
              stale {}, refused {}, starved ticks {}, sync waits {}, reconnects {} ({} breaks)\n\
              chunk switches {}, boundary jump mean/max {:.2e}/{:.2e} (planned {:.2e}/{:.2e}), limited ticks {}, limit violations {}",
             self.ticks,
@@ -354,6 +362,7 @@ impl RunReport {
             self.round_trip_ms.p50,
             self.round_trip_ms.p99,
             self.round_trip_ms.max,
+            self.handoff_us.p99,
             self.stale_responses,
             self.error_responses,
             self.starved_ticks,

@@ -51,6 +51,8 @@ pub const PLACE_ATTEMPTS: usize = 3;
 pub const TICK_IDLE_WAIT: Duration = Duration::from_millis(2);
 /// Largest round trip the histogram records, µs (longer ones are clamped).
 pub const RTT_HISTOGRAM_MAX_US: u64 = 60_000_000;
+/// Largest response-to-plan hand-off the histogram records, ns.
+pub const HANDOFF_HISTOGRAM_MAX_NS: u64 = 10_000_000_000;
 
 /// Why the link could not start or keep going.
 #[derive(Debug, thiserror::Error)]
@@ -137,6 +139,8 @@ pub struct LinkShared {
     pub counters: LinkCounters,
     /// Round trips, µs (written once per response, read by the status line and report).
     pub round_trip_us: Mutex<Histogram<u64>>,
+    /// Time from a response's arrival to its plan being published (decode, snapshot, merge, swap), ns.
+    pub handoff_ns: Mutex<Histogram<u64>>,
 }
 
 impl LinkShared {
@@ -146,9 +150,13 @@ impl LinkShared {
         // constant bounds (1 <= 2 * 1 <= max, 3 digits) that cannot fail
         let hist =
             Histogram::new_with_bounds(1, RTT_HISTOGRAM_MAX_US, 3).expect("valid histogram bounds");
+        #[allow(clippy::expect_used)] // constant bounds that cannot fail, as above
+        let handoff = Histogram::new_with_bounds(1, HANDOFF_HISTOGRAM_MAX_NS, 3)
+            .expect("valid histogram bounds");
         Self {
             counters: LinkCounters::default(),
             round_trip_us: Mutex::new(hist),
+            handoff_ns: Mutex::new(handoff),
         }
     }
 
@@ -584,7 +592,12 @@ impl Link {
             return Err(ProtocolViolation);
         }
         let predicted = DMatrix::from_row_iterator(n, d, points.data.iter().map(|&v| f64::from(v)));
-        Ok(if self.place(predicted, sent) {
+        let placed = self.place(predicted, sent);
+        if placed && let Ok(mut h) = shared.handoff_ns.lock() {
+            let ns = self.ctx.clock.now().saturating_sub(arrival).as_nanos() as u64;
+            h.saturating_record(ns.clamp(1, HANDOFF_HISTOGRAM_MAX_NS));
+        }
+        Ok(if placed {
             Served::Plan
         } else {
             Served::Dropped
