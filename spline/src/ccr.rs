@@ -36,6 +36,9 @@ pub const DEFAULT_N_FREE: usize = 4;
 /// DESIGN.md default penalty weight on moving the last free control point.
 pub const DEFAULT_LAST_POINT_WEIGHT: f64 = 0.05;
 
+/// Refit dimensions solved together in one pass over the samples (they share the basis values).
+const DIMS_PER_PASS: usize = 4;
+
 /// Relative Cholesky pivot at or below which the refit counts as rank deficient.
 pub const RANK_RTOL: f64 = 1e-10;
 
@@ -84,11 +87,11 @@ pub struct CcrSolver {
     samples: Vec<BasisValues>,
     /// Row-major n_free x n_free normal matrix, overwritten by its Cholesky factor (lower triangle).
     normal: Vec<f64>,
-    /// One dimension's right-hand side, then its correction δ (padded to N entries).
+    /// One N-entry block per dimension of a pass: right-hand sides, then the corrections δ.
     rhs: Vec<f64>,
     /// Reciprocals of the Cholesky factor's diagonal (so the solves multiply instead of divide).
     inverse_diagonal: Vec<f64>,
-    /// One dimension's prediction errors `x_m - pred(u_m)`.
+    /// The prediction errors `x_m - pred(u_m)` of a pass, the dimensions of a sample side by side.
     errors: Vec<f64>,
 }
 
@@ -104,9 +107,9 @@ impl CcrSolver {
         Self {
             samples: Vec::with_capacity(max_samples),
             normal: Vec::with_capacity(num_control_points * num_control_points),
-            rhs: Vec::with_capacity(num_control_points),
+            rhs: Vec::with_capacity(num_control_points * DIMS_PER_PASS),
             inverse_diagonal: Vec::with_capacity(num_control_points),
-            errors: Vec::with_capacity(max_samples),
+            errors: Vec::with_capacity(max_samples * DIMS_PER_PASS),
         }
     }
 
@@ -305,12 +308,37 @@ impl CcrSolver {
     ///
     /// Solving for δ = c_free - c_pred,free against the prediction's errors e_m = x_m - pred(u_m)
     /// gives the penalty a zero right-hand side and an exact history δ = 0 exactly. `ORDER` =
-    /// degree + 1, so the loops over a sample's non-zero basis functions unroll; `rhs` is padded to N
-    /// entries so they need no branch (the fixed points' slots are zeroed before use as δ).
-    #[allow(clippy::needless_range_loop)] // j indexes several fixed-size arrays in step
+    /// degree + 1, so the loops over a sample's non-zero basis functions unroll; the dimensions go
+    /// through in groups of up to [`DIMS_PER_PASS`], sharing each sample's basis values.
     fn solve_dims<const ORDER: usize>(
         &mut self,
         problem: &Problem<'_>,
+        out: &mut [f64],
+    ) -> (f64, f64) {
+        let mut sum_sq = 0.0;
+        let mut max_abs: f64 = 0.0;
+        for group in problem.refit_dims.chunks(DIMS_PER_PASS) {
+            let (s, m) = match *group {
+                [a, b, c, d] => self.solve_group::<ORDER, 4>(problem, [a, b, c, d], out),
+                [a, b, c] => self.solve_group::<ORDER, 3>(problem, [a, b, c], out),
+                [a, b] => self.solve_group::<ORDER, 2>(problem, [a, b], out),
+                [a] => self.solve_group::<ORDER, 1>(problem, [a], out),
+                _ => unreachable!("chunks of at most DIMS_PER_PASS"),
+            };
+            sum_sq += s;
+            max_abs = max_abs.max(m);
+        }
+        (sum_sq, max_abs)
+    }
+
+    /// [`CcrSolver::solve_dims`] for the `LANES` dimensions `dims` at once. `rhs` holds one
+    /// N-entry block per lane (padded so the basis loops need no branch: the fixed points' slots are
+    /// zeroed before the block is used as δ); `errors` holds the lanes of each sample side by side.
+    #[allow(clippy::needless_range_loop)] // j and l index several fixed-size arrays in step
+    fn solve_group<const ORDER: usize, const LANES: usize>(
+        &mut self,
+        problem: &Problem<'_>,
+        dims: [usize; LANES],
         out: &mut [f64],
     ) -> (f64, f64) {
         let Problem {
@@ -318,46 +346,62 @@ impl CcrSolver {
             n_free,
             predicted,
             executed,
-            refit_dims,
+            ..
         } = *problem;
         let samples_count = self.samples.len();
-        let mut sum_sq = 0.0;
-        let mut max_abs: f64 = 0.0;
-        self.rhs.resize(n, 0.0);
-        self.errors.resize(samples_count, 0.0);
-        for &d in refit_dims {
-            let predicted_col = &predicted[d * n..(d + 1) * n];
-            let executed_col = &executed[d * samples_count..(d + 1) * samples_count];
-            self.rhs.fill(0.0);
-            for ((sample, &x), e) in self.samples.iter().zip(executed_col).zip(&mut self.errors) {
-                let first = sample.first;
-                let values = fixed_array::<ORDER>(&sample.values);
-                let points = fixed_array::<ORDER>(&predicted_col[first..]);
+        let predicted_cols = dims.map(|d| &predicted[d * n..(d + 1) * n]);
+        let executed_cols = dims.map(|d| &executed[d * samples_count..(d + 1) * samples_count]);
+        self.rhs.clear();
+        self.rhs.resize(n * LANES, 0.0);
+        self.errors.clear();
+        self.errors.resize(samples_count * LANES, 0.0);
+
+        for (m, (sample, errors)) in self
+            .samples
+            .iter()
+            .zip(self.errors.chunks_exact_mut(LANES))
+            .enumerate()
+        {
+            let first = sample.first;
+            let values = fixed_array::<ORDER>(&sample.values);
+            for l in 0..LANES {
+                let points = fixed_array::<ORDER>(&predicted_cols[l][first..]);
                 let mut prediction = 0.0;
                 for j in 0..ORDER {
                     prediction += values[j] * points[j];
                 }
-                *e = x - prediction;
-                let rhs = fixed_array_mut::<ORDER>(&mut self.rhs[first..]);
+                let e = executed_cols[l][m] - prediction;
+                errors[l] = e;
+                let rhs = fixed_array_mut::<ORDER>(&mut self.rhs[l * n + first..]);
                 for j in 0..ORDER {
-                    rhs[j] += values[j] * *e;
+                    rhs[j] += values[j] * e;
                 }
             }
-            let (delta, unused) = self.rhs.split_at_mut(n_free);
+        }
+
+        for (l, &d) in dims.iter().enumerate() {
+            let block = &mut self.rhs[l * n..(l + 1) * n];
+            let (delta, unused) = block.split_at_mut(n_free);
             unused.fill(0.0);
             cholesky_solve_in_place(&self.normal, &self.inverse_diagonal, delta);
             let out_col = &mut out[d * n..(d + 1) * n];
-            for ((c, p), dc) in out_col.iter_mut().zip(predicted_col).zip(delta.iter()) {
+            for ((c, p), dc) in out_col.iter_mut().zip(predicted_cols[l]).zip(delta.iter()) {
                 *c = p + dc;
             }
-            for (sample, &e) in self.samples.iter().zip(&self.errors) {
-                let values = fixed_array::<ORDER>(&sample.values);
-                let delta = fixed_array::<ORDER>(&self.rhs[sample.first..]);
+        }
+
+        let mut sum_sq = 0.0;
+        let mut max_abs: f64 = 0.0;
+        for (sample, errors) in self.samples.iter().zip(self.errors.chunks_exact(LANES)) {
+            let first = sample.first;
+            let values = fixed_array::<ORDER>(&sample.values);
+            for l in 0..LANES {
+                let delta = fixed_array::<ORDER>(&self.rhs[l * n + first..]);
                 let mut correction = 0.0;
                 for j in 0..ORDER {
                     correction += values[j] * delta[j];
                 }
-                let r = correction - e;
+                let r = correction - errors[l];
                 sum_sq += r * r;
                 // Plain comparison (f64::max also orders NaN; a NaN result is rejected by the caller).
                 if r.abs() > max_abs {
