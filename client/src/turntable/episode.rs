@@ -470,6 +470,27 @@ mod tests {
     }
 
     #[test]
+    fn expert_copes_with_a_slower_noisier_arm() {
+        // Not tuned to the default arm: half the tracking bandwidth, five times the measurement noise
+        // and no acceleration headroom still succeed on the dynamic task, only later.
+        let mut config = EpisodeConfig::with_rps(DYNAMIC_TURNTABLE_RPS);
+        config.arm.natural_frequency_hz = 2.0;
+        config.arm.joint_noise_rad *= 5.0;
+        config.arm.gripper_noise *= 5.0;
+        config.arm.acceleration_headroom = 1.0;
+        let default_config = EpisodeConfig::with_rps(DYNAMIC_TURNTABLE_RPS);
+        for seed in 0..8 {
+            let slow = run_expert_episode(&config, seed).unwrap().report;
+            let fast = run_expert_episode(&default_config, seed).unwrap().report;
+            assert!(slow.success() && fast.success(), "seed {seed}: {slow:?}");
+            assert!(
+                slow.completion_time_s > fast.completion_time_s,
+                "seed {seed}"
+            );
+        }
+    }
+
+    #[test]
     fn episodes_are_reproducible_from_their_seed() {
         let config = EpisodeConfig::with_rps(DYNAMIC_TURNTABLE_RPS);
         let a = run_expert_episode(&config, 5).unwrap();
