@@ -396,6 +396,18 @@ mod tests {
     }
 
     #[test]
+    fn the_same_seeds_write_the_same_bytes() {
+        let (a, b) = (tempfile::tempdir().unwrap(), tempfile::tempdir().unwrap());
+        tiny_recording(a.path());
+        tiny_recording(b.path());
+        for name in ["meta.json", "episode_000000.csv", "episode_000001.csv"] {
+            let left = fs::read(a.path().join(name)).unwrap();
+            assert!(!left.is_empty());
+            assert_eq!(left, fs::read(b.path().join(name)).unwrap(), "{name}");
+        }
+    }
+
+    #[test]
     fn refuses_to_mix_runs_unless_asked() {
         let dir = tempfile::tempdir().unwrap();
         tiny_recording(dir.path());
