@@ -191,6 +191,18 @@ pub async fn serve(
     for line in describe(&prepared) {
         println!("{line}");
     }
+    let grpc_listener = bind(prepared.config.listen, "gRPC").await?;
+    let metrics_listener = bind(prepared.config.metrics, "metrics").await?;
+    serve_on(prepared, grpc_listener, metrics_listener, shutdown).await
+}
+
+/// [`serve`] on listeners the caller bound (tests and benchmarks bind `127.0.0.1:0` themselves).
+pub async fn serve_on(
+    prepared: Prepared,
+    grpc_listener: tokio::net::TcpListener,
+    metrics_listener: tokio::net::TcpListener,
+    shutdown: impl Future<Output = ()>,
+) -> Result<(), ServeError> {
     let Prepared {
         config,
         spec,
@@ -198,8 +210,6 @@ pub async fn serve(
         metrics,
         ..
     } = prepared;
-    let grpc_listener = bind(config.listen, "gRPC").await?;
-    let metrics_listener = bind(config.metrics, "metrics").await?;
     let local = |l: &tokio::net::TcpListener, what: &str| {
         l.local_addr().map_err(|source| ServeError::Io {
             what: format!("{what} address"),

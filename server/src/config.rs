@@ -15,8 +15,10 @@ pub const DEFAULT_LISTEN: &str = "0.0.0.0:50051";
 pub const DEFAULT_METRICS: &str = "0.0.0.0:9464";
 /// Default largest batch.
 pub const DEFAULT_MAX_BATCH: usize = 16;
-/// Default wait for more requests after a batch's first, in milliseconds.
-pub const DEFAULT_MAX_WAIT_MS: f64 = 2.0;
+/// Default wait for more requests after a batch's first, in milliseconds: none. Batches still form
+/// from the requests that queue up while the workers are busy (16 robots on the oracle average 15 per
+/// batch), and a window would only add its length to a lone robot's latency (`benches/grpc_roundtrip`).
+pub const DEFAULT_MAX_WAIT_MS: f64 = 0.0;
 /// Default number of worker threads (session pairs).
 pub const DEFAULT_WORKERS: usize = 2;
 /// Default queue capacity in batches: `max_batch * workers * this` requests may wait.
