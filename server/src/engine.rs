@@ -302,6 +302,18 @@ impl PolicyRunner {
         self.max_batch
     }
 
+    /// Whether a request's values have the sizes the buffers expect (`validate` ensures it; this
+    /// keeps a wrong caller from panicking a worker).
+    fn fits(&self, r: &ValidRequest) -> bool {
+        r.state.len() == self.state_len
+            && r.images.len() == self.image_len
+            && r.extras.len() == self.extra_shapes.len()
+            && r.extras
+                .iter()
+                .zip(&self.extra_shapes)
+                .all(|(data, (_, shape))| data.len() == shape.iter().product::<usize>())
+    }
+
     fn sample_len(&self) -> usize {
         self.sample_shape[0] * self.sample_shape[1]
     }
@@ -378,6 +390,12 @@ impl BatchExecutor for PolicyRunner {
             return Err(EngineError::BadBatch(format!(
                 "request {} has {} steps, batch {steps}",
                 r.request_id, r.steps
+            )));
+        }
+        if let Some(r) = batch.iter().find(|r| !self.fits(r)) {
+            return Err(EngineError::BadBatch(format!(
+                "request {} does not match the model's input sizes",
+                r.request_id
             )));
         }
         let sample_len = self.sample_len();
@@ -534,6 +552,12 @@ mod tests {
         ));
         assert!(matches!(
             runner.execute(&batch[..2], 5, &mut Vec::new()),
+            Err(EngineError::BadBatch(_))
+        ));
+        let mut short = batch[0].clone();
+        short.extras[0].pop();
+        assert!(matches!(
+            runner.execute(&[short], 10, &mut Vec::new()),
             Err(EngineError::BadBatch(_))
         ));
     }
