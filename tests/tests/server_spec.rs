@@ -232,3 +232,28 @@ fn a_package_whose_graphs_disagree_with_policy_json_is_refused() {
     let line = error_line(&out.stderr);
     assert!(line.contains("encoder.onnx does not match policy.json: input `state` has shape [-1, 8, 7], expected [batch, 8, 8]"), "{line}");
 }
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn the_config_file_applies_and_flags_win_over_it() {
+    let dir = tempfile::tempdir().unwrap();
+    let config = dir.path().join("server.toml");
+    std::fs::write(&config, "steps = 4\nmax_request_bytes = 65536\n").unwrap();
+    let config = config.to_str().unwrap();
+    for (extra, want_steps) in [(vec![], 4), (vec!["--steps", "3"], 3)] {
+        let mut args = vec!["--config", config];
+        args.extend(extra);
+        let server = ServerProcess::start(&oracle_model_dir(), &args)
+            .await
+            .unwrap();
+        let mut client = server.client().await.unwrap();
+        let spec = client
+            .get_policy_spec(v1::GetPolicySpecRequest {})
+            .await
+            .unwrap()
+            .into_inner();
+        assert_eq!(
+            (spec.default_steps, spec.max_request_bytes),
+            (want_steps, 65536)
+        );
+    }
+}
