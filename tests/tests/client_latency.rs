@@ -1,5 +1,5 @@
 //! The client against the real server and the oracle through a proxy that adds 100 ms ± 40 ms in
-//! each direction: no starved ticks, the arm reaches each goal (the goal changes mid-run through the
+//! each direction (10 s per merge mode, the goal changing at 5 s): no starved ticks, the arm reaches each goal (the goal changes mid-run through the
 //! session handle), and CCR's boundary jumps are below raw switching's on the same settings.
 
 #![allow(clippy::unwrap_used, clippy::expect_used)] // a failed test should fail loudly
@@ -16,8 +16,8 @@ use abp_tests::proxy::{FaultProxy, Latency};
 use abp_tests::{ServerProcess, oracle_model_dir};
 use client_common::*;
 
-const DURATION_S: f64 = 8.0;
-const GOAL_CHANGE_S: f64 = 4.0;
+const DURATION_S: f64 = 10.0;
+const GOAL_CHANGE_S: f64 = 5.0;
 
 async fn run(url: &str, merge: MergeMode, dir: &std::path::Path) -> (RunReport, Vec<Row>) {
     let csv = csv_in(dir, merge.as_str());

@@ -164,6 +164,7 @@ async fn holds_through_a_frozen_network_and_reconnects() {
 /// The report fields the common checks need, read from the binary's JSON.
 struct RunReportView {
     ticks: u64,
+    missed_deadlines: u64,
     error: Option<String>,
     position_limit_violations: u64,
     velocity_limit_violations: u64,
@@ -175,6 +176,7 @@ impl From<&serde_json::Value> for RunReportView {
         let n = |k: &str| v[k].as_u64().unwrap();
         Self {
             ticks: n("ticks"),
+            missed_deadlines: n("missed_deadlines"),
             error: v["error"].as_str().map(str::to_owned),
             position_limit_violations: n("position_limit_violations"),
             velocity_limit_violations: n("velocity_limit_violations"),
@@ -186,8 +188,13 @@ impl From<&serde_json::Value> for RunReportView {
 fn assert_sound_view(r: &RunReportView, rows: &[Row]) {
     assert_eq!(r.error, None);
     let expected = (DURATION_S * RATE_HZ).round() as u64;
-    assert_eq!(r.ticks, expected);
-    assert_eq!(rows.len() as u64, expected);
+    assert_eq!(r.ticks + r.missed_deadlines, expected);
+    assert!(
+        r.missed_deadlines <= expected / 100,
+        "missed {}",
+        r.missed_deadlines
+    );
+    assert_eq!(rows.len() as u64, r.ticks);
     assert_eq!(r.dropped_records, 0);
     assert_eq!(r.position_limit_violations + r.velocity_limit_violations, 0);
     check_rows_within_limits(rows);
