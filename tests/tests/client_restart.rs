@@ -1,28 +1,79 @@
-//! The server killed (SIGKILL) mid-run and restarted: the client, run in-process, holds the arm within
-//! its limits while the server is gone, reconnects by itself when it is back, completes the run and
-//! reaches the goal set after the restart. The client talks to a fixed proxy address, so the
-//! restarted server (on a new port) sits behind the same address the client knows.
+//! The server killed (SIGKILL) mid-run and restarted on the same port: the client, run in-process
+//! and connected straight to the server, holds the arm within its limits while the server is gone,
+//! reconnects by itself when it is back, completes the run and reaches the goal set after the restart.
 
 #![allow(clippy::unwrap_used, clippy::expect_used)] // a failed test should fail loudly
 
 mod client_common;
 
+use std::io::{BufRead, BufReader};
+use std::process::{Child, Command, Stdio};
+use std::sync::mpsc;
 use std::time::Duration;
 
 use abp_client::Session;
 use abp_client::control::ExecutionMode;
 use abp_client::merge::MergeMode;
-use abp_tests::proxy::{FaultProxy, Latency};
-use abp_tests::{ServerProcess, oracle_model_dir};
+use abp_tests::{GRPC_ADDR_PREFIX, STARTUP_TIMEOUT, oracle_model_dir, server_binary};
 use client_common::*;
-use nix::sys::signal::{Signal, kill};
-use nix::unistd::Pid;
 
 const DURATION_S: f64 = 10.0;
 const KILL_AT_S: f64 = 3.0;
 /// How long the server stays dead before the restart begins.
 const DOWN: Duration = Duration::from_millis(1500);
 const GOAL_CHANGE_S: f64 = 6.0;
+
+/// `abp-server` with the oracle on `127.0.0.1:port`, killed when dropped.
+struct Server(Child);
+
+impl Server {
+    /// Starts the server and waits until it announces its gRPC address.
+    fn start(port: u16) -> Self {
+        let mut child = Command::new(server_binary().unwrap())
+            .arg("--model")
+            .arg(oracle_model_dir())
+            .args([
+                "--listen",
+                &format!("127.0.0.1:{port}"),
+                "--metrics",
+                "127.0.0.1:0",
+            ])
+            .env("RUST_LOG", "warn")
+            .stdin(Stdio::null())
+            .stdout(Stdio::piped())
+            .stderr(Stdio::null())
+            .spawn()
+            .unwrap();
+        let stdout = child.stdout.take().unwrap();
+        let (tx, rx) = mpsc::channel();
+        // Reads (and keeps draining) stdout so the server never blocks on a full pipe.
+        std::thread::spawn(move || {
+            for line in BufReader::new(stdout).lines().map_while(Result::ok) {
+                if line.starts_with(GRPC_ADDR_PREFIX) {
+                    let _ = tx.send(line);
+                }
+            }
+        });
+        let line = rx
+            .recv_timeout(STARTUP_TIMEOUT)
+            .expect("abp-server did not announce its address");
+        assert!(line.ends_with(&format!("127.0.0.1:{port}")), "{line}");
+        Self(child)
+    }
+
+    /// SIGKILL and reap.
+    fn kill(mut self) {
+        self.0.kill().unwrap();
+        self.0.wait().unwrap();
+    }
+}
+
+impl Drop for Server {
+    fn drop(&mut self) {
+        let _ = self.0.kill();
+        let _ = self.0.wait();
+    }
+}
 
 async fn wait_until(session: &Session, t_s: f64) {
     while session.now() < Duration::from_secs_f64(t_s) {
@@ -31,40 +82,33 @@ async fn wait_until(session: &Session, t_s: f64) {
 }
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
-async fn survives_a_server_kill_and_restart() {
-    let first = ServerProcess::start(&oracle_model_dir(), &[])
-        .await
-        .unwrap();
-    let proxy = FaultProxy::start(first.grpc_addr(), Latency::ms(10, 2), 31)
-        .await
-        .unwrap();
+async fn survives_a_server_kill_and_restart_on_the_same_port() {
+    // A free port: bind, read it, close (the server binds it next).
+    let port = std::net::TcpListener::bind("127.0.0.1:0")
+        .unwrap()
+        .local_addr()
+        .unwrap()
+        .port();
+    let first = Server::start(port);
+    let url = format!("http://127.0.0.1:{port}");
     let dir = tempfile::tempdir().unwrap();
     let csv = csv_in(dir.path(), "restart");
     let session = Session::start(
-        session(
-            &proxy.url(),
-            MergeMode::Ccr,
-            ExecutionMode::Async,
-            DURATION_S,
-            &csv,
-        ),
+        session(&url, MergeMode::Ccr, ExecutionMode::Async, DURATION_S, &csv),
         sim(8),
     )
     .await
     .unwrap();
 
     wait_until(&session, KILL_AT_S).await;
-    let pid = i32::try_from(first.pid().unwrap()).unwrap();
-    kill(Pid::from_raw(pid), Signal::SIGKILL).unwrap();
+    first.kill();
     let killed_at = session.now().as_secs_f64();
-    drop(first); // reaps the dead process
     tokio::time::sleep(DOWN).await;
-    let second = ServerProcess::start(&oracle_model_dir(), &[])
+    let second = tokio::task::spawn_blocking(move || Server::start(port))
         .await
         .unwrap();
-    proxy.set_upstream(second.grpc_addr());
     let back_at = session.now().as_secs_f64();
-    println!("server killed at {killed_at:.2} s, back at {back_at:.2} s");
+    println!("server killed at {killed_at:.2} s, back on port {port} at {back_at:.2} s");
     assert!(
         back_at < GOAL_CHANGE_S,
         "restart took too long for the test's timeline"
@@ -73,6 +117,7 @@ async fn survives_a_server_kill_and_restart() {
     wait_until(&session, GOAL_CHANGE_S).await;
     session.set_extra("goal", GOAL_B.to_vec()).unwrap();
     let report = session.finish().await.unwrap();
+    drop(second);
     let rows = read_csv(&csv);
     print_report("restart", &report);
     assert_sound(&report, &rows, DURATION_S);
@@ -90,7 +135,7 @@ async fn survives_a_server_kill_and_restart() {
             assert_eq!(w[0].cmd, w[1].cmd, "tick {} moved while holding", w[1].tick);
         }
     }
-    // Chunks arrived again after the restart, and no stale one was used.
+    // Chunks arrived again after the restart.
     let served_after = rows
         .iter()
         .filter(|r| r.switched && r.time_s > back_at)
