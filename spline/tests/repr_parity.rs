@@ -180,4 +180,16 @@ fn bad_arguments_fail_with_a_message() {
         err.contains("episode_000_action.csv:3") && err.contains("\"oops\""),
         "{err}"
     );
+    let mixed = tempfile::tempdir().unwrap();
+    std::fs::write(mixed.path().join("episode_000_action.csv"), "a,b\n1,2\n").unwrap();
+    std::fs::write(
+        mixed.path().join("episode_001_action.csv"),
+        "a,b,c\n1,2,3\n",
+    )
+    .unwrap();
+    let err = run_failing(&["--data", mixed.path().to_str().unwrap()]);
+    assert!(
+        err.contains("has 3 action columns but") && err.contains("has 2"),
+        "{err}"
+    );
 }

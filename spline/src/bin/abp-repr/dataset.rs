@@ -57,7 +57,7 @@ pub fn load_episodes(dir: &Path) -> Result<Vec<Episode>> {
         "no {EPISODE_PREFIX}*{ACTION_SUFFIX}.npy or .csv files in {}",
         dir.display()
     );
-    let mut episodes = Vec::with_capacity(files.len());
+    let mut episodes: Vec<Episode> = Vec::with_capacity(files.len());
     for path in files.into_values() {
         let actions = if path.extension().is_some_and(|e| e == "npy") {
             read_npy(&path)?
@@ -71,7 +71,6 @@ pub fn load_episodes(dir: &Path) -> Result<Vec<Episode>> {
             );
         }
         if let Some(first) = episodes.first() {
-            let first: &Episode = first;
             ensure!(
                 actions.ncols() == first.actions.ncols(),
                 "{} has {} action columns but {} has {}",
