@@ -27,7 +27,7 @@ use tonic::transport::{Channel, Endpoint};
 use crate::clock::Clock;
 use crate::control::ExecutionMode;
 use crate::history::{ExecutedHistory, HistorySnapshot};
-use crate::merge::{ExecutedWindow, MergeOutcome, MergeSettings, Merger, Placement};
+use crate::merge::{ExecutedWindow, MergeMode, MergeOutcome, MergeSettings, Merger, Placement};
 use crate::observation::Observation;
 use crate::trajectory::{Plan, chunk_u, is_stale};
 use extras::{Extras, ExtrasSchedule};
@@ -280,6 +280,8 @@ pub struct Link {
     ctx: LinkContext,
     merger: Merger,
     current: Option<Arc<Plan>>,
+    /// The plan `current` was built on (what the tick runs until `current` is due).
+    current_base: Option<Arc<Plan>>,
     retired: Vec<Arc<Plan>>,
     snapshot: HistorySnapshot,
     next_id: u64,
@@ -300,6 +302,7 @@ impl Link {
             ctx,
             merger,
             current: None,
+            current_base: None,
             retired: Vec::new(),
             snapshot: HistorySnapshot::default(),
             next_id: 1,
@@ -646,9 +649,17 @@ impl Link {
                 switch_u: u_sw,
                 request_seq: sent.sync_request,
             };
-            let built =
-                self.merger
-                    .build(predicted.clone(), placement, &window, self.current.as_ref());
+            // A fusion cross-fades from what the tick runs: if the newest plan was superseded before
+            // its start tick came, the tick never ran it and still runs the plan it was built on.
+            let base = match (&self.current, self.merger.settings().mode) {
+                (Some(cur), MergeMode::Fusion) if cur.start_tick > last.tick => {
+                    self.current_base.clone()
+                }
+                (cur, _) => cur.clone(),
+            };
+            let built = self
+                .merger
+                .build(predicted.clone(), placement, &window, base.as_ref());
             let (plan, outcome) = match built {
                 Ok(b) => b,
                 Err(e) => {
@@ -685,7 +696,7 @@ impl Link {
                 }
                 MergeOutcome::Predicted => {}
             }
-            self.publish(plan);
+            self.publish(plan, base);
             counters.inferences.fetch_add(1, Ordering::Relaxed);
             return true;
         }
@@ -741,8 +752,10 @@ impl Link {
 
     /// Swaps the plan in and retires the old one; a retired plan is freed here once nobody else holds
     /// it, so the control thread never frees one.
-    fn publish(&mut self, plan: Plan) {
+    fn publish(&mut self, plan: Plan, base: Option<Arc<Plan>>) {
         let plan = Arc::new(plan);
+        // Only a fusion reads it; holding it otherwise would keep a retired plan alive.
+        self.current_base = base.filter(|_| self.merger.settings().mode == MergeMode::Fusion);
         self.ctx.plans.store(Some(Arc::clone(&plan)));
         if let Some(old) = self.current.replace(plan) {
             self.retired.push(old);

@@ -3,7 +3,6 @@
 
 use super::*;
 use crate::clock::ManualClock;
-use crate::merge::MergeMode;
 use approx::assert_abs_diff_eq;
 use spec::tests::oracle_wire_spec;
 
@@ -249,4 +248,31 @@ impl InFlight {
         self.sync_request = seq;
         self
     }
+}
+
+#[test]
+fn fusion_fades_from_the_plan_the_tick_runs_not_from_a_superseded_one() {
+    let (mut link, plans, history) = link(MergeMode::Fusion, ExecutionMode::Async);
+    run_ticks(&history, 0..10, 0.0);
+    link.place(oracle_chunk(0.0, 1.0), sent(1, tick_time(9)));
+    let a = plans.load_full().unwrap();
+    assert_eq!(a.start_tick, 10);
+    run_ticks(&history, 10..12, 0.0); // plan A is due and runs from tick 10
+    link.place(oracle_chunk(0.0, 2.0), sent(2, tick_time(11)));
+    let b = plans.load_full().unwrap();
+    assert_eq!(b.start_tick, 12);
+    let crate::trajectory::Blend::Fusion { previous, .. } = &b.blend else {
+        panic!("expected a fusion");
+    };
+    assert!(Arc::ptr_eq(previous, &a), "B fades from A, which runs");
+    // C arrives before tick 12: B never ran, so C fades from A as well.
+    link.place(oracle_chunk(0.0, 3.0), sent(3, tick_time(11)));
+    let c = plans.load_full().unwrap();
+    let crate::trajectory::Blend::Fusion { previous, .. } = &c.blend else {
+        panic!("expected a fusion");
+    };
+    assert!(
+        Arc::ptr_eq(previous, &a),
+        "C fades from A, not from the superseded B"
+    );
 }
