@@ -1,97 +1,25 @@
-//! Piper forward kinematics (the modified Denavit–Hartenberg table of `shared/docs/piper.md`) and a
-//! numeric inverse kinematics for a tool pointing straight down, solved by damped least squares on the
-//! geometric Jacobian with the joint limits enforced at every iteration.
+//! The simulator's side of the Piper's kinematics, built on the robot's own model
+//! ([`crate::robot::piper::kinematics`]: the modified DH table and its forward kinematics, evaluated
+//! here in metres): the tool centre point, the geometric Jacobian, and a numeric inverse kinematics for
+//! a tool pointing straight down, solved by damped least squares with the joint limits enforced at
+//! every iteration.
 //!
 //! Frames: `base` is the arm's mounting frame (z up, x forward), `flange` is link 6, and the tool centre
 //! point (`tcp`, the middle between the gripper's fingertips) lies [`TCP_FROM_FLANGE_M`] along the
 //! flange's z axis. Lengths are metres, angles radians.
 
-use nalgebra::{Matrix3, Matrix4, Matrix6, Vector3, Vector6};
+use nalgebra::{Matrix4, Matrix6, Vector3, Vector6};
 
 use crate::robot::RobotProfile;
+use crate::robot::piper::kinematics::{M_PER_MM, link_frames};
 
 /// Number of arm joints (the gripper is not part of the kinematic chain).
-pub const NUM_JOINTS: usize = 6;
-
-/// Metres per millimetre (the vendor table is in millimetres).
-const M_PER_MM: f64 = 1e-3;
+pub use crate::robot::piper::codec::NUM_JOINTS;
 
 /// Distance from the flange to the tool centre point along the flange z axis: the middle of the Piper
 /// gripper's fingertips, about 135 mm out (a modelling choice of this simulator; the vendor table stops
 /// at the flange).
 pub const TCP_FROM_FLANGE_M: f64 = 0.135;
-
-/// One link of a modified (Craig) DH table: link transform =
-/// `RotX(alpha) · TransX(a) · RotZ(q + theta_offset) · TransZ(d)`.
-#[derive(Debug, Clone, Copy, PartialEq)]
-pub struct DhLink {
-    /// Link length `a`, metres.
-    pub a_m: f64,
-    /// Link twist `alpha`, radians.
-    pub alpha_rad: f64,
-    /// Constant added to the joint angle, radians.
-    pub theta_offset_rad: f64,
-    /// Link offset `d`, metres.
-    pub d_m: f64,
-}
-
-impl DhLink {
-    /// The link's transform `parent_from_link` at joint angle `q_rad`.
-    pub fn transform(&self, q_rad: f64) -> Matrix4<f64> {
-        let (st, ct) = (q_rad + self.theta_offset_rad).sin_cos();
-        let (sa, ca) = self.alpha_rad.sin_cos();
-        let d = self.d_m;
-        #[rustfmt::skip]
-        let m = Matrix4::new(
-            ct,      -st,      0.0, self.a_m,
-            st * ca, ct * ca,  -sa, -sa * d,
-            st * sa, ct * sa,  ca,  ca * d,
-            0.0,     0.0,      0.0, 1.0,
-        );
-        m
-    }
-}
-
-/// The Piper's modified DH table (firmware with the 2° J2/J3 offset, the current default), converted to
-/// metres and radians.
-pub const PIPER_DH: [DhLink; NUM_JOINTS] = [
-    DhLink {
-        a_m: 0.0,
-        alpha_rad: 0.0,
-        theta_offset_rad: 0.0,
-        d_m: 123.0 * M_PER_MM,
-    },
-    DhLink {
-        a_m: 0.0,
-        alpha_rad: -std::f64::consts::FRAC_PI_2,
-        theta_offset_rad: (-172.22f64).to_radians(),
-        d_m: 0.0,
-    },
-    DhLink {
-        a_m: 285.03 * M_PER_MM,
-        alpha_rad: 0.0,
-        theta_offset_rad: (-102.78f64).to_radians(),
-        d_m: 0.0,
-    },
-    DhLink {
-        a_m: -21.98 * M_PER_MM,
-        alpha_rad: std::f64::consts::FRAC_PI_2,
-        theta_offset_rad: 0.0,
-        d_m: 250.75 * M_PER_MM,
-    },
-    DhLink {
-        a_m: 0.0,
-        alpha_rad: -std::f64::consts::FRAC_PI_2,
-        theta_offset_rad: 0.0,
-        d_m: 0.0,
-    },
-    DhLink {
-        a_m: 0.0,
-        alpha_rad: std::f64::consts::FRAC_PI_2,
-        theta_offset_rad: 0.0,
-        d_m: 91.0 * M_PER_MM,
-    },
-];
 
 /// Where the tool is: the tool centre point and the tool's approach axis (flange z), in the base frame.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -164,10 +92,10 @@ pub enum IkError {
     NotFinite,
 }
 
-/// The Piper's kinematic model: DH table, tool offset and joint limits.
+/// The Piper's kinematic model as the simulator uses it: the robot's DH chain (in metres), the tool
+/// offset and the joint limits.
 #[derive(Debug, Clone, PartialEq)]
 pub struct PiperKinematics {
-    links: [DhLink; NUM_JOINTS],
     tcp_from_flange_m: f64,
     q_min_rad: [f64; NUM_JOINTS],
     q_max_rad: [f64; NUM_JOINTS],
@@ -180,7 +108,8 @@ impl Default for PiperKinematics {
 }
 
 impl PiperKinematics {
-    /// The Piper with [`PIPER_DH`], [`TCP_FROM_FLANGE_M`] and the joint limits of
+    /// The Piper with [`crate::robot::piper::kinematics::PIPER_DH`], [`TCP_FROM_FLANGE_M`] and the
+    /// joint limits of
     /// [`RobotProfile::piper`].
     pub fn piper() -> Self {
         let profile = RobotProfile::piper();
@@ -189,7 +118,6 @@ impl PiperKinematics {
         q_min_rad.copy_from_slice(&profile.position_min[..NUM_JOINTS]);
         q_max_rad.copy_from_slice(&profile.position_max[..NUM_JOINTS]);
         Self {
-            links: PIPER_DH,
             tcp_from_flange_m: TCP_FROM_FLANGE_M,
             q_min_rad,
             q_max_rad,
@@ -214,13 +142,7 @@ impl PiperKinematics {
 
     /// `base_from_link_i` for i = 1..6 (index 5 is `base_from_flange`).
     pub fn link_frames(&self, q_rad: &[f64; NUM_JOINTS]) -> [Matrix4<f64>; NUM_JOINTS] {
-        let mut frames = [Matrix4::identity(); NUM_JOINTS];
-        let mut acc = Matrix4::identity();
-        for (i, (link, q)) in self.links.iter().zip(q_rad).enumerate() {
-            acc *= link.transform(*q);
-            frames[i] = acc;
-        }
-        frames
+        link_frames(q_rad, M_PER_MM)
     }
 
     /// `base_from_flange` at `q_rad`.
@@ -346,19 +268,11 @@ fn tool_from_flange(base_from_flange: &Matrix4<f64>, tcp_from_flange_m: f64) -> 
     }
 }
 
-/// Roll, pitch, yaw (radians) of a rotation, in the fixed-axis X-Y-Z convention the vendor reports:
-/// `R = RotZ(yaw) · RotY(pitch) · RotX(roll)`.
-pub fn roll_pitch_yaw(rotation: &Matrix3<f64>) -> [f64; 3] {
-    let pitch = (-rotation[(2, 0)]).clamp(-1.0, 1.0).asin();
-    let roll = rotation[(2, 1)].atan2(rotation[(2, 2)]);
-    let yaw = rotation[(1, 0)].atan2(rotation[(0, 0)]);
-    [roll, pitch, yaw]
-}
-
 #[cfg(test)]
 mod tests {
     #![allow(clippy::unwrap_used, clippy::expect_used)] // tests: a failed unwrap is a failed test
     use super::*;
+    use nalgebra::Rotation3;
 
     const MM: f64 = 1e-3;
 
@@ -387,14 +301,17 @@ mod tests {
             "z = {}",
             flange[(2, 3)]
         );
-        let rpy = roll_pitch_yaw(&flange.fixed_view::<3, 3>(0, 0).into_owned());
-        assert!(rpy[0].abs() < 1e-9, "roll {}", rpy[0]);
+        // R = RotZ(yaw) · RotY(pitch) · RotX(roll), the vendor's fixed-axis X-Y-Z convention.
+        let rotation =
+            Rotation3::from_matrix_unchecked(flange.fixed_view::<3, 3>(0, 0).into_owned());
+        let (roll, pitch, yaw) = rotation.euler_angles();
+        assert!(roll.abs() < 1e-9, "roll {roll}");
         assert!(
-            (rpy[1] - 85f64.to_radians()).abs() < 1e-9,
+            (pitch - 85f64.to_radians()).abs() < 1e-9,
             "pitch {}",
-            rpy[1].to_degrees()
+            pitch.to_degrees()
         );
-        assert!(rpy[2].abs() < 1e-9, "yaw {}", rpy[2]);
+        assert!(yaw.abs() < 1e-9, "yaw {yaw}");
     }
 
     /// With q4 = q5 = 0 the arm is a planar chain in the plane turned by q1: the upper arm at angle

@@ -1,8 +1,10 @@
-//! Forward kinematics of the Piper from its modified (Craig) Denavit–Hartenberg table (piper.md), for
-//! Cartesian metrics and for reporting where the flange is.
+//! The Piper's kinematic model, in one place: its modified (Craig) Denavit–Hartenberg table
+//! (`shared/docs/piper.md`) and the forward kinematics built on it, used for Cartesian metrics and
+//! reporting where the flange is (`piper check`) and, in metres, by the turntable simulator's tool
+//! pose, Jacobian and IK ([`crate::turntable::kinematics`]).
 //!
-//! Link i is `RotX(alpha_i) · TransX(a_i) · RotZ(q_i + theta_i) · TransZ(d_i)`; lengths are in mm, the
-//! table is the firmware's default (with the 2° J2/J3 offset).
+//! Link i is `RotX(alpha_i) · TransX(a_i) · RotZ(q_i + theta_i) · TransZ(d_i)`; the table's lengths are
+//! in mm (the vendor's unit), the table is the firmware's default (with the 2° J2/J3 offset).
 
 use nalgebra::{Matrix3, Matrix4, Rotation3, Vector3};
 
@@ -23,6 +25,12 @@ pub struct DhLink {
 
 const HALF_PI: f64 = std::f64::consts::FRAC_PI_2;
 
+/// Metres per millimetre: the `length_per_mm` that makes [`link_frames`] work in metres.
+pub const M_PER_MM: f64 = 1e-3;
+
+/// Millimetres per millimetre: the `length_per_mm` that keeps the table's unit.
+const MM_PER_MM: f64 = 1.0;
+
 /// The Piper's table (firmware with the 2° J2/J3 offset, the current default).
 pub const PIPER_DH: [DhLink; NUM_JOINTS] = [
     DhLink {
@@ -34,13 +42,13 @@ pub const PIPER_DH: [DhLink; NUM_JOINTS] = [
     DhLink {
         a_mm: 0.0,
         alpha_rad: -HALF_PI,
-        theta_offset_rad: -172.22 * std::f64::consts::PI / 180.0,
+        theta_offset_rad: (-172.22f64).to_radians(),
         d_mm: 0.0,
     },
     DhLink {
         a_mm: 285.03,
         alpha_rad: 0.0,
-        theta_offset_rad: -102.78 * std::f64::consts::PI / 180.0,
+        theta_offset_rad: (-102.78f64).to_radians(),
         d_mm: 0.0,
     },
     DhLink {
@@ -66,12 +74,19 @@ pub const PIPER_DH: [DhLink; NUM_JOINTS] = [
 impl DhLink {
     /// `prev_from_this` at joint angle `q_rad` (homogeneous, mm).
     pub fn transform(&self, q_rad: f64) -> Matrix4<f64> {
+        self.transform_scaled(q_rad, MM_PER_MM)
+    }
+
+    /// `prev_from_this` at joint angle `q_rad` with the lengths multiplied by `length_per_mm`
+    /// ([`M_PER_MM`] gives metres).
+    pub fn transform_scaled(&self, q_rad: f64, length_per_mm: f64) -> Matrix4<f64> {
         let (st, ct) = (q_rad + self.theta_offset_rad).sin_cos();
         let (sa, ca) = self.alpha_rad.sin_cos();
-        let d = self.d_mm;
+        let a = self.a_mm * length_per_mm;
+        let d = self.d_mm * length_per_mm;
         #[rustfmt::skip]
         let m = Matrix4::new(
-            ct,      -st,      0.0, self.a_mm,
+            ct,      -st,      0.0, a,
             st * ca, ct * ca, -sa,  -sa * d,
             st * sa, ct * sa,  ca,   ca * d,
             0.0,     0.0,      0.0,  1.0,
@@ -96,14 +111,22 @@ impl FlangePose {
     }
 }
 
+/// `base_from_link_i` for i = 1..6 at joint angles `q_rad` (index 5 is `base_from_flange`), with the
+/// lengths multiplied by `length_per_mm` ([`M_PER_MM`] gives metres). Modified DH: joint i turns about
+/// the z axis of frame i, through its origin, which is what a geometric Jacobian needs.
+pub fn link_frames(q_rad: &[f64; NUM_JOINTS], length_per_mm: f64) -> [Matrix4<f64>; NUM_JOINTS] {
+    let mut frames = [Matrix4::identity(); NUM_JOINTS];
+    let mut acc = Matrix4::identity();
+    for (frame, (link, &q)) in frames.iter_mut().zip(PIPER_DH.iter().zip(q_rad)) {
+        acc *= link.transform_scaled(q, length_per_mm);
+        *frame = acc;
+    }
+    frames
+}
+
 /// `base_from_flange` as a homogeneous matrix (mm) at joint angles `q_rad`.
 pub fn base_from_flange_matrix(q_rad: &[f64; NUM_JOINTS]) -> Matrix4<f64> {
-    PIPER_DH
-        .iter()
-        .zip(q_rad)
-        .fold(Matrix4::identity(), |acc, (link, &q)| {
-            acc * link.transform(q)
-        })
+    link_frames(q_rad, MM_PER_MM)[NUM_JOINTS - 1]
 }
 
 /// The flange pose at joint angles `q_rad`.
@@ -155,6 +178,24 @@ mod tests {
                 );
             }
         }
+    }
+
+    #[test]
+    fn the_chain_in_metres_is_the_chain_in_millimetres_scaled() {
+        let q = [0.2, 1.4, -1.3, 0.3, 0.6, -0.4];
+        let mm = link_frames(&q, 1.0);
+        let m = link_frames(&q, M_PER_MM);
+        for (frame_mm, frame_m) in mm.iter().zip(&m) {
+            // Rotations do not depend on the unit; translations scale by it.
+            assert_eq!(
+                frame_mm.fixed_view::<3, 3>(0, 0),
+                frame_m.fixed_view::<3, 3>(0, 0)
+            );
+            let t_mm = frame_mm.fixed_view::<3, 1>(0, 3) * M_PER_MM;
+            let t_m = frame_m.fixed_view::<3, 1>(0, 3);
+            assert!((t_mm - t_m).norm() < 1e-15, "{t_mm} vs {t_m}");
+        }
+        assert_eq!(mm[NUM_JOINTS - 1], base_from_flange_matrix(&q));
     }
 
     proptest! {
