@@ -8,16 +8,19 @@
 
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
+use std::sync::Arc;
 use std::time::Duration;
 
 use clap::{Args, Parser, Subcommand, ValueEnum};
 use serde::Deserialize;
 
+use crate::clock::Clock;
 use crate::control::ExecutionMode;
 use crate::link::extras::{Extras, ExtrasSchedule, ScheduledExtras, parse_named, parse_values};
 use crate::link::{BACKOFF_INITIAL, BACKOFF_MAX};
 use crate::merge::{DEFAULT_ENSEMBLE_DECAY, DEFAULT_FUSION_WINDOW_STEPS, MergeMode};
-use crate::robot::piper::{PiperConfig, PiperRobot};
+use crate::robot::piper::sim::SimConfig as PiperSimConfig;
+use crate::robot::piper::{AngleFactor, PiperConfig, PiperRobot};
 use crate::robot::sim::{SimArm, SimConfig};
 use crate::robot::{Robot, RobotError};
 use crate::session::{DEFAULT_STARTUP_TIMEOUT, SessionConfig};
@@ -30,6 +33,8 @@ pub const DEFAULT_REALTIME_PRIORITY: u8 = 80;
 pub const DEFAULT_STATUS_INTERVAL: Duration = Duration::from_secs(1);
 /// Name of the extra that `--goal` sets.
 pub const GOAL_EXTRA: &str = "goal";
+/// Interface name the simulated Piper (`--robot piper-sim`) reports.
+pub const PIPER_SIM_INTERFACE: &str = "sim-can0";
 
 /// Why the configuration is unusable.
 #[derive(Debug, thiserror::Error)]
@@ -105,6 +110,31 @@ pub enum RobotKind {
     Sim,
     /// The AgileX Piper over SocketCAN (`--can IFACE`).
     Piper,
+    /// The real Piper driver (bring-up, checks, watchdog) on a simulated Piper in real time, no CAN.
+    #[serde(rename = "piper-sim")]
+    PiperSim,
+}
+
+/// How the Piper driver turns radians into the arm's 0.001° units (`--angle-factor`).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum, Deserialize, Default)]
+#[serde(rename_all = "kebab-case")]
+pub enum AngleFactorArg {
+    /// `180000 / pi`, exact and consistent with the feedback (the default).
+    #[default]
+    TruePi,
+    /// `1000 * 180 / 3.14`, as the published deployment commands the arm (0.05 % further out).
+    #[value(name = "deployment-314")]
+    #[serde(rename = "deployment-314")]
+    Deployment314,
+}
+
+impl From<AngleFactorArg> for AngleFactor {
+    fn from(arg: AngleFactorArg) -> Self {
+        match arg {
+            AngleFactorArg::TruePi => Self::TruePi,
+            AngleFactorArg::Deployment314 => Self::Deployment314,
+        }
+    }
 }
 
 /// Flags of `abp-client run` (each overrides the config file).
@@ -119,6 +149,15 @@ pub struct RunArgs {
     /// SocketCAN interface for `--robot piper`.
     #[arg(long)]
     pub can: Option<String>,
+    /// Piper without a gripper: not enabled, not commanded, its feedback not checked.
+    #[arg(long)]
+    pub no_gripper: bool,
+    /// Piper speed rate (0x151), 0..=100 % [default: 50].
+    #[arg(long)]
+    pub speed_rate_pct: Option<u8>,
+    /// Piper command angle factor [default: true-pi].
+    #[arg(long, value_enum)]
+    pub angle_factor: Option<AngleFactorArg>,
     /// Control loop rate, Hz [default: 30].
     #[arg(long = "rate")]
     pub rate_hz: Option<f64>,
@@ -212,6 +251,18 @@ pub struct FileCcr {
     pub last_point_weight: Option<f64>,
 }
 
+/// `[piper]` of the file (for `robot = "piper"` and `"piper-sim"`).
+#[derive(Debug, Clone, Default, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct FilePiper {
+    /// Whether a gripper is fitted [default: true].
+    pub gripper: Option<bool>,
+    /// 0x151 speed rate, 0..=100 %.
+    pub speed_rate_pct: Option<u8>,
+    /// Command angle factor, "true-pi" or "deployment-314".
+    pub angle_factor: Option<AngleFactorArg>,
+}
+
 /// The TOML file.
 #[derive(Debug, Clone, Default, Deserialize)]
 #[serde(deny_unknown_fields)]
@@ -266,6 +317,8 @@ pub struct FileConfig {
     pub status_interval_s: Option<f64>,
     /// Simulated arm.
     pub sim: Option<SimConfig>,
+    /// Piper driver settings.
+    pub piper: Option<FilePiper>,
 }
 
 impl FileConfig {
@@ -292,17 +345,25 @@ pub enum RobotChoice {
     Sim(SimConfig),
     /// The AgileX Piper.
     Piper(Box<PiperConfig>),
+    /// The Piper driver on a simulated Piper stepped in real time.
+    PiperSim(Box<PiperConfig>),
 }
 
 impl RobotChoice {
-    /// Opens the robot.
+    /// Opens the robot on `clock`, the control loop's: the Piper driver's watchdog and feedback ages
+    /// then count on the clock the ticks run on (the simulated arm of `Sim` keeps no time of its own).
     ///
     /// # Errors
     /// As the driver's constructor.
-    pub fn open(&self) -> Result<Box<dyn Robot>, RobotError> {
+    pub fn open(&self, clock: Arc<dyn Clock>) -> Result<Box<dyn Robot>, RobotError> {
         match self {
             Self::Sim(cfg) => Ok(Box::new(SimArm::piper(cfg.clone())?)),
-            Self::Piper(cfg) => Ok(Box::new(PiperRobot::open(cfg)?)),
+            Self::Piper(cfg) => Ok(Box::new(PiperRobot::open_with_clock(cfg, clock)?)),
+            Self::PiperSim(cfg) => Ok(Box::new(PiperRobot::open_simulated(
+                cfg,
+                PiperSimConfig::default(),
+                clock,
+            )?)),
         }
     }
 }
@@ -465,7 +526,10 @@ pub fn resolve(args: &RunArgs) -> Result<RunPlan, ConfigError> {
             let can = args.can.clone().or(file.can.clone()).ok_or_else(|| {
                 ConfigError::Invalid("--robot piper needs --can IFACE (e.g. can0)".to_owned())
             })?;
-            RobotChoice::Piper(Box::new(PiperConfig::new(&can)))
+            RobotChoice::Piper(Box::new(piper_config(&can, args, &file)?))
+        }
+        RobotKind::PiperSim => {
+            RobotChoice::PiperSim(Box::new(piper_config(PIPER_SIM_INTERFACE, args, &file)?))
         }
     };
     Ok(RunPlan {
@@ -474,6 +538,30 @@ pub fn resolve(args: &RunArgs) -> Result<RunPlan, ConfigError> {
         report: args.report.clone().or(file.report.clone()),
         status_interval,
     })
+}
+
+/// The Piper driver's settings on `interface`: the defaults, then `[piper]`, then the flags.
+fn piper_config(
+    interface: &str,
+    args: &RunArgs,
+    file: &FileConfig,
+) -> Result<PiperConfig, ConfigError> {
+    let piper = file.piper.clone().unwrap_or_default();
+    let mut cfg = PiperConfig::new(interface);
+    if args.no_gripper {
+        cfg.gripper = false;
+    } else if let Some(gripper) = piper.gripper {
+        cfg.gripper = gripper;
+    }
+    if let Some(pct) = args.speed_rate_pct.or(piper.speed_rate_pct) {
+        cfg.speed_rate_pct = pct;
+    }
+    if let Some(factor) = args.angle_factor.or(piper.angle_factor) {
+        cfg.angle_factor = factor.into();
+    }
+    cfg.validate()
+        .map_err(|e| ConfigError::Invalid(e.to_string()))?;
+    Ok(cfg)
 }
 
 #[cfg(test)]
@@ -600,6 +688,92 @@ seed = 9
         assert_eq!(plan.session.extras.changes().len(), 1);
         assert_eq!(plan.session.backoff_max, Duration::from_secs(2));
         assert!(matches!(&plan.robot, RobotChoice::Sim(sim) if sim.natural_frequency_hz == 4.0));
+    }
+
+    #[test]
+    fn piper_settings_come_from_the_file_and_the_flags() {
+        // Defaults: the driver's.
+        let plan = resolve(&parse(&["--server", "http://x:1", "--robot", "piper-sim"])).unwrap();
+        assert_eq!(
+            plan.robot,
+            RobotChoice::PiperSim(Box::new(PiperConfig::new(PIPER_SIM_INTERFACE)))
+        );
+        let dir = tempfile::tempdir().unwrap();
+        let cfg = dir.path().join("piper.toml");
+        std::fs::write(
+            &cfg,
+            r#"
+robot = "piper"
+can = "can1"
+[piper]
+gripper = false
+speed_rate_pct = 30
+angle_factor = "deployment-314"
+"#,
+        )
+        .unwrap();
+        let plan = resolve(&parse(&[
+            "--server",
+            "http://x:1",
+            "--config",
+            cfg.to_str().unwrap(),
+        ]))
+        .unwrap();
+        let RobotChoice::Piper(piper) = &plan.robot else {
+            panic!("expected the Piper, got {:?}", plan.robot);
+        };
+        assert_eq!(piper.interface, "can1");
+        assert!(!piper.gripper);
+        assert_eq!(piper.speed_rate_pct, 30);
+        assert_eq!(piper.angle_factor, AngleFactor::Deployment314);
+        // Flags win over the file.
+        let plan = resolve(&parse(&[
+            "--server",
+            "http://x:1",
+            "--config",
+            cfg.to_str().unwrap(),
+            "--robot",
+            "piper-sim",
+            "--speed-rate-pct",
+            "80",
+            "--angle-factor",
+            "true-pi",
+        ]))
+        .unwrap();
+        let RobotChoice::PiperSim(piper) = &plan.robot else {
+            panic!("expected the simulated Piper, got {:?}", plan.robot);
+        };
+        assert_eq!(piper.interface, PIPER_SIM_INTERFACE);
+        assert!(!piper.gripper);
+        assert_eq!(piper.speed_rate_pct, 80);
+        assert_eq!(piper.angle_factor, AngleFactor::TruePi);
+        let plan = resolve(&parse(&[
+            "--server",
+            "http://x:1",
+            "--robot",
+            "piper",
+            "--can",
+            "can0",
+            "--no-gripper",
+        ]))
+        .unwrap();
+        assert!(
+            matches!(&plan.robot, RobotChoice::Piper(p) if !p.gripper && p.interface == "can0")
+        );
+        // The driver's own checks name the bad setting.
+        let e = resolve(&parse(&[
+            "--server",
+            "http://x:1",
+            "--robot",
+            "piper-sim",
+            "--speed-rate-pct",
+            "150",
+        ]))
+        .unwrap_err();
+        assert!(
+            e.to_string().contains("speed_rate_pct 150 is above 100"),
+            "{e}"
+        );
     }
 
     #[test]

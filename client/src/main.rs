@@ -41,7 +41,6 @@ fn piper_check(can: &str) -> anyhow::Result<std::process::ExitCode> {
 
 fn run(args: &abp_client::config::RunArgs) -> anyhow::Result<std::process::ExitCode> {
     let plan = resolve(args)?;
-    let robot = plan.robot.open().context("opening the robot")?;
     // Two workers: the link and the gRPC transport; the control loop has its own thread.
     let runtime = tokio::runtime::Builder::new_multi_thread()
         .worker_threads(2)
@@ -50,7 +49,9 @@ fn run(args: &abp_client::config::RunArgs) -> anyhow::Result<std::process::ExitC
         .build()
         .context("starting the tokio runtime")?;
     let report = runtime.block_on(async {
-        let session = Session::start(plan.session.clone(), robot).await?;
+        // The robot opens on the session's clock (the control loop's) once the server has answered.
+        let session =
+            Session::start_opening(plan.session.clone(), |clock| plan.robot.open(clock)).await?;
         let spec = session.spec();
         eprintln!(
             "abp-client: {} {} from {} (D = {}, N = {}, P = {}, H = {}, {} Hz), {} {}",

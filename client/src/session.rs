@@ -176,8 +176,23 @@ impl Session {
     /// [`ClientError::Config`] for bad settings; [`ClientError::Link`] if the server stays unreachable
     /// for `startup_timeout`; [`ClientError::Spec`] if the model does not fit; thread errors.
     pub async fn start(config: SessionConfig, robot: Box<dyn Robot>) -> Result<Self, ClientError> {
+        Self::start_opening(config, move |_clock| Ok(robot)).await
+    }
+
+    /// [`Session::start`] with the robot opened by `open_robot` on the session's clock once the server
+    /// has answered: a driver that keeps time itself (the Piper's watchdog and feedback ages) then
+    /// counts on the clock the control loop ticks on, whose epoch is the session start.
+    ///
+    /// # Errors
+    /// As [`Session::start`], and [`ClientError::Robot`] when `open_robot` fails.
+    pub async fn start_opening(
+        config: SessionConfig,
+        open_robot: impl FnOnce(Arc<dyn Clock>) -> Result<Box<dyn Robot>, RobotError>,
+    ) -> Result<Self, ClientError> {
         validate(&config)?;
         let (spec, channel) = fetch_spec_with_retry(&config.server, config.startup_timeout).await?;
+        let clock: Arc<dyn Clock> = Arc::new(MonotonicClock::new());
+        let robot = open_robot(Arc::clone(&clock))?;
         let profile = robot.profile().clone();
         for state in config.extras.all_states() {
             spec.check_fits(&profile, &state)?;
@@ -242,7 +257,6 @@ impl Session {
         )
         .map_err(|e| ClientError::Thread(format!("recorder: {e}")))?;
 
-        let clock: Arc<dyn Clock> = Arc::new(MonotonicClock::new());
         let link = Link::new(
             LinkConfig {
                 server: config.server.clone(),
