@@ -459,3 +459,164 @@ fn an_overrun_skips_the_deadlines_it_missed_and_counts_them() {
     assert_abs_diff_eq!(recs[11].wake_late_s, 0.5 / RATE_HZ, epsilon = 1e-6);
     assert_eq!(recs[12].wake_late_s, 0.0);
 }
+
+mod piper_loop {
+    //! The control loop over the real Piper driver on the simulated arm, in simulated time.
+    use super::*;
+    use crate::clock::Clock;
+    use crate::robot::piper::codec::{ArmStatusCode, Command as PiperCommand, MotionAction};
+    use crate::robot::piper::sim::{SimClock, SimConfig as PiperSimConfig, SimSetup};
+    use crate::robot::piper::{PiperConfig, PiperRobot};
+
+    const START_Q_RAD: [f64; 6] = [0.1, 0.5, -0.5, 0.0, 0.2, 0.0];
+
+    /// [`SimClock`] that switches a collision status on once time reaches `fault_at`.
+    struct FaultAt {
+        clock: Arc<SimClock>,
+        fault_at: Option<Duration>,
+    }
+
+    impl Clock for FaultAt {
+        fn now(&self) -> Duration {
+            self.clock.now()
+        }
+
+        fn sleep_until(&self, deadline: Duration) {
+            self.clock.sleep_until(deadline);
+            if self.fault_at.is_some_and(|t| deadline >= t) {
+                self.clock.sim().faults.status_override = Some(ArmStatusCode::Collision);
+            }
+        }
+    }
+
+    /// Runs the loop for 1 s with no plan; returns the outcome, the tick records and the arm's clock.
+    fn run(
+        fault_at: Option<Duration>,
+    ) -> (
+        Result<(), crate::robot::RobotError>,
+        u64,
+        Vec<record::TickRecord>,
+        Arc<SimClock>,
+    ) {
+        let setup = SimSetup::new(PiperSimConfig {
+            initial_q_rad: START_Q_RAD,
+            ..PiperSimConfig::default()
+        });
+        let clock = Arc::clone(&setup.clock);
+        let mut config = PiperConfig::new("sim-can0");
+        // Simulated time: nothing polls the watchdog; the command log is the check instead.
+        config.watchdog.run_thread = false;
+        // Stop with a quick stop only, so every joint command in the log is a tick's.
+        config.rest_pose_rad = None;
+        let robot = PiperRobot::with_bus(setup.bus, config, clock.clone()).unwrap();
+        let (tx, _rx) = watch::channel(Observation::empty(8, DOF));
+        let (producer, mut consumer) = rtrb::RingBuffer::new(1024);
+        let live = Arc::new(LiveStats::default());
+        let mut controller = Controller::new(
+            Box::new(robot),
+            ControllerConfig {
+                period_s: 1.0 / RATE_HZ,
+                mode: ExecutionMode::Async,
+                state_history: 8,
+                history_steps: P,
+                execute_horizon: 4,
+            },
+            ControllerLinks {
+                plans: Arc::new(ArcSwapOption::empty()),
+                history: Arc::new(ExecutedHistory::new(64, DOF)),
+                observations: tx,
+                records: Some(producer),
+                live: Arc::clone(&live),
+            },
+        )
+        .unwrap();
+        let loop_config = LoopConfig {
+            rate_hz: RATE_HZ,
+            duration: Some(Duration::from_secs(1)),
+            realtime_priority: None,
+        };
+        let loop_clock = FaultAt {
+            clock: Arc::clone(&clock),
+            fault_at,
+        };
+        let stop = AtomicBool::new(false);
+        let (result, ticks) = run_loop(&mut controller, &loop_clock, &loop_config, &stop, &live);
+        (result, ticks, drain(&mut consumer), clock)
+    }
+
+    /// From `start()` on, the loop commands the arm every tick, holding the measured start pose while
+    /// no plan has arrived.
+    #[test]
+    fn commanded_every_tick_holding_the_start_pose_before_the_first_plan() {
+        let (result, ticks, recs, clock) = run(None);
+        result.unwrap();
+        assert_eq!(ticks, 30);
+        assert_eq!(recs.len(), 30);
+        for rec in &recs {
+            assert!(rec.flags.waiting_first_plan, "tick {}", rec.tick);
+            for (k, (cmd, q)) in rec.commanded[..6].iter().zip(START_Q_RAD).enumerate() {
+                // The measured pose comes back in 0.001° steps.
+                assert!(
+                    (cmd - q).abs() < 1e-5,
+                    "tick {} j{}: {cmd} vs {q}",
+                    rec.tick,
+                    k + 1
+                );
+            }
+        }
+        // The arm reads a frame at its next 1 ms step; the last tick's is still on the bus when the
+        // loop quick-stops, so ticks 0..=28 are checked in the arm's log.
+        let step = PiperSimConfig::default().step;
+        let sim = clock.sim();
+        let start_mdeg = START_Q_RAD.map(|q| (q.to_degrees() * 1000.0).round() as i32);
+        for rec in &recs[..29] {
+            let t = Duration::from_secs_f64(rec.time_s);
+            let pair = sim
+                .commands()
+                .find_map(|(at, c)| match c {
+                    PiperCommand::Joints(0, pair) if *at >= t && *at <= t + 2 * step => Some(*pair),
+                    _ => None,
+                })
+                .unwrap_or_else(|| panic!("tick {} sent no joint command", rec.tick));
+            assert_eq!(
+                (pair.first_mdeg, pair.second_mdeg),
+                (start_mdeg[0], start_mdeg[1]),
+                "tick {}",
+                rec.tick
+            );
+        }
+        for (q, q0) in sim.joints_rad().iter().zip(START_Q_RAD) {
+            assert!((q - q0).abs() < 1e-5, "the arm moved: {q} vs {q0}");
+        }
+    }
+
+    /// A fault reported by the arm mid-run ends the loop with that fault, and the arm is quick-stopped.
+    #[test]
+    fn a_fault_ends_the_run_with_a_quick_stop() {
+        let fault_at = Duration::from_millis(500);
+        let (result, ticks, recs, clock) = run(Some(fault_at));
+        let err = result.unwrap_err();
+        assert!(matches!(err, crate::robot::RobotError::Fault(_)), "{err:?}");
+        assert!(
+            err.to_string().to_lowercase().contains("collision"),
+            "{err}"
+        );
+        // The fault switches on after the first tick at or past `fault_at` has slept; that tick still
+        // runs, the next one reads the status and ends the loop.
+        assert_eq!(recs.len() as u64, ticks);
+        let last_s = recs.last().unwrap().time_s;
+        let period_s = 1.0 / RATE_HZ;
+        assert!(
+            last_s >= fault_at.as_secs_f64() && last_s < fault_at.as_secs_f64() + period_s,
+            "last tick at {last_s} s"
+        );
+        // Let the arm read what the stop sent.
+        clock.advance(Duration::from_millis(5));
+        let sim = clock.sim();
+        assert!(
+            sim.commands().any(|(at, c)| *at >= fault_at
+                && matches!(c, PiperCommand::MotionCtrl1(m) if m.action == MotionAction::QuickStop)),
+            "no quick stop after the fault"
+        );
+    }
+}
