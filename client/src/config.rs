@@ -227,6 +227,9 @@ pub struct RunArgs {
     /// Live status line interval, s (0 = off) [default: 1].
     #[arg(long = "status-interval")]
     pub status_interval_s: Option<f64>,
+    /// TLS and bearer token (`--server` may list several replicas, comma-separated).
+    #[command(flatten)]
+    pub transport: crate::loadtest::args::TransportArgs,
 }
 
 /// One `[[schedule]]` entry of the file.

@@ -15,7 +15,9 @@
 //! - [`history`]: the executed-history ring, fixed capacity, lock-free;
 //! - [`observation`]: the newest observation and the state-history window;
 //! - [`safety`]: joint position, velocity and acceleration limits on every command;
-//! - [`link`]: the tokio policy link (spec check, one request in flight, reconnect with backoff);
+//! - [`link`]: the tokio policy link (spec check, one request in flight, reconnect with backoff, TLS,
+//!   token, failover across replicas);
+//! - [`loadtest`]: many mock robots in one process against a server, with the capacity search;
 //! - [`recorder`]: per-tick CSV and the series the report needs;
 //! - [`report`]: the JSON run report;
 //! - [`session`]: the library entry point that runs all of the above;
@@ -28,6 +30,7 @@ pub mod config;
 pub mod control;
 pub mod history;
 pub mod link;
+pub mod loadtest;
 pub mod merge;
 pub mod observation;
 pub mod recorder;

@@ -1,12 +1,31 @@
-//! `abp-client`: drive a robot from an ABPolicy server (`run`), or check an AgileX Piper (`piper check`).
+//! `abp-client`: drive a robot from an ABPolicy server (`run`), check an AgileX Piper (`piper check`),
+//! or load-test servers with many mock robots (`loadtest`).
 
 use std::io::{IsTerminal, Write};
 
 use abp_client::Session;
-use abp_client::config::{Cli, Command, PiperCommand, resolve};
+use abp_client::config::{Command, PiperCommand, resolve};
+use abp_client::loadtest::args::LoadtestArgs;
 use abp_client::robot::piper::{self, PiperConfig};
 use anyhow::Context;
-use clap::Parser;
+use clap::{Parser, Subcommand};
+
+/// `abp-client`: the robot-side ABPolicy runtime.
+#[derive(Debug, Parser)]
+#[command(name = "abp-client", version, about)]
+struct MainCli {
+    #[command(subcommand)]
+    command: MainCommand,
+}
+
+/// The library's sub-commands plus `loadtest`.
+#[derive(Debug, Subcommand)]
+enum MainCommand {
+    #[command(flatten)]
+    Base(Command),
+    /// Run many mock robots against policy servers and report throughput, latency and failovers.
+    Loadtest(Box<LoadtestArgs>),
+}
 
 fn main() -> std::process::ExitCode {
     tracing_subscriber::fmt()
@@ -16,12 +35,15 @@ fn main() -> std::process::ExitCode {
         )
         .with_writer(std::io::stderr)
         .init();
-    let cli = Cli::parse();
+    let cli = MainCli::parse();
     let result = match cli.command {
-        Command::Run(args) => run(&args),
-        Command::Piper {
+        MainCommand::Base(Command::Run(args)) => run(&args),
+        MainCommand::Base(Command::Piper {
             command: PiperCommand::Check { can },
-        } => piper_check(&can),
+        }) => piper_check(&can),
+        MainCommand::Loadtest(args) => {
+            abp_client::loadtest::args::run_command(&args).map_err(anyhow::Error::from)
+        }
     };
     match result {
         Ok(code) => code,
@@ -50,8 +72,11 @@ fn run(args: &abp_client::config::RunArgs) -> anyhow::Result<std::process::ExitC
         .context("starting the tokio runtime")?;
     let report = runtime.block_on(async {
         // The robot opens on the session's clock (the control loop's) once the server has answered.
-        let session =
-            Session::start_opening(plan.session.clone(), |clock| plan.robot.open(clock)).await?;
+        let servers = std::sync::Arc::new(args.transport.pool(&plan.session.server)?);
+        let session = Session::start_with_opening(plan.session.clone(), servers, |clock| {
+            plan.robot.open(clock)
+        })
+        .await?;
         let spec = session.spec();
         eprintln!(
             "abp-client: {} {} from {} (D = {}, N = {}, P = {}, H = {}, {} Hz), {} {}",

@@ -22,7 +22,8 @@ use crate::control::{
 use crate::history::ExecutedHistory;
 use crate::link::extras::{Extras, ExtrasSchedule};
 use crate::link::spec::{ModelSpec, SpecError};
-use crate::link::{Link, LinkConfig, LinkError, LinkShared, fetch_spec};
+use crate::link::transport::ServerPool;
+use crate::link::{Connection, Link, LinkConfig, LinkError, LinkShared, fetch_spec_from};
 use crate::merge::{MergeMode, MergeSettings};
 use crate::observation::Observation;
 use crate::recorder::{RecorderConfig, RecorderError, spawn_recorder};
@@ -189,8 +190,34 @@ impl Session {
         config: SessionConfig,
         open_robot: impl FnOnce(Arc<dyn Clock>) -> Result<Box<dyn Robot>, RobotError>,
     ) -> Result<Self, ClientError> {
+        let servers = Arc::new(ServerPool::plaintext(&config.server)?);
+        Self::start_with_opening(config, servers, open_robot).await
+    }
+
+    /// [`Session::start`] over `servers` (TLS, bearer token, several replicas): `config.server` is
+    /// then only the name the report gives.
+    ///
+    /// # Errors
+    /// As [`Session::start`].
+    pub async fn start_with(
+        config: SessionConfig,
+        robot: Box<dyn Robot>,
+        servers: Arc<ServerPool>,
+    ) -> Result<Self, ClientError> {
+        Self::start_with_opening(config, servers, move |_clock| Ok(robot)).await
+    }
+
+    /// [`Session::start_with`] with the robot opened as in [`Session::start_opening`].
+    ///
+    /// # Errors
+    /// As [`Session::start_opening`].
+    pub async fn start_with_opening(
+        config: SessionConfig,
+        servers: Arc<ServerPool>,
+        open_robot: impl FnOnce(Arc<dyn Clock>) -> Result<Box<dyn Robot>, RobotError>,
+    ) -> Result<Self, ClientError> {
         validate(&config)?;
-        let (spec, channel) = fetch_spec_with_retry(&config.server, config.startup_timeout).await?;
+        let (spec, channel) = fetch_spec_with_retry(&servers, config.startup_timeout).await?;
         let clock: Arc<dyn Clock> = Arc::new(MonotonicClock::new());
         let robot = open_robot(Arc::clone(&clock))?;
         let profile = robot.profile().clone();
@@ -288,6 +315,7 @@ impl Session {
                 extras_overrides: overrides_rx,
                 clock: Arc::clone(&clock),
                 shared: Arc::clone(&link_shared),
+                servers,
             },
         )?;
         let link_shutdown = CancellationToken::new();
@@ -491,13 +519,17 @@ fn validate(config: &SessionConfig) -> Result<(), ClientError> {
     Ok(())
 }
 
-async fn fetch_spec_with_retry(
-    url: &str,
+/// Fetches the spec from any replica of `servers`, retrying until `timeout`.
+///
+/// # Errors
+/// [`ClientError::Link`] if no replica answers in time or the spec is malformed.
+pub async fn fetch_spec_with_retry(
+    servers: &ServerPool,
     timeout: Duration,
-) -> Result<(ModelSpec, tonic::transport::Channel), ClientError> {
+) -> Result<(ModelSpec, Connection), ClientError> {
     let deadline = tokio::time::Instant::now() + timeout;
     loop {
-        match fetch_spec(url).await {
+        match fetch_spec_from(servers, None, None).await {
             Ok(found) => return Ok(found),
             Err(LinkError::Unreachable { .. }) if tokio::time::Instant::now() < deadline => {
                 tokio::time::sleep(STARTUP_RETRY).await;

@@ -37,6 +37,8 @@ impl Server {
                 &format!("127.0.0.1:{port}"),
                 "--metrics",
                 "127.0.0.1:0",
+                // The server refuses to serve without TLS unless told; this test is about restarts.
+                "--plaintext",
             ])
             .env("RUST_LOG", "warn")
             .stdin(Stdio::null())

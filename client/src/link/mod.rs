@@ -6,10 +6,12 @@
 //!
 //! - [`spec`]: the model spec and the checks that it fits the robot;
 //! - [`extras`]: the extra tensors (goal) per observation, with schedules and run-time changes;
+//! - [`transport`]: TLS, the bearer token, and the pool of replicas sessions spread and fail over across;
 //! - this module: the session loop and its counters.
 
 pub mod extras;
 pub mod spec;
+pub mod transport;
 
 use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 use std::sync::{Arc, Mutex};
@@ -32,6 +34,7 @@ use crate::observation::Observation;
 use crate::trajectory::{Plan, chunk_u, is_stale};
 use extras::{Extras, ExtrasSchedule};
 use spec::{ModelSpec, SpecError};
+use transport::{ServerPool, Target};
 
 /// First reconnect delay.
 pub const BACKOFF_INITIAL: Duration = Duration::from_millis(100);
@@ -53,6 +56,10 @@ pub const TICK_IDLE_WAIT: Duration = Duration::from_millis(2);
 pub const RTT_HISTOGRAM_MAX_US: u64 = 60_000_000;
 /// Largest response-to-plan hand-off the histogram records, ns.
 pub const HANDOFF_HISTOGRAM_MAX_NS: u64 = 10_000_000_000;
+/// Largest server batch size the histogram records.
+pub const BATCH_HISTOGRAM_MAX: u64 = 65_536;
+/// Number of gRPC status codes (0 OK .. 16 UNAUTHENTICATED).
+pub const GRPC_CODES: usize = 17;
 
 /// Why the link could not start or keep going.
 #[derive(Debug, thiserror::Error)]
@@ -130,6 +137,21 @@ pub struct LinkCounters {
     pub connected: AtomicBool,
     /// Bits of the largest CCR max-abs residual seen (f64).
     pub ccr_max_residual_bits: AtomicU64,
+    /// Sessions established on another replica than the previous session's.
+    pub failovers: AtomicU64,
+    /// Errors by gRPC status code (index = code): failed calls, broken streams and in-band refusals.
+    pub grpc_errors: [AtomicU64; GRPC_CODES],
+}
+
+impl LinkCounters {
+    /// Counts an error with gRPC status `code` (out-of-range codes count as UNKNOWN).
+    pub fn count_grpc_error(&self, code: i32) {
+        let index = usize::try_from(code)
+            .ok()
+            .filter(|&c| c < GRPC_CODES)
+            .unwrap_or(tonic::Code::Unknown as usize);
+        self.grpc_errors[index].fetch_add(1, Ordering::Relaxed);
+    }
 }
 
 /// What the link shares with the session: counters and the round-trip histogram.
@@ -141,6 +163,8 @@ pub struct LinkShared {
     pub round_trip_us: Mutex<Histogram<u64>>,
     /// Time from a response's arrival to its plan being published (decode, snapshot, merge, swap), ns.
     pub handoff_ns: Mutex<Histogram<u64>>,
+    /// Server batch size of every response that reported its timings.
+    pub batch_sizes: Mutex<Histogram<u64>>,
 }
 
 impl LinkShared {
@@ -153,10 +177,14 @@ impl LinkShared {
         #[allow(clippy::expect_used)] // constant bounds that cannot fail, as above
         let handoff = Histogram::new_with_bounds(1, HANDOFF_HISTOGRAM_MAX_NS, 3)
             .expect("valid histogram bounds");
+        #[allow(clippy::expect_used)] // constant bounds that cannot fail, as above
+        let batches =
+            Histogram::new_with_bounds(1, BATCH_HISTOGRAM_MAX, 3).expect("valid histogram bounds");
         Self {
             counters: LinkCounters::default(),
             round_trip_us: Mutex::new(hist),
             handoff_ns: Mutex::new(handoff),
+            batch_sizes: Mutex::new(batches),
         }
     }
 
@@ -196,6 +224,17 @@ pub struct LinkContext {
     pub clock: Arc<dyn Clock>,
     /// Counters.
     pub shared: Arc<LinkShared>,
+    /// The replicas sessions may use, with TLS and the token.
+    pub servers: Arc<ServerPool>,
+}
+
+/// A connected channel and the replica it reaches.
+#[derive(Debug, Clone)]
+pub struct Connection {
+    /// The channel.
+    pub channel: Channel,
+    /// The replica.
+    pub target: Target,
 }
 
 /// Builds the channel to `url` (lazy: it connects on first use).
@@ -239,6 +278,74 @@ pub async fn fetch_spec(url: &str) -> Result<(ModelSpec, Channel), LinkError> {
     .await
     .map_err(|_| unreachable("GetPolicySpec timed out".to_owned()))?
     .map_err(|s| unreachable(format!("GetPolicySpec: {}", s.message())))?
+    .into_inner();
+    Ok((ModelSpec::from_wire(spec)?, channel))
+}
+
+/// Connects to a replica of `pool` and fetches the model spec: the candidates in the pool's order
+/// (round-robin, `avoid` and replicas that just failed last), the first that answers wins. Replicas that
+/// cannot be reached are marked down; failed calls are counted by status code in `shared`.
+///
+/// # Errors
+/// [`LinkError::Unreachable`] (naming every replica's failure) if none answers; [`LinkError::Spec`] if
+/// a spec is malformed.
+pub async fn fetch_spec_from(
+    pool: &ServerPool,
+    avoid: Option<&str>,
+    shared: Option<&LinkShared>,
+) -> Result<(ModelSpec, Connection), LinkError> {
+    pool.refresh().await;
+    let mut failures = Vec::new();
+    for target in pool.candidates(avoid) {
+        match fetch_spec_at(pool, &target, shared).await {
+            Ok((spec, channel)) => {
+                pool.mark_up(&target.url);
+                return Ok((spec, Connection { channel, target }));
+            }
+            Err(e @ LinkError::Spec(_)) => return Err(e),
+            Err(e) => {
+                pool.mark_down(&target.url);
+                failures.push(e.to_string());
+            }
+        }
+    }
+    Err(LinkError::Unreachable {
+        url: pool.describe(),
+        reason: if failures.is_empty() {
+            "no server address".to_owned()
+        } else {
+            failures.join("; ")
+        },
+    })
+}
+
+async fn fetch_spec_at(
+    pool: &ServerPool,
+    target: &Target,
+    shared: Option<&LinkShared>,
+) -> Result<(ModelSpec, Channel), LinkError> {
+    let url = &target.url;
+    let unreachable = |reason: String| LinkError::Unreachable {
+        url: url.to_owned(),
+        reason,
+    };
+    let channel = tokio::time::timeout(RPC_TIMEOUT, pool.endpoint(target)?.connect())
+        .await
+        .map_err(|_| unreachable("connect timed out".to_owned()))?
+        .map_err(|e| unreachable(format!("connect: {}", error_chain(&e))))?;
+    let mut client = pool.client(channel.clone());
+    let spec = tokio::time::timeout(
+        RPC_TIMEOUT,
+        client.get_policy_spec(v1::GetPolicySpecRequest {}),
+    )
+    .await
+    .map_err(|_| unreachable("GetPolicySpec timed out".to_owned()))?
+    .map_err(|s| {
+        if let Some(shared) = shared {
+            shared.counters.count_grpc_error(s.code() as i32);
+        }
+        unreachable(format!("GetPolicySpec: {:?}: {}", s.code(), s.message()))
+    })?
     .into_inner();
     Ok((ModelSpec::from_wire(spec)?, channel))
 }
@@ -287,6 +394,8 @@ pub struct Link {
     next_id: u64,
     last_sent_tick: Option<u64>,
     last_sync_request: u64,
+    /// The replica of the last session (`None` before the first).
+    last_target: Option<String>,
 }
 
 impl Link {
@@ -308,12 +417,14 @@ impl Link {
             next_id: 1,
             last_sent_tick: None,
             last_sync_request: 0,
+            last_target: None,
         })
     }
 
     /// Runs until `shutdown`, or until the control loop drops its observation channel.
-    /// `channel` is an already connected channel to reuse for the first session.
-    pub async fn run(mut self, mut channel: Option<Channel>, shutdown: CancellationToken) {
+    /// `channel` is an already connected channel to reuse for the first session (`None`: the link
+    /// connects through the pool itself).
+    pub async fn run(mut self, mut channel: Option<Connection>, shutdown: CancellationToken) {
         let counters = Arc::clone(&self.ctx.shared);
         let counters = &counters.counters;
         let mut backoff = self.config.backoff_initial;
@@ -326,18 +437,34 @@ impl Link {
                 Some(ch) => Ok(ch),
                 None => self.reconnect().await,
             };
+            let mut fail_over_now = false;
             let ended = match ch {
-                Ok(ch) => {
+                Ok(conn) => {
                     sessions += 1;
+                    let url = conn.target.url.clone();
                     if sessions > 1 {
                         counters.reconnects.fetch_add(1, Ordering::Relaxed);
-                        tracing::info!("policy link reconnected to {}", self.config.server);
+                        if self.last_target.as_deref() != Some(url.as_str()) {
+                            counters.failovers.fetch_add(1, Ordering::Relaxed);
+                            tracing::info!(
+                                "policy link failed over from {} to {url}",
+                                self.last_target.as_deref().unwrap_or("?")
+                            );
+                        } else {
+                            tracing::info!("policy link reconnected to {url}");
+                        }
                     }
+                    self.last_target = Some(url.clone());
                     counters.connected.store(true, Ordering::Relaxed);
-                    let (end, served) = self.session(ch, &shutdown).await;
+                    let (end, served) = self.session(conn.channel, &shutdown).await;
                     counters.connected.store(false, Ordering::Relaxed);
                     if served {
                         backoff = self.config.backoff_initial;
+                    }
+                    if matches!(end, SessionEnd::Broken) {
+                        // Let the next session try the other replicas first.
+                        self.ctx.servers.mark_down(&url);
+                        fail_over_now = served && self.ctx.servers.targets().len() > 1;
                     }
                     end
                 }
@@ -349,6 +476,8 @@ impl Link {
             };
             match ended {
                 SessionEnd::Shutdown => break,
+                // A healthy stream broke and other replicas exist: fail over at once.
+                SessionEnd::Broken if fail_over_now => {}
                 SessionEnd::Broken => {
                     tokio::select! {
                         () = shutdown.cancelled() => break,
@@ -367,8 +496,14 @@ impl Link {
     }
 
     /// Connects again and checks that the model still has the same contract.
-    async fn reconnect(&mut self) -> Result<Channel, LinkError> {
-        let (spec, channel) = fetch_spec(&self.config.server).await?;
+    async fn reconnect(&mut self) -> Result<Connection, LinkError> {
+        let servers = Arc::clone(&self.ctx.servers);
+        let (spec, channel) = fetch_spec_from(
+            &servers,
+            self.last_target.as_deref(),
+            Some(&self.ctx.shared),
+        )
+        .await?;
         if !self.spec.same_contract(&spec) {
             self.ctx
                 .shared
@@ -402,7 +537,7 @@ impl Link {
     ) -> (SessionEnd, bool) {
         let shared = Arc::clone(&self.ctx.shared);
         let counters = &shared.counters;
-        let mut client = PolicyServiceClient::new(channel);
+        let mut client = self.ctx.servers.client(channel);
         let (tx, rx) = mpsc::channel::<v1::PredictRequest>(1);
         let call = client.stream_predict(tokio_stream::wrappers::ReceiverStream::new(rx));
         let mut responses = tokio::select! {
@@ -410,7 +545,12 @@ impl Link {
             r = tokio::time::timeout(RPC_TIMEOUT, call) => match r {
                 Ok(Ok(resp)) => resp.into_inner(),
                 Ok(Err(status)) => {
-                    tracing::debug!("StreamPredict refused: {}", status.message());
+                    counters.count_grpc_error(status.code() as i32);
+                    tracing::warn!(
+                        "StreamPredict refused: {:?}: {}",
+                        status.code(),
+                        status.message()
+                    );
                     counters.stream_breaks.fetch_add(1, Ordering::Relaxed);
                     return (SessionEnd::Broken, false);
                 }
@@ -452,6 +592,9 @@ impl Link {
             let response = match message {
                 Ok(Ok(Some(response))) => response,
                 Ok(Ok(None)) | Ok(Err(_)) => {
+                    if let Ok(Err(status)) = &message {
+                        counters.count_grpc_error(status.code() as i32);
+                    }
                     counters.stream_breaks.fetch_add(1, Ordering::Relaxed);
                     tracing::warn!(
                         "policy stream to {} broke; holding and reconnecting",
@@ -559,6 +702,14 @@ impl Link {
             let us = arrival.saturating_sub(sent.t_sent).as_micros() as u64;
             // Saturates at the histogram's bound instead of failing.
             h.saturating_record(us.clamp(1, RTT_HISTOGRAM_MAX_US));
+        }
+        if let Some(timings) = &response.timings
+            && let Ok(mut h) = shared.batch_sizes.lock()
+        {
+            h.saturating_record(u64::from(timings.batch_size).clamp(1, BATCH_HISTOGRAM_MAX));
+        }
+        if let Some(v1::predict_response::Result::Error(e)) = &response.result {
+            counters.count_grpc_error(e.code);
         }
         if response.request_id != sent.id {
             counters.invalid_responses.fetch_add(1, Ordering::Relaxed);

@@ -37,6 +37,7 @@ fn link_with_observations(
         extras_overrides: ov_rx,
         clock: Arc::new(ManualClock::new(Duration::ZERO)),
         shared: Arc::new(LinkShared::new()),
+        servers: Arc::new(transport::ServerPool::plaintext("http://127.0.0.1:1").unwrap()),
     };
     let config = LinkConfig {
         server: "http://127.0.0.1:1".into(),
