@@ -39,13 +39,18 @@ fn rig(mode: ExecutionMode) -> Rig {
         ..SimConfig::default()
     })
     .unwrap();
+    rig_on(Box::new(sim), mode)
+}
+
+/// A controller over `robot` with the test's rate, history and horizon.
+fn rig_on(robot: Box<dyn crate::robot::Robot>, mode: ExecutionMode) -> Rig {
     let plans = Arc::new(ArcSwapOption::empty());
     let history = Arc::new(ExecutedHistory::new(64, DOF));
     let (tx, rx) = watch::channel(Observation::empty(8, DOF));
     let (producer, consumer) = rtrb::RingBuffer::new(1024);
     let live = Arc::new(LiveStats::default());
     let controller = Controller::new(
-        Box::new(sim),
+        robot,
         ControllerConfig {
             period_s: 1.0 / RATE_HZ,
             mode,
@@ -418,42 +423,20 @@ fn an_overrun_skips_the_deadlines_it_missed_and_counts_them() {
         // 2.5 periods: deadlines 11 and 12 pass during tick 10's work.
         stall: Duration::from_secs_f64(2.5 / RATE_HZ),
     };
-    let plans = Arc::new(ArcSwapOption::empty());
-    let history = Arc::new(ExecutedHistory::new(64, DOF));
-    let (tx, _rx) = watch::channel(Observation::empty(8, DOF));
-    let (producer, mut consumer) = rtrb::RingBuffer::new(1024);
-    let live = Arc::new(LiveStats::default());
-    let mut controller = Controller::new(
-        Box::new(robot),
-        ControllerConfig {
-            period_s: 1.0 / RATE_HZ,
-            mode: ExecutionMode::Async,
-            state_history: 8,
-            history_steps: P,
-            execute_horizon: 4,
-        },
-        ControllerLinks {
-            plans,
-            history,
-            observations: tx,
-            records: Some(producer),
-            live: Arc::clone(&live),
-        },
-    )
-    .unwrap();
+    let mut r = rig_on(Box::new(robot), ExecutionMode::Async);
     let config = LoopConfig {
         rate_hz: RATE_HZ,
         duration: Some(Duration::from_secs(1)),
         realtime_priority: None,
     };
     let stop = AtomicBool::new(false);
-    let (result, ticks) = run_loop(&mut controller, clock.as_ref(), &config, &stop, &live);
+    let (result, ticks) = run_loop(&mut r.controller, clock.as_ref(), &config, &stop, &r.live);
     result.unwrap();
     // Tick 10's work ended 2.5 periods after its deadline, past deadline 12: deadline 11 is skipped
     // (missed) and tick 12 runs at once, half a period late; tick 13 is on time again.
-    assert_eq!(live.missed_deadlines.load(Ordering::Relaxed), 1);
+    assert_eq!(r.live.missed_deadlines.load(Ordering::Relaxed), 1);
     assert_eq!(ticks, 29);
-    let recs = drain(&mut consumer);
+    let recs = drain(&mut r.records);
     let indices: Vec<u64> = recs.iter().map(|r| r.tick).collect();
     assert_eq!(&indices[9..13], &[9, 10, 12, 13]);
     assert_abs_diff_eq!(recs[11].wake_late_s, 0.5 / RATE_HZ, epsilon = 1e-6);
@@ -509,27 +492,7 @@ mod piper_loop {
         // Stop with a quick stop only, so every joint command in the log is a tick's.
         config.rest_pose_rad = None;
         let robot = PiperRobot::with_bus(setup.bus, config, clock.clone()).unwrap();
-        let (tx, _rx) = watch::channel(Observation::empty(8, DOF));
-        let (producer, mut consumer) = rtrb::RingBuffer::new(1024);
-        let live = Arc::new(LiveStats::default());
-        let mut controller = Controller::new(
-            Box::new(robot),
-            ControllerConfig {
-                period_s: 1.0 / RATE_HZ,
-                mode: ExecutionMode::Async,
-                state_history: 8,
-                history_steps: P,
-                execute_horizon: 4,
-            },
-            ControllerLinks {
-                plans: Arc::new(ArcSwapOption::empty()),
-                history: Arc::new(ExecutedHistory::new(64, DOF)),
-                observations: tx,
-                records: Some(producer),
-                live: Arc::clone(&live),
-            },
-        )
-        .unwrap();
+        let mut r = rig_on(Box::new(robot), ExecutionMode::Async);
         let loop_config = LoopConfig {
             rate_hz: RATE_HZ,
             duration: Some(Duration::from_secs(1)),
@@ -540,8 +503,9 @@ mod piper_loop {
             fault_at,
         };
         let stop = AtomicBool::new(false);
-        let (result, ticks) = run_loop(&mut controller, &loop_clock, &loop_config, &stop, &live);
-        (result, ticks, drain(&mut consumer), clock)
+        let (result, ticks) =
+            run_loop(&mut r.controller, &loop_clock, &loop_config, &stop, &r.live);
+        (result, ticks, drain(&mut r.records), clock)
     }
 
     /// From `start()` on, the loop commands the arm every tick, holding the measured start pose while
