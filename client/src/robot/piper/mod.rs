@@ -6,7 +6,8 @@
 //! - [`driver`]: [`PiperRobot`]: bring-up, steady-state commands, rest pose, quick stop, recovery, the
 //!   state estimate with feedback ages, and the safety checks the firmware does not make.
 //! - [`watchdog`]: stops the arm if the control loop stops commanding it.
-//! - [`kinematics`]: forward kinematics from the modified DH table (flange pose, Cartesian metrics).
+//! - [`kinematics`]: the arm's kinematic model, its one home: the modified DH table and forward
+//!   kinematics (flange pose, Cartesian metrics; the turntable simulator's tool pose and IK build on it).
 //! - [`check`](mod@check): `abp-client piper check`: bring-up, firmware version, limits and state, stand down.
 //!
 //! The control loop sees only [`crate::robot::Robot`]. On the bench, the same driver runs against the
