@@ -15,16 +15,7 @@ REPO = Path(__file__).resolve().parents[2]
 
 # Flags the security work (issue 7, item 2) adds to abp-server and abp-client: agreed names that may not
 # be in the sources yet. A manifest flag must be in the binary's clap arguments or in these sets.
-SERVER_PENDING_FLAGS = {
-    "--tls-cert",
-    "--tls-key",
-    "--tls-client-ca",
-    "--auth-tokens",
-    "--max-streams-per-client",
-    "--max-requests-per-second-per-client",
-    "--max-message-bytes",
-    "--plaintext",
-}
+SERVER_PENDING_FLAGS: set[str] = set()  # all of them are in server/src/config.rs now
 CLIENT_PENDING_SECURITY_FLAGS = {"--tls-ca", "--tls-cert", "--tls-key", "--token-file"}
 # `abp-client loadtest` as agreed in issue 7 (used until its clap struct exists).
 CLIENT_LOADTEST_CONTRACT = {

@@ -70,6 +70,7 @@ async fn measure(
         model: Some(model.to_path_buf()),
         max_wait_ms: Some(max_wait_ms),
         max_batch: Some(64),
+        plaintext: true,
         ..Cli::default()
     };
     let config = ServerConfig::merge(cli, FileConfig::default()).expect("config");

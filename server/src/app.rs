@@ -22,6 +22,7 @@ use crate::metrics::{self, Metrics};
 use crate::package::{ModelPackage, PackageError};
 use crate::runtime::{OrtRuntime, RuntimeError, SessionOptions};
 use crate::sampler::SeedSource;
+use crate::security::{self, ClientLimits, SecurityError, SecurityLayer, TokenStore};
 use crate::service::PolicyServiceImpl;
 
 /// Stdout prefix of the bound gRPC address line (the test harness reads it).
@@ -55,6 +56,9 @@ pub enum ServeError {
     /// Reflection could not be set up.
     #[error("reflection: {0}")]
     Reflection(String),
+    /// TLS files or the token file are unusable.
+    #[error(transparent)]
+    Security(#[from] SecurityError),
 }
 
 /// Everything built before serving.
@@ -69,11 +73,22 @@ pub struct Prepared {
     pub metrics: Arc<Metrics>,
     /// The ONNX Runtime library in use.
     pub library: std::path::PathBuf,
+    /// rustls configuration; `None` serves plaintext (asked for explicitly).
+    pub tls: Option<tonic::transport::ServerTlsConfig>,
+    /// Accepted bearer tokens; `None`: no token needed.
+    pub tokens: Option<TokenStore>,
 }
 
 /// Loads ONNX Runtime and the package, builds and checks one session pair per worker and starts
 /// the batcher. Blocking.
 pub fn prepare(config: ServerConfig) -> Result<Prepared, ServeError> {
+    // The cheap checks first: a bad key or token file fails before the model loads.
+    let tls = config.tls.as_ref().map(security::load_tls).transpose()?;
+    let tokens = config
+        .auth_tokens
+        .as_deref()
+        .map(TokenStore::load)
+        .transpose()?;
     let runtime = OrtRuntime::init(config.ort_lib.as_deref())?;
     let mut pkg = ModelPackage::load(&config.model, config.steps)?;
     pkg.spec.max_request_bytes = config.max_request_bytes as u64;
@@ -112,6 +127,8 @@ pub fn prepare(config: ServerConfig) -> Result<Prepared, ServeError> {
         batcher: Arc::new(batcher),
         metrics,
         library: runtime.library,
+        tls,
+        tokens,
     })
 }
 
@@ -171,6 +188,25 @@ pub fn describe(p: &Prepared) -> Vec<String> {
             c.queue_capacity,
             p.library.display()
         ),
+        format!(
+            "abp-server: transport {}, auth {}, per-client limits: streams {}, requests/s {}, max message {} bytes",
+            match &c.tls {
+                None => "PLAINTEXT".to_owned(),
+                Some(t) => match &t.client_ca {
+                    Some(ca) => format!("mutual TLS (client CA {})", ca.display()),
+                    None => "TLS".to_owned(),
+                },
+            },
+            p.tokens.as_ref().map_or_else(
+                || "none".to_owned(),
+                |t| format!("{} bearer tokens", t.len())
+            ),
+            c.max_streams_per_client
+                .map_or_else(|| "unlimited".to_owned(), |n| n.to_string()),
+            c.max_requests_per_second_per_client
+                .map_or_else(|| "unlimited".to_owned(), |r| r.to_string()),
+            c.max_request_bytes,
+        ),
     ]
 }
 
@@ -208,6 +244,8 @@ pub async fn serve_on(
         spec,
         batcher,
         metrics,
+        tls,
+        tokens,
         ..
     } = prepared;
     let local = |l: &tokio::net::TcpListener, what: &str| {
@@ -237,11 +275,23 @@ pub async fn serve_on(
     let policy = PolicyServiceServer::new(PolicyServiceImpl::new(
         spec,
         batcher.clone(),
-        metrics,
+        metrics.clone(),
         stop.clone(),
     ))
     .max_decoding_message_size(config.max_request_bytes);
-    let grpc = tonic::transport::Server::builder()
+    let mut builder = tonic::transport::Server::builder();
+    match tls {
+        Some(tls) => builder = builder.tls_config(tls)?,
+        None => tracing::warn!(
+            "serving gRPC in PLAINTEXT (--plaintext): traffic and bearer tokens are readable on the network"
+        ),
+    }
+    let limits = Arc::new(ClientLimits::new(
+        config.max_streams_per_client,
+        config.max_requests_per_second_per_client,
+    ));
+    let grpc = builder
+        .layer(SecurityLayer::new(tokens, limits, metrics))
         .add_service(health_service)
         .add_service(reflection)
         .add_service(policy)

@@ -65,6 +65,30 @@ pub struct Cli {
     /// ONNX Runtime shared library (else ORT_DYLIB_PATH, else the repository's .cache).
     #[arg(long, value_name = "FILE")]
     pub ort_lib: Option<PathBuf>,
+    /// TLS certificate chain (PEM) the server presents; needs --tls-key.
+    #[arg(long, value_name = "FILE")]
+    pub tls_cert: Option<PathBuf>,
+    /// TLS private key (PEM) of --tls-cert.
+    #[arg(long, value_name = "FILE")]
+    pub tls_key: Option<PathBuf>,
+    /// CA certificate(s) (PEM) for mutual TLS: every client must present a certificate they signed.
+    #[arg(long, value_name = "FILE")]
+    pub tls_client_ca: Option<PathBuf>,
+    /// Bearer tokens, one per line (`name:token` or a bare token; `#` starts a comment).
+    #[arg(long, value_name = "FILE")]
+    pub auth_tokens: Option<PathBuf>,
+    /// Most gRPC calls (streams) one client may have open at once; beyond it RESOURCE_EXHAUSTED.
+    #[arg(long, value_name = "N")]
+    pub max_streams_per_client: Option<usize>,
+    /// Sustained requests per second one client may send (token bucket, one second of burst).
+    #[arg(long, value_name = "R")]
+    pub max_requests_per_second_per_client: Option<f64>,
+    /// Largest request message in bytes (the gRPC decode limit and the spec's max_request_bytes).
+    #[arg(long, value_name = "B")]
+    pub max_message_bytes: Option<usize>,
+    /// Serve without TLS (only on a trusted network); required when no --tls-cert is given.
+    #[arg(long)]
+    pub plaintext: bool,
 }
 
 /// The TOML file: every key optional, same names as the flags plus tuning keys.
@@ -101,6 +125,22 @@ pub struct FileConfig {
     pub max_request_bytes: Option<usize>,
     /// Seconds to finish in-flight requests after SIGTERM.
     pub drain_timeout_s: Option<f64>,
+    /// See [`Cli::tls_cert`].
+    pub tls_cert: Option<PathBuf>,
+    /// See [`Cli::tls_key`].
+    pub tls_key: Option<PathBuf>,
+    /// See [`Cli::tls_client_ca`].
+    pub tls_client_ca: Option<PathBuf>,
+    /// See [`Cli::auth_tokens`].
+    pub auth_tokens: Option<PathBuf>,
+    /// See [`Cli::max_streams_per_client`].
+    pub max_streams_per_client: Option<usize>,
+    /// See [`Cli::max_requests_per_second_per_client`].
+    pub max_requests_per_second_per_client: Option<f64>,
+    /// See [`Cli::max_message_bytes`]; the same limit as `max_request_bytes` (both set: must agree).
+    pub max_message_bytes: Option<usize>,
+    /// See [`Cli::plaintext`].
+    pub plaintext: Option<bool>,
 }
 
 /// Why the configuration is unusable.
@@ -160,6 +200,80 @@ pub struct ServerConfig {
     pub max_request_bytes: usize,
     /// Drain time after SIGTERM.
     pub drain_timeout: Duration,
+    /// TLS key pair and optional client CA; `None` only when plaintext was asked for.
+    pub tls: Option<TlsFiles>,
+    /// Bearer token file; `None`: no token needed.
+    pub auth_tokens: Option<PathBuf>,
+    /// Per-client call (stream) limit; `None`: unlimited.
+    pub max_streams_per_client: Option<usize>,
+    /// Per-client sustained request rate; `None`: unlimited.
+    pub max_requests_per_second_per_client: Option<f64>,
+}
+
+/// Where the TLS material lives (PEM files, read at start-up).
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct TlsFiles {
+    /// Certificate chain the server presents.
+    pub cert: PathBuf,
+    /// Its private key.
+    pub key: PathBuf,
+    /// CA(s) client certificates must chain to (mutual TLS); `None`: no client certificate asked.
+    pub client_ca: Option<PathBuf>,
+}
+
+/// The one line a start without TLS and without `--plaintext` fails with.
+pub const NO_TLS_MESSAGE: &str = "refusing to serve without TLS: pass --tls-cert FILE --tls-key FILE \
+(and --tls-client-ca FILE for mutual TLS), or --plaintext to serve unencrypted on a trusted network";
+
+/// Flags over the file for the transport: TLS files or an explicit plaintext.
+fn merge_tls(cli: &Cli, file: &FileConfig) -> Result<Option<TlsFiles>, ConfigError> {
+    let cert = cli.tls_cert.clone().or_else(|| file.tls_cert.clone());
+    let key = cli.tls_key.clone().or_else(|| file.tls_key.clone());
+    let client_ca = cli
+        .tls_client_ca
+        .clone()
+        .or_else(|| file.tls_client_ca.clone());
+    let plaintext = cli.plaintext || file.plaintext.unwrap_or(false);
+    match (cert, key) {
+        (Some(cert), Some(key)) if !plaintext => Ok(Some(TlsFiles {
+            cert,
+            key,
+            client_ca,
+        })),
+        (Some(_), Some(_)) => Err(ConfigError::Invalid(
+            "--plaintext contradicts --tls-cert/--tls-key: pass one or the other".into(),
+        )),
+        (Some(_), None) | (None, Some(_)) => Err(ConfigError::Invalid(
+            "--tls-cert and --tls-key go together: pass both".into(),
+        )),
+        (None, None) if client_ca.is_some() => Err(ConfigError::Invalid(
+            "--tls-client-ca needs --tls-cert and --tls-key (mutual TLS is TLS)".into(),
+        )),
+        (None, None) if plaintext => Ok(None),
+        (None, None) => Err(ConfigError::Invalid(NO_TLS_MESSAGE.into())),
+    }
+}
+
+/// `max_message_bytes` (flag, then file) and the older `max_request_bytes` key name one limit.
+fn merge_message_bytes(cli: &Cli, file: &FileConfig) -> Result<usize, ConfigError> {
+    if let (Some(a), Some(b)) = (file.max_message_bytes, file.max_request_bytes)
+        && a != b
+    {
+        return Err(ConfigError::Invalid(format!(
+            "config: max_message_bytes {a} and max_request_bytes {b} disagree (they are one limit)"
+        )));
+    }
+    let bytes = cli
+        .max_message_bytes
+        .or(file.max_message_bytes)
+        .or(file.max_request_bytes)
+        .unwrap_or(DEFAULT_MAX_REQUEST_BYTES);
+    if bytes == 0 {
+        return Err(ConfigError::Invalid(
+            "--max-message-bytes must be at least 1".into(),
+        ));
+    }
+    Ok(bytes)
 }
 
 fn parse_addr(s: &str) -> Result<SocketAddr, ConfigError> {
@@ -191,6 +305,10 @@ impl ServerConfig {
 
     /// Flags over `file` over defaults, with range checks.
     pub fn merge(cli: Cli, file: FileConfig) -> Result<Self, ConfigError> {
+        // Read before `model` moves out of `cli`; their errors come after the missing-model one.
+        let max_request_bytes = merge_message_bytes(&cli, &file);
+        let tls = merge_tls(&cli, &file);
+        let auth_tokens = cli.auth_tokens.clone().or_else(|| file.auth_tokens.clone());
         let model = cli.model.or(file.model).ok_or_else(|| {
             ConfigError::Invalid(
                 "no model package: pass --model DIR (or `model` in --config)".into(),
@@ -218,6 +336,24 @@ impl ServerConfig {
         if workers == 0 {
             return Err(ConfigError::Invalid("workers must be at least 1".into()));
         }
+        let max_streams_per_client = cli.max_streams_per_client.or(file.max_streams_per_client);
+        if max_streams_per_client == Some(0) {
+            return Err(ConfigError::Invalid(
+                "--max-streams-per-client must be at least 1".into(),
+            ));
+        }
+        let max_requests_per_second_per_client = cli
+            .max_requests_per_second_per_client
+            .or(file.max_requests_per_second_per_client);
+        if let Some(r) = max_requests_per_second_per_client
+            && !(r.is_finite() && r > 0.0)
+        {
+            return Err(ConfigError::Invalid(format!(
+                "--max-requests-per-second-per-client {r} must be a positive number"
+            )));
+        }
+        let max_request_bytes = max_request_bytes?;
+        let tls = tls?;
         let cores = std::thread::available_parallelism().map_or(1, usize::from);
         let drain_s = file.drain_timeout_s.unwrap_or(DEFAULT_DRAIN_TIMEOUT_S);
         if !(drain_s.is_finite() && drain_s >= 0.0) {
@@ -248,8 +384,12 @@ impl ServerConfig {
                 .unwrap_or(max_batch * workers * QUEUE_BATCHES_PER_WORKER)
                 .max(1),
             intra_threads: file.intra_threads.unwrap_or((cores / workers).max(1)),
-            max_request_bytes: file.max_request_bytes.unwrap_or(DEFAULT_MAX_REQUEST_BYTES),
+            max_request_bytes,
             drain_timeout: Duration::from_secs_f64(drain_s),
+            tls,
+            auth_tokens,
+            max_streams_per_client,
+            max_requests_per_second_per_client,
         })
     }
 }
@@ -270,7 +410,11 @@ mod tests {
             "model = \"/m\"\nmax_batch = 8\nmax_wait_ms = 5.0\nworkers = 3\nlisten = \"127.0.0.1:7000\"\n",
         )
         .unwrap();
-        let c = ServerConfig::merge(cli(&["--max-batch", "32", "--steps", "4"]), file).unwrap();
+        let c = ServerConfig::merge(
+            cli(&["--max-batch", "32", "--steps", "4", "--plaintext"]),
+            file,
+        )
+        .unwrap();
         assert_eq!(c.model, PathBuf::from("/m"));
         assert_eq!(
             (c.max_batch, c.max_wait, c.workers, c.steps),
@@ -305,7 +449,40 @@ mod tests {
             "c.toml",
             "--ort-lib",
             "/lib.so",
+            "--tls-cert",
+            "s.crt",
+            "--tls-key",
+            "s.key",
+            "--tls-client-ca",
+            "ca.crt",
+            "--auth-tokens",
+            "tokens",
+            "--max-streams-per-client",
+            "4",
+            "--max-requests-per-second-per-client",
+            "120",
+            "--max-message-bytes",
+            "1024",
         ]);
+        assert_eq!(
+            (
+                c.max_streams_per_client,
+                c.max_requests_per_second_per_client,
+                c.max_message_bytes
+            ),
+            (Some(4), Some(120.0), Some(1024))
+        );
+        let merged = ServerConfig::merge(c.clone(), FileConfig::default()).unwrap();
+        assert_eq!(
+            merged.tls,
+            Some(TlsFiles {
+                cert: "s.crt".into(),
+                key: "s.key".into(),
+                client_ca: Some("ca.crt".into())
+            })
+        );
+        assert_eq!(merged.auth_tokens, Some(PathBuf::from("tokens")));
+        assert_eq!(merged.max_request_bytes, 1024);
         assert_eq!(c.device, Some(Device::Cuda));
         assert_eq!(
             (c.max_batch, c.max_wait_ms, c.steps),
@@ -336,5 +513,123 @@ mod tests {
             .is_err()
         );
         assert!(toml::from_str::<FileConfig>("modle = \"x\"").is_err());
+    }
+
+    fn merge_err(args: &[&str], file: &str) -> String {
+        let file: FileConfig = toml::from_str(file).unwrap();
+        ServerConfig::merge(cli(args), file)
+            .unwrap_err()
+            .to_string()
+    }
+
+    #[test]
+    fn no_tls_without_plaintext_is_refused_with_one_line() {
+        assert_eq!(merge_err(&["--model", "m"], ""), NO_TLS_MESSAGE);
+        assert!(!NO_TLS_MESSAGE.contains('\n'));
+        assert!(merge_err(&["--model", "m", "--tls-cert", "c"], "").contains("--tls-key"));
+        assert!(
+            merge_err(
+                &["--model", "m", "--plaintext", "--tls-client-ca", "ca"],
+                ""
+            )
+            .contains("needs --tls-cert")
+        );
+        assert!(
+            merge_err(
+                &[
+                    "--model",
+                    "m",
+                    "--plaintext",
+                    "--tls-cert",
+                    "c",
+                    "--tls-key",
+                    "k"
+                ],
+                ""
+            )
+            .contains("contradicts")
+        );
+        assert!(
+            merge_err(
+                &[
+                    "--model",
+                    "m",
+                    "--plaintext",
+                    "--max-streams-per-client",
+                    "0"
+                ],
+                ""
+            )
+            .contains("at least 1")
+        );
+        assert!(
+            merge_err(
+                &[
+                    "--model",
+                    "m",
+                    "--plaintext",
+                    "--max-requests-per-second-per-client",
+                    "0"
+                ],
+                ""
+            )
+            .contains("positive")
+        );
+    }
+
+    #[test]
+    fn security_keys_come_from_the_file_and_flags_win() {
+        let file: FileConfig = toml::from_str(
+            "model = \"m\"\ntls_cert = \"f.crt\"\ntls_key = \"f.key\"\nauth_tokens = \"f.tokens\"\n\
+             max_streams_per_client = 2\nmax_requests_per_second_per_client = 10.0\nmax_message_bytes = 4096\n",
+        )
+        .unwrap();
+        let c = ServerConfig::merge(
+            cli(&["--tls-cert", "c.crt", "--max-streams-per-client", "8"]),
+            file.clone(),
+        )
+        .unwrap();
+        assert_eq!(
+            c.tls,
+            Some(TlsFiles {
+                cert: "c.crt".into(),
+                key: "f.key".into(),
+                client_ca: None
+            })
+        );
+        assert_eq!(
+            (
+                c.max_streams_per_client,
+                c.max_requests_per_second_per_client
+            ),
+            (Some(8), Some(10.0))
+        );
+        assert_eq!(
+            (c.auth_tokens, c.max_request_bytes),
+            (Some(PathBuf::from("f.tokens")), 4096)
+        );
+        // The flag wins over both file keys of the one message limit.
+        let c = ServerConfig::merge(cli(&["--max-message-bytes", "100"]), file).unwrap();
+        assert_eq!(c.max_request_bytes, 100);
+        // The old key alone still sets it; both disagreeing is an error.
+        let c = ServerConfig::merge(
+            cli(&["--model", "m", "--plaintext"]),
+            toml::from_str("max_request_bytes = 777\n").unwrap(),
+        )
+        .unwrap();
+        assert_eq!(c.max_request_bytes, 777);
+        assert!(
+            merge_err(
+                &["--model", "m", "--plaintext"],
+                "max_request_bytes = 1\nmax_message_bytes = 2\n"
+            )
+            .contains("disagree")
+        );
+        let c = ServerConfig::merge(
+            cli(&["--model", "m"]),
+            toml::from_str("plaintext = true\n").unwrap(),
+        )
+        .unwrap();
+        assert_eq!(c.tls, None);
     }
 }

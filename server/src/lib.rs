@@ -4,6 +4,7 @@
 //! Layout (request path top to bottom):
 //! - [`config`]: command-line flags over a TOML file over defaults.
 //! - [`app`]: wiring and the one shutdown path (`prepare`, then `serve`).
+//! - [`security`]: TLS material, bearer tokens, per-client limits and audit lines (a tower layer).
 //! - [`service`]: the tonic `PolicyService` adapter (unary and streaming, in-band errors on streams).
 //! - [`validate`]: checks an observation against the served spec; decodes JPEG and RGB8 images.
 //! - [`batcher`]: bounded queue, batch gathering across streams, worker OS threads, admission control.
@@ -21,5 +22,6 @@ pub mod metrics;
 pub mod package;
 pub mod runtime;
 pub mod sampler;
+pub mod security;
 pub mod service;
 pub mod validate;

@@ -43,6 +43,13 @@ pub struct ErrorLabels {
     pub code: String,
 }
 
+/// Labels of the rejected-requests counter.
+#[derive(Debug, Clone, Hash, PartialEq, Eq, EncodeLabelSet)]
+pub struct RejectLabels {
+    /// Why: `missing_token`, `bad_token`, `stream_limit`, `rate_limit`, `message_too_large`.
+    pub reason: &'static str,
+}
+
 /// All server metrics; cheap to share behind an `Arc`.
 #[derive(Debug)]
 pub struct Metrics {
@@ -59,6 +66,8 @@ pub struct Metrics {
     pub encode_seconds: Histogram,
     /// Seconds of each batch's K velocity runs.
     pub denoise_seconds: Histogram,
+    /// Requests and calls refused by authentication or per-client limits, by reason.
+    pub rejected: Family<RejectLabels, Counter>,
     /// Open `StreamPredict` sessions.
     pub streams_in_flight: Gauge,
     /// Requests admitted to the queue and not answered yet.
@@ -84,6 +93,7 @@ impl Metrics {
     pub fn new() -> Self {
         let requests = Family::<MethodLabels, Counter>::default();
         let errors = Family::<ErrorLabels, Counter>::default();
+        let rejected = Family::<RejectLabels, Counter>::default();
         let batch_size = Histogram::new(BATCH_SIZE_BUCKETS);
         let (queue_wait_seconds, encode_seconds, denoise_seconds) = (
             latency_histogram(),
@@ -97,6 +107,11 @@ impl Metrics {
             "errors",
             "Requests refused or failed, by method and gRPC code",
             errors.clone(),
+        );
+        registry.register(
+            "rejected",
+            "Requests refused by authentication or per-client limits, by reason",
+            rejected.clone(),
         );
         registry.register(
             "batch_size",
@@ -132,6 +147,7 @@ impl Metrics {
             registry,
             requests,
             errors,
+            rejected,
             batch_size,
             queue_wait_seconds,
             encode_seconds,
@@ -152,6 +168,11 @@ impl Metrics {
         self.errors
             .get_or_create(&ErrorLabels { method, code })
             .inc();
+    }
+
+    /// Counts a request refused by authentication or a per-client limit.
+    pub fn reject(&self, reason: &'static str) {
+        self.rejected.get_or_create(&RejectLabels { reason }).inc();
     }
 
     /// The metrics in OpenMetrics text.

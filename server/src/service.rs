@@ -19,6 +19,7 @@ use tonic::{Request, Response, Status, Streaming};
 
 use crate::batcher::Batcher;
 use crate::metrics::Metrics;
+use crate::security::{ClientHandle, REASON_MESSAGE_TOO_LARGE};
 use crate::validate::validate;
 
 /// Requests of one stream that may be in the model at once; more wait unread in the stream
@@ -28,6 +29,8 @@ pub const MAX_IN_FLIGHT_PER_STREAM: usize = 4;
 const PREDICT: &str = "predict";
 /// Metrics label of `StreamPredict`.
 const STREAM: &str = "stream_predict";
+/// gRPC path of `StreamPredict`, as the audit lines name methods.
+const STREAM_PATH: &str = "/abpolicy.v1.PolicyService/StreamPredict";
 
 /// The service state shared by every call.
 #[derive(Clone)]
@@ -125,6 +128,8 @@ impl PolicyService for PolicyServiceImpl {
         req: Request<Streaming<v1::PredictRequest>>,
     ) -> Result<Response<Self::StreamPredictStream>, Status> {
         let guard = Arc::new(StreamGuard::new(self.metrics.clone()));
+        // Set by the security layer: each message is charged to the client's request rate.
+        let client = req.extensions().get::<ClientHandle>().cloned();
         let this = self.clone();
         let stop = self.shutdown.clone();
         let answers = req
@@ -133,10 +138,25 @@ impl PolicyService for PolicyServiceImpl {
             .map(move |item| {
                 let this = this.clone();
                 let _guard = guard.clone();
+                let client = client.clone();
                 async move {
-                    let req = item?;
+                    let req = item.inspect_err(|status| {
+                        if let (Some(c), tonic::Code::OutOfRange) = (&client, status.code()) {
+                            c.reject(REASON_MESSAGE_TOO_LARGE, STREAM_PATH);
+                        }
+                    })?;
                     let id = req.request_id;
                     this.metrics.request(STREAM);
+                    if let Some(c) = &client
+                        && c.try_message(STREAM_PATH).is_err()
+                    {
+                        let e = ApiError::ResourceExhausted(
+                            "request rate over this client's limit (--max-requests-per-second-per-client)"
+                                .into(),
+                        );
+                        this.metrics.error(STREAM, e.code());
+                        return Ok(error_response(id, &this.spec.model_version, &e));
+                    }
                     Ok(match this.answer(req).await {
                         Ok(chunk) => chunk.into(),
                         Err(e) => {

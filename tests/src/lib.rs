@@ -3,7 +3,9 @@
 //! - [`ServerProcess`] starts `target/<profile>/abp-server` with a model package on
 //!   `127.0.0.1:0` (gRPC and metrics), reads the addresses it actually bound from its stdout, waits
 //!   until `grpc.health.v1` reports SERVING, and terminates the process when dropped.
-//! - [`run_to_exit`] runs the binary with arguments that must make it fail, and captures its output.
+//!   It passes `--plaintext` unless the test asks for TLS ([`ServerProcess::start_tls`]).
+//! - [`run_to_exit`] runs the binary with arguments that must make it fail, and captures its output
+//!   (with `--plaintext` unless the arguments name a transport; [`run_to_exit_exact`] adds nothing).
 //! - [`oracle_model_dir`] is the repository's oracle package; [`oracle_control_points`] its closed
 //!   form and [`oracle_request`] a random request with the answer it must get.
 //!
@@ -22,7 +24,7 @@ use abp_proto::v1;
 use abp_proto::v1::policy_service_client::PolicyServiceClient;
 use nix::sys::signal::{Signal, kill};
 use nix::unistd::Pid;
-use tonic::transport::Channel;
+use tonic::transport::{Channel, ClientTlsConfig, Endpoint};
 use tonic_health::pb::HealthCheckRequest;
 use tonic_health::pb::health_check_response::ServingStatus;
 use tonic_health::pb::health_client::HealthClient;
@@ -205,9 +207,27 @@ pub struct ExitOutput {
     pub stderr: String,
 }
 
+/// Flags that choose the server's transport; without one the harness adds `--plaintext`.
+const TRANSPORT_FLAGS: [&str; 3] = ["--plaintext", "--tls-cert", "--tls-key"];
+
+/// `args` plus `--plaintext` unless they already choose a transport.
+fn with_plaintext<'a>(args: &[&'a str]) -> Vec<&'a str> {
+    let mut all = args.to_vec();
+    if !args.iter().any(|a| TRANSPORT_FLAGS.contains(a)) {
+        all.push("--plaintext");
+    }
+    all
+}
+
 /// Runs `abp-server ARGS` with extra environment `envs`, expecting it to exit by itself (a start-up
-/// failure); killed after [`STARTUP_TIMEOUT`] if it does not.
+/// failure); killed after [`STARTUP_TIMEOUT`] if it does not. Adds `--plaintext` unless `args`
+/// choose a transport, so the failure under test is not the missing-TLS refusal.
 pub fn run_to_exit(args: &[&str], envs: &[(&str, &str)]) -> Result<ExitOutput, HarnessError> {
+    run_to_exit_exact(&with_plaintext(args), envs)
+}
+
+/// [`run_to_exit`] with exactly `args` (no `--plaintext` added).
+pub fn run_to_exit_exact(args: &[&str], envs: &[(&str, &str)]) -> Result<ExitOutput, HarnessError> {
     let bin = server_binary()?;
     let mut child = Command::new(&bin)
         .args(args)
@@ -279,14 +299,35 @@ pub struct ServerProcess {
     metrics_addr: SocketAddr,
     output: mpsc::Receiver<String>,
     captured: Vec<String>,
+    tls: Option<ClientTlsConfig>,
 }
 
 impl ServerProcess {
     /// Starts the server on `model_dir` with loopback ports chosen by the OS and waits for SERVING.
     ///
-    /// `extra_args` go after the harness's own (`--model`, `--listen`, `--metrics`), so a test can
-    /// add e.g. `["--max-batch", "16", "--max-wait-ms", "5"]`.
+    /// `extra_args` go after the harness's own (`--model`, `--listen`, `--metrics`, and
+    /// `--plaintext` unless they choose a transport), so a test can add e.g.
+    /// `["--max-batch", "16", "--max-wait-ms", "5"]`.
     pub async fn start(model_dir: &Path, extra_args: &[&str]) -> Result<Self, HarnessError> {
+        Self::launch(model_dir, &with_plaintext(extra_args), None).await
+    }
+
+    /// Starts a TLS server (`extra_args` carry `--tls-cert`, `--tls-key`, ...) and waits for
+    /// SERVING over TLS; `client_tls` (the CA to trust, a client identity for mutual TLS) is used
+    /// for the health probe and every channel [`ServerProcess::channel`] makes.
+    pub async fn start_tls(
+        model_dir: &Path,
+        extra_args: &[&str],
+        client_tls: ClientTlsConfig,
+    ) -> Result<Self, HarnessError> {
+        Self::launch(model_dir, extra_args, Some(client_tls)).await
+    }
+
+    async fn launch(
+        model_dir: &Path,
+        extra_args: &[&str],
+        tls: Option<ClientTlsConfig>,
+    ) -> Result<Self, HarnessError> {
         let bin = server_binary()?;
         let mut cmd = Command::new(&bin);
         cmd.arg("--model")
@@ -315,6 +356,7 @@ impl ServerProcess {
             metrics_addr: SocketAddr::from(([127, 0, 0, 1], 0)),
             output: rx,
             captured: Vec::new(),
+            tls,
         };
         server.read_addresses()?;
         server.wait_serving().await?;
@@ -357,11 +399,7 @@ impl ServerProcess {
     async fn wait_serving(&mut self) -> Result<(), HarnessError> {
         let deadline = Instant::now() + HEALTH_TIMEOUT;
         loop {
-            if let Ok(channel) = Channel::from_shared(self.url())
-                .map_err(|e| HarnessError::Process(e.to_string()))?
-                .connect()
-                .await
-            {
+            if let Ok(channel) = self.channel().await {
                 let mut health = HealthClient::new(channel);
                 if let Ok(resp) = health
                     .check(HealthCheckRequest {
@@ -405,9 +443,20 @@ impl ServerProcess {
         self.metrics_addr
     }
 
-    /// `http://127.0.0.1:PORT`, for building channels by hand.
+    /// `http://127.0.0.1:PORT` (`https://` for a TLS server), for building channels by hand.
     pub fn url(&self) -> String {
-        format!("http://{}", self.grpc_addr)
+        let scheme = if self.tls.is_some() { "https" } else { "http" };
+        format!("{scheme}://{}", self.grpc_addr)
+    }
+
+    /// A new connected channel (its own HTTP/2 connection), over TLS for a TLS server.
+    pub async fn channel(&self) -> Result<Channel, HarnessError> {
+        let mut endpoint =
+            Endpoint::from_shared(self.url()).map_err(|e| HarnessError::Process(e.to_string()))?;
+        if let Some(tls) = &self.tls {
+            endpoint = endpoint.tls_config(tls.clone())?;
+        }
+        Ok(endpoint.connect().await?)
     }
 
     /// OS process id of the server.
@@ -417,20 +466,12 @@ impl ServerProcess {
 
     /// A new connected `PolicyService` client (its own HTTP/2 connection).
     pub async fn client(&self) -> Result<PolicyServiceClient<Channel>, HarnessError> {
-        let channel = Channel::from_shared(self.url())
-            .map_err(|e| HarnessError::Process(e.to_string()))?
-            .connect()
-            .await?;
-        Ok(PolicyServiceClient::new(channel))
+        Ok(PolicyServiceClient::new(self.channel().await?))
     }
 
     /// A new connected `grpc.health.v1` client.
     pub async fn health_client(&self) -> Result<HealthClient<Channel>, HarnessError> {
-        let channel = Channel::from_shared(self.url())
-            .map_err(|e| HarnessError::Process(e.to_string()))?
-            .connect()
-            .await?;
-        Ok(HealthClient::new(channel))
+        Ok(HealthClient::new(self.channel().await?))
     }
 
     /// The Prometheus text served at `/metrics`.

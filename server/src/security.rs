@@ -1,0 +1,689 @@
+//! Security at the gRPC edge: TLS material, bearer tokens, per-client limits and the audit log.
+//!
+//! - [`load_tls`] reads the PEM files into tonic's rustls [`ServerTlsConfig`] (mutual TLS with a
+//!   client CA: a client certificate is required).
+//! - [`TokenStore`] holds the SHA-256 digests of the tokens in `--auth-tokens` and finds the one a
+//!   request presents in constant time, so neither the token nor its position leaks through timing.
+//! - [`ClientLimits`] keeps one record per client (open calls, a request [`TokenBucket`]).
+//! - [`SecurityLayer`] is the tower layer in front of every service but `grpc.health.v1.Health`
+//!   (kubelet probes carry no token): it names the client (token name, else the mTLS certificate
+//!   subject, else the peer IP), refuses with UNAUTHENTICATED or RESOURCE_EXHAUSTED, holds a stream
+//!   slot for the life of the response body, and hands a [`ClientHandle`] to the service so each
+//!   `StreamPredict` message is charged to the same bucket.
+//!
+//! Every refusal is one `audit` target line (peer address, client, reason, method) and one count in
+//! `abp_rejected_total{reason}`; the token itself is never logged.
+
+use std::collections::HashMap;
+use std::future::Future;
+use std::net::SocketAddr;
+use std::path::{Path, PathBuf};
+use std::pin::Pin;
+use std::sync::{Arc, Mutex};
+use std::task::{Context, Poll};
+use std::time::Instant;
+
+use sha2::{Digest as _, Sha256};
+use subtle::ConstantTimeEq as _;
+use tonic::transport::server::{TcpConnectInfo, TlsConnectInfo};
+use tonic::transport::{Certificate, Identity, ServerTlsConfig};
+
+use crate::config::TlsFiles;
+use crate::metrics::Metrics;
+
+/// Path prefix of the health service, exempt from auth and limits (kubelet probes send no token).
+pub const HEALTH_PATH_PREFIX: &str = "/grpc.health.v1.Health/";
+/// `tracing` target of the audit lines.
+pub const AUDIT_TARGET: &str = "audit";
+/// Clients remembered before idle records (no open call, full bucket) are dropped.
+pub const MAX_TRACKED_CLIENTS: usize = 4096;
+/// Hex digits of a token's SHA-256 used as its name when the line has none.
+const TOKEN_ID_HEX_DIGITS: usize = 12;
+/// Scheme of the `authorization` metadata.
+const BEARER_PREFIX: &str = "Bearer ";
+
+/// Rejection reason: no `authorization: Bearer` metadata.
+pub const REASON_MISSING_TOKEN: &str = "missing_token";
+/// Rejection reason: a token that is not in the file.
+pub const REASON_BAD_TOKEN: &str = "bad_token";
+/// Rejection reason: the client has `--max-streams-per-client` calls open.
+pub const REASON_STREAM_LIMIT: &str = "stream_limit";
+/// Rejection reason: the client's request bucket is empty.
+pub const REASON_RATE_LIMIT: &str = "rate_limit";
+/// Rejection reason: a stream message over `--max-message-bytes`.
+pub const REASON_MESSAGE_TOO_LARGE: &str = "message_too_large";
+
+/// Why the security configuration is unusable.
+#[derive(Debug, thiserror::Error)]
+pub enum SecurityError {
+    /// A file could not be read.
+    #[error("{what} {path}: {source}")]
+    Io {
+        /// Which file.
+        what: &'static str,
+        /// Its path.
+        path: PathBuf,
+        /// The OS error.
+        source: std::io::Error,
+    },
+    /// The token file is malformed.
+    #[error("auth tokens {path}: {message}")]
+    Tokens {
+        /// Its path.
+        path: PathBuf,
+        /// What is wrong (never the token itself).
+        message: String,
+    },
+    /// rustls refused the key pair or the CA.
+    #[error("TLS: {0}")]
+    Tls(String),
+}
+
+fn read(what: &'static str, path: &Path) -> Result<Vec<u8>, SecurityError> {
+    std::fs::read(path).map_err(|source| SecurityError::Io {
+        what,
+        path: path.to_path_buf(),
+        source,
+    })
+}
+
+/// Reads the TLS files and checks that rustls accepts them (so a bad key fails at start-up).
+pub fn load_tls(files: &TlsFiles) -> Result<ServerTlsConfig, SecurityError> {
+    let cert = read("TLS certificate", &files.cert)?;
+    let key = read("TLS key", &files.key)?;
+    let mut tls = ServerTlsConfig::new().identity(Identity::from_pem(cert, key));
+    if let Some(ca) = &files.client_ca {
+        tls = tls.client_ca_root(Certificate::from_pem(read("TLS client CA", ca)?));
+    }
+    tonic::transport::Server::builder()
+        .tls_config(tls.clone())
+        .map_err(|e| SecurityError::Tls(source_chain(&e)))?;
+    Ok(tls)
+}
+
+fn source_chain(e: &dyn std::error::Error) -> String {
+    let mut text = e.to_string();
+    let mut cause = e.source();
+    while let Some(c) = cause {
+        text.push_str(": ");
+        text.push_str(&c.to_string());
+        cause = c.source();
+    }
+    text
+}
+
+/// The accepted bearer tokens, kept only as SHA-256 digests with their names.
+#[derive(Debug, Clone)]
+pub struct TokenStore {
+    entries: Vec<([u8; 32], Arc<str>)>,
+}
+
+fn digest(token: &str) -> [u8; 32] {
+    Sha256::digest(token.as_bytes()).into()
+}
+
+impl TokenStore {
+    /// Reads a token file (see [`TokenStore::parse`]).
+    pub fn load(path: &Path) -> Result<Self, SecurityError> {
+        let bytes = read("auth tokens", path)?;
+        let text = String::from_utf8(bytes).map_err(|_| SecurityError::Tokens {
+            path: path.to_path_buf(),
+            message: "not UTF-8".into(),
+        })?;
+        Self::parse(&text).map_err(|message| SecurityError::Tokens {
+            path: path.to_path_buf(),
+            message,
+        })
+    }
+
+    /// One token a line, `name:token` or a bare token (named `sha256:` and the first hex digits of
+    /// its digest); blank lines and `#` comments are skipped. Names and tokens must be unique and
+    /// at least one token given. Errors name the line, never the token.
+    pub fn parse(text: &str) -> Result<Self, String> {
+        let mut entries: Vec<([u8; 32], Arc<str>)> = Vec::new();
+        for (i, raw) in text.lines().enumerate() {
+            let line = raw.split('#').next().unwrap_or("").trim();
+            if line.is_empty() {
+                continue;
+            }
+            let (name, token) = match line.split_once(':') {
+                Some((n, t)) => (n.trim().to_owned(), t.trim()),
+                None => (String::new(), line),
+            };
+            if token.is_empty() || token.chars().any(char::is_whitespace) {
+                return Err(format!(
+                    "line {}: a token is one word without spaces",
+                    i + 1
+                ));
+            }
+            let d = digest(token);
+            let name = if name.is_empty() {
+                let hex: String = d.iter().map(|b| format!("{b:02x}")).collect();
+                format!("sha256:{}", &hex[..TOKEN_ID_HEX_DIGITS])
+            } else {
+                name
+            };
+            if entries.iter().any(|(e, n)| *e == d || **n == *name) {
+                return Err(format!("line {}: duplicate token or name {name}", i + 1));
+            }
+            entries.push((d, name.into()));
+        }
+        if entries.is_empty() {
+            return Err("no tokens (every line is blank or a comment)".into());
+        }
+        Ok(TokenStore { entries })
+    }
+
+    /// Number of tokens.
+    pub fn len(&self) -> usize {
+        self.entries.len()
+    }
+
+    /// Whether there are no tokens (never true for a parsed store).
+    pub fn is_empty(&self) -> bool {
+        self.entries.is_empty()
+    }
+
+    /// The name of `token`, comparing its digest with every stored digest in constant time.
+    pub fn identify(&self, token: &str) -> Option<Arc<str>> {
+        let d = digest(token);
+        let mut found = None;
+        for (stored, name) in &self.entries {
+            if bool::from(stored.ct_eq(&d)) {
+                found = Some(name.clone());
+            }
+        }
+        found
+    }
+}
+
+/// A token bucket: `rate_per_s` tokens a second up to `capacity`; starts full.
+#[derive(Debug, Clone)]
+pub struct TokenBucket {
+    rate_per_s: f64,
+    capacity: f64,
+    tokens: f64,
+    last: Instant,
+}
+
+impl TokenBucket {
+    /// A full bucket refilled at `rate_per_s` holding one second of requests (at least one).
+    pub fn new(rate_per_s: f64, now: Instant) -> Self {
+        let capacity = rate_per_s.max(1.0);
+        TokenBucket {
+            rate_per_s,
+            capacity,
+            tokens: capacity,
+            last: now,
+        }
+    }
+
+    fn refill(&mut self, now: Instant) {
+        let dt_s = now.saturating_duration_since(self.last).as_secs_f64();
+        self.tokens = (self.tokens + dt_s * self.rate_per_s).min(self.capacity);
+        self.last = now;
+    }
+
+    /// Takes one token if there is one at `now`.
+    pub fn try_take(&mut self, now: Instant) -> bool {
+        self.refill(now);
+        if self.tokens >= 1.0 {
+            self.tokens -= 1.0;
+            true
+        } else {
+            false
+        }
+    }
+
+    /// Whether the bucket is full at `now` (the record may be forgotten).
+    fn is_full(&mut self, now: Instant) -> bool {
+        self.refill(now);
+        self.tokens >= self.capacity
+    }
+}
+
+#[derive(Debug)]
+struct ClientRecord {
+    open_calls: usize,
+    bucket: Option<TokenBucket>,
+}
+
+/// Per-client limits: open calls and a request token bucket, one record per client name.
+#[derive(Debug)]
+pub struct ClientLimits {
+    max_streams: Option<usize>,
+    rate_per_s: Option<f64>,
+    clients: Mutex<HashMap<Arc<str>, ClientRecord>>,
+}
+
+/// What a limit check refused.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum LimitRefusal {
+    /// The client has its maximum of calls open.
+    Streams,
+    /// The client's bucket is empty.
+    Rate,
+}
+
+impl LimitRefusal {
+    /// The audit and metrics reason.
+    pub fn reason(self) -> &'static str {
+        match self {
+            LimitRefusal::Streams => REASON_STREAM_LIMIT,
+            LimitRefusal::Rate => REASON_RATE_LIMIT,
+        }
+    }
+}
+
+impl ClientLimits {
+    /// Limits of `max_streams` open calls and `rate_per_s` requests a second per client (`None`:
+    /// unlimited).
+    pub fn new(max_streams: Option<usize>, rate_per_s: Option<f64>) -> Self {
+        ClientLimits {
+            max_streams,
+            rate_per_s,
+            clients: Mutex::new(HashMap::new()),
+        }
+    }
+
+    fn with_record<T>(&self, client: &Arc<str>, f: impl FnOnce(&mut ClientRecord) -> T) -> T {
+        let now = Instant::now();
+        let mut clients = self
+            .clients
+            .lock()
+            .unwrap_or_else(std::sync::PoisonError::into_inner);
+        if clients.len() >= MAX_TRACKED_CLIENTS && !clients.contains_key(client) {
+            clients.retain(|_, r| {
+                r.open_calls > 0 || r.bucket.as_mut().is_some_and(|b| !b.is_full(now))
+            });
+        }
+        let record = clients
+            .entry(client.clone())
+            .or_insert_with(|| ClientRecord {
+                open_calls: 0,
+                bucket: self.rate_per_s.map(|r| TokenBucket::new(r, now)),
+            });
+        f(record)
+    }
+
+    /// Charges one request to `client`'s bucket.
+    pub fn try_request(&self, client: &Arc<str>) -> Result<(), LimitRefusal> {
+        let now = Instant::now();
+        self.with_record(client, |r| match &mut r.bucket {
+            Some(b) => b.try_take(now).then_some(()).ok_or(LimitRefusal::Rate),
+            None => Ok(()),
+        })
+    }
+
+    /// Opens a call for `client`: a stream slot (released when the returned guard drops) and one
+    /// request from its bucket.
+    pub fn open_call(self: &Arc<Self>, client: &Arc<str>) -> Result<CallSlot, LimitRefusal> {
+        let now = Instant::now();
+        let max = self.max_streams;
+        self.with_record(client, |r| {
+            if max.is_some_and(|m| r.open_calls >= m) {
+                return Err(LimitRefusal::Streams);
+            }
+            if let Some(b) = &mut r.bucket
+                && !b.try_take(now)
+            {
+                return Err(LimitRefusal::Rate);
+            }
+            r.open_calls += 1;
+            Ok(())
+        })?;
+        Ok(CallSlot {
+            limits: self.clone(),
+            client: client.clone(),
+        })
+    }
+
+    /// Open calls of `client` now.
+    pub fn open_calls(&self, client: &str) -> usize {
+        self.clients
+            .lock()
+            .unwrap_or_else(std::sync::PoisonError::into_inner)
+            .get(client)
+            .map_or(0, |r| r.open_calls)
+    }
+}
+
+/// One open call of a client; dropping it frees the slot.
+#[derive(Debug)]
+pub struct CallSlot {
+    limits: Arc<ClientLimits>,
+    client: Arc<str>,
+}
+
+impl Drop for CallSlot {
+    fn drop(&mut self) {
+        let mut clients = self
+            .limits
+            .clients
+            .lock()
+            .unwrap_or_else(std::sync::PoisonError::into_inner);
+        if let Some(r) = clients.get_mut(&self.client) {
+            r.open_calls = r.open_calls.saturating_sub(1);
+        }
+    }
+}
+
+/// Who made a call, for the service: charges stream messages to the same limits and audits.
+#[derive(Debug, Clone)]
+pub struct ClientHandle {
+    /// The client's name (`token:NAME`, `cert:SUBJECT` or `ip:ADDR`).
+    pub client: Arc<str>,
+    /// The peer address, if known.
+    pub peer: Option<SocketAddr>,
+    limits: Arc<ClientLimits>,
+    metrics: Arc<Metrics>,
+}
+
+impl ClientHandle {
+    /// Charges one stream message; on refusal audits and counts it.
+    pub fn try_message(&self, method: &str) -> Result<(), LimitRefusal> {
+        self.limits.try_request(&self.client).inspect_err(|r| {
+            self.reject(r.reason(), method);
+        })
+    }
+
+    /// Audits and counts a refusal of this client.
+    pub fn reject(&self, reason: &'static str, method: &str) {
+        audit(&self.metrics, self.peer, &self.client, reason, method);
+    }
+}
+
+/// One audit line and one metrics count for a refused request.
+fn audit(
+    metrics: &Metrics,
+    peer: Option<SocketAddr>,
+    client: &str,
+    reason: &'static str,
+    method: &str,
+) {
+    metrics.reject(reason);
+    let peer = peer.map_or_else(|| "unknown".to_owned(), |p| p.to_string());
+    tracing::warn!(target: AUDIT_TARGET, peer = %peer, client, reason, method, "request rejected");
+}
+
+/// What the layer shares between connections.
+#[derive(Debug)]
+struct Policy {
+    tokens: Option<TokenStore>,
+    limits: Arc<ClientLimits>,
+    metrics: Arc<Metrics>,
+}
+
+/// The tower layer in front of the gRPC services (see the module docs).
+#[derive(Debug, Clone)]
+pub struct SecurityLayer {
+    policy: Arc<Policy>,
+}
+
+impl SecurityLayer {
+    /// A layer checking `tokens` (if any) and `limits`, counting refusals in `metrics`.
+    pub fn new(
+        tokens: Option<TokenStore>,
+        limits: Arc<ClientLimits>,
+        metrics: Arc<Metrics>,
+    ) -> Self {
+        SecurityLayer {
+            policy: Arc::new(Policy {
+                tokens,
+                limits,
+                metrics,
+            }),
+        }
+    }
+}
+
+impl<S> tower::Layer<S> for SecurityLayer {
+    type Service = SecurityService<S>;
+
+    fn layer(&self, inner: S) -> Self::Service {
+        SecurityService {
+            inner,
+            policy: self.policy.clone(),
+        }
+    }
+}
+
+/// The service [`SecurityLayer`] wraps around the gRPC router.
+#[derive(Debug, Clone)]
+pub struct SecurityService<S> {
+    inner: S,
+    policy: Arc<Policy>,
+}
+
+fn peer_addr<B>(req: &http::Request<B>) -> Option<SocketAddr> {
+    let ext = req.extensions();
+    ext.get::<TcpConnectInfo>()
+        .and_then(TcpConnectInfo::remote_addr)
+        .or_else(|| {
+            ext.get::<TlsConnectInfo<TcpConnectInfo>>()
+                .and_then(|i| i.get_ref().remote_addr())
+        })
+}
+
+/// `cert:` and the subject of the client's leaf certificate, if it presented one.
+fn cert_subject<B>(req: &http::Request<B>) -> Option<String> {
+    let certs = req
+        .extensions()
+        .get::<TlsConnectInfo<TcpConnectInfo>>()?
+        .peer_certs()?;
+    let leaf = certs.first()?;
+    let (_, cert) = x509_parser::parse_x509_certificate(leaf.as_ref()).ok()?;
+    Some(format!("cert:{}", cert.subject()))
+}
+
+/// The gRPC refusal as an HTTP response (trailers-only).
+fn refusal(status: tonic::Status) -> http::Response<GuardedBody> {
+    status
+        .into_http::<tonic::body::Body>()
+        .map(|body| GuardedBody { body, _slot: None })
+}
+
+impl<S, B> tower::Service<http::Request<B>> for SecurityService<S>
+where
+    S: tower::Service<http::Request<B>, Response = http::Response<tonic::body::Body>>
+        + Clone
+        + Send
+        + 'static,
+    S::Future: Send + 'static,
+    B: Send + 'static,
+{
+    type Response = http::Response<GuardedBody>;
+    type Error = S::Error;
+    type Future = Pin<Box<dyn Future<Output = Result<Self::Response, Self::Error>> + Send>>;
+
+    fn poll_ready(&mut self, cx: &mut Context<'_>) -> Poll<Result<(), Self::Error>> {
+        self.inner.poll_ready(cx)
+    }
+
+    fn call(&mut self, mut req: http::Request<B>) -> Self::Future {
+        // The clone may not be ready; the ready one serves this call (tower's usual swap).
+        let clone = self.inner.clone();
+        let mut inner = std::mem::replace(&mut self.inner, clone);
+        let method = req.uri().path().to_owned();
+        if method.starts_with(HEALTH_PATH_PREFIX) {
+            return Box::pin(async move {
+                let resp = inner.call(req).await?;
+                Ok(resp.map(|body| GuardedBody { body, _slot: None }))
+            });
+        }
+        let p = &self.policy;
+        let peer = peer_addr(&req);
+        let subject = cert_subject(&req);
+        let client: Arc<str> = match &p.tokens {
+            Some(tokens) => {
+                let presented = req
+                    .headers()
+                    .get(http::header::AUTHORIZATION)
+                    .and_then(|v| v.to_str().ok())
+                    .and_then(|v| v.strip_prefix(BEARER_PREFIX))
+                    .map(str::trim);
+                let who = subject.as_deref().unwrap_or("-");
+                match presented.map(|t| tokens.identify(t)) {
+                    Some(Some(name)) => format!("token:{name}").into(),
+                    Some(None) => {
+                        audit(&p.metrics, peer, who, REASON_BAD_TOKEN, &method);
+                        return Box::pin(async {
+                            Ok(refusal(tonic::Status::unauthenticated(
+                                "invalid bearer token",
+                            )))
+                        });
+                    }
+                    None => {
+                        audit(&p.metrics, peer, who, REASON_MISSING_TOKEN, &method);
+                        return Box::pin(async {
+                            Ok(refusal(tonic::Status::unauthenticated(
+                                "missing `authorization: Bearer <token>` metadata",
+                            )))
+                        });
+                    }
+                }
+            }
+            None => match (subject, peer) {
+                (Some(s), _) => s.into(),
+                (None, Some(a)) => format!("ip:{}", a.ip()).into(),
+                (None, None) => "unknown".into(),
+            },
+        };
+        let slot = match p.limits.open_call(&client) {
+            Ok(slot) => slot,
+            Err(refused) => {
+                audit(&p.metrics, peer, &client, refused.reason(), &method);
+                let status = match refused {
+                    LimitRefusal::Streams => tonic::Status::resource_exhausted(
+                        "too many open calls for this client (--max-streams-per-client)",
+                    ),
+                    LimitRefusal::Rate => tonic::Status::resource_exhausted(
+                        "request rate over this client's limit (--max-requests-per-second-per-client)",
+                    ),
+                };
+                return Box::pin(async move { Ok(refusal(status)) });
+            }
+        };
+        req.extensions_mut().insert(ClientHandle {
+            client,
+            peer,
+            limits: p.limits.clone(),
+            metrics: p.metrics.clone(),
+        });
+        Box::pin(async move {
+            let resp = inner.call(req).await?;
+            Ok(resp.map(|body| GuardedBody {
+                body,
+                _slot: Some(slot),
+            }))
+        })
+    }
+}
+
+/// A response body that holds the call's stream slot until the body ends or is dropped.
+#[derive(Debug)]
+pub struct GuardedBody {
+    body: tonic::body::Body,
+    _slot: Option<CallSlot>,
+}
+
+impl http_body::Body for GuardedBody {
+    type Data = <tonic::body::Body as http_body::Body>::Data;
+    type Error = <tonic::body::Body as http_body::Body>::Error;
+
+    fn poll_frame(
+        mut self: Pin<&mut Self>,
+        cx: &mut Context<'_>,
+    ) -> Poll<Option<Result<http_body::Frame<Self::Data>, Self::Error>>> {
+        Pin::new(&mut self.body).poll_frame(cx)
+    }
+
+    fn is_end_stream(&self) -> bool {
+        self.body.is_end_stream()
+    }
+
+    fn size_hint(&self) -> http_body::SizeHint {
+        self.body.size_hint()
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    #![allow(clippy::unwrap_used, clippy::expect_used)] // tests fail loudly on purpose
+
+    use std::time::Duration;
+
+    use super::*;
+
+    #[test]
+    fn token_lines_named_bare_and_commented() {
+        let store = TokenStore::parse(
+            "# robots\nrobot-1:s3cret-a\n\n  s3cret-b  # bare, named by digest\nops : s3cret-c\n",
+        )
+        .unwrap();
+        assert_eq!(store.len(), 3);
+        assert_eq!(store.identify("s3cret-a").as_deref(), Some("robot-1"));
+        assert_eq!(store.identify("s3cret-c").as_deref(), Some("ops"));
+        let bare = store.identify("s3cret-b").unwrap();
+        assert!(
+            bare.starts_with("sha256:") && bare.len() == 7 + TOKEN_ID_HEX_DIGITS,
+            "{bare}"
+        );
+        assert_eq!(store.identify("s3cret"), None);
+        assert_eq!(store.identify(""), None);
+    }
+
+    #[test]
+    fn bad_token_files_are_refused_without_quoting_the_token() {
+        let dup = TokenStore::parse("a:tok-1\nb:tok-1\n").unwrap_err();
+        assert!(dup.contains("line 2") && !dup.contains("tok-1"), "{dup}");
+        assert!(TokenStore::parse("a:tok-1\na:tok-2\n").is_err());
+        assert!(TokenStore::parse("# only a comment\n\n").is_err());
+        let spaced = TokenStore::parse("a:two words\n").unwrap_err();
+        assert!(
+            spaced.contains("line 1") && !spaced.contains("two"),
+            "{spaced}"
+        );
+    }
+
+    #[test]
+    fn bucket_holds_one_second_and_refills_at_the_rate() {
+        let t0 = Instant::now();
+        let mut b = TokenBucket::new(4.0, t0);
+        assert_eq!((0..6).filter(|_| b.try_take(t0)).count(), 4);
+        assert!(!b.try_take(t0 + Duration::from_millis(200)));
+        assert!(b.try_take(t0 + Duration::from_millis(250)));
+        assert!(!b.try_take(t0 + Duration::from_millis(250)));
+        // A long pause refills to the capacity, not beyond.
+        let later = t0 + Duration::from_secs(60);
+        assert_eq!((0..10).filter(|_| b.try_take(later)).count(), 4);
+        // A slow rate still allows a burst of one.
+        let mut slow = TokenBucket::new(0.1, t0);
+        assert!(slow.try_take(t0));
+        assert!(!slow.try_take(t0 + Duration::from_secs(9)));
+        assert!(slow.try_take(t0 + Duration::from_secs(10)));
+    }
+
+    #[test]
+    fn stream_slots_are_per_client_and_freed_on_drop() {
+        let limits = Arc::new(ClientLimits::new(Some(2), None));
+        let (a, b): (Arc<str>, Arc<str>) = ("token:a".into(), "token:b".into());
+        let s1 = limits.open_call(&a).unwrap();
+        let _s2 = limits.open_call(&a).unwrap();
+        assert_eq!(limits.open_call(&a).unwrap_err(), LimitRefusal::Streams);
+        let _b1 = limits.open_call(&b).unwrap();
+        assert_eq!(limits.open_calls("token:a"), 2);
+        drop(s1);
+        assert_eq!(limits.open_calls("token:a"), 1);
+        let _s3 = limits.open_call(&a).unwrap();
+    }
+
+    #[test]
+    fn calls_and_messages_share_the_rate() {
+        let limits = Arc::new(ClientLimits::new(None, Some(0.01)));
+        let a: Arc<str> = "ip:127.0.0.1".into();
+        assert!(limits.try_request(&a).is_ok());
+        assert_eq!(limits.try_request(&a).unwrap_err(), LimitRefusal::Rate);
+        assert_eq!(limits.open_call(&a).unwrap_err(), LimitRefusal::Rate);
+    }
+}
