@@ -80,6 +80,17 @@ pub enum LinkError {
         /// What failed.
         reason: String,
     },
+    /// The server refused this client's credentials (UNAUTHENTICATED, PERMISSION_DENIED): retrying
+    /// or another replica will not help.
+    #[error("server {url} refused the client: {code:?}: {message}")]
+    Refused {
+        /// The URL.
+        url: String,
+        /// The gRPC status code.
+        code: tonic::Code,
+        /// The server's message.
+        message: String,
+    },
     /// The served model does not fit.
     #[error(transparent)]
     Spec(#[from] SpecError),
@@ -302,19 +313,28 @@ pub async fn fetch_spec_from(
                 pool.mark_up(&target.url);
                 return Ok((spec, Connection { channel, target }));
             }
-            Err(e @ LinkError::Spec(_)) => return Err(e),
+            Err(e @ (LinkError::Spec(_) | LinkError::Refused { .. })) => return Err(e),
             Err(e) => {
                 pool.mark_down(&target.url);
-                failures.push(e.to_string());
+                failures.push(e);
             }
         }
+    }
+    if failures.len() == 1
+        && let Some(only) = failures.pop()
+    {
+        return Err(only);
     }
     Err(LinkError::Unreachable {
         url: pool.describe(),
         reason: if failures.is_empty() {
             "no server address".to_owned()
         } else {
-            failures.join("; ")
+            failures
+                .iter()
+                .map(ToString::to_string)
+                .collect::<Vec<_>>()
+                .join("; ")
         },
     })
 }
@@ -344,7 +364,14 @@ async fn fetch_spec_at(
         if let Some(shared) = shared {
             shared.counters.count_grpc_error(s.code() as i32);
         }
-        unreachable(format!("GetPolicySpec: {:?}: {}", s.code(), s.message()))
+        match s.code() {
+            tonic::Code::Unauthenticated | tonic::Code::PermissionDenied => LinkError::Refused {
+                url: url.to_owned(),
+                code: s.code(),
+                message: s.message().to_owned(),
+            },
+            code => unreachable(format!("GetPolicySpec: {code:?}: {}", s.message())),
+        }
     })?
     .into_inner();
     Ok((ModelSpec::from_wire(spec)?, channel))
