@@ -22,7 +22,7 @@ use crate::metrics::{self, Metrics};
 use crate::package::{ModelPackage, PackageError};
 use crate::runtime::{OrtRuntime, RuntimeError, SessionOptions};
 use crate::sampler::SeedSource;
-use crate::security::{self, ClientLimits, SecurityError, SecurityLayer, TokenStore};
+use crate::security::{self, ClientLimits, SecurityError, TokenStore};
 use crate::service::PolicyServiceImpl;
 
 /// Stdout prefix of the bound gRPC address line (the test harness reads it).
@@ -291,7 +291,7 @@ pub async fn serve_on(
         config.max_requests_per_second_per_client,
     ));
     let grpc = builder
-        .layer(SecurityLayer::new(tokens, limits, metrics))
+        .layer(security::layers(tokens, limits, metrics))
         .add_service(health_service)
         .add_service(reflection)
         .add_service(policy)

@@ -5,10 +5,11 @@
 //! - [`TokenStore`] holds the SHA-256 digests of the tokens in `--auth-tokens` and finds the one a
 //!   request presents in constant time, so neither the token nor its position leaks through timing.
 //! - [`ClientLimits`] keeps one record per client (open calls, a request [`TokenBucket`]).
-//! - [`SecurityLayer`] is the tower layer in front of every service but `grpc.health.v1.Health`
-//!   (kubelet probes carry no token): it names the client (token name, else the mTLS certificate
-//!   subject, else the peer IP), refuses with UNAUTHENTICATED or RESOURCE_EXHAUSTED, holds a stream
-//!   slot for the life of the response body, and hands a [`ClientHandle`] to the service so each
+//! - [`layers`] is the `tower::ServiceBuilder` stack in front of every service but
+//!   `grpc.health.v1.Health` (kubelet probes carry no token): [`AuthLayer`] names the [`Caller`]
+//!   (token name, else the mTLS certificate subject, else the peer IP) or refuses with
+//!   UNAUTHENTICATED; [`LimitLayer`] refuses with RESOURCE_EXHAUSTED, holds a stream slot for the
+//!   life of the response body, and hands a [`ClientHandle`] to the service so each
 //!   `StreamPredict` message is charged to the same bucket.
 //!
 //! Every refusal is one `audit` target line (peer address, client, reason, method) and one count in
@@ -406,53 +407,229 @@ fn audit(
     tracing::warn!(target: AUDIT_TARGET, peer = %peer, client, reason, method, "request rejected");
 }
 
-/// What the layer shares between connections.
-#[derive(Debug)]
-struct Policy {
+/// Who a call is from: set by [`AuthLayer`], read by [`LimitLayer`].
+#[derive(Debug, Clone)]
+pub struct Caller {
+    /// `token:NAME`, `cert:SUBJECT`, `ip:ADDR` or `unknown`.
+    pub client: Arc<str>,
+    /// The peer address, if known.
+    pub peer: Option<SocketAddr>,
+}
+
+/// The layers in front of the gRPC services, outermost first: [`AuthLayer`], then [`LimitLayer`].
+pub fn layers(
     tokens: Option<TokenStore>,
+    limits: Arc<ClientLimits>,
+    metrics: Arc<Metrics>,
+) -> tower::ServiceBuilder<
+    tower::layer::util::Stack<
+        LimitLayer,
+        tower::layer::util::Stack<AuthLayer, tower::layer::util::Identity>,
+    >,
+> {
+    tower::ServiceBuilder::new()
+        .layer(AuthLayer {
+            tokens: tokens.map(Arc::new),
+            metrics: metrics.clone(),
+        })
+        .layer(LimitLayer { limits, metrics })
+}
+
+type BoxFuture<T, E> = Pin<Box<dyn Future<Output = Result<T, E>> + Send>>;
+
+fn is_exempt<B>(req: &http::Request<B>) -> bool {
+    req.uri().path().starts_with(HEALTH_PATH_PREFIX)
+}
+
+/// Authentication: names the caller (see the module docs) or refuses with UNAUTHENTICATED.
+#[derive(Debug, Clone)]
+pub struct AuthLayer {
+    tokens: Option<Arc<TokenStore>>,
+    metrics: Arc<Metrics>,
+}
+
+impl<S> tower::Layer<S> for AuthLayer {
+    type Service = AuthService<S>;
+
+    fn layer(&self, inner: S) -> Self::Service {
+        AuthService {
+            inner,
+            layer: self.clone(),
+        }
+    }
+}
+
+/// The service of [`AuthLayer`].
+#[derive(Debug, Clone)]
+pub struct AuthService<S> {
+    inner: S,
+    layer: AuthLayer,
+}
+
+impl AuthLayer {
+    /// The caller of `req`, or the refusal (already audited).
+    fn identify<B>(&self, req: &http::Request<B>) -> Result<Caller, tonic::Status> {
+        let peer = peer_addr(req);
+        let subject = cert_subject(req);
+        let Some(tokens) = &self.tokens else {
+            let client = match (subject, peer) {
+                (Some(s), _) => s.into(),
+                (None, Some(a)) => format!("ip:{}", a.ip()).into(),
+                (None, None) => "unknown".into(),
+            };
+            return Ok(Caller { client, peer });
+        };
+        let presented = req
+            .headers()
+            .get(http::header::AUTHORIZATION)
+            .and_then(|v| v.to_str().ok())
+            .and_then(|v| v.strip_prefix(BEARER_PREFIX))
+            .map(str::trim);
+        let who = subject.as_deref().unwrap_or("-");
+        let method = req.uri().path();
+        match presented.map(|t| tokens.identify(t)) {
+            Some(Some(name)) => Ok(Caller {
+                client: format!("token:{name}").into(),
+                peer,
+            }),
+            Some(None) => {
+                audit(&self.metrics, peer, who, REASON_BAD_TOKEN, method);
+                Err(tonic::Status::unauthenticated("invalid bearer token"))
+            }
+            None => {
+                audit(&self.metrics, peer, who, REASON_MISSING_TOKEN, method);
+                Err(tonic::Status::unauthenticated(
+                    "missing `authorization: Bearer <token>` metadata",
+                ))
+            }
+        }
+    }
+}
+
+impl<S, B, RB> tower::Service<http::Request<B>> for AuthService<S>
+where
+    S: tower::Service<http::Request<B>, Response = http::Response<RB>> + Clone + Send + 'static,
+    S::Future: Send + 'static,
+    B: Send + 'static,
+    RB: Default + Send + 'static,
+{
+    type Response = http::Response<RB>;
+    type Error = S::Error;
+    type Future = BoxFuture<Self::Response, Self::Error>;
+
+    fn poll_ready(&mut self, cx: &mut Context<'_>) -> Poll<Result<(), Self::Error>> {
+        self.inner.poll_ready(cx)
+    }
+
+    fn call(&mut self, mut req: http::Request<B>) -> Self::Future {
+        // The clone may not be ready; the ready one serves this call (tower's usual swap).
+        let clone = self.inner.clone();
+        let mut inner = std::mem::replace(&mut self.inner, clone);
+        if !is_exempt(&req) {
+            match self.layer.identify(&req) {
+                Ok(caller) => {
+                    req.extensions_mut().insert(caller);
+                }
+                Err(status) => return Box::pin(async move { Ok(status.into_http::<RB>()) }),
+            }
+        }
+        Box::pin(inner.call(req))
+    }
+}
+
+/// Per-client limits: a stream slot held for the life of the response body and one request from
+/// the client's bucket; refuses with RESOURCE_EXHAUSTED. Hands a [`ClientHandle`] to the service.
+#[derive(Debug, Clone)]
+pub struct LimitLayer {
     limits: Arc<ClientLimits>,
     metrics: Arc<Metrics>,
 }
 
-/// The tower layer in front of the gRPC services (see the module docs).
-#[derive(Debug, Clone)]
-pub struct SecurityLayer {
-    policy: Arc<Policy>,
-}
-
-impl SecurityLayer {
-    /// A layer checking `tokens` (if any) and `limits`, counting refusals in `metrics`.
-    pub fn new(
-        tokens: Option<TokenStore>,
-        limits: Arc<ClientLimits>,
-        metrics: Arc<Metrics>,
-    ) -> Self {
-        SecurityLayer {
-            policy: Arc::new(Policy {
-                tokens,
-                limits,
-                metrics,
-            }),
-        }
-    }
-}
-
-impl<S> tower::Layer<S> for SecurityLayer {
-    type Service = SecurityService<S>;
+impl<S> tower::Layer<S> for LimitLayer {
+    type Service = LimitService<S>;
 
     fn layer(&self, inner: S) -> Self::Service {
-        SecurityService {
+        LimitService {
             inner,
-            policy: self.policy.clone(),
+            layer: self.clone(),
         }
     }
 }
 
-/// The service [`SecurityLayer`] wraps around the gRPC router.
+/// The service of [`LimitLayer`].
 #[derive(Debug, Clone)]
-pub struct SecurityService<S> {
+pub struct LimitService<S> {
     inner: S,
-    policy: Arc<Policy>,
+    layer: LimitLayer,
+}
+
+impl<S, B> tower::Service<http::Request<B>> for LimitService<S>
+where
+    S: tower::Service<http::Request<B>, Response = http::Response<tonic::body::Body>>
+        + Clone
+        + Send
+        + 'static,
+    S::Future: Send + 'static,
+    B: Send + 'static,
+{
+    type Response = http::Response<GuardedBody>;
+    type Error = S::Error;
+    type Future = BoxFuture<Self::Response, Self::Error>;
+
+    fn poll_ready(&mut self, cx: &mut Context<'_>) -> Poll<Result<(), Self::Error>> {
+        self.inner.poll_ready(cx)
+    }
+
+    fn call(&mut self, mut req: http::Request<B>) -> Self::Future {
+        let clone = self.inner.clone();
+        let mut inner = std::mem::replace(&mut self.inner, clone);
+        let slot = if is_exempt(&req) {
+            None
+        } else {
+            let caller = req
+                .extensions()
+                .get::<Caller>()
+                .cloned()
+                .unwrap_or_else(|| Caller {
+                    client: "unknown".into(),
+                    peer: peer_addr(&req),
+                });
+            let l = &self.layer;
+            match l.limits.open_call(&caller.client) {
+                Ok(slot) => {
+                    req.extensions_mut().insert(ClientHandle {
+                        client: caller.client,
+                        peer: caller.peer,
+                        limits: l.limits.clone(),
+                        metrics: l.metrics.clone(),
+                    });
+                    Some(slot)
+                }
+                Err(refused) => {
+                    audit(
+                        &l.metrics,
+                        caller.peer,
+                        &caller.client,
+                        refused.reason(),
+                        req.uri().path(),
+                    );
+                    let status = match refused {
+                        LimitRefusal::Streams => tonic::Status::resource_exhausted(
+                            "too many open calls for this client (--max-streams-per-client)",
+                        ),
+                        LimitRefusal::Rate => tonic::Status::resource_exhausted(
+                            "request rate over this client's limit (--max-requests-per-second-per-client)",
+                        ),
+                    };
+                    return Box::pin(async move { Ok(status.into_http::<GuardedBody>()) });
+                }
+            }
+        };
+        Box::pin(async move {
+            let resp = inner.call(req).await?;
+            Ok(resp.map(|body| GuardedBody { body, _slot: slot }))
+        })
+    }
 }
 
 fn peer_addr<B>(req: &http::Request<B>) -> Option<SocketAddr> {
@@ -476,112 +653,8 @@ fn cert_subject<B>(req: &http::Request<B>) -> Option<String> {
     Some(format!("cert:{}", cert.subject()))
 }
 
-/// The gRPC refusal as an HTTP response (trailers-only).
-fn refusal(status: tonic::Status) -> http::Response<GuardedBody> {
-    status
-        .into_http::<tonic::body::Body>()
-        .map(|body| GuardedBody { body, _slot: None })
-}
-
-impl<S, B> tower::Service<http::Request<B>> for SecurityService<S>
-where
-    S: tower::Service<http::Request<B>, Response = http::Response<tonic::body::Body>>
-        + Clone
-        + Send
-        + 'static,
-    S::Future: Send + 'static,
-    B: Send + 'static,
-{
-    type Response = http::Response<GuardedBody>;
-    type Error = S::Error;
-    type Future = Pin<Box<dyn Future<Output = Result<Self::Response, Self::Error>> + Send>>;
-
-    fn poll_ready(&mut self, cx: &mut Context<'_>) -> Poll<Result<(), Self::Error>> {
-        self.inner.poll_ready(cx)
-    }
-
-    fn call(&mut self, mut req: http::Request<B>) -> Self::Future {
-        // The clone may not be ready; the ready one serves this call (tower's usual swap).
-        let clone = self.inner.clone();
-        let mut inner = std::mem::replace(&mut self.inner, clone);
-        let method = req.uri().path().to_owned();
-        if method.starts_with(HEALTH_PATH_PREFIX) {
-            return Box::pin(async move {
-                let resp = inner.call(req).await?;
-                Ok(resp.map(|body| GuardedBody { body, _slot: None }))
-            });
-        }
-        let p = &self.policy;
-        let peer = peer_addr(&req);
-        let subject = cert_subject(&req);
-        let client: Arc<str> = match &p.tokens {
-            Some(tokens) => {
-                let presented = req
-                    .headers()
-                    .get(http::header::AUTHORIZATION)
-                    .and_then(|v| v.to_str().ok())
-                    .and_then(|v| v.strip_prefix(BEARER_PREFIX))
-                    .map(str::trim);
-                let who = subject.as_deref().unwrap_or("-");
-                match presented.map(|t| tokens.identify(t)) {
-                    Some(Some(name)) => format!("token:{name}").into(),
-                    Some(None) => {
-                        audit(&p.metrics, peer, who, REASON_BAD_TOKEN, &method);
-                        return Box::pin(async {
-                            Ok(refusal(tonic::Status::unauthenticated(
-                                "invalid bearer token",
-                            )))
-                        });
-                    }
-                    None => {
-                        audit(&p.metrics, peer, who, REASON_MISSING_TOKEN, &method);
-                        return Box::pin(async {
-                            Ok(refusal(tonic::Status::unauthenticated(
-                                "missing `authorization: Bearer <token>` metadata",
-                            )))
-                        });
-                    }
-                }
-            }
-            None => match (subject, peer) {
-                (Some(s), _) => s.into(),
-                (None, Some(a)) => format!("ip:{}", a.ip()).into(),
-                (None, None) => "unknown".into(),
-            },
-        };
-        let slot = match p.limits.open_call(&client) {
-            Ok(slot) => slot,
-            Err(refused) => {
-                audit(&p.metrics, peer, &client, refused.reason(), &method);
-                let status = match refused {
-                    LimitRefusal::Streams => tonic::Status::resource_exhausted(
-                        "too many open calls for this client (--max-streams-per-client)",
-                    ),
-                    LimitRefusal::Rate => tonic::Status::resource_exhausted(
-                        "request rate over this client's limit (--max-requests-per-second-per-client)",
-                    ),
-                };
-                return Box::pin(async move { Ok(refusal(status)) });
-            }
-        };
-        req.extensions_mut().insert(ClientHandle {
-            client,
-            peer,
-            limits: p.limits.clone(),
-            metrics: p.metrics.clone(),
-        });
-        Box::pin(async move {
-            let resp = inner.call(req).await?;
-            Ok(resp.map(|body| GuardedBody {
-                body,
-                _slot: Some(slot),
-            }))
-        })
-    }
-}
-
 /// A response body that holds the call's stream slot until the body ends or is dropped.
-#[derive(Debug)]
+#[derive(Debug, Default)]
 pub struct GuardedBody {
     body: tonic::body::Body,
     _slot: Option<CallSlot>,
