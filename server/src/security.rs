@@ -36,6 +36,8 @@ use crate::metrics::Metrics;
 pub const HEALTH_PATH_PREFIX: &str = "/grpc.health.v1.Health/";
 /// `tracing` target of the audit lines.
 pub const AUDIT_TARGET: &str = "audit";
+/// At most one audit line per source and reason in this time; the rest are counted.
+pub const AUDIT_INTERVAL: std::time::Duration = std::time::Duration::from_secs(1);
 /// Clients remembered before idle records (no open call, full bucket) are dropped.
 pub const MAX_TRACKED_CLIENTS: usize = 4096;
 /// Hex digits of a token's SHA-256 used as its name when the line has none.
@@ -377,7 +379,7 @@ pub struct ClientHandle {
     /// The peer address, if known.
     pub peer: Option<SocketAddr>,
     limits: Arc<ClientLimits>,
-    metrics: Arc<Metrics>,
+    audit: Arc<Audit>,
 }
 
 impl ClientHandle {
@@ -390,21 +392,101 @@ impl ClientHandle {
 
     /// Audits and counts a refusal of this client.
     pub fn reject(&self, reason: &'static str, method: &str) {
-        audit(&self.metrics, self.peer, &self.client, reason, method);
+        self.audit.reject(self.peer, &self.client, reason, method);
     }
 }
 
-/// One audit line and one metrics count for a refused request.
-fn audit(
-    metrics: &Metrics,
-    peer: Option<SocketAddr>,
-    client: &str,
-    reason: &'static str,
-    method: &str,
-) {
-    metrics.reject(reason);
-    let peer = peer.map_or_else(|| "unknown".to_owned(), |p| p.to_string());
-    tracing::warn!(target: AUDIT_TARGET, peer = %peer, client, reason, method, "request rejected");
+/// Audit lines of one source (peer IP for refused tokens, else the client) and reason: at most one
+/// per [`AUDIT_INTERVAL`], so a flood of refusals cannot flood the log.
+#[derive(Debug, Clone, Copy)]
+struct AuditWindow {
+    last_line: Instant,
+    suppressed: u64,
+}
+
+/// Refusals: every one counted in `abp_rejected_total{reason}`, one `audit` line per source and
+/// reason per [`AUDIT_INTERVAL`] carrying how many were not logged since the previous line.
+#[derive(Debug)]
+pub struct Audit {
+    metrics: Arc<Metrics>,
+    recent: Mutex<HashMap<(String, &'static str), AuditWindow>>,
+}
+
+impl Audit {
+    /// An audit log counting into `metrics`.
+    pub fn new(metrics: Arc<Metrics>) -> Self {
+        Audit {
+            metrics,
+            recent: Mutex::new(HashMap::new()),
+        }
+    }
+
+    /// Whether a refusal of `source` for `reason` at `now` gets a line, and if so how many were
+    /// suppressed before it.
+    fn admit(&self, source: String, reason: &'static str, now: Instant) -> Option<u64> {
+        let mut recent = self
+            .recent
+            .lock()
+            .unwrap_or_else(std::sync::PoisonError::into_inner);
+        if recent.len() >= MAX_TRACKED_CLIENTS {
+            recent.retain(|_, w| now.saturating_duration_since(w.last_line) < AUDIT_INTERVAL);
+        }
+        match recent.get_mut(&(source.clone(), reason)) {
+            Some(w) if now.saturating_duration_since(w.last_line) < AUDIT_INTERVAL => {
+                w.suppressed += 1;
+                None
+            }
+            Some(w) => {
+                let suppressed = w.suppressed;
+                *w = AuditWindow {
+                    last_line: now,
+                    suppressed: 0,
+                };
+                Some(suppressed)
+            }
+            None => {
+                if recent.len() < MAX_TRACKED_CLIENTS {
+                    recent.insert(
+                        (source, reason),
+                        AuditWindow {
+                            last_line: now,
+                            suppressed: 0,
+                        },
+                    );
+                }
+                Some(0)
+            }
+        }
+    }
+
+    /// Counts a refused request and logs it (rate-limited per source and reason).
+    pub fn reject(
+        &self,
+        peer: Option<SocketAddr>,
+        client: &str,
+        reason: &'static str,
+        method: &str,
+    ) {
+        self.metrics.reject(reason);
+        // A refused token has no trustworthy name: its source is the peer's IP.
+        let source = if reason == REASON_MISSING_TOKEN || reason == REASON_BAD_TOKEN {
+            peer.map_or_else(|| "unknown".to_owned(), |p| p.ip().to_string())
+        } else {
+            client.to_owned()
+        };
+        if let Some(suppressed) = self.admit(source, reason, Instant::now()) {
+            let peer = peer.map_or_else(|| "unknown".to_owned(), |p| p.to_string());
+            tracing::warn!(
+                target: AUDIT_TARGET,
+                peer = %peer,
+                client,
+                reason,
+                method,
+                suppressed,
+                "request rejected"
+            );
+        }
+    }
 }
 
 /// Who a call is from: set by [`AuthLayer`], read by [`LimitLayer`].
@@ -427,12 +509,13 @@ pub fn layers(
         tower::layer::util::Stack<AuthLayer, tower::layer::util::Identity>,
     >,
 > {
+    let audit = Arc::new(Audit::new(metrics));
     tower::ServiceBuilder::new()
         .layer(AuthLayer {
             tokens: tokens.map(Arc::new),
-            metrics: metrics.clone(),
+            audit: audit.clone(),
         })
-        .layer(LimitLayer { limits, metrics })
+        .layer(LimitLayer { limits, audit })
 }
 
 type BoxFuture<T, E> = Pin<Box<dyn Future<Output = Result<T, E>> + Send>>;
@@ -445,7 +528,7 @@ fn is_exempt<B>(req: &http::Request<B>) -> bool {
 #[derive(Debug, Clone)]
 pub struct AuthLayer {
     tokens: Option<Arc<TokenStore>>,
-    metrics: Arc<Metrics>,
+    audit: Arc<Audit>,
 }
 
 impl<S> tower::Layer<S> for AuthLayer {
@@ -493,11 +576,11 @@ impl AuthLayer {
                 peer,
             }),
             Some(None) => {
-                audit(&self.metrics, peer, who, REASON_BAD_TOKEN, method);
+                self.audit.reject(peer, who, REASON_BAD_TOKEN, method);
                 Err(tonic::Status::unauthenticated("invalid bearer token"))
             }
             None => {
-                audit(&self.metrics, peer, who, REASON_MISSING_TOKEN, method);
+                self.audit.reject(peer, who, REASON_MISSING_TOKEN, method);
                 Err(tonic::Status::unauthenticated(
                     "missing `authorization: Bearer <token>` metadata",
                 ))
@@ -542,7 +625,7 @@ where
 #[derive(Debug, Clone)]
 pub struct LimitLayer {
     limits: Arc<ClientLimits>,
-    metrics: Arc<Metrics>,
+    audit: Arc<Audit>,
 }
 
 impl<S> tower::Layer<S> for LimitLayer {
@@ -601,13 +684,12 @@ where
                         client: caller.client,
                         peer: caller.peer,
                         limits: l.limits.clone(),
-                        metrics: l.metrics.clone(),
+                        audit: l.audit.clone(),
                     });
                     Some(slot)
                 }
                 Err(refused) => {
-                    audit(
-                        &l.metrics,
+                    l.audit.reject(
                         caller.peer,
                         &caller.client,
                         refused.reason(),
@@ -749,6 +831,40 @@ mod tests {
         drop(s1);
         assert_eq!(limits.open_calls("token:a"), 1);
         let _s3 = limits.open_call(&a).unwrap();
+    }
+
+    #[test]
+    fn audit_lines_are_one_per_source_and_reason_per_interval() {
+        let audit = Audit::new(Arc::new(Metrics::new()));
+        let t0 = Instant::now();
+        let ms = Duration::from_millis;
+        assert_eq!(audit.admit("1.2.3.4".into(), REASON_BAD_TOKEN, t0), Some(0));
+        assert_eq!(
+            audit.admit("1.2.3.4".into(), REASON_BAD_TOKEN, t0 + ms(10)),
+            None
+        );
+        assert_eq!(
+            audit.admit("1.2.3.4".into(), REASON_BAD_TOKEN, t0 + ms(999)),
+            None
+        );
+        // Another reason or source has its own window.
+        assert_eq!(
+            audit.admit("1.2.3.4".into(), REASON_MISSING_TOKEN, t0 + ms(20)),
+            Some(0)
+        );
+        assert_eq!(
+            audit.admit("5.6.7.8".into(), REASON_BAD_TOKEN, t0 + ms(30)),
+            Some(0)
+        );
+        // After the interval: a line again, saying how many were not logged.
+        assert_eq!(
+            audit.admit("1.2.3.4".into(), REASON_BAD_TOKEN, t0 + ms(1000)),
+            Some(2)
+        );
+        assert_eq!(
+            audit.admit("1.2.3.4".into(), REASON_BAD_TOKEN, t0 + ms(2500)),
+            Some(0)
+        );
     }
 
     #[test]

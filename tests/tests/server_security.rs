@@ -422,12 +422,27 @@ async fn bearer_tokens_are_required_except_for_health_and_never_logged() {
     assert_eq!(rejected(&server, "missing_token").await, 4.0);
     assert_eq!(rejected(&server, "bad_token").await, 1.0);
     let out = server.output();
+    // One audit line per source (the peer IP) and reason per second: the first refusal of each
+    // reason is logged with nothing suppressed before it; later ones within the second are only
+    // counted (how many lines that makes depends on the machine's speed, the metrics do not).
     let audits: Vec<&str> = out.lines().filter(|l| l.contains(" audit:")).collect();
-    assert_eq!(audits.len(), 5, "{out}");
+    for reason in ["missing_token", "bad_token"] {
+        let lines: Vec<&&str> = audits
+            .iter()
+            .filter(|l| l.contains(&format!("reason=\"{reason}\"")))
+            .collect();
+        let most = if reason == "missing_token" { 4 } else { 1 };
+        assert!(
+            !lines.is_empty() && lines.len() <= most,
+            "{reason}: {lines:#?}"
+        );
+        assert!(lines[0].contains("suppressed=0"), "{}", lines[0]);
+    }
     assert!(
         audits
             .iter()
-            .all(|l| l.contains("127.0.0.1:") && l.contains("/abpolicy.v1.PolicyService/")),
+            .all(|l| l.contains("peer=127.0.0.1:")
+                && l.contains("method=\"/abpolicy.v1.PolicyService/")),
         "{audits:#?}"
     );
     assert!(
