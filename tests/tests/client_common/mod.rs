@@ -144,10 +144,10 @@ pub fn joint_error(row: &Row, goal: &[f32; 7]) -> f64 {
         .fold(0.0, f64::max)
 }
 
-/// Checks every figure a healthy run must show, whatever the network did.
 /// At most one deadline in this many may be skipped on a loaded test machine.
 const MAX_MISSED_FRACTION_INV: u64 = 25;
 
+/// Checks every figure a healthy run must show, whatever the network did.
 pub fn assert_sound(report: &RunReport, rows: &[Row], duration_s: f64) {
     assert_eq!(report.error, None, "run ended early");
     let expected_ticks = (duration_s * RATE_HZ).round() as u64;
