@@ -97,7 +97,8 @@ pub struct LoadtestArgs {
     /// Ramp the robot count until the round trip p99 exceeds the budget; report the largest that holds.
     #[arg(long)]
     pub find_capacity: bool,
-    /// Round-trip budget, ms (default: (H - 1) / rate from the served spec).
+    /// Round-trip budget, ms (default: (H - 1) / rate / 2 from the served spec: a chunk lasts two
+    /// round trips with one request in flight).
     #[arg(long)]
     pub budget_ms: Option<f64>,
     /// Largest robot count --find-capacity tries.
@@ -212,14 +213,24 @@ pub fn run_command(args: &LoadtestArgs) -> Result<std::process::ExitCode, Loadte
             args.max_robots,
             &mut on_progress,
             |s: &CapacityStep| {
-                bar.println(format!(
+                let line = format!(
                     "{:5} robots: rtt p99 {:8.2} ms, {:8.1} requests/s, mean batch {:5.2}: {}",
                     s.robots,
                     s.round_trip_p99_ms,
                     s.requests_per_s,
                     s.batch_size_mean,
-                    if s.holds { "holds" } else { "DOES NOT HOLD" }
-                ));
+                    if s.holds {
+                        "holds".to_owned()
+                    } else {
+                        format!("does not hold ({})", s.failed_because.join("; "))
+                    }
+                );
+                // A hidden bar (stderr is not a terminal) prints nothing.
+                if bar.is_hidden() {
+                    eprintln!("{line}");
+                } else {
+                    bar.println(line);
+                }
             },
         ))?;
         bar.finish_and_clear();

@@ -37,9 +37,8 @@ use report::{CapacityReport, CapacityStep, LoadReport, Quantiles, RobotFigures};
 
 /// Most robots one load test runs.
 pub const MAX_ROBOTS: usize = 4096;
-/// Chunk steps kept as margin when the round-trip budget is derived from the spec: a chunk is stale
-/// once its switch point passes its last step, so the largest round trip that still feeds the arm is
-/// `(H - margin) / rate`.
+/// Chunk steps kept as margin when the round-trip budget is derived from the spec: a chunk's last
+/// usable point is step `H - 1` after its observation.
 pub const EXECUTE_MARGIN_STEPS: usize = 1;
 /// Default goal of the oracle's `goal` extra (joints then gripper), when the model takes one.
 pub const DEFAULT_GOAL: [f32; 7] = [0.4, 0.8, -0.6, 0.3, 0.2, -0.3, 0.5];
@@ -67,14 +66,20 @@ pub struct LoadConfig {
     pub startup_timeout: Duration,
 }
 
-/// The default round-trip budget: the time the trajectory horizon allows before the arm starves,
-/// `(H - EXECUTE_MARGIN_STEPS) / rate`.
+/// The default round-trip budget: the round trip the trajectory horizon allows before the arm starves,
+/// `(H - EXECUTE_MARGIN_STEPS) / rate / 2`.
+///
+/// Why half: with one request in flight, the next observation is taken when a chunk arrives, so the
+/// chunk observed at `t0` is in use until the answer to the observation taken at `t0 + rtt` arrives at
+/// `t0 + 2 rtt`; it runs out at `t0 + (H - 1) / rate`. (`(H - 1) / rate` alone is when a single chunk
+/// goes stale: measured with the DiT package, robots at a 500 ms median round trip, under that but over
+/// half of it, starved.)
 pub fn default_budget(spec: &ModelSpec) -> Duration {
     let steps = spec
         .horizon_steps
         .saturating_sub(EXECUTE_MARGIN_STEPS)
         .max(1);
-    Duration::from_secs_f64(steps as f64 * spec.step_s())
+    Duration::from_secs_f64(steps as f64 * spec.step_s() / 2.0)
 }
 
 /// The extras each robot sends: those given, the model's `goal` set to [`DEFAULT_GOAL`] when it takes
@@ -355,11 +360,37 @@ fn build_report(
     report.requests_per_s = report.requests as f64 / elapsed.as_secs_f64().max(1e-9);
     report.round_trip_ms = Quantiles::of(&rtt, 1e3);
     report.batch_size = Quantiles::of(&batches, 1.0);
-    report.holds = report.round_trip_ms.count > 0
-        && report.round_trip_ms.p99 <= budget_ms
-        && report.robots_starved_beyond_budget == 0
-        && report.robots_never_served == 0
-        && report.errors_by_code.is_empty();
+    let mut failed = Vec::new();
+    if report.round_trip_ms.count == 0 {
+        failed.push("no response".to_owned());
+    } else if report.round_trip_ms.p99 > budget_ms {
+        failed.push(format!(
+            "round trip p99 {:.1} ms > budget {budget_ms:.1} ms",
+            report.round_trip_ms.p99
+        ));
+    }
+    if report.robots_starved_beyond_budget > 0 {
+        failed.push(format!(
+            "{} robots starved beyond the budget",
+            report.robots_starved_beyond_budget
+        ));
+    }
+    if report.robots_never_served > 0 {
+        failed.push(format!(
+            "{} robots never served",
+            report.robots_never_served
+        ));
+    }
+    if !report.errors_by_code.is_empty() {
+        let errors: Vec<String> = report
+            .errors_by_code
+            .iter()
+            .map(|(code, n)| format!("{code} {n}"))
+            .collect();
+        failed.push(format!("errors {}", errors.join(", ")));
+    }
+    report.holds = failed.is_empty();
+    report.failed_because = failed;
     report
 }
 
@@ -396,6 +427,7 @@ pub async fn find_capacity(
             requests_per_s: report.requests_per_s,
             batch_size_mean: report.batch_size.mean,
             holds: report.holds,
+            failed_because: report.failed_because.clone(),
         };
         on_step(&step);
         steps.push(step);
@@ -441,7 +473,9 @@ mod tests {
     fn the_default_budget_is_the_horizon_less_the_margin() {
         let spec = ModelSpec::from_wire(oracle_wire_spec()).unwrap();
         let budget = default_budget(&spec);
-        let expected = (spec.horizon_steps - 1) as f64 / spec.control_rate_hz;
+        // Oracle: H = 32 at 30 Hz, 31 steps over two round trips = 516.7 ms.
+        let expected = (spec.horizon_steps - 1) as f64 / spec.control_rate_hz / 2.0;
+        assert!((expected - 0.516_666).abs() < 1e-5, "{expected}");
         assert!((budget.as_secs_f64() - expected).abs() < 1e-9, "{budget:?}");
     }
 

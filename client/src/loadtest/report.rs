@@ -117,6 +117,8 @@ pub struct LoadReport {
     pub robots_never_served: usize,
     /// Whether the run held: round trip p99 within the budget, no robot starved beyond it, no errors.
     pub holds: bool,
+    /// Why it did not hold (empty when it did).
+    pub failed_because: Vec<String>,
     /// Per robot.
     pub per_robot: Vec<RobotFigures>,
 }
@@ -178,7 +180,12 @@ impl LoadReport {
             "| longest starved hold | {:.0} ms; {} robots beyond the budget, {} never served |",
             self.longest_starved_ms, self.robots_starved_beyond_budget, self.robots_never_served
         );
-        let _ = writeln!(t, "| holds | {} |", if self.holds { "yes" } else { "NO" });
+        let verdict = if self.holds {
+            "yes".to_owned()
+        } else {
+            format!("NO: {}", self.failed_because.join("; "))
+        };
+        let _ = writeln!(t, "| holds | {verdict} |");
         let worst: Vec<&RobotFigures> = {
             let mut v: Vec<&RobotFigures> = self
                 .per_robot
@@ -224,6 +231,8 @@ pub struct CapacityStep {
     pub batch_size_mean: f64,
     /// Whether it held.
     pub holds: bool,
+    /// Why it did not hold.
+    pub failed_because: Vec<String>,
 }
 
 /// The result of `--find-capacity`.
