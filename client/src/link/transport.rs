@@ -397,7 +397,9 @@ impl ServerPool {
                 targets,
                 resolved_at: None,
             }),
-            cursor: AtomicUsize::new(0),
+            // A random first replica: robots run as separate processes, each with its own pool, must
+            // not all open their first session on the first URL.
+            cursor: AtomicUsize::new(usize::from(rand::random::<u16>())),
         })
     }
 
@@ -504,7 +506,8 @@ impl ServerPool {
     }
 
     /// The order in which to try the targets for a new session: round-robin over the pool (each call
-    /// starts one further on), replicas marked down and `avoid` (the one whose stream just broke) last.
+    /// starts one further on, the first call of a process at a random replica), replicas marked down and
+    /// `avoid` (the one whose stream just broke) last.
     pub fn candidates(&self, avoid: Option<&str>) -> Vec<Target> {
         let state = self.lock();
         let n = state.targets.len();
@@ -606,10 +609,29 @@ mod tests {
     }
 
     #[test]
+    fn separate_pools_start_at_different_replicas() {
+        let urls: String = (1..=8)
+            .map(|p| format!("http://127.0.0.1:{p}"))
+            .collect::<Vec<_>>()
+            .join(",");
+        let firsts: std::collections::BTreeSet<String> = (0..32)
+            .map(|_| {
+                ServerPool::plaintext(&urls).unwrap().candidates(None)[0]
+                    .url
+                    .clone()
+            })
+            .collect();
+        // 32 processes over 8 replicas: all on one replica with probability 8^-31.
+        assert!(firsts.len() > 1, "{firsts:?}");
+    }
+
+    #[test]
     fn candidates_rotate_and_put_down_and_avoided_replicas_last() {
         let pool =
             ServerPool::plaintext("http://127.0.0.1:1,http://127.0.0.1:2,http://127.0.0.1:3")
                 .unwrap();
+        // The first replica is random per process; start this one at the first.
+        pool.cursor.store(0, Ordering::Relaxed);
         let first = |avoid: Option<&str>| pool.candidates(avoid)[0].url.clone();
         assert_eq!(first(None), "http://127.0.0.1:1");
         assert_eq!(first(None), "http://127.0.0.1:2");
