@@ -4,16 +4,24 @@
 //!   scripted-expert episodes and writes them in the recording format `train/` reads (`meta.json` plus
 //!   `episode_NNNNNN.csv`; see `abp_client::turntable::recording`).
 //! - `abp-sim expert --episodes N [...]` only runs and scores the expert.
+//! - `abp-sim eval --server URL --episodes N [--turntable-rps 0.1] [--mode async|sync] [--merge ccr]
+//!   [--seed S] [--report FILE.json] [--plot FILE.png] [--record-dir DIR]` runs a served policy on the
+//!   task through the real client (see `abp_client::turntable::eval`) and prints the success rate,
+//!   completion time, round trip, boundary jump, velocity ZCR and acceleration p95.
 //!
-//! Both show a progress bar and end with the success rate and completion times.
+//! All show a progress bar and end with the success rate and completion times.
 
 use std::path::PathBuf;
 use std::process::ExitCode;
 
+use abp_client::control::ExecutionMode;
+use abp_client::merge::MergeMode;
 use abp_client::robot::RobotProfile;
 use abp_client::turntable::episode::{
     DEFAULT_RATE_HZ, EPISODE_TIMEOUT_S, EpisodeConfig, EpisodeReport, Summary, run_expert_episode,
 };
+use abp_client::turntable::eval::{EvalConfig, EvalEnd, run_eval};
+use abp_client::turntable::plot::{TickSeries, plot_trajectories};
 use abp_client::turntable::recording::{RecordingError, RecordingMeta, RecordingWriter};
 use abp_client::turntable::scene::DYNAMIC_TURNTABLE_RPS;
 use anyhow::{Context, Result, anyhow, bail};
@@ -41,6 +49,42 @@ enum Command {
     Record(RecordArgs),
     /// Run expert episodes and print the success rate and completion times only.
     Expert(TaskArgs),
+    /// Run a served policy on the task through the real client and report task and run figures.
+    Eval(EvalArgs),
+}
+
+#[derive(Debug, Args)]
+struct EvalArgs {
+    #[command(flatten)]
+    task: TaskArgs,
+    /// Policy server URL.
+    #[arg(long, default_value = "http://127.0.0.1:50051")]
+    server: String,
+    /// Execution mode.
+    #[arg(long, value_enum, default_value_t = ExecutionMode::Async)]
+    mode: ExecutionMode,
+    /// Merge mode.
+    #[arg(long, value_enum, default_value_t = MergeMode::Ccr)]
+    merge: MergeMode,
+    /// Sync mode: steps executed per chunk (default half the model's horizon).
+    #[arg(long)]
+    execute_horizon: Option<usize>,
+    /// Denoising steps per request (default the model's).
+    #[arg(long)]
+    steps: Option<u32>,
+    /// How long each episode waits for the server at start-up, seconds.
+    #[arg(long, default_value_t = 10.0)]
+    startup_timeout_s: f64,
+    /// Write the full report (settings, summary, every episode's run report) as JSON here.
+    #[arg(long)]
+    report: Option<PathBuf>,
+    /// Draw the first episode's joint trajectories with chunk switches marked to this PNG.
+    #[arg(long)]
+    plot: Option<PathBuf>,
+    /// Record every episode's ticks to DIR/episode_SEED.csv (with --plot alone, only the first episode
+    /// is recorded, next to the PNG).
+    #[arg(long)]
+    record_dir: Option<PathBuf>,
 }
 
 #[derive(Debug, Args)]
@@ -143,6 +187,7 @@ fn main() -> ExitCode {
 
 fn run_cli(cli: Cli) -> Result<()> {
     match cli.command {
+        Command::Eval(args) => eval(&args)?,
         Command::Expert(task) => {
             let config = task.config()?;
             let reports = run(&task, &config, |_| Ok(()))?;
@@ -185,6 +230,119 @@ fn run_cli(cli: Cli) -> Result<()> {
                 bail!("no episode was recorded: the expert failed every episode");
             }
         }
+    }
+    Ok(())
+}
+
+/// The tick CSV of episode `index` (seed `seed`), if the flags ask for one.
+fn eval_csv_path(args: &EvalArgs, index: usize, seed: u64) -> Option<PathBuf> {
+    match (&args.record_dir, &args.plot) {
+        (Some(dir), _) => Some(dir.join(format!("episode_{seed:06}.csv"))),
+        (None, Some(plot)) if index == 0 => Some(plot.with_extension("ticks.csv")),
+        _ => None,
+    }
+}
+
+fn eval(args: &EvalArgs) -> Result<()> {
+    // Checks the task flags (rate, timeout, episodes) the same way record does.
+    args.task.config()?;
+    if !(args.startup_timeout_s.is_finite() && args.startup_timeout_s > 0.0) {
+        bail!("--startup-timeout-s must be a positive number of seconds");
+    }
+    let config = EvalConfig {
+        server: args.server.clone(),
+        episodes: args.task.episodes,
+        turntable_rps: args.task.turntable_rps,
+        seed: args.task.seed,
+        rate_hz: args.task.rate,
+        timeout_s: args.task.timeout_s,
+        mode: args.mode,
+        merge: args.merge,
+        execute_horizon: args.execute_horizon,
+        steps: args.steps,
+        startup_timeout: std::time::Duration::from_secs_f64(args.startup_timeout_s),
+    };
+    if let Some(dir) = &args.record_dir {
+        std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
+    }
+    for path in [&args.report, &args.plot].into_iter().flatten() {
+        if let Some(parent) = path.parent().filter(|p| !p.as_os_str().is_empty()) {
+            std::fs::create_dir_all(parent)
+                .with_context(|| format!("creating {}", parent.display()))?;
+        }
+    }
+    // Two workers: the link and the gRPC transport; the control loop has its own thread.
+    let runtime = tokio::runtime::Builder::new_multi_thread()
+        .worker_threads(2)
+        .enable_all()
+        .thread_name("abp-eval")
+        .build()
+        .context("starting the tokio runtime")?;
+    let bar = progress_bar(args.task.episodes);
+    let mut successes = 0usize;
+    let mut done = 0usize;
+    let report = runtime
+        .block_on(run_eval(
+            &config,
+            |i, seed| eval_csv_path(args, i, seed),
+            |episode| {
+                done += 1;
+                successes += usize::from(episode.success());
+                if episode.end == EvalEnd::Error {
+                    tracing::warn!(seed = episode.seed, error = ?episode.run.error, "episode ended on a fault");
+                }
+                bar.set_message(format!("success {successes}/{done}"));
+                bar.inc(1);
+            },
+        ))
+        .context("evaluation")?;
+    bar.finish_and_clear();
+    println!(
+        "policy {} {} on the turntable at {} rev/s, {} {} at {} Hz, {} episodes from seed {}",
+        report.settings.model,
+        report.settings.model_version,
+        config.turntable_rps,
+        report.settings.mode,
+        report.settings.merge,
+        config.rate_hz,
+        config.episodes,
+        config.seed
+    );
+    println!("{}", report.summary);
+    if let Some(path) = &args.report {
+        let json = serde_json::to_string_pretty(&report).context("encoding the report")?;
+        std::fs::write(path, json).with_context(|| format!("writing {}", path.display()))?;
+        println!("report written to {}", path.display());
+    }
+    if let Some(path) = &args.plot {
+        let first = report
+            .episodes
+            .first()
+            .ok_or_else(|| anyhow!("no episode to plot"))?;
+        let csv = first
+            .ticks_csv
+            .as_ref()
+            .ok_or_else(|| anyhow!("the first episode was not recorded"))?;
+        let series = TickSeries::from_csv(csv)?;
+        let outcome = match first.completion_time_s {
+            Some(t) if first.success() => format!("success at {t:.2} s"),
+            _ => format!("{:?}", first.end).to_lowercase(),
+        };
+        let title = format!(
+            "{} {}, turntable {} rev/s, episode seed {}: {}, {} chunk switches",
+            report.settings.mode,
+            report.settings.merge,
+            config.turntable_rps,
+            first.seed,
+            outcome,
+            series.switch_indices.len()
+        );
+        plot_trajectories(path, &series, &title)?;
+        println!(
+            "plot written to {} (ticks in {})",
+            path.display(),
+            csv.display()
+        );
     }
     Ok(())
 }

@@ -19,7 +19,11 @@
 //! - [`recording`]: `meta.json` + `episode_*.csv` in the format `abp_train.data.load_sim_recordings`
 //!   reads; the `abp-sim` binary writes them;
 //! - [`robot`]: [`robot::TurntableRobot`], any arm driver with the scene stepped on each state read,
-//!   and its lock-free [`robot::SceneMonitor`], for running the task under the real control loop.
+//!   and its lock-free [`robot::SceneMonitor`], for running the task under the real control loop;
+//! - [`eval`]: a served policy on the task through the real client session, episode after episode,
+//!   with the task figures (success rate, completion time) and the run figures (round trip, boundary
+//!   jump, ZCR, acceleration p95); `abp-sim eval` and `make demo` run it;
+//! - [`plot`]: a PNG of a run's joint trajectories with the chunk switches marked.
 //!
 //! Observation and action: the state is the arm's measured 6 joints (rad) and gripper aperture [0, 1];
 //! the action is the commanded 6 joints and aperture; the block reaches the policy as the extra tensor
@@ -49,8 +53,10 @@
 //! reference loop (the expert in place of the policy).
 
 pub mod episode;
+pub mod eval;
 pub mod expert;
 pub mod kinematics;
+pub mod plot;
 pub mod recording;
 pub mod robot;
 pub mod scene;
