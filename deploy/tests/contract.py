@@ -16,7 +16,8 @@ REPO = Path(__file__).resolve().parents[2]
 # Flags the security work (issue 7, item 2) adds to abp-server and abp-client: agreed names that may not
 # be in the sources yet. A manifest flag must be in the binary's clap arguments or in these sets.
 SERVER_PENDING_FLAGS: set[str] = set()  # all of them are in server/src/config.rs now
-CLIENT_PENDING_SECURITY_FLAGS = {"--tls-ca", "--tls-cert", "--tls-key", "--token-file"}
+# The TLS and token flags live in one struct that `run` and `loadtest` both flatten in.
+CLIENT_TRANSPORT_STRUCT = ("client/src/loadtest/args.rs", "TransportArgs")
 # `abp-client loadtest` as agreed in issue 7 (used until its clap struct exists).
 CLIENT_LOADTEST_CONTRACT = {
     "--server",
@@ -68,9 +69,15 @@ def server_flags() -> set[str]:
     return server_cli_flags() | SERVER_PENDING_FLAGS
 
 
+def client_transport_flags() -> set[str]:
+    """`--tls-ca`, `--tls-cert`, `--tls-key`, `--token-file`: the client's transport flags."""
+    path, struct = CLIENT_TRANSPORT_STRUCT
+    return clap_flags(read(path), struct)
+
+
 def client_run_flags() -> set[str]:
     """Flags a manifest may pass to `abp-client run`."""
-    return clap_flags(read("client/src/config.rs"), "RunArgs") | CLIENT_PENDING_SECURITY_FLAGS
+    return clap_flags(read("client/src/config.rs"), "RunArgs") | client_transport_flags()
 
 
 def client_file_config_keys() -> set[str]:
@@ -84,8 +91,8 @@ def client_loadtest_flags() -> set[str]:
         text = path.read_text(encoding="utf-8")
         for struct in LOADTEST_STRUCTS:
             if re.search(r"pub struct " + struct + r"\b", text):
-                return clap_flags(text, struct) | CLIENT_PENDING_SECURITY_FLAGS
-    return CLIENT_LOADTEST_CONTRACT | CLIENT_PENDING_SECURITY_FLAGS
+                return clap_flags(text, struct) | client_transport_flags()
+    return CLIENT_LOADTEST_CONTRACT | client_transport_flags()
 
 
 def server_file_config_keys() -> set[str]:
