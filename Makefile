@@ -19,7 +19,7 @@ export ORT_DYLIB_PATH := $(ORT_LIB)
 .PHONY: help demo test ort venv venv-torch build lint test-rust test-python bench repr fixtures clean oracle check-oracle deploy-check
 
 help:
-	@echo "make demo   - set up and run the main job on the bundled defaults"
+	@echo "make demo   - the trained turntable policy on loopback: 10 episodes async+ccr, out/demo.png"
 	@echo "make test   - run every check and test"
 	@echo "make bench  - run the benchmarks (abp-server: batch latency per batch size)"
 	@echo "make oracle - regenerate models/oracle (checked by make test)"
@@ -106,8 +106,10 @@ repr:
 	$(CARGO) run --release --quiet -p abp-spline --bin abp-repr -- --data $(DATA) --cols 7:14 --chunk 40 --ctrl 8 --stride 40
 	$(CARGO) run --release --quiet -p abp-spline --bin abp-repr -- --data $(DATA) --cols 0:14 --chunk 40 --ctrl 8 --stride 40
 
-## Until the end-to-end demo lands, the demo is the representation benchmark on the bundled real data.
-demo: ort venv repr
+## The trained turntable policy (models/turntable) on loopback: abp-server + abp-sim eval, 10 dynamic
+## episodes in async + CCR; prints the figures, writes out/demo_report.json and out/demo.png.
+demo: ort
+	scripts/demo.sh
 
 clean:
 	$(CARGO) clean

@@ -1,0 +1,80 @@
+#!/usr/bin/env bash
+# `make demo`: the trained turntable policy (models/turntable) served by abp-server on loopback, driving
+# the simulated Piper through abp-client's control loop (async + CCR) for a fixed number of dynamic
+# turntable episodes; prints the success rate, completion time, round trip, boundary jump, velocity ZCR
+# and acceleration p95, and writes out/demo_report.json and out/demo.png (joint trajectories of the
+# first episode, chunk switches marked). The server is stopped on every exit path.
+#
+# Settings (environment): EPISODES (10), RPS (0.1 = one turn per 10 s; 0 = static), MODE (async),
+# MERGE (ccr), SEED (5000: block starts the training recordings never used), OUT (out/),
+# MODEL (models/turntable), CARGO (cargo).
+set -euo pipefail
+# Loopback plaintext is deliberate here: keep the per-episode PLAINTEXT warning of the client quiet.
+export RUST_LOG="${RUST_LOG:-warn,abp_client::link::transport=error}"
+
+ROOT="$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)"
+EPISODES="${EPISODES:-10}"
+RPS="${RPS:-0.1}"
+MODE="${MODE:-async}"
+MERGE="${MERGE:-ccr}"
+SEED="${SEED:-5000}"
+OUT="${OUT:-$ROOT/out}"
+MODEL="${MODEL:-$ROOT/models/turntable}"
+CARGO="${CARGO:-cargo}"
+# Bounded wait for the server: STARTUP_POLLS x 0.1 s.
+STARTUP_POLLS=300
+GRPC_LINE="abp-server: grpc listening on "
+
+if [[ -z "${ORT_DYLIB_PATH:-}" || ! -f "${ORT_DYLIB_PATH}" ]]; then
+    echo "demo: ORT_DYLIB_PATH must name the ONNX Runtime library (run through 'make demo')" >&2
+    exit 1
+fi
+cd "$ROOT"
+echo "demo: building abp-server and abp-sim (release)"
+"$CARGO" build --release --quiet -p abp-server -p abp-client --bin abp-server --bin abp-sim
+mkdir -p "$OUT"
+SERVER_LOG="$OUT/demo_server.log"
+SERVER_PID=""
+
+stop_server() {
+    if [[ -n "$SERVER_PID" ]] && kill -0 "$SERVER_PID" 2>/dev/null; then
+        kill -TERM "$SERVER_PID" 2>/dev/null || true
+        wait "$SERVER_PID" 2>/dev/null || true
+    fi
+    SERVER_PID=""
+}
+trap stop_server EXIT
+trap 'exit 130' INT TERM
+
+# Port 0: the OS picks a free loopback port and the server prints the one it bound.
+# A server that requires an explicit transport choice gets --plaintext (loopback only).
+TRANSPORT=()
+if target/release/abp-server --help 2>/dev/null | grep -q -- '--plaintext'; then
+    TRANSPORT=(--plaintext)
+fi
+target/release/abp-server --model "$MODEL" --listen 127.0.0.1:0 --metrics 127.0.0.1:0 "${TRANSPORT[@]}" \
+    >"$SERVER_LOG" 2>&1 &
+SERVER_PID=$!
+
+# The server prints its address once its gRPC health reports SERVING.
+ADDR=""
+for ((i = 0; i < STARTUP_POLLS; i++)); do
+    ADDR="$(sed -n "s/^${GRPC_LINE}//p" "$SERVER_LOG" | head -n 1)"
+    [[ -n "$ADDR" ]] && break
+    if ! kill -0 "$SERVER_PID" 2>/dev/null; then
+        echo "demo: abp-server exited during start-up:" >&2
+        cat "$SERVER_LOG" >&2
+        exit 1
+    fi
+    sleep 0.1
+done
+if [[ -z "$ADDR" ]]; then
+    echo "demo: abp-server did not report SERVING within $((STARTUP_POLLS / 10)) s:" >&2
+    cat "$SERVER_LOG" >&2
+    exit 1
+fi
+echo "demo: abp-server serving $MODEL on $ADDR"
+
+target/release/abp-sim eval --server "http://$ADDR" --episodes "$EPISODES" --turntable-rps "$RPS" \
+    --mode "$MODE" --merge "$MERGE" --seed "$SEED" \
+    --report "$OUT/demo_report.json" --plot "$OUT/demo.png"
