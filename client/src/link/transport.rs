@@ -19,7 +19,7 @@ use std::time::{Duration, Instant};
 use tonic::metadata::{AsciiMetadataValue, MetadataValue};
 use tonic::transport::{Certificate, ClientTlsConfig, Endpoint, Identity};
 
-use super::{CONNECT_TIMEOUT, KEEPALIVE, LinkError};
+use super::LinkError;
 
 /// How long a resolution of the server host names is used before it is refreshed.
 pub const RESOLVE_INTERVAL: Duration = Duration::from_secs(10);
@@ -549,18 +549,7 @@ impl ServerPool {
     /// # Errors
     /// [`LinkError::BadUrl`].
     pub fn endpoint(&self, target: &Target) -> Result<Endpoint, LinkError> {
-        let endpoint = Endpoint::from_shared(target.url.clone())
-            .map(|e| {
-                e.connect_timeout(CONNECT_TIMEOUT)
-                    .tcp_nodelay(true)
-                    .http2_keep_alive_interval(KEEPALIVE)
-                    .keep_alive_timeout(KEEPALIVE)
-                    .keep_alive_while_idle(true)
-            })
-            .map_err(|e| LinkError::BadUrl {
-                url: target.url.clone(),
-                reason: e.to_string(),
-            })?;
+        let endpoint = super::endpoint(&target.url)?;
         match (&self.security.tls, target.https) {
             (Some(tls), true) => endpoint
                 .tls_config(tls.client_config(&target.host))
