@@ -23,7 +23,6 @@ from conftest import REPO
 PACKAGE = REPO / "models" / "turntable"
 
 
-@pytest.mark.skipif(not (PACKAGE / "policy.json").exists(), reason="models/turntable is not in this checkout")
 def test_package_matches_recorded_pytorch_samples():
     requests = json.loads((PACKAGE / "parity_requests.json").read_text())["requests"]
     expected = json.loads((PACKAGE / "parity_expected.json").read_text())["results"]
