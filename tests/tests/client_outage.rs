@@ -19,8 +19,6 @@ const DURATION_S: f64 = 11.0;
 const OUTAGE_START_S: f64 = 3.0;
 const OUTAGE: Duration = Duration::from_secs(3);
 const GOAL_CHANGE_S: f64 = 7.0;
-/// Bound on the whole client process (start-up, run, report).
-const CLIENT_TIMEOUT: Duration = Duration::from_secs(60);
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn holds_through_a_frozen_network_and_reconnects() {
@@ -77,16 +75,7 @@ async fn holds_through_a_frozen_network_and_reconnects() {
     proxy.set_outage(Outage::Freeze);
     tokio::time::sleep(OUTAGE).await;
     proxy.set_outage(Outage::Off);
-    let status = loop {
-        if let Some(status) = child.try_wait() {
-            break status;
-        }
-        assert!(
-            started.elapsed() < CLIENT_TIMEOUT,
-            "abp-client did not finish"
-        );
-        tokio::time::sleep(Duration::from_millis(50)).await;
-    };
+    let status = child.wait_exit(started).await;
     assert!(status.success(), "abp-client exited with {status}");
 
     let report: serde_json::Value =
@@ -199,26 +188,4 @@ fn assert_sound_view(r: &RunReportView, rows: &[Row]) {
     assert_eq!(r.dropped_records, 0);
     assert_eq!(r.position_limit_violations + r.velocity_limit_violations, 0);
     check_rows_within_limits(rows);
-}
-
-/// The client process, killed if the test fails before it exits.
-struct KillOnDrop(Option<std::process::Child>);
-
-impl KillOnDrop {
-    fn try_wait(&mut self) -> Option<std::process::ExitStatus> {
-        let status = self.0.as_mut()?.try_wait().unwrap();
-        if status.is_some() {
-            self.0 = None;
-        }
-        status
-    }
-}
-
-impl Drop for KillOnDrop {
-    fn drop(&mut self) {
-        if let Some(mut child) = self.0.take() {
-            let _ = child.kill();
-            let _ = child.wait();
-        }
-    }
 }

@@ -7,8 +7,8 @@
 
 mod client_common;
 
-use std::process::{Child, Command, ExitStatus};
-use std::time::{Duration, Instant};
+use std::process::Command;
+use std::time::Instant;
 
 use abp_tests::{ServerProcess, oracle_model_dir};
 use client_common::*;
@@ -17,8 +17,6 @@ const DURATION_S: f64 = 4.0;
 /// How close the measured joints must be to the goal at the end of the run, rad (the simulated Piper
 /// has no noise; the oracle's chunk reaches the goal within a chunk span).
 const END_TOLERANCE_RAD: f64 = 0.005;
-/// Bound on the whole client process (start-up, run, the 2.4 s rest move, report).
-const CLIENT_TIMEOUT: Duration = Duration::from_secs(60);
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn piper_sim_completes_a_run_and_reaches_the_goal() {
@@ -44,16 +42,7 @@ async fn piper_sim_completes_a_run_and_reaches_the_goal() {
         .unwrap();
     let mut child = KillOnDrop(Some(child));
     let started = Instant::now();
-    let status = loop {
-        if let Some(status) = child.try_wait() {
-            break status;
-        }
-        assert!(
-            started.elapsed() < CLIENT_TIMEOUT,
-            "abp-client did not finish"
-        );
-        tokio::time::sleep(Duration::from_millis(50)).await;
-    };
+    let status = child.wait_exit(started).await;
     assert!(status.success(), "abp-client exited with {status}");
 
     let report: serde_json::Value =
@@ -91,26 +80,4 @@ async fn piper_sim_completes_a_run_and_reaches_the_goal() {
         get("inferences")
     );
     assert!(error < END_TOLERANCE_RAD, "end joint error {error} rad");
-}
-
-/// Kills the client if the test fails before it exits.
-struct KillOnDrop(Option<Child>);
-
-impl KillOnDrop {
-    fn try_wait(&mut self) -> Option<ExitStatus> {
-        let status = self.0.as_mut()?.try_wait().unwrap();
-        if status.is_some() {
-            self.0 = None;
-        }
-        status
-    }
-}
-
-impl Drop for KillOnDrop {
-    fn drop(&mut self) {
-        if let Some(mut child) = self.0.take() {
-            let _ = child.kill();
-            let _ = child.wait();
-        }
-    }
 }

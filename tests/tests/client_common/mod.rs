@@ -260,3 +260,43 @@ pub fn goal_arg(goal: &[f32; 7]) -> String {
         .collect::<Vec<_>>()
         .join(",")
 }
+
+/// How long an `abp-client` run under test may take before the test gives up on it.
+pub const CLIENT_TIMEOUT: Duration = Duration::from_secs(60);
+
+/// An `abp-client` child process, killed if the test fails before it exits.
+pub struct KillOnDrop(pub Option<std::process::Child>);
+
+impl KillOnDrop {
+    /// The exit status once the process has exited (the guard then lets it go).
+    pub fn try_wait(&mut self) -> Option<std::process::ExitStatus> {
+        let status = self.0.as_mut()?.try_wait().unwrap();
+        if status.is_some() {
+            self.0 = None;
+        }
+        status
+    }
+
+    /// Waits for the process to exit, polling, and fails the test past [`CLIENT_TIMEOUT`] from `started`.
+    pub async fn wait_exit(&mut self, started: std::time::Instant) -> std::process::ExitStatus {
+        loop {
+            if let Some(status) = self.try_wait() {
+                return status;
+            }
+            assert!(
+                started.elapsed() < CLIENT_TIMEOUT,
+                "abp-client did not finish"
+            );
+            tokio::time::sleep(Duration::from_millis(50)).await;
+        }
+    }
+}
+
+impl Drop for KillOnDrop {
+    fn drop(&mut self) {
+        if let Some(mut child) = self.0.take() {
+            let _ = child.kill();
+            let _ = child.wait();
+        }
+    }
+}
