@@ -16,13 +16,15 @@ use tokio_util::sync::CancellationToken;
 use tonic_health::ServingStatus;
 
 use crate::batcher::{Batcher, BatcherConfig, OutputShape};
-use crate::config::ServerConfig;
+use crate::config::{ConnectionSettings, ServerConfig};
+use crate::connections::{self, ConnectionLimits, ConnectionTable};
 use crate::engine::{PolicyRunner, RunnerError};
 use crate::metrics::{self, Metrics};
 use crate::package::{ModelPackage, PackageError};
+use crate::ranges::InputRanges;
 use crate::runtime::{OrtRuntime, RuntimeError, SessionOptions};
 use crate::sampler::SeedSource;
-use crate::security::{self, ClientLimits, SecurityError, TokenStore};
+use crate::security::{self, Audit, ClientLimits, SecurityError, TokenStore};
 use crate::service::PolicyServiceImpl;
 
 /// Stdout prefix of the bound gRPC address line (the test harness reads it).
@@ -67,6 +69,8 @@ pub struct Prepared {
     pub config: ServerConfig,
     /// The served spec.
     pub spec: PolicySpec,
+    /// The input range checks (package statistics widened by `--range-margin`).
+    pub input_ranges: InputRanges,
     /// The running batcher.
     pub batcher: Arc<Batcher>,
     /// The metrics.
@@ -77,6 +81,29 @@ pub struct Prepared {
     pub tls: Option<tonic::transport::ServerTlsConfig>,
     /// Accepted bearer tokens; `None`: no token needed.
     pub tokens: Option<TokenStore>,
+    /// Connection caps in force (the configured ones lowered to fit `fd_limit`).
+    pub connection_limits: ConnectionLimits,
+    /// The process's soft file-descriptor limit at start-up; `None`: unlimited or unknown.
+    pub fd_limit: Option<u64>,
+}
+
+/// The configured connection caps lowered to fit `fd_limit` (logged once when lowered).
+fn connection_limits(c: &ConnectionSettings, fd_limit: Option<u64>) -> ConnectionLimits {
+    let max_connections = connections::cap_for_fd_limit(c.max_connections, fd_limit);
+    if max_connections < c.max_connections {
+        tracing::warn!(
+            configured = c.max_connections,
+            effective = max_connections,
+            fd_limit = fd_limit.unwrap_or(0),
+            reserve = connections::FD_RESERVE,
+            "--max-connections lowered to fit the file-descriptor limit (raise `ulimit -n` to allow more)"
+        );
+    }
+    ConnectionLimits {
+        max_connections,
+        max_per_ip: c.max_connections_per_ip.min(max_connections),
+        idle_timeout: c.idle_timeout,
+    }
 }
 
 /// Loads ONNX Runtime and the package, builds and checks one session pair per worker and starts
@@ -84,6 +111,8 @@ pub struct Prepared {
 pub fn prepare(config: ServerConfig) -> Result<Prepared, ServeError> {
     // The cheap checks first: a bad key or token file fails before the model loads.
     let tls = config.tls.as_ref().map(security::load_tls).transpose()?;
+    let fd_limit = connections::fd_limit();
+    let connection_limits = connection_limits(&config.connections, fd_limit);
     let tokens = config
         .auth_tokens
         .as_deref()
@@ -114,6 +143,7 @@ pub fn prepare(config: ServerConfig) -> Result<Prepared, ServeError> {
             num_points: pkg.spec.num_control_points(),
             action_dim: pkg.spec.action_dim(),
             model_version: pkg.spec.model_version.clone(),
+            ranges: pkg.output_ranges(config.range_margin),
         },
         metrics.clone(),
     )
@@ -121,14 +151,18 @@ pub fn prepare(config: ServerConfig) -> Result<Prepared, ServeError> {
         what: "starting batch workers".into(),
         source,
     })?;
+    let input_ranges = pkg.input_ranges(config.range_margin);
     Ok(Prepared {
         config,
+        input_ranges,
         spec: pkg.spec,
         batcher: Arc::new(batcher),
         metrics,
         library: runtime.library,
         tls,
         tokens,
+        connection_limits,
+        fd_limit,
     })
 }
 
@@ -207,16 +241,65 @@ pub fn describe(p: &Prepared) -> Vec<String> {
                 .map_or_else(|| "unlimited".to_owned(), |r| r.to_string()),
             c.max_request_bytes,
         ),
+        describe_connections(p),
+        format!(
+            "abp-server: range checks {}",
+            if c.range_margin > 0.0 {
+                format!(
+                    "on: inputs and control points within policy.json ranges widened by {} ranges each side",
+                    c.range_margin
+                )
+            } else {
+                "off (--range-margin 0): only non-finite control points are refused".to_owned()
+            }
+        ),
     ]
 }
 
+/// The connection caps and timeouts line of [`describe`].
+fn describe_connections(p: &Prepared) -> String {
+    let (c, l) = (&p.config.connections, &p.connection_limits);
+    let lowered = if l.max_connections < c.max_connections {
+        format!(
+            " (lowered from {} to fit the file-descriptor limit {} less {} reserved)",
+            c.max_connections,
+            p.fd_limit.unwrap_or(0),
+            connections::FD_RESERVE
+        )
+    } else {
+        String::new()
+    };
+    format!(
+        "abp-server: connections: max {}{lowered}, {} per IP, idle timeout {} s, TLS handshake timeout {} s, HTTP/2 keep-alive every {} s (timeout {} s)",
+        l.max_connections,
+        l.max_per_ip,
+        l.idle_timeout.as_secs_f64(),
+        c.tls_handshake_timeout.as_secs_f64(),
+        c.http2_keepalive_interval.as_secs_f64(),
+        c.http2_keepalive_timeout.as_secs_f64(),
+    )
+}
+
+/// Connections the kernel queues for `accept` (capped by `net.core.somaxconn`): a fleet that
+/// reconnects at once, or a flood the accept loop is busy evicting, fills the 128 that std and mio
+/// ask for, and every SYN dropped beyond it costs its client a 1 s retransmission.
+pub const LISTEN_BACKLOG: u32 = 4096;
+
 async fn bind(addr: SocketAddr, what: &str) -> Result<tokio::net::TcpListener, ServeError> {
-    tokio::net::TcpListener::bind(addr)
-        .await
-        .map_err(|source| ServeError::Io {
-            what: format!("binding {what} on {addr}"),
-            source,
-        })
+    let io = |source| ServeError::Io {
+        what: format!("binding {what} on {addr}"),
+        source,
+    };
+    let socket = if addr.is_ipv4() {
+        tokio::net::TcpSocket::new_v4()
+    } else {
+        tokio::net::TcpSocket::new_v6()
+    }
+    .map_err(io)?;
+    // As std and mio do: a restarted server rebinds at once despite connections in TIME_WAIT.
+    socket.set_reuseaddr(true).map_err(io)?;
+    socket.bind(addr).map_err(io)?;
+    socket.listen(LISTEN_BACKLOG).map_err(io)
 }
 
 /// Serves until `shutdown` resolves, then drains (see the module docs).
@@ -242,10 +325,12 @@ pub async fn serve_on(
     let Prepared {
         config,
         spec,
+        input_ranges,
         batcher,
         metrics,
         tls,
         tokens,
+        connection_limits,
         ..
     } = prepared;
     let local = |l: &tokio::net::TcpListener, what: &str| {
@@ -274,14 +359,20 @@ pub async fn serve_on(
         .map_err(|e| ServeError::Reflection(e.to_string()))?;
     let policy = PolicyServiceServer::new(PolicyServiceImpl::new(
         spec,
+        input_ranges,
         batcher.clone(),
         metrics.clone(),
         stop.clone(),
     ))
     .max_decoding_message_size(config.max_request_bytes);
-    let mut builder = tonic::transport::Server::builder();
+    let conn = &config.connections;
+    let mut builder = tonic::transport::Server::builder()
+        .http2_keepalive_interval(Some(conn.http2_keepalive_interval))
+        .http2_keepalive_timeout(Some(conn.http2_keepalive_timeout));
     match tls {
-        Some(tls) => builder = builder.tls_config(tls)?,
+        // Each handshake runs in its own task under this timeout, so stalled ones never hold up
+        // the accept loop; the connection table bounds how many there are.
+        Some(tls) => builder = builder.tls_config(tls.timeout(conn.tls_handshake_timeout))?,
         None => tracing::warn!(
             "serving gRPC in PLAINTEXT (--plaintext): traffic and bearer tokens are readable on the network"
         ),
@@ -290,14 +381,17 @@ pub async fn serve_on(
         config.max_streams_per_client,
         config.max_requests_per_second_per_client,
     ));
+    // One audit log (and its rate limit) for refused calls and refused connections.
+    let audit = Arc::new(Audit::new(metrics.clone()));
+    let table = Arc::new(ConnectionTable::new(connection_limits, metrics));
+    let reaper = tokio::spawn(connections::reap_idle(table.clone(), stop.clone()));
     let grpc = builder
-        .layer(security::layers(tokens, limits, metrics))
+        .layer(security::layers(tokens, limits, audit.clone()))
         .add_service(health_service)
         .add_service(reflection)
         .add_service(policy)
         .serve_with_incoming_shutdown(
-            // Small messages both ways: Nagle plus delayed ACKs would add ~40 ms per request.
-            tonic::transport::server::TcpIncoming::from(grpc_listener).with_nodelay(Some(true)),
+            connections::incoming(grpc_listener, table, audit),
             stop.clone().cancelled_owned(),
         );
     let grpc_task = tokio::spawn(grpc);
@@ -339,6 +433,9 @@ pub async fn serve_on(
         Ok(Err(e)) => tracing::warn!(error = %e, "metrics server"),
         Err(e) => tracing::warn!(error = %e, "metrics task"),
         Ok(Ok(())) => {}
+    }
+    if let Err(e) = reaper.await {
+        tracing::warn!(error = %e, "idle connection reaper task");
     }
     println!("abp-server: stopped");
     result

@@ -4,7 +4,9 @@
 //! A worker takes the gather lock, blocks for the first request, then collects more until the
 //! batch is full or `max_wait` has passed since the first; it releases the lock (so the next worker
 //! gathers the next batch while this one computes), groups the batch by step count, runs each group
-//! and answers every request through its own oneshot channel. A full queue refuses new requests with
+//! and answers every request through its own oneshot channel. Each request's control points are checked
+//! on their own (finite, inside the widened action range): a request whose rows are unusable fails
+//! alone and the rest of its batch is answered. A full queue refuses new requests with
 //! RESOURCE_EXHAUSTED instead of letting latency grow without bound.
 
 use std::panic::AssertUnwindSafe;
@@ -19,6 +21,7 @@ use tokio::sync::oneshot;
 
 use crate::engine::{BatchExecutor, EngineError};
 use crate::metrics::Metrics;
+use crate::ranges::OutputRanges;
 use crate::validate::ValidRequest;
 
 /// What a request is answered with.
@@ -35,7 +38,7 @@ pub struct BatcherConfig {
     pub queue_capacity: usize,
 }
 
-/// Shape of the served control points, for slicing a batch's output.
+/// Shape of the served control points, for slicing a batch's output, and their per-request check.
 #[derive(Debug, Clone)]
 pub struct OutputShape {
     /// Control points N.
@@ -44,6 +47,8 @@ pub struct OutputShape {
     pub action_dim: usize,
     /// Version string put in every answer.
     pub model_version: String,
+    /// What each request's control points must satisfy.
+    pub ranges: OutputRanges,
 }
 
 struct Job {
@@ -215,9 +220,19 @@ impl<E: BatchExecutor> Worker<E> {
                     self.metrics
                         .queue_wait_seconds
                         .observe(queue_wait.as_secs_f64());
-                    let data = out.get(i * per..(i + 1) * per).map(<[f32]>::to_vec);
-                    let answer = match data {
-                        Some(data) => Ok(Chunk {
+                    let data = out.get(i * per..(i + 1) * per);
+                    let checked = data.map(|d| self.shape.ranges.check(d).map(|()| d.to_vec()));
+                    let answer = match checked {
+                        Some(Err(e)) => {
+                            tracing::warn!(
+                                request_id = req.request_id,
+                                batch = b,
+                                error = %e,
+                                "request's control points refused; the rest of the batch is answered"
+                            );
+                            Err(e)
+                        }
+                        Some(Ok(data)) => Ok(Chunk {
                             request_id: req.request_id,
                             control_points: ControlPoints {
                                 num_points: self.shape.num_points,
@@ -304,7 +319,12 @@ mod tests {
                 if r.request_id == FAILING_ID {
                     return Err(EngineError::BadOutput("fake failure".into()));
                 }
-                out.extend(std::iter::repeat_n(r.request_id as f32, 2 * 3));
+                let value = match r.request_id {
+                    POISONED_ID => f32::NAN,
+                    WILD_ID => 1e6,
+                    id => id as f32,
+                };
+                out.extend(std::iter::repeat_n(value, 2 * 3));
             }
             Ok(BatchTimings {
                 encode_ms: 1.0,
@@ -314,6 +334,10 @@ mod tests {
     }
 
     const FAILING_ID: u64 = 666;
+    /// Its rows come out NaN.
+    const POISONED_ID: u64 = 667;
+    /// Its rows come out finite but far outside the action range.
+    const WILD_ID: u64 = 668;
 
     fn request(id: u64, steps: u32) -> ValidRequest {
         ValidRequest {
@@ -346,6 +370,8 @@ mod tests {
             num_points: 2,
             action_dim: 3,
             model_version: "v1".into(),
+            // Actions in [-1000, 1000] widened by 10 ranges: ids up to 21000 pass.
+            ranges: OutputRanges::new(&[-1000.0; 3], &[1000.0; 3], 10.0),
         };
         let batcher = Batcher::start(
             vec![GatedEcho {
@@ -460,6 +486,42 @@ mod tests {
                 ApiError::Internal("model failed: fake failure".into())
             );
         }
+    }
+
+    #[test]
+    fn unusable_rows_fail_only_their_own_request() {
+        let r = rig(16, 64);
+        let _first = r.batcher.submit(request(0, 1)).unwrap();
+        r.started.recv().unwrap();
+        let ids = [1, POISONED_ID, 2, WILD_ID, 3];
+        let answers: Vec<_> = ids
+            .iter()
+            .map(|&id| r.batcher.submit(request(id, 1)).unwrap())
+            .collect();
+        r.gate.send(()).unwrap();
+        r.gate.send(()).unwrap();
+        assert_eq!(r.started.recv().unwrap().0, ids.to_vec());
+        let replies: Vec<Reply> = answers.into_iter().map(answer).collect();
+        for (id, reply) in ids.iter().zip(&replies) {
+            match *id {
+                POISONED_ID => assert_eq!(
+                    reply.as_ref().unwrap_err(),
+                    &ApiError::Internal(
+                        "the model produced a non-finite control point NaN (point 0, dimension 0) for this request".into()
+                    )
+                ),
+                WILD_ID => {
+                    let e = reply.as_ref().unwrap_err().to_string();
+                    assert!(e.contains("control point 1000000 (point 0, dimension 0)"), "{e}");
+                }
+                id => {
+                    let c = reply.as_ref().unwrap();
+                    assert_eq!((c.request_id, c.control_points.data[5]), (id, id as f32));
+                    assert_eq!(c.timings.batch_size, 5);
+                }
+            }
+        }
+        assert_eq!(r.metrics.requests_in_flight.get(), 0);
     }
 
     #[test]

@@ -7,6 +7,7 @@ use std::time::Duration;
 use clap::Parser;
 use serde::Deserialize;
 
+use crate::ranges::DEFAULT_RANGE_MARGIN;
 use crate::runtime::Device;
 
 /// Default gRPC address: every interface, the robots connect over the network.
@@ -29,6 +30,22 @@ pub const DEFAULT_MAX_REQUEST_BYTES: usize = 16 * 1024 * 1024;
 pub const DEFAULT_DRAIN_TIMEOUT_S: f64 = 30.0;
 /// Longest accepted `max_wait_ms`: a batch window longer than this would starve a 30 Hz robot.
 pub const MAX_WAIT_LIMIT_MS: f64 = 1000.0;
+/// Default cap on open gRPC connections from all sources: a 256-robot fleet with a few connections
+/// each stays far below it. Lowered at start-up to fit the file-descriptor limit.
+pub const DEFAULT_MAX_CONNECTIONS: usize = 4096;
+/// Default cap on open gRPC connections from one IP address: room for a whole fleet behind one NAT.
+pub const DEFAULT_MAX_CONNECTIONS_PER_IP: usize = 1024;
+/// Default time a connection with no open call stays open, in seconds (a robot's `StreamPredict`
+/// is always open, so a robot is never idle).
+pub const DEFAULT_IDLE_TIMEOUT_S: f64 = 60.0;
+/// Default time a TLS handshake may take, in seconds.
+pub const DEFAULT_TLS_HANDSHAKE_TIMEOUT_S: f64 = 10.0;
+/// Default time between HTTP/2 keep-alive pings on a quiet connection, in seconds.
+pub const DEFAULT_HTTP2_KEEPALIVE_INTERVAL_S: f64 = 30.0;
+/// Default time to wait for a keep-alive ping's acknowledgement before closing, in seconds.
+pub const DEFAULT_HTTP2_KEEPALIVE_TIMEOUT_S: f64 = 10.0;
+/// Longest accepted connection timeout or interval, in seconds (one day).
+pub const MAX_CONNECTION_TIMEOUT_S: f64 = 86_400.0;
 
 /// `abp-server` command line.
 #[derive(Debug, Clone, Default, Parser)]
@@ -89,6 +106,31 @@ pub struct Cli {
     /// Serve without TLS (only on a trusted network); required when no --tls-cert is given.
     #[arg(long)]
     pub plaintext: bool,
+    /// Most open gRPC connections from all sources. At the cap a new connection evicts the
+    /// longest-idle one without an open call and is refused only when every one carries a call;
+    /// lowered at start-up to the file-descriptor limit less 256 [default: 4096].
+    #[arg(long, value_name = "N")]
+    pub max_connections: Option<usize>,
+    /// Most open gRPC connections from one IP address (same eviction rule) [default: 1024].
+    #[arg(long, value_name = "N")]
+    pub max_connections_per_ip: Option<usize>,
+    /// Seconds a connection with no open call stays open [default: 60].
+    #[arg(long, value_name = "S")]
+    pub idle_timeout_s: Option<f64>,
+    /// Seconds a TLS handshake may take before the connection is closed [default: 10].
+    #[arg(long, value_name = "S")]
+    pub tls_handshake_timeout_s: Option<f64>,
+    /// Seconds between HTTP/2 keep-alive pings on a quiet connection [default: 30].
+    #[arg(long, value_name = "S")]
+    pub http2_keepalive_interval_s: Option<f64>,
+    /// Seconds to wait for a keep-alive ping's acknowledgement before closing [default: 10].
+    #[arg(long, value_name = "S")]
+    pub http2_keepalive_timeout_s: Option<f64>,
+    /// Input and output range check: a state or extra value, or a served control point, farther
+    /// than this many range widths outside its policy.json [min, max] is refused (0 disables the
+    /// range checks; non-finite outputs are always refused) [default: 10].
+    #[arg(long, value_name = "RANGES")]
+    pub range_margin: Option<f64>,
 }
 
 /// The TOML file: every key optional, same names as the flags plus tuning keys.
@@ -141,6 +183,20 @@ pub struct FileConfig {
     pub max_message_bytes: Option<usize>,
     /// See [`Cli::plaintext`].
     pub plaintext: Option<bool>,
+    /// See [`Cli::max_connections`].
+    pub max_connections: Option<usize>,
+    /// See [`Cli::max_connections_per_ip`].
+    pub max_connections_per_ip: Option<usize>,
+    /// See [`Cli::idle_timeout_s`].
+    pub idle_timeout_s: Option<f64>,
+    /// See [`Cli::tls_handshake_timeout_s`].
+    pub tls_handshake_timeout_s: Option<f64>,
+    /// See [`Cli::http2_keepalive_interval_s`].
+    pub http2_keepalive_interval_s: Option<f64>,
+    /// See [`Cli::http2_keepalive_timeout_s`].
+    pub http2_keepalive_timeout_s: Option<f64>,
+    /// See [`Cli::range_margin`].
+    pub range_margin: Option<f64>,
 }
 
 /// Why the configuration is unusable.
@@ -208,6 +264,10 @@ pub struct ServerConfig {
     pub max_streams_per_client: Option<usize>,
     /// Per-client sustained request rate; `None`: unlimited.
     pub max_requests_per_second_per_client: Option<f64>,
+    /// Connection caps and timeouts of the gRPC port.
+    pub connections: ConnectionSettings,
+    /// Range widths beyond the package's statistics that inputs and outputs may reach (0: off).
+    pub range_margin: f64,
 }
 
 /// Where the TLS material lives (PEM files, read at start-up).
@@ -276,6 +336,85 @@ fn merge_message_bytes(cli: &Cli, file: &FileConfig) -> Result<usize, ConfigErro
     Ok(bytes)
 }
 
+/// Connection admission and lifetime on the gRPC port (see `crate::connections`).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct ConnectionSettings {
+    /// Most open connections from all sources, as configured (start-up lowers it to fit the
+    /// file-descriptor limit).
+    pub max_connections: usize,
+    /// Most open connections from one IP address.
+    pub max_connections_per_ip: usize,
+    /// A connection with no open call for this long is closed.
+    pub idle_timeout: Duration,
+    /// A TLS handshake that takes longer is abandoned.
+    pub tls_handshake_timeout: Duration,
+    /// HTTP/2 keep-alive ping interval on a quiet connection.
+    pub http2_keepalive_interval: Duration,
+    /// Wait for a ping's acknowledgement before closing the connection.
+    pub http2_keepalive_timeout: Duration,
+}
+
+/// A duration flag in seconds (flag, then file, then `default`): positive, at most a day.
+fn merge_seconds(
+    flag: &str,
+    cli: Option<f64>,
+    file: Option<f64>,
+    default: f64,
+) -> Result<Duration, ConfigError> {
+    let s = cli.or(file).unwrap_or(default);
+    if !(s > 0.0 && s <= MAX_CONNECTION_TIMEOUT_S) {
+        return Err(ConfigError::Invalid(format!(
+            "--{flag} {s} must be a number of seconds in (0, {MAX_CONNECTION_TIMEOUT_S}]"
+        )));
+    }
+    Ok(Duration::from_secs_f64(s))
+}
+
+/// Flags over the file over defaults for the connection settings, with range checks.
+fn merge_connections(cli: &Cli, file: &FileConfig) -> Result<ConnectionSettings, ConfigError> {
+    let max_connections = cli
+        .max_connections
+        .or(file.max_connections)
+        .unwrap_or(DEFAULT_MAX_CONNECTIONS);
+    let max_connections_per_ip = cli
+        .max_connections_per_ip
+        .or(file.max_connections_per_ip)
+        .unwrap_or(DEFAULT_MAX_CONNECTIONS_PER_IP);
+    if max_connections == 0 || max_connections_per_ip == 0 {
+        return Err(ConfigError::Invalid(
+            "--max-connections and --max-connections-per-ip must be at least 1".into(),
+        ));
+    }
+    Ok(ConnectionSettings {
+        max_connections,
+        max_connections_per_ip,
+        idle_timeout: merge_seconds(
+            "idle-timeout-s",
+            cli.idle_timeout_s,
+            file.idle_timeout_s,
+            DEFAULT_IDLE_TIMEOUT_S,
+        )?,
+        tls_handshake_timeout: merge_seconds(
+            "tls-handshake-timeout-s",
+            cli.tls_handshake_timeout_s,
+            file.tls_handshake_timeout_s,
+            DEFAULT_TLS_HANDSHAKE_TIMEOUT_S,
+        )?,
+        http2_keepalive_interval: merge_seconds(
+            "http2-keepalive-interval-s",
+            cli.http2_keepalive_interval_s,
+            file.http2_keepalive_interval_s,
+            DEFAULT_HTTP2_KEEPALIVE_INTERVAL_S,
+        )?,
+        http2_keepalive_timeout: merge_seconds(
+            "http2-keepalive-timeout-s",
+            cli.http2_keepalive_timeout_s,
+            file.http2_keepalive_timeout_s,
+            DEFAULT_HTTP2_KEEPALIVE_TIMEOUT_S,
+        )?,
+    })
+}
+
 fn parse_addr(s: &str) -> Result<SocketAddr, ConfigError> {
     s.parse()
         .map_err(|e| ConfigError::Invalid(format!("address {s}: {e}")))
@@ -308,6 +447,7 @@ impl ServerConfig {
         // Read before `model` moves out of `cli`; their errors come after the missing-model one.
         let max_request_bytes = merge_message_bytes(&cli, &file);
         let tls = merge_tls(&cli, &file);
+        let connections = merge_connections(&cli, &file);
         let auth_tokens = cli.auth_tokens.clone().or_else(|| file.auth_tokens.clone());
         let model = cli.model.or(file.model).ok_or_else(|| {
             ConfigError::Invalid(
@@ -352,8 +492,18 @@ impl ServerConfig {
                 "--max-requests-per-second-per-client {r} must be a positive number"
             )));
         }
+        let range_margin = cli
+            .range_margin
+            .or(file.range_margin)
+            .unwrap_or(DEFAULT_RANGE_MARGIN);
+        if !(range_margin.is_finite() && range_margin >= 0.0) {
+            return Err(ConfigError::Invalid(format!(
+                "--range-margin {range_margin} must be a finite number >= 0 (0 disables the range checks)"
+            )));
+        }
         let max_request_bytes = max_request_bytes?;
         let tls = tls?;
+        let connections = connections?;
         let cores = std::thread::available_parallelism().map_or(1, usize::from);
         let drain_s = file.drain_timeout_s.unwrap_or(DEFAULT_DRAIN_TIMEOUT_S);
         if !(drain_s.is_finite() && drain_s >= 0.0) {
@@ -390,6 +540,8 @@ impl ServerConfig {
             auth_tokens,
             max_streams_per_client,
             max_requests_per_second_per_client,
+            range_margin,
+            connections,
         })
     }
 }
@@ -402,6 +554,65 @@ mod tests {
 
     fn cli(args: &[&str]) -> Cli {
         Cli::try_parse_from(std::iter::once("abp-server").chain(args.iter().copied())).unwrap()
+    }
+
+    #[test]
+    fn connection_settings_have_defaults_flags_win_and_bad_values_are_refused() {
+        let base = ["--model", "m", "--plaintext"];
+        let c = ServerConfig::merge(cli(&base), FileConfig::default()).unwrap();
+        assert_eq!(
+            c.connections,
+            ConnectionSettings {
+                max_connections: DEFAULT_MAX_CONNECTIONS,
+                max_connections_per_ip: DEFAULT_MAX_CONNECTIONS_PER_IP,
+                idle_timeout: Duration::from_secs_f64(DEFAULT_IDLE_TIMEOUT_S),
+                tls_handshake_timeout: Duration::from_secs_f64(DEFAULT_TLS_HANDSHAKE_TIMEOUT_S),
+                http2_keepalive_interval: Duration::from_secs_f64(
+                    DEFAULT_HTTP2_KEEPALIVE_INTERVAL_S
+                ),
+                http2_keepalive_timeout: Duration::from_secs_f64(DEFAULT_HTTP2_KEEPALIVE_TIMEOUT_S),
+            }
+        );
+        let file: FileConfig = toml::from_str(
+            "max_connections = 100\nmax_connections_per_ip = 10\nidle_timeout_s = 5.0\n\
+             tls_handshake_timeout_s = 2.0\nhttp2_keepalive_interval_s = 7.0\nhttp2_keepalive_timeout_s = 3.0\n",
+        )
+        .unwrap();
+        let flags = [
+            &base[..],
+            &["--max-connections-per-ip", "4", "--idle-timeout-s", "0.5"],
+        ]
+        .concat();
+        let c = ServerConfig::merge(cli(&flags), file).unwrap().connections;
+        assert_eq!((c.max_connections, c.max_connections_per_ip), (100, 4));
+        assert_eq!(
+            (
+                c.idle_timeout,
+                c.tls_handshake_timeout,
+                c.http2_keepalive_interval,
+                c.http2_keepalive_timeout
+            ),
+            (
+                Duration::from_millis(500),
+                Duration::from_secs(2),
+                Duration::from_secs(7),
+                Duration::from_secs(3)
+            )
+        );
+        for bad in [
+            &["--max-connections", "0"][..],
+            &["--max-connections-per-ip", "0"],
+            &["--idle-timeout-s", "0"],
+            &["--tls-handshake-timeout-s=-1"],
+            &["--http2-keepalive-interval-s", "NaN"],
+            &["--http2-keepalive-timeout-s", "1e30"],
+        ] {
+            let args = [&base[..], bad].concat();
+            assert!(
+                ServerConfig::merge(cli(&args), FileConfig::default()).is_err(),
+                "{bad:?}"
+            );
+        }
     }
 
     #[test]

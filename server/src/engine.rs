@@ -467,12 +467,9 @@ impl BatchExecutor for PolicyRunner {
 
         out.clear();
         out.extend_from_slice(&self.x[..b * sample_len]);
+        // Non-finite or wild values are the batcher's per-request check: one robot's rows must not
+        // fail the others'.
         self.action_norm.denormalize_in_place(out);
-        if let Some(i) = out.iter().position(|c| !c.is_finite()) {
-            return Err(EngineError::BadOutput(format!(
-                "model produced a non-finite control point at index {i}"
-            )));
-        }
         Ok(BatchTimings {
             encode_ms: (encoded - started).as_secs_f64() * 1e3,
             denoise_ms: (denoised - encoded).as_secs_f64() * 1e3,
@@ -530,8 +527,7 @@ mod tests {
         for (b, steps) in [(1, 10), (3, 1), (8, 25)] {
             let (batch, wants): (Vec<_>, Vec<_>) =
                 (0..b).map(|i| oracle_request(&mut rng, i, steps)).unzip();
-            let timings = runner.execute(&batch, steps, &mut out).unwrap();
-            assert!(timings.encode_ms >= 0.0 && timings.denoise_ms >= 0.0);
+            runner.execute(&batch, steps, &mut out).unwrap();
             assert_eq!(out.len(), b as usize * 56);
             for (got, want) in out.iter().zip(wants.iter().flatten()) {
                 assert!((got - want).abs() <= 1e-5, "{got} vs {want}");
@@ -599,7 +595,7 @@ mod tests {
             &std::fs::read_to_string(oracle_dir().join("policy.json")).unwrap(),
         )
         .unwrap();
-        v["observation"]["extras"][0]["shape"] = serde_json::json!([6]);
+        v["observation"]["extras"][0] = serde_json::json!({"name": "goal", "shape": [6]});
         let dir = broken_package("policy.json", v.to_string().as_bytes());
         let pkg = ModelPackage::load(dir.path(), None).unwrap();
         let err = PolicyRunner::new(&runtime(), &pkg, &opts(), 1, Default::default())

@@ -4,9 +4,11 @@
 //! Layout (request path top to bottom):
 //! - [`config`]: command-line flags over a TOML file over defaults.
 //! - [`app`]: wiring and the one shutdown path (`prepare`, then `serve`).
+//! - [`connections`]: the gRPC port's accept loop: connection caps, eviction, idle timeout.
 //! - [`security`]: TLS material, bearer tokens, per-client limits and audit lines (a tower layer).
 //! - [`service`]: the tonic `PolicyService` adapter (unary and streaming, in-band errors on streams).
 //! - [`validate`]: checks an observation against the served spec; decodes JPEG and RGB8 images.
+//! - [`ranges`]: plausible input and output ranges from the package's statistics (batch isolation).
 //! - [`batcher`]: bounded queue, batch gathering across streams, worker OS threads, admission control.
 //! - [`engine`]: one worker's ONNX sessions, the graph checks against `policy.json`, the batch run.
 //! - [`sampler`]: Euler flow sampling, seeded noise and min-max normalization (pure functions).
@@ -17,9 +19,11 @@
 pub mod app;
 pub mod batcher;
 pub mod config;
+pub mod connections;
 pub mod engine;
 pub mod metrics;
 pub mod package;
+pub mod ranges;
 pub mod runtime;
 pub mod sampler;
 pub mod security;

@@ -46,7 +46,15 @@ pub struct ErrorLabels {
 /// Labels of the rejected-requests counter.
 #[derive(Debug, Clone, Hash, PartialEq, Eq, EncodeLabelSet)]
 pub struct RejectLabels {
-    /// Why: `missing_token`, `bad_token`, `stream_limit`, `rate_limit`, `message_too_large`.
+    /// Why: `missing_token`, `bad_token`, `stream_limit`, `rate_limit`, `message_too_large`,
+    /// `decode_error`, `connection_limit`, `per_ip_connection_limit`, `fd_exhausted`.
+    pub reason: &'static str,
+}
+
+/// Labels of the evicted-connections counter.
+#[derive(Debug, Clone, Hash, PartialEq, Eq, EncodeLabelSet)]
+pub struct EvictLabels {
+    /// Why: `idle` (no open stream for the idle timeout) or `capacity` (room for a new one).
     pub reason: &'static str,
 }
 
@@ -66,8 +74,12 @@ pub struct Metrics {
     pub encode_seconds: Histogram,
     /// Seconds of each batch's K velocity runs.
     pub denoise_seconds: Histogram,
-    /// Requests and calls refused by authentication or per-client limits, by reason.
+    /// Requests, calls and connections refused by authentication, limits or decoding, by reason.
     pub rejected: Family<RejectLabels, Counter>,
+    /// Open gRPC connections (TCP, including those still in the TLS handshake).
+    pub connections_open: Gauge,
+    /// gRPC connections the server closed, by reason.
+    pub connections_evicted: Family<EvictLabels, Counter>,
     /// Open `StreamPredict` sessions.
     pub streams_in_flight: Gauge,
     /// Requests admitted to the queue and not answered yet.
@@ -94,6 +106,8 @@ impl Metrics {
         let requests = Family::<MethodLabels, Counter>::default();
         let errors = Family::<ErrorLabels, Counter>::default();
         let rejected = Family::<RejectLabels, Counter>::default();
+        let connections_evicted = Family::<EvictLabels, Counter>::default();
+        let connections_open = Gauge::default();
         let batch_size = Histogram::new(BATCH_SIZE_BUCKETS);
         let (queue_wait_seconds, encode_seconds, denoise_seconds) = (
             latency_histogram(),
@@ -110,8 +124,18 @@ impl Metrics {
         );
         registry.register(
             "rejected",
-            "Requests refused by authentication or per-client limits, by reason",
+            "Requests, calls and connections refused by authentication, limits or decoding, by reason",
             rejected.clone(),
+        );
+        registry.register(
+            "connections_open",
+            "Open gRPC connections, including those in the TLS handshake",
+            connections_open.clone(),
+        );
+        registry.register(
+            "connections_evicted",
+            "gRPC connections closed by the server: idle timeout, or room for a new one",
+            connections_evicted.clone(),
         );
         registry.register(
             "batch_size",
@@ -148,6 +172,8 @@ impl Metrics {
             requests,
             errors,
             rejected,
+            connections_open,
+            connections_evicted,
             batch_size,
             queue_wait_seconds,
             encode_seconds,
@@ -173,6 +199,13 @@ impl Metrics {
     /// Counts a request refused by authentication or a per-client limit.
     pub fn reject(&self, reason: &'static str) {
         self.rejected.get_or_create(&RejectLabels { reason }).inc();
+    }
+
+    /// Counts a connection the server closed for `reason`.
+    pub fn evict(&self, reason: &'static str) {
+        self.connections_evicted
+            .get_or_create(&EvictLabels { reason })
+            .inc();
     }
 
     /// The metrics in OpenMetrics text.
@@ -283,6 +316,7 @@ mod tests {
             "denoise_seconds",
             "streams_in_flight",
             "requests_in_flight",
+            "connections_open",
         ] {
             assert!(
                 text.contains(&format!("abp_{name}")),

@@ -9,6 +9,7 @@ use abp_proto::domain::{
 };
 use serde::Deserialize;
 
+use crate::ranges::{ExtraRange, InputRanges, OutputRanges};
 use crate::sampler::MinMax;
 
 /// File name of the package's description.
@@ -148,6 +149,13 @@ pub struct ExtraJson {
     pub name: String,
     /// Shape without the batch axis.
     pub shape: Vec<usize>,
+    /// Smallest value seen in training per element (flattened, row-major); optional. Extras reach
+    /// the encoder as sent: the range only bounds what the server accepts (see [`crate::ranges`]).
+    #[serde(default)]
+    pub min: Option<Vec<f32>>,
+    /// Largest value seen in training per element; given together with `min`.
+    #[serde(default)]
+    pub max: Option<Vec<f32>>,
 }
 
 /// `policy.json` `normalization`.
@@ -196,6 +204,8 @@ pub struct ModelPackage {
     pub state_norm: MinMax,
     /// Action normalization to [-1, 1] (the sampler's output is denormalized with it).
     pub action_norm: MinMax,
+    /// Name and recorded `(min, max)` per extra in spec order, where `policy.json` gives one.
+    pub extra_ranges: Vec<ExtraRange>,
 }
 
 impl ModelPackage {
@@ -317,6 +327,26 @@ impl ModelPackage {
                 ));
             }
         }
+        let mut extra_ranges = Vec::with_capacity(obs.extras.len());
+        for (i, extra) in obs.extras.iter().enumerate() {
+            let range = match (&extra.min, &extra.max) {
+                (None, None) => None,
+                (Some(lo), Some(hi)) => {
+                    // MinMax checks lengths, finiteness and min < max per element.
+                    let values = extra.shape.iter().product();
+                    MinMax::try_new(lo.clone(), hi.clone(), values)
+                        .map_err(|m| invalid(&format!("observation.extras[{i}].min/max"), m))?;
+                    Some((lo.clone(), hi.clone()))
+                }
+                _ => {
+                    return Err(invalid(
+                        &format!("observation.extras[{i}]"),
+                        "`min` and `max` are given together or not at all".into(),
+                    ));
+                }
+            };
+            extra_ranges.push((extra.name.clone(), range));
+        }
         let n = &json.normalization;
         if n.kind != "minmax" {
             return Err(invalid(
@@ -398,7 +428,23 @@ impl ModelPackage {
             spec,
             state_norm,
             action_norm,
+            extra_ranges,
         })
+    }
+
+    /// The input checks of this package with ranges widened by `margin` (`0`: off).
+    pub fn input_ranges(&self, margin: f64) -> InputRanges {
+        InputRanges::new(
+            self.state_norm.min(),
+            self.state_norm.max(),
+            &self.extra_ranges,
+            margin,
+        )
+    }
+
+    /// The output check of this package with the action range widened by `margin` (`0`: finiteness only).
+    pub fn output_ranges(&self, margin: f64) -> OutputRanges {
+        OutputRanges::new(&self.spec.action_min, &self.spec.action_max, margin)
     }
 
     /// Path of the encoder graph.
@@ -469,6 +515,11 @@ pub(crate) mod tests {
         );
         assert_eq!(s.spline.knots.len(), 12);
         assert_eq!(s.action_min, vec![-2.0; 7]);
+        // The goal is in action units: policy.json records the action range for it.
+        assert_eq!(
+            pkg.extra_ranges,
+            vec![("goal".to_owned(), Some((vec![-2.0; 7], vec![2.0; 7])))]
+        );
     }
 
     #[test]
@@ -508,6 +559,19 @@ pub(crate) mod tests {
             (
                 Box::new(|v| v["normalization"]["type"] = "zscore".into()),
                 "normalization.type",
+            ),
+            (
+                Box::new(|v| v["observation"]["extras"][0]["max"][3] = (-2.5).into()),
+                "observation.extras[0].min/max",
+            ),
+            (
+                Box::new(|v| {
+                    v["observation"]["extras"][0]
+                        .as_object_mut()
+                        .unwrap()
+                        .remove("max");
+                }),
+                "observation.extras[0]",
             ),
             (
                 Box::new(|v| v["sampler"]["steps"] = 0.into()),

@@ -16,6 +16,7 @@ use rand_distr::StandardNormal;
 #[derive(Debug, Clone, PartialEq)]
 pub struct MinMax {
     min: Vec<f32>,
+    max: Vec<f32>,
     /// `max - min` per dimension, strictly positive.
     range: Vec<f32>,
 }
@@ -39,7 +40,17 @@ impl MinMax {
             }
             range.push(hi - lo);
         }
-        Ok(MinMax { min, range })
+        Ok(MinMax { min, max, range })
+    }
+
+    /// Minimum per dimension.
+    pub fn min(&self) -> &[f32] {
+        &self.min
+    }
+
+    /// Maximum per dimension.
+    pub fn max(&self) -> &[f32] {
+        &self.max
     }
 
     /// Number of dimensions.

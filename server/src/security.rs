@@ -13,7 +13,11 @@
 //!   `StreamPredict` message is charged to the same bucket.
 //!
 //! Every refusal is one `audit` target line (peer address, client, reason, method) and one count in
-//! `abp_rejected_total{reason}`; the token itself is never logged.
+//! `abp_rejected_total{reason}`; the token itself is never logged. That includes requests tonic
+//! refuses before a handler runs (a message over the size limit, one that does not decode: see
+//! [`decode_refusal`]) and connections refused at accept (`crate::connections`).
+//! [`LimitLayer`] also holds each call's [`StreamGuard`], so the connection counts as busy (never
+//! evicted nor reaped as idle) while a call is open on it.
 
 use std::collections::HashMap;
 use std::future::Future;
@@ -26,10 +30,11 @@ use std::time::Instant;
 
 use sha2::{Digest as _, Sha256};
 use subtle::ConstantTimeEq as _;
-use tonic::transport::server::{TcpConnectInfo, TlsConnectInfo};
+use tonic::transport::server::TlsConnectInfo;
 use tonic::transport::{Certificate, Identity, ServerTlsConfig};
 
 use crate::config::TlsFiles;
+use crate::connections::{ConnInfo, StreamGuard};
 use crate::metrics::Metrics;
 
 /// Path prefix of the health service, exempt from auth and limits (kubelet probes send no token).
@@ -53,8 +58,21 @@ pub const REASON_BAD_TOKEN: &str = "bad_token";
 pub const REASON_STREAM_LIMIT: &str = "stream_limit";
 /// Rejection reason: the client's request bucket is empty.
 pub const REASON_RATE_LIMIT: &str = "rate_limit";
-/// Rejection reason: a stream message over `--max-message-bytes`.
+/// Rejection reason: a message over `--max-message-bytes` (unary call or stream message).
 pub const REASON_MESSAGE_TOO_LARGE: &str = "message_too_large";
+/// Rejection reason: a message that is not valid protobuf (or gRPC framing) for its method.
+pub const REASON_DECODE_ERROR: &str = "decode_error";
+/// Rejection reason: a new connection while `--max-connections` are open, each with a stream.
+pub const REASON_CONNECTION_LIMIT: &str = "connection_limit";
+/// Rejection reason: a new connection while its IP has `--max-connections-per-ip` open, each with
+/// a stream.
+pub const REASON_PER_IP_CONNECTION_LIMIT: &str = "per_ip_connection_limit";
+/// Rejection reason: accept failed because the process ran out of file descriptors.
+pub const REASON_FD_EXHAUSTED: &str = "fd_exhausted";
+/// Start of the message of prost's decode errors (tonic maps them to INTERNAL).
+const PROTOBUF_DECODE_PREFIX: &str = "failed to decode Protobuf message";
+/// Start of the message of tonic's gRPC framing errors while reading a request (INTERNAL).
+const FRAMING_ERROR_PREFIX: &str = "protocol error:";
 
 /// Why the security configuration is unusable.
 #[derive(Debug, thiserror::Error)]
@@ -498,18 +516,18 @@ pub struct Caller {
     pub peer: Option<SocketAddr>,
 }
 
-/// The layers in front of the gRPC services, outermost first: [`AuthLayer`], then [`LimitLayer`].
+/// The layers in front of the gRPC services, outermost first: [`AuthLayer`], then [`LimitLayer`];
+/// refusals go to `audit` (shared with the accept loop, so one rate limit covers both).
 pub fn layers(
     tokens: Option<TokenStore>,
     limits: Arc<ClientLimits>,
-    metrics: Arc<Metrics>,
+    audit: Arc<Audit>,
 ) -> tower::ServiceBuilder<
     tower::layer::util::Stack<
         LimitLayer,
         tower::layer::util::Stack<AuthLayer, tower::layer::util::Identity>,
     >,
 > {
-    let audit = Arc::new(Audit::new(metrics));
     tower::ServiceBuilder::new()
         .layer(AuthLayer {
             tokens: tokens.map(Arc::new),
@@ -666,17 +684,20 @@ where
     fn call(&mut self, mut req: http::Request<B>) -> Self::Future {
         let clone = self.inner.clone();
         let mut inner = std::mem::replace(&mut self.inner, clone);
+        // Every call, health included, keeps its connection busy until its response body ends.
+        let stream = conn_info(&req).map(|c| c.entry.open_stream());
+        // Set by AuthLayer on every call but health's.
+        let caller = req.extensions().get::<Caller>().cloned();
+        let peer = peer_addr(&req);
+        let audit = self.layer.audit.clone();
+        let uri = req.uri().clone();
         let slot = if is_exempt(&req) {
             None
         } else {
-            let caller = req
-                .extensions()
-                .get::<Caller>()
-                .cloned()
-                .unwrap_or_else(|| Caller {
-                    client: "unknown".into(),
-                    peer: peer_addr(&req),
-                });
+            let caller = caller.clone().unwrap_or_else(|| Caller {
+                client: "unknown".into(),
+                peer,
+            });
             let l = &self.layer;
             match l.limits.open_call(&caller.client) {
                 Ok(slot) => {
@@ -709,37 +730,75 @@ where
         };
         Box::pin(async move {
             let resp = inner.call(req).await?;
-            Ok(resp.map(|body| GuardedBody { body, _slot: slot }))
+            // A request tonic refused before the handler ran carries its status here.
+            if let Some(reason) = resp
+                .extensions()
+                .get::<tonic::Status>()
+                .and_then(decode_refusal)
+            {
+                let client = caller.as_ref().map_or_else(
+                    || peer.map_or_else(|| "unknown".to_owned(), |a| format!("ip:{}", a.ip())),
+                    |c| c.client.to_string(),
+                );
+                audit.reject(peer, &client, reason, uri.path());
+            }
+            Ok(resp.map(|body| GuardedBody {
+                body,
+                _slot: slot,
+                _stream: stream,
+            }))
         })
     }
 }
 
-fn peer_addr<B>(req: &http::Request<B>) -> Option<SocketAddr> {
+/// The refusal reason of a status tonic's decoder produced for a request message: OUT_OF_RANGE
+/// is a message over the size limit (no handler of ours returns that code), INTERNAL with
+/// prost's or tonic's framing message a message that does not decode. `None` for anything else.
+pub fn decode_refusal(status: &tonic::Status) -> Option<&'static str> {
+    match status.code() {
+        tonic::Code::OutOfRange => Some(REASON_MESSAGE_TOO_LARGE),
+        tonic::Code::Internal
+            if status.message().starts_with(PROTOBUF_DECODE_PREFIX)
+                || status.message().starts_with(FRAMING_ERROR_PREFIX) =>
+        {
+            Some(REASON_DECODE_ERROR)
+        }
+        _ => None,
+    }
+}
+
+/// The connection a request came on (set by `crate::connections::TrackedStream`, inside
+/// `TlsConnectInfo` on a TLS server).
+fn conn_info<B>(req: &http::Request<B>) -> Option<&ConnInfo> {
     let ext = req.extensions();
-    ext.get::<TcpConnectInfo>()
-        .and_then(TcpConnectInfo::remote_addr)
-        .or_else(|| {
-            ext.get::<TlsConnectInfo<TcpConnectInfo>>()
-                .and_then(|i| i.get_ref().remote_addr())
-        })
+    ext.get::<ConnInfo>().or_else(|| {
+        ext.get::<TlsConnectInfo<ConnInfo>>()
+            .map(TlsConnectInfo::get_ref)
+    })
+}
+
+fn peer_addr<B>(req: &http::Request<B>) -> Option<SocketAddr> {
+    conn_info(req).and_then(|c| c.tcp.remote_addr())
 }
 
 /// `cert:` and the subject of the client's leaf certificate, if it presented one.
 fn cert_subject<B>(req: &http::Request<B>) -> Option<String> {
     let certs = req
         .extensions()
-        .get::<TlsConnectInfo<TcpConnectInfo>>()?
+        .get::<TlsConnectInfo<ConnInfo>>()?
         .peer_certs()?;
     let leaf = certs.first()?;
     let (_, cert) = x509_parser::parse_x509_certificate(leaf.as_ref()).ok()?;
     Some(format!("cert:{}", cert.subject()))
 }
 
-/// A response body that holds the call's stream slot until the body ends or is dropped.
+/// A response body that holds the call's stream slot and its connection's [`StreamGuard`] until
+/// the body ends or is dropped.
 #[derive(Debug, Default)]
 pub struct GuardedBody {
     body: tonic::body::Body,
     _slot: Option<CallSlot>,
+    _stream: Option<StreamGuard>,
 }
 
 impl http_body::Body for GuardedBody {
@@ -865,6 +924,29 @@ mod tests {
             audit.admit("1.2.3.4".into(), REASON_BAD_TOKEN, t0 + ms(2500)),
             Some(0)
         );
+    }
+
+    #[test]
+    fn decoder_statuses_are_refusals_and_handler_statuses_are_not() {
+        use tonic::Status;
+        let too_large = Status::out_of_range(
+            "Error, decoded message length too large: found 9 bytes, the limit is: 4 bytes",
+        );
+        assert_eq!(decode_refusal(&too_large), Some(REASON_MESSAGE_TOO_LARGE));
+        let garbage = Status::internal(
+            "failed to decode Protobuf message: PredictRequest.request_id: invalid wire type",
+        );
+        assert_eq!(decode_refusal(&garbage), Some(REASON_DECODE_ERROR));
+        let framing =
+            Status::internal("protocol error: received message with invalid compression flag: 7");
+        assert_eq!(decode_refusal(&framing), Some(REASON_DECODE_ERROR));
+        for status in [
+            Status::internal("internal: validation task: panicked"),
+            Status::invalid_argument("state: expected 56 values"),
+            Status::resource_exhausted("overloaded: queue full"),
+        ] {
+            assert_eq!(decode_refusal(&status), None, "{status:?}");
+        }
     }
 
     #[test]

@@ -19,7 +19,8 @@ use tonic::{Request, Response, Status, Streaming};
 
 use crate::batcher::Batcher;
 use crate::metrics::Metrics;
-use crate::security::{ClientHandle, REASON_MESSAGE_TOO_LARGE};
+use crate::ranges::InputRanges;
+use crate::security::{ClientHandle, decode_refusal};
 use crate::validate::validate;
 
 /// Requests of one stream that may be in the model at once; more wait unread in the stream
@@ -37,15 +38,18 @@ const STREAM_PATH: &str = "/abpolicy.v1.PolicyService/StreamPredict";
 pub struct PolicyServiceImpl {
     spec: Arc<PolicySpec>,
     wire_spec: Arc<v1::PolicySpec>,
+    ranges: Arc<InputRanges>,
     batcher: Arc<Batcher>,
     metrics: Arc<Metrics>,
     shutdown: CancellationToken,
 }
 
 impl PolicyServiceImpl {
-    /// A service answering for `spec` through `batcher`; `shutdown` ends the streams.
+    /// A service answering for `spec` through `batcher`, refusing inputs outside `ranges`;
+    /// `shutdown` ends the streams.
     pub fn new(
         spec: PolicySpec,
+        ranges: InputRanges,
         batcher: Arc<Batcher>,
         metrics: Arc<Metrics>,
         shutdown: CancellationToken,
@@ -54,6 +58,7 @@ impl PolicyServiceImpl {
         PolicyServiceImpl {
             spec: Arc::new(spec),
             wire_spec,
+            ranges: Arc::new(ranges),
             batcher,
             metrics,
             shutdown,
@@ -75,6 +80,8 @@ impl PolicyServiceImpl {
         } else {
             validate(obs, &self.spec)?
         };
+        // Before batching: an absurd value must not reach the model beside other robots' requests.
+        self.ranges.check(&valid)?;
         self.batcher.predict(valid).await
     }
 }
@@ -140,9 +147,11 @@ impl PolicyService for PolicyServiceImpl {
                 let _guard = guard.clone();
                 let client = client.clone();
                 async move {
+                    // An oversized or undecodable message ends this stream; audit and count it
+                    // (the unary path is counted by the security layer).
                     let req = item.inspect_err(|status| {
-                        if let (Some(c), tonic::Code::OutOfRange) = (&client, status.code()) {
-                            c.reject(REASON_MESSAGE_TOO_LARGE, STREAM_PATH);
+                        if let (Some(c), Some(reason)) = (&client, decode_refusal(status)) {
+                            c.reject(reason, STREAM_PATH);
                         }
                     })?;
                     let id = req.request_id;

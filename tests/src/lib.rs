@@ -4,6 +4,7 @@
 //!   `127.0.0.1:0` (gRPC and metrics), reads the addresses it actually bound from its stdout, waits
 //!   until `grpc.health.v1` reports SERVING, and terminates the process when dropped.
 //!   It passes `--plaintext` unless the test asks for TLS ([`ServerProcess::start_tls`]).
+//!   [`ServerProcess::start_with_fd_limit`] runs it under a `ulimit -n` of the test's choosing.
 //! - [`run_to_exit`] runs the binary with arguments that must make it fail, and captures its output
 //!   (with `--plaintext` unless the arguments name a transport; [`run_to_exit_exact`] adds nothing).
 //! - [`oracle_model_dir`] is the repository's oracle package; [`oracle_control_points`] its closed
@@ -309,7 +310,7 @@ impl ServerProcess {
     /// `--plaintext` unless they choose a transport), so a test can add e.g.
     /// `["--max-batch", "16", "--max-wait-ms", "5"]`.
     pub async fn start(model_dir: &Path, extra_args: &[&str]) -> Result<Self, HarnessError> {
-        Self::launch(model_dir, &with_plaintext(extra_args), None).await
+        Self::launch(model_dir, &with_plaintext(extra_args), None, None).await
     }
 
     /// Starts a TLS server (`extra_args` carry `--tls-cert`, `--tls-key`, ...) and waits for
@@ -320,16 +321,43 @@ impl ServerProcess {
         extra_args: &[&str],
         client_tls: ClientTlsConfig,
     ) -> Result<Self, HarnessError> {
-        Self::launch(model_dir, extra_args, Some(client_tls)).await
+        Self::launch(model_dir, extra_args, Some(client_tls), None).await
+    }
+
+    /// [`ServerProcess::start`] (plaintext) or [`ServerProcess::start_tls`] (with `client_tls`),
+    /// with the server's file-descriptor limit (`ulimit -n`, soft and hard) set to `fd_limit`
+    /// through `bash`, for tests that exhaust descriptors.
+    pub async fn start_with_fd_limit(
+        model_dir: &Path,
+        extra_args: &[&str],
+        client_tls: Option<ClientTlsConfig>,
+        fd_limit: u64,
+    ) -> Result<Self, HarnessError> {
+        let args = match client_tls {
+            Some(_) => extra_args.to_vec(),
+            None => with_plaintext(extra_args),
+        };
+        Self::launch(model_dir, &args, client_tls, Some(fd_limit)).await
     }
 
     async fn launch(
         model_dir: &Path,
         extra_args: &[&str],
         tls: Option<ClientTlsConfig>,
+        fd_limit: Option<u64>,
     ) -> Result<Self, HarnessError> {
         let bin = server_binary()?;
-        let mut cmd = Command::new(&bin);
+        let mut cmd = match fd_limit {
+            None => Command::new(&bin),
+            Some(n) => {
+                // `exec` keeps the pid: signals and `pid()` reach the server itself.
+                let mut c = Command::new("bash");
+                c.arg("-c")
+                    .arg(format!("ulimit -n {n} && exec \"$0\" \"$@\""))
+                    .arg(&bin);
+                c
+            }
+        };
         cmd.arg("--model")
             .arg(model_dir)
             .args(["--listen", "127.0.0.1:0", "--metrics", "127.0.0.1:0"])

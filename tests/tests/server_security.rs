@@ -5,7 +5,9 @@
 
 #![allow(clippy::unwrap_used, clippy::expect_used)] // a failed test should fail loudly
 
-use std::path::{Path, PathBuf};
+mod tls_common;
+
+use std::path::Path;
 
 use abp_proto::v1;
 use abp_proto::v1::policy_service_client::PolicyServiceClient;
@@ -15,16 +17,13 @@ use abp_tests::{
 };
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
-use rcgen::{
-    BasicConstraints, CertificateParams, CertifiedIssuer, DnType, ExtendedKeyUsagePurpose, IsCa,
-    KeyPair, KeyUsagePurpose,
-};
+use tls_common::Pki;
 use tokio::sync::mpsc;
 use tokio_stream::wrappers::ReceiverStream;
 use tonic::Code;
 use tonic::metadata::MetadataValue;
 use tonic::service::interceptor::InterceptedService;
-use tonic::transport::{Certificate, Channel, ClientTlsConfig, Endpoint, Identity};
+use tonic::transport::{Channel, ClientTlsConfig, Endpoint};
 use tonic_health::pb::HealthCheckRequest;
 use tonic_health::pb::health_check_response::ServingStatus;
 use tonic_health::pb::health_client::HealthClient;
@@ -37,83 +36,6 @@ trusted network";
 const TOKENS: &str = "# robots of cell 3\nrobot-1:tok-robot-1-secret\nrobot-2:tok-robot-2-secret\n";
 /// A token that is not in the file.
 const WRONG_TOKEN: &str = "tok-guessed-secret";
-
-/// A certificate authority made for one test.
-struct Ca {
-    issuer: CertifiedIssuer<'static, KeyPair>,
-}
-
-impl Ca {
-    fn new(name: &str) -> Self {
-        let mut params = CertificateParams::new(Vec::<String>::new()).unwrap();
-        params.is_ca = IsCa::Ca(BasicConstraints::Unconstrained);
-        params.distinguished_name.push(DnType::CommonName, name);
-        params.key_usages = vec![KeyUsagePurpose::KeyCertSign, KeyUsagePurpose::CrlSign];
-        Ca {
-            issuer: CertifiedIssuer::self_signed(params, KeyPair::generate().unwrap()).unwrap(),
-        }
-    }
-
-    fn pem(&self) -> String {
-        self.issuer.pem()
-    }
-
-    /// A leaf certificate and its key (PEM) for `common_name`, valid for loopback.
-    fn leaf(&self, common_name: &str, usage: ExtendedKeyUsagePurpose) -> (String, String) {
-        let mut params =
-            CertificateParams::new(vec!["localhost".to_owned(), "127.0.0.1".to_owned()]).unwrap();
-        params
-            .distinguished_name
-            .push(DnType::CommonName, common_name);
-        params.extended_key_usages = vec![usage];
-        let key = KeyPair::generate().unwrap();
-        let cert = params.signed_by(&key, &self.issuer).unwrap();
-        (cert.pem(), key.serialize_pem())
-    }
-}
-
-/// The files one TLS test gives the server, in a temporary directory.
-struct Pki {
-    dir: tempfile::TempDir,
-    ca: Ca,
-    other_ca: Ca,
-}
-
-impl Pki {
-    fn new() -> Self {
-        let pki = Pki {
-            dir: tempfile::tempdir().unwrap(),
-            ca: Ca::new("abp test CA"),
-            other_ca: Ca::new("some other CA"),
-        };
-        let (cert, key) = pki
-            .ca
-            .leaf("abp-server", ExtendedKeyUsagePurpose::ServerAuth);
-        pki.write("server.crt", &cert);
-        pki.write("server.key", &key);
-        pki.write("ca.crt", &pki.ca.pem());
-        pki
-    }
-
-    fn write(&self, name: &str, text: &str) -> PathBuf {
-        let path = self.dir.path().join(name);
-        std::fs::write(&path, text).unwrap();
-        path
-    }
-
-    fn path(&self, name: &str) -> String {
-        self.dir.path().join(name).to_str().unwrap().to_owned()
-    }
-
-    fn trust(ca: &Ca) -> ClientTlsConfig {
-        ClientTlsConfig::new().ca_certificate(Certificate::from_pem(ca.pem()))
-    }
-
-    fn client_identity(ca: &Ca, common_name: &str) -> Identity {
-        let (cert, key) = ca.leaf(common_name, ExtendedKeyUsagePurpose::ClientAuth);
-        Identity::from_pem(cert, key)
-    }
-}
 
 /// Connects to `url` (with `tls` if given) and asks for the spec; the error as text if any step fails.
 async fn try_spec(url: String, tls: Option<ClientTlsConfig>) -> Result<v1::PolicySpec, String> {
@@ -628,6 +550,117 @@ async fn an_oversized_message_is_refused_without_harming_other_streams() {
     let (req, want) = oracle_request(&mut ChaCha8Rng::seed_from_u64(8), 5);
     let resp = client.predict(req).await.unwrap().into_inner();
     check_oracle_response(&resp, 5, &want).unwrap();
+    // The unary refusal and the stream's, each counted once.
+    assert_eq!(rejected(&server, "message_too_large").await, 2.0);
+}
+
+/// gRPC path of `Predict` and `StreamPredict`, as the audit lines name them.
+const PREDICT_PATH: &str = "/abpolicy.v1.PolicyService/Predict";
+const STREAM_PREDICT_PATH: &str = "/abpolicy.v1.PolicyService/StreamPredict";
+
+/// Bytes that are not a `PredictRequest`: its field 1 (`request_id`, a varint) sent as a string.
+#[derive(Clone, PartialEq, prost::Message)]
+struct NotAPredictRequest {
+    #[prost(string, tag = "1")]
+    request_id: String,
+}
+
+/// Sends [`NotAPredictRequest`] as a unary `Predict` (or as the one message of a `StreamPredict`)
+/// and returns the status the call ends with.
+async fn undecodable(channel: Channel, stream: bool) -> tonic::Status {
+    use tonic::codegen::http::uri::PathAndQuery;
+    let mut grpc = tonic::client::Grpc::new(channel);
+    grpc.ready().await.unwrap();
+    let codec = tonic_prost::ProstCodec::<NotAPredictRequest, v1::PredictResponse>::default();
+    let msg = NotAPredictRequest {
+        request_id: "not a number".into(),
+    };
+    if stream {
+        let (tx, rx) = mpsc::channel(STREAM_QUEUE);
+        tx.send(msg).await.unwrap();
+        let mut answers = grpc
+            .streaming(
+                tonic::Request::new(ReceiverStream::new(rx)),
+                PathAndQuery::from_static(STREAM_PREDICT_PATH),
+                codec,
+            )
+            .await
+            .unwrap()
+            .into_inner();
+        answers.message().await.unwrap_err()
+    } else {
+        grpc.unary(
+            tonic::Request::new(msg),
+            PathAndQuery::from_static(PREDICT_PATH),
+            codec,
+        )
+        .await
+        .unwrap_err()
+    }
+}
+
+/// Waits (bounded) until the server has printed an audit line for `reason` on `method`.
+async fn audit_line(server: &mut ServerProcess, reason: &str, method: &str) -> String {
+    let (reason, method) = (
+        format!("reason=\"{reason}\""),
+        format!("method=\"{method}\""),
+    );
+    for _ in 0..100 {
+        let out = server.output();
+        if let Some(line) = out
+            .lines()
+            .find(|l| l.contains(" audit:") && l.contains(&reason) && l.contains(&method))
+        {
+            return line.to_owned();
+        }
+        tokio::time::sleep(std::time::Duration::from_millis(20)).await;
+    }
+    panic!(
+        "no audit line with {reason} {method} in:\n{}",
+        server.output()
+    );
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)] // connections close while Drop waits for the server
+async fn oversized_and_undecodable_unary_predicts_are_audited_and_counted() {
+    const LIMIT_BYTES: usize = 4096;
+    let mut server = ServerProcess::start(
+        &oracle_model_dir(),
+        &["--max-message-bytes", &LIMIT_BYTES.to_string()],
+    )
+    .await
+    .unwrap();
+    let mut rng = ChaCha8Rng::seed_from_u64(9);
+    let channel = server.channel().await.unwrap();
+    let mut client = PolicyServiceClient::new(channel.clone());
+
+    // tonic refuses the message before the handler runs; the security layer still sees it.
+    let (mut req, _) = oracle_request(&mut rng, 1);
+    req.state = vec![0.5; LIMIT_BYTES]; // four times the limit
+    let e = client.predict(req).await.unwrap_err();
+    assert_eq!(e.code(), Code::OutOfRange, "{e:?}");
+    assert_eq!(rejected(&server, "message_too_large").await, 1.0);
+    let line = audit_line(&mut server, "message_too_large", PREDICT_PATH).await;
+    assert!(
+        line.contains("peer=127.0.0.1:") && line.contains("client=\"ip:127.0.0.1\""),
+        "{line}"
+    );
+
+    // Bytes that do not decode: INTERNAL from prost, counted and audited, unary and on a stream.
+    let e = undecodable(channel.clone(), false).await;
+    assert_eq!(e.code(), Code::Internal, "{e:?}");
+    assert!(
+        e.message().contains("failed to decode Protobuf message"),
+        "{e:?}"
+    );
+    assert_eq!(rejected(&server, "decode_error").await, 1.0);
+    audit_line(&mut server, "decode_error", PREDICT_PATH).await;
+    let e = undecodable(channel, true).await;
+    assert_eq!(e.code(), Code::Internal, "{e:?}");
+    assert_eq!(rejected(&server, "decode_error").await, 2.0);
+
+    // Refusals harm nothing: the same connection is answered.
+    predict_ok(&mut client, &mut rng, 2).await;
     assert_eq!(rejected(&server, "message_too_large").await, 1.0);
 }
 

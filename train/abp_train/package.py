@@ -48,7 +48,7 @@ class PolicySpec:
     state_min: np.ndarray
     state_max: np.ndarray
     cameras: list[dict] = field(default_factory=list)  # [{"name", "width", "height"}]
-    extras: list[dict] = field(default_factory=list)  # [{"name", "shape"}]
+    extras: list[dict] = field(default_factory=list)  # [{"name", "shape"[, "min", "max"]}]
     sampler_steps: int = 10
     refit_dims: list[int] = field(default_factory=list)
     ccr_n_free: int = DEFAULT_CCR_N_FREE
@@ -84,7 +84,7 @@ class PolicySpec:
                 "state_dim": self.state_dim,
                 "state_history": self.state_history,
                 "cameras": [dict(c) for c in self.cameras],
-                "extras": [{"name": e["name"], "shape": list(e["shape"])} for e in self.extras],
+                "extras": [_extra_json(e) for e in self.extras],
             },
             "normalization": {
                 "type": "minmax",
@@ -150,3 +150,16 @@ class PolicySpec:
 def _floats(a: np.ndarray) -> list[float]:
     """A 1-D array as a list of Python floats, rounded to float32 so that server and Python agree."""
     return [float(x) for x in np.asarray(a, dtype=np.float32)]
+
+
+def _extra_json(extra: dict) -> dict:
+    """One ``observation.extras[]`` entry: name and shape, and the training range when recorded.
+
+    The server refuses extra values far outside ``[min, max]`` (``abp-server --range-margin``); the
+    encoder normalizes the extra with the same statistics inside the graph.
+    """
+    out = {"name": extra["name"], "shape": list(extra["shape"])}
+    if "min" in extra or "max" in extra:
+        out["min"] = _floats(extra["min"])
+        out["max"] = _floats(extra["max"])
+    return out

@@ -200,10 +200,12 @@ def build(cfg: TrainConfig, episodes: EpisodeSet) -> tuple[ABPolicyModel, Policy
         vit=dict(cfg.vit),
     )
     model = ABPolicyModel(mcfg)
+    extra_ranges = {}
     for k in extras:
         values = np.concatenate([ep.extras[k].reshape(len(ep), -1) for ep in episodes.episodes])
         mm = float32_minmax(values)
         model.encoder.set_extra_normalization(k, torch.tensor(mm.low), torch.tensor(mm.high))
+        extra_ranges[k] = {"min": mm.low, "max": mm.high}
     d = mcfg.action_dim
     names = episodes.action_names if len(episodes.action_names) == d else [f"action_{i}" for i in range(d)]
     spec = PolicySpec(
@@ -222,7 +224,7 @@ def build(cfg: TrainConfig, episodes: EpisodeSet) -> tuple[ABPolicyModel, Policy
         state_min=state_norm.low,
         state_max=state_norm.high,
         cameras=cameras,
-        extras=[{"name": k, "shape": v} for k, v in extras.items()],
+        extras=[{"name": k, "shape": v, **extra_ranges[k]} for k, v in extras.items()],
         sampler_steps=cfg.sampler_steps,
         refit_dims=list(range(d)) if cfg.refit_dims is None else list(cfg.refit_dims),
         ccr_n_free=cfg.ccr_n_free,

@@ -130,7 +130,10 @@ def policy() -> dict:
             "state_dim": STATE_DIM,
             "state_history": STATE_HISTORY,
             "cameras": [],
-            "extras": [{"name": "goal", "shape": [ACTION_DIM]}],
+            # The goal is in action units: its range is the action range.
+            "extras": [
+                {"name": "goal", "shape": [ACTION_DIM], "min": [NORM_MIN] * ACTION_DIM, "max": [NORM_MAX] * ACTION_DIM}
+            ],
         },
         "normalization": {
             "type": "minmax",
