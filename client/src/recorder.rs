@@ -208,8 +208,10 @@ fn fill_row(rec: &TickRecord, row: &mut Vec<String>) {
     row.push(flag(rec.flags.sync_wait || rec.flags.waiting_first_plan));
     row.push(flag(rec.flags.limited));
     row.push(format!("{:.1}", rec.wake_late_s * 1e6));
+    // Shortest round-trip form: the file holds exactly what was commanded, so limits can be checked
+    // from it sample by sample without a rounding allowance.
     for values in [&rec.commanded, &rec.measured, &rec.planned] {
-        row.extend(values[..rec.dim].iter().map(|v| format!("{v:.7}")));
+        row.extend(values[..rec.dim].iter().map(f64::to_string));
     }
 }
 
@@ -269,10 +271,7 @@ mod tests {
             "{}",
             lines[3]
         );
-        assert!(
-            lines[3].contains(",2.0000000,0.0000000,1.5000000,"),
-            "{}",
-            lines[3]
-        );
+        // Values in their shortest round-trip form (exact, no rounding).
+        assert!(lines[3].ends_with(",0.0,2,0,1.5,0,0,0"), "{}", lines[3]);
     }
 }

@@ -78,40 +78,40 @@ async fn holds_through_a_frozen_network_and_reconnects() {
     let status = child.wait_exit(started).await;
     assert!(status.success(), "abp-client exited with {status}");
 
-    let report: serde_json::Value =
+    let report: abp_client::report::RunReport =
         serde_json::from_slice(&std::fs::read(&report_path).unwrap()).unwrap();
     let rows = read_csv(&csv);
-    let get = |k: &str| {
-        report[k]
-            .as_u64()
-            .unwrap_or_else(|| panic!("report has no {k}"))
-    };
     println!(
         "outage: starved {} reconnects {} breaks {} timeouts {} connect failures {} inferences {} stale {}",
-        get("starved_ticks"),
-        get("reconnects"),
-        get("stream_breaks"),
-        get("response_timeouts"),
-        get("connect_failures"),
-        get("inferences"),
-        get("stale_responses")
+        report.starved_ticks,
+        report.reconnects,
+        report.stream_breaks,
+        report.response_timeouts,
+        report.connect_failures,
+        report.inferences,
+        report.stale_responses
     );
-    let typed = RunReportView::from(&report);
-    assert_sound_view(&typed, &rows);
+    assert_sound(&report, &rows, DURATION_S);
 
-    // The arm held: the trajectory ran out during the freeze and every held tick repeats the command.
+    // The arm held: the trajectory ran out during the freeze; the arm braked to rest within the
+    // acceleration limit (checked tick by tick above) and then every held tick repeats the command.
     assert!(
-        get("starved_ticks") >= 30,
+        report.starved_ticks >= 30,
         "starved {}",
-        get("starved_ticks")
+        report.starved_ticks
     );
-    assert!(get("reconnects") >= 1 && get("stream_breaks") >= 1);
+    assert!(report.reconnects >= 1 && report.stream_breaks >= 1);
     let first_starved = rows.iter().position(|r| r.starved).unwrap();
     let last_starved = rows.iter().rposition(|r| r.starved).unwrap();
-    for r in &rows[first_starved..=last_starved] {
+    let profile = abp_client::robot::RobotProfile::piper();
+    // From the fastest joint speed the Piper allows, braking at a_max takes v_max / a_max.
+    let brake_ticks =
+        (profile.max_velocity[0] / profile.max_acceleration[0] * RATE_HZ).ceil() as usize;
+    let at_rest = first_starved + brake_ticks;
+    for r in &rows[at_rest..=last_starved] {
         if r.starved {
             assert_eq!(
-                r.cmd, rows[first_starved].cmd,
+                r.cmd, rows[at_rest].cmd,
                 "tick {} moved while holding",
                 r.tick
             );
@@ -148,44 +148,4 @@ async fn holds_through_a_frozen_network_and_reconnects() {
     let err = joint_error(rows.last().unwrap(), &GOAL_B);
     println!("joint error at goal B {err:.4} rad");
     assert!(err < REACH_TOLERANCE_RAD, "goal B missed by {err}");
-}
-
-/// The report fields the common checks need, read from the binary's JSON.
-struct RunReportView {
-    ticks: u64,
-    missed_deadlines: u64,
-    error: Option<String>,
-    position_limit_violations: u64,
-    velocity_limit_violations: u64,
-    dropped_records: u64,
-}
-
-impl From<&serde_json::Value> for RunReportView {
-    fn from(v: &serde_json::Value) -> Self {
-        let n = |k: &str| v[k].as_u64().unwrap();
-        Self {
-            ticks: n("ticks"),
-            missed_deadlines: n("missed_deadlines"),
-            error: v["error"].as_str().map(str::to_owned),
-            position_limit_violations: n("position_limit_violations"),
-            velocity_limit_violations: n("velocity_limit_violations"),
-            dropped_records: n("dropped_records"),
-        }
-    }
-}
-
-fn assert_sound_view(r: &RunReportView, rows: &[Row]) {
-    assert_eq!(r.error, None);
-    let expected = (DURATION_S * RATE_HZ).round() as u64;
-    assert_eq!(r.ticks + r.missed_deadlines, expected);
-    // Skipped deadlines depend on the test machine's load, not the code (see client_common).
-    assert!(
-        r.missed_deadlines <= expected / 25,
-        "missed {}",
-        r.missed_deadlines
-    );
-    assert_eq!(rows.len() as u64, r.ticks);
-    assert_eq!(r.dropped_records, 0);
-    assert_eq!(r.position_limit_violations + r.velocity_limit_violations, 0);
-    check_rows_within_limits(rows);
 }

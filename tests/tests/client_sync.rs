@@ -52,17 +52,24 @@ async fn sync_stops_and_goes_async_does_not() {
         "sync waits {}",
         sync.sync_wait_ticks
     );
+    // Each wait: the arm brakes at the acceleration limit (checked in assert_sound) and stands still
+    // until the chunk arrives.
     let mut pause_lengths = Vec::new();
     let mut run = 0usize;
-    for w in sync_rows.windows(2) {
-        if w[1].waiting && w[1].cmd == w[0].cmd {
+    for w in sync_rows.windows(3) {
+        if w[2].waiting {
             run += 1;
         } else if run > 0 {
+            assert_eq!(
+                w[1].cmd, w[0].cmd,
+                "tick {}: still moving at the end of a wait",
+                w[1].tick
+            );
             pause_lengths.push(run);
             run = 0;
         }
     }
-    println!("sync pauses (ticks standing still): {pause_lengths:?}");
+    println!("sync waits (ticks): {pause_lengths:?}");
     assert!(pause_lengths.iter().skip(1).all(|&n| n >= 3));
     // Between pauses the arm executes exactly one chunk's horizon.
     let first_motion = sync_rows.iter().position(|r| r.switched).unwrap();

@@ -56,7 +56,7 @@ pub struct LoopConfig {
 }
 
 /// Whether real-time scheduling was granted.
-#[derive(Debug, Clone, PartialEq, Eq, Serialize)]
+#[derive(Debug, Clone, PartialEq, Eq, Serialize, serde::Deserialize)]
 #[serde(rename_all = "snake_case", tag = "status", content = "detail")]
 pub enum RealtimeStatus {
     /// Not asked for.

@@ -51,6 +51,8 @@ pub fn session(
         backoff_initial: Duration::from_millis(100),
         backoff_max: Duration::from_secs(1),
         startup_timeout: Duration::from_secs(10),
+        action_range_margin: abp_client::link::DEFAULT_ACTION_RANGE_MARGIN,
+        max_link_down_share: abp_client::session::DEFAULT_MAX_LINK_DOWN_SHARE,
     }
 }
 
@@ -175,29 +177,49 @@ pub fn assert_sound(report: &RunReport, rows: &[Row], duration_s: f64) {
         report.velocity_limit_violations, 0,
         "command faster than the velocity limit"
     );
+    assert_eq!(
+        report.acceleration_limit_violations, 0,
+        "command accelerating faster than the acceleration limit"
+    );
     assert_eq!(report.invalid_responses, 0);
     assert_eq!(report.eval_errors, 0);
     check_rows_within_limits(rows);
 }
 
-/// Independent check from the CSV: every command inside the Piper's limits, every step within
-/// v_max / rate.
+/// Relative slack of the CSV limit checks: the file holds the commands exactly, so only the
+/// rounding of the differences themselves is allowed for.
+pub const LIMIT_SLACK: f64 = 1e-9;
+
+/// Independent check from the CSV, sample by sample: every command inside the Piper's limits, every
+/// step within v_max / rate, every change of step within a_max / rate² (stops and holds included).
 pub fn check_rows_within_limits(rows: &[Row]) {
     let profile = RobotProfile::piper();
-    for w in rows.windows(2) {
+    let slack = 1.0 + LIMIT_SLACK;
+    for (i, r) in rows.iter().enumerate() {
         for d in 0..7 {
-            let x = w[1].cmd[d];
+            let x = r.cmd[d];
             assert!(
-                x >= profile.position_min[d] - 1e-6 && x <= profile.position_max[d] + 1e-6,
+                x >= profile.position_min[d] && x <= profile.position_max[d],
                 "tick {} dim {d}: {x} outside the limits",
-                w[1].tick
+                r.tick
             );
-            let step = (x - w[0].cmd[d]).abs();
-            assert!(
-                step <= profile.max_velocity[d] / RATE_HZ + 1e-6,
-                "tick {} dim {d}: step {step}",
-                w[1].tick
-            );
+            if i >= 1 {
+                let step = (x - rows[i - 1].cmd[d]).abs();
+                assert!(
+                    step <= profile.max_velocity[d] / RATE_HZ * slack,
+                    "tick {} dim {d}: step {step}",
+                    r.tick
+                );
+            }
+            if i >= 2 {
+                let change = (x - 2.0 * rows[i - 1].cmd[d] + rows[i - 2].cmd[d]).abs();
+                let a_max = profile.max_acceleration[d] / (RATE_HZ * RATE_HZ);
+                assert!(
+                    change <= a_max * slack + 1e-15,
+                    "tick {} dim {d}: step change {change} over a_max dt^2 = {a_max}",
+                    r.tick
+                );
+            }
         }
     }
 }
