@@ -17,13 +17,13 @@ use serde::Deserialize;
 use crate::clock::Clock;
 use crate::control::ExecutionMode;
 use crate::link::extras::{Extras, ExtrasSchedule, ScheduledExtras, parse_named, parse_values};
-use crate::link::{BACKOFF_INITIAL, BACKOFF_MAX};
+use crate::link::{BACKOFF_INITIAL, BACKOFF_MAX, DEFAULT_ACTION_RANGE_MARGIN};
 use crate::merge::{DEFAULT_ENSEMBLE_DECAY, DEFAULT_FUSION_WINDOW_STEPS, MergeMode};
 use crate::robot::piper::sim::SimConfig as PiperSimConfig;
 use crate::robot::piper::{AngleFactor, PiperConfig, PiperRobot};
 use crate::robot::sim::{SimArm, SimConfig};
 use crate::robot::{Robot, RobotError};
-use crate::session::{DEFAULT_STARTUP_TIMEOUT, SessionConfig};
+use crate::session::{DEFAULT_MAX_LINK_DOWN_SHARE, DEFAULT_STARTUP_TIMEOUT, SessionConfig};
 
 /// Default loop rate (the published deployment).
 pub const DEFAULT_RATE_HZ: f64 = 30.0;
@@ -224,6 +224,14 @@ pub struct RunArgs {
     /// How long to wait for the server at start-up, s [default: 10].
     #[arg(long = "startup-timeout")]
     pub startup_timeout_s: Option<f64>,
+    /// Refuse control points beyond the model's action range widened by this many range widths on
+    /// either side [default: 0.2].
+    #[arg(long)]
+    pub action_range_margin: Option<f64>,
+    /// Fail the run (exit 1) when the arm held without a plan from the link (before the first plan,
+    /// or starved) for more than this share of its ticks; 1 = never [default: 0.5].
+    #[arg(long)]
+    pub max_link_down_share: Option<f64>,
     /// Live status line interval, s (0 = off) [default: 1].
     #[arg(long = "status-interval")]
     pub status_interval_s: Option<f64>,
@@ -312,6 +320,10 @@ pub struct FileConfig {
     pub steps: Option<u32>,
     /// Start-up wait, s.
     pub startup_timeout_s: Option<f64>,
+    /// See [`RunArgs::action_range_margin`].
+    pub action_range_margin: Option<f64>,
+    /// See [`RunArgs::max_link_down_share`].
+    pub max_link_down_share: Option<f64>,
     /// Reconnect backoff start, ms.
     pub backoff_initial_ms: Option<u64>,
     /// Reconnect backoff cap, ms.
@@ -513,6 +525,14 @@ pub fn resolve(args: &RunArgs) -> Result<RunPlan, ConfigError> {
             .backoff_max_ms
             .map_or(BACKOFF_MAX, Duration::from_millis),
         startup_timeout,
+        action_range_margin: args
+            .action_range_margin
+            .or(file.action_range_margin)
+            .unwrap_or(DEFAULT_ACTION_RANGE_MARGIN),
+        max_link_down_share: args
+            .max_link_down_share
+            .or(file.max_link_down_share)
+            .unwrap_or(DEFAULT_MAX_LINK_DOWN_SHARE),
     };
     let robot = match args.robot.or(file.robot).unwrap_or_default() {
         RobotKind::Sim => {

@@ -5,7 +5,7 @@ use std::collections::BTreeMap;
 use std::sync::atomic::Ordering;
 
 use hdrhistogram::Histogram;
-use serde::Serialize;
+use serde::{Deserialize, Serialize};
 
 use crate::control::{LiveStats, RealtimeStatus};
 use crate::link::LinkShared;
@@ -16,7 +16,7 @@ use crate::robot::RobotProfile;
 pub const LIMIT_CHECK_SLACK: f64 = 1e-9;
 
 /// p50, p99 and max of a distribution.
-#[derive(Debug, Clone, Copy, Default, PartialEq, Serialize)]
+#[derive(Debug, Clone, Copy, Default, PartialEq, Serialize, Deserialize)]
 pub struct Percentiles {
     /// Median.
     pub p50: f64,
@@ -41,7 +41,7 @@ impl Percentiles {
 }
 
 /// Mean and max of the boundary jumps over the chunk switches.
-#[derive(Debug, Clone, Copy, Default, PartialEq, Serialize)]
+#[derive(Debug, Clone, Copy, Default, PartialEq, Serialize, Deserialize)]
 pub struct JumpStats {
     /// Switches measured (those with a tick before and after).
     pub count: usize,
@@ -52,7 +52,7 @@ pub struct JumpStats {
 }
 
 /// Run settings echoed in the report.
-#[derive(Debug, Clone, PartialEq, Serialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct ReportSettings {
     /// Server URL.
     pub server: String,
@@ -71,7 +71,7 @@ pub struct ReportSettings {
 }
 
 /// The run report.
-#[derive(Debug, Clone, PartialEq, Serialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct RunReport {
     /// Settings.
     pub settings: ReportSettings,
@@ -103,6 +103,8 @@ pub struct RunReport {
     pub error_responses: u64,
     /// Responses that broke the protocol.
     pub invalid_responses: u64,
+    /// Of those, responses with a control point outside the model's widened action range.
+    pub refused_out_of_range: u64,
     /// Ticks that held because the trajectory ran out.
     pub starved_ticks: u64,
     /// Ticks that held the start pose before the first chunk.
@@ -144,6 +146,8 @@ pub struct RunReport {
     pub position_limit_violations: u64,
     /// Commands faster than the velocity limit (must be 0).
     pub velocity_limit_violations: u64,
+    /// Commands whose step changed faster than the acceleration limit, stops included (must be 0).
+    pub acceleration_limit_violations: u64,
     /// Ticks whose command a safety limit changed.
     pub limited_ticks: u64,
     /// Ticks whose command equals the previous one exactly (the arm standing still).
@@ -237,12 +241,18 @@ pub fn build_report(inputs: ReportInputs<'_>) -> RunReport {
     });
     let mut position_limit_violations = 0;
     let mut velocity_limit_violations = 0;
+    let mut acceleration_limit_violations = 0;
     for (d, x) in rec.commanded.iter().enumerate() {
         let (lo, hi) = (profile.position_min[d], profile.position_max[d]);
         position_limit_violations += x.iter().filter(|v| **v < lo || **v > hi).count() as u64;
         let v_max = profile.max_velocity[d] / rate * (1.0 + LIMIT_CHECK_SLACK);
         velocity_limit_violations +=
             x.windows(2).filter(|w| (w[1] - w[0]).abs() > v_max).count() as u64;
+        let a_max = profile.max_acceleration[d] / (rate * rate) * (1.0 + LIMIT_CHECK_SLACK);
+        acceleration_limit_violations += x
+            .windows(3)
+            .filter(|w| (w[2] - 2.0 * w[1] + w[0]).abs() > a_max)
+            .count() as u64;
     }
     let n = rec.time_s.len();
     let still: Vec<bool> = (0..n)
@@ -295,6 +305,7 @@ pub fn build_report(inputs: ReportInputs<'_>) -> RunReport {
         stale_responses: load(&counters.stale_responses),
         error_responses: load(&counters.error_responses),
         invalid_responses: load(&counters.invalid_responses),
+        refused_out_of_range: load(&counters.refused_out_of_range),
         starved_ticks: load(&inputs.live.starved_ticks),
         startup_hold_ticks: load(&inputs.live.startup_hold_ticks),
         sync_wait_ticks: load(&inputs.live.sync_wait_ticks),
@@ -324,6 +335,7 @@ pub fn build_report(inputs: ReportInputs<'_>) -> RunReport {
         max_acceleration,
         position_limit_violations,
         velocity_limit_violations,
+        acceleration_limit_violations,
         limited_ticks: load(&inputs.live.limited_ticks),
         still_ticks: still.iter().filter(|s| **s).count() as u64,
         stop_and_go_pauses: pauses,
@@ -337,6 +349,13 @@ pub fn build_report(inputs: ReportInputs<'_>) -> RunReport {
 }
 
 impl RunReport {
+    /// Commands outside any position, velocity or acceleration limit (must be 0).
+    pub fn limit_violations(&self) -> u64 {
+        self.position_limit_violations
+            + self.velocity_limit_violations
+            + self.acceleration_limit_violations
+    }
+
     /// A short human summary (a few lines) for the end of a run.
     pub fn summary(&self) -> String {
         format!(
@@ -375,7 +394,7 @@ impl RunReport {
             self.planned_boundary_jump.mean,
             self.planned_boundary_jump.max,
             self.limited_ticks,
-            self.position_limit_violations + self.velocity_limit_violations,
+            self.limit_violations(),
         )
     }
 }

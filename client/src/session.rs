@@ -38,6 +38,9 @@ pub const MIN_HISTORY_CAPACITY: usize = 256;
 pub const DEFAULT_STARTUP_TIMEOUT: Duration = Duration::from_secs(10);
 /// Delay between spec fetch attempts at start-up.
 pub const STARTUP_RETRY: Duration = Duration::from_millis(200);
+/// Default largest share of a run's ticks the arm may hold for want of a plan from the link (before
+/// the first plan, or starved) before the run counts as failed.
+pub const DEFAULT_MAX_LINK_DOWN_SHARE: f64 = 0.5;
 
 /// Why a session could not start or ended badly.
 #[derive(Debug, thiserror::Error)]
@@ -101,6 +104,11 @@ pub struct SessionConfig {
     pub backoff_max: Duration,
     /// How long to wait for the server at start-up.
     pub startup_timeout: Duration,
+    /// Control points beyond the model's action range widened by this many range widths are refused.
+    pub action_range_margin: f64,
+    /// A run whose share of ticks held without a plan from the link (waiting for the first plan, or
+    /// starved) exceeds this fails (non-zero exit, `error` in the report); 1 never fails on it.
+    pub max_link_down_share: f64,
 }
 
 /// One line of live status.
@@ -305,6 +313,7 @@ impl Session {
                 steps: config.steps,
                 backoff_initial: config.backoff_initial,
                 backoff_max: config.backoff_max,
+                action_range_margin: config.action_range_margin,
             },
             spec.clone(),
             crate::link::LinkContext {
@@ -452,6 +461,14 @@ impl Session {
                 Some("the control thread ended without an outcome".to_owned()),
             ),
         };
+        // A run that did nothing useful must not look like a success.
+        let error = error.or_else(|| {
+            link_failure(
+                &self.live,
+                &self.link_shared,
+                self.config.max_link_down_share,
+            )
+        });
         Ok(build_report(ReportInputs {
             settings: ReportSettings {
                 server: self.config.server.clone(),
@@ -486,6 +503,41 @@ impl Drop for Session {
     }
 }
 
+/// Why a run that ended on time still failed because of the link: no plan ever executed, or the arm
+/// held without a plan for more than `max_share` of its ticks.
+fn link_failure(live: &LiveStats, link: &LinkShared, max_share: f64) -> Option<String> {
+    let load = |a: &std::sync::atomic::AtomicU64| a.load(Ordering::Relaxed);
+    let c = &link.counters;
+    let cause = link
+        .last_break()
+        .map_or_else(String::new, |b| format!("; last link failure: {b}"));
+    let ticks = load(&live.ticks);
+    if load(&live.chunk_switches) == 0 {
+        return Some(format!(
+            "no plan was ever executed in {ticks} ticks: {} requests sent, {} chunks placed, {} refused by the server, \
+             {} invalid ({} out of the action range), {} stale, {} stream breaks, {} connect failures{cause}",
+            load(&c.requests),
+            load(&c.inferences),
+            load(&c.error_responses),
+            load(&c.invalid_responses),
+            load(&c.refused_out_of_range),
+            load(&c.stale_responses),
+            load(&c.stream_breaks),
+            load(&c.connect_failures),
+        ));
+    }
+    let (before_first, starved) = (load(&live.startup_hold_ticks), load(&live.starved_ticks));
+    let share = (before_first + starved) as f64 / ticks.max(1) as f64;
+    (share > max_share).then(|| {
+        format!(
+            "the link left the arm without a plan for {:.0}% of the run ({} of {ticks} ticks: {before_first} before the \
+             first plan, {starved} starved), more than max_link_down_share {max_share}{cause}",
+            share * 100.0,
+            before_first + starved,
+        )
+    })
+}
+
 fn validate(config: &SessionConfig) -> Result<(), ClientError> {
     if !(config.rate_hz.is_finite() && config.rate_hz > 0.0 && config.rate_hz <= 1000.0) {
         return Err(ClientError::Config(format!(
@@ -510,6 +562,18 @@ fn validate(config: &SessionConfig) -> Result<(), ClientError> {
         return Err(ClientError::Config(
             "ensemble_decay must be >= 0".to_owned(),
         ));
+    }
+    if !(config.action_range_margin.is_finite() && config.action_range_margin >= 0.0) {
+        return Err(ClientError::Config(format!(
+            "action_range_margin = {} must be a finite number >= 0",
+            config.action_range_margin
+        )));
+    }
+    if !(0.0..=1.0).contains(&config.max_link_down_share) {
+        return Err(ClientError::Config(format!(
+            "max_link_down_share = {} must be in [0, 1]",
+            config.max_link_down_share
+        )));
     }
     if config.backoff_initial.is_zero() || config.backoff_max < config.backoff_initial {
         return Err(ClientError::Config(

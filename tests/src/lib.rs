@@ -10,8 +10,12 @@
 //! - [`oracle_model_dir`] is the repository's oracle package; [`oracle_control_points`] its closed
 //!   form and [`oracle_request`] a random request with the answer it must get.
 //!
+//! - [`fake_policy`] is a hostile `PolicyService` for client tests (any spec, any answer, headers
+//!   withheld, a server that dies mid-run).
+//!
 //! The tests themselves live in `tests/tests/*.rs`.
 
+pub mod fake_policy;
 pub mod proxy;
 
 use std::io::{BufRead, BufReader, Read, Write};

@@ -137,6 +137,8 @@ fn session_run(args: &Args, url: &str, priority: Option<u8>) -> anyhow::Result<F
         backoff_initial: abp_client::link::BACKOFF_INITIAL,
         backoff_max: abp_client::link::BACKOFF_MAX,
         startup_timeout: Duration::from_secs(10),
+        action_range_margin: abp_client::link::DEFAULT_ACTION_RANGE_MARGIN,
+        max_link_down_share: abp_client::session::DEFAULT_MAX_LINK_DOWN_SHARE,
     };
     let robot = Box::new(SimArm::piper(SimConfig::default())?);
     let runtime = tokio::runtime::Builder::new_multi_thread()

@@ -60,6 +60,11 @@ pub const HANDOFF_HISTOGRAM_MAX_NS: u64 = 10_000_000_000;
 pub const BATCH_HISTOGRAM_MAX: u64 = 65_536;
 /// Number of gRPC status codes (0 OK .. 16 UNAUTHENTICATED).
 pub const GRPC_CODES: usize = 17;
+/// Default widening of the spec's action range a control point may reach, in range widths on each
+/// side: a model may overshoot its training range a little, never by much (finite but absurd points,
+/// 1e6 or 3.4e38, would drive the arm into its hard limits). The demo policy's gripper points, fitted
+/// to open/close steps, overshoot by up to 0.11 widths; 0.2 still refuses 2.9 rad on a ±2 rad range.
+pub const DEFAULT_ACTION_RANGE_MARGIN: f64 = 0.2;
 
 /// Why the link could not start or keep going.
 #[derive(Debug, thiserror::Error)]
@@ -115,6 +120,8 @@ pub struct LinkConfig {
     pub backoff_initial: Duration,
     /// Longest reconnect delay.
     pub backoff_max: Duration,
+    /// Control points beyond the spec's action range widened by this many range widths are refused.
+    pub action_range_margin: f64,
 }
 
 /// Counters of the link (relaxed atomics, read by the status line and the report).
@@ -128,8 +135,10 @@ pub struct LinkCounters {
     pub stale_responses: AtomicU64,
     /// Responses carrying an error in place of control points.
     pub error_responses: AtomicU64,
-    /// Responses that broke the protocol (wrong id, shape, non-finite values).
+    /// Responses that broke the protocol (wrong id, shape, non-finite values, points out of range).
     pub invalid_responses: AtomicU64,
+    /// Of those, responses with a control point outside the (widened) action range of the spec.
+    pub refused_out_of_range: AtomicU64,
     /// CCR refits that could not be solved (the raw chunk was used).
     pub ccr_fallbacks: AtomicU64,
     /// Plans published after their start tick had already begun.
@@ -176,6 +185,8 @@ pub struct LinkShared {
     pub handoff_ns: Mutex<Histogram<u64>>,
     /// Server batch size of every response that reported its timings.
     pub batch_sizes: Mutex<Histogram<u64>>,
+    /// Why the last session ended or the last connection failed (for the report's error).
+    pub last_break: Mutex<Option<String>>,
 }
 
 impl LinkShared {
@@ -196,7 +207,20 @@ impl LinkShared {
             round_trip_us: Mutex::new(hist),
             handoff_ns: Mutex::new(handoff),
             batch_sizes: Mutex::new(batches),
+            last_break: Mutex::new(None),
         }
+    }
+
+    /// Remembers why the link broke (the newest cause wins).
+    pub fn record_break(&self, cause: String) {
+        if let Ok(mut last) = self.last_break.lock() {
+            *last = Some(cause);
+        }
+    }
+
+    /// The newest break cause, if any.
+    pub fn last_break(&self) -> Option<String> {
+        self.last_break.lock().ok().and_then(|l| l.clone())
     }
 
     /// (p50, p99, max) round trip in ms, `None` before the first response.
@@ -423,6 +447,8 @@ pub struct Link {
     last_sync_request: u64,
     /// The replica of the last session (`None` before the first).
     last_target: Option<String>,
+    /// Allowed interval per action dimension (the spec's range widened by the margin).
+    action_bounds: Vec<(f64, f64)>,
 }
 
 impl Link {
@@ -432,7 +458,9 @@ impl Link {
     /// [`LinkError::Spec`] if the spec's basis cannot be built.
     pub fn new(config: LinkConfig, spec: ModelSpec, ctx: LinkContext) -> Result<Self, LinkError> {
         let merger = Merger::new(config.merge.clone(), spec.basis()?);
+        let action_bounds = spec.action_bounds(config.action_range_margin);
         Ok(Self {
+            action_bounds,
             config,
             spec,
             ctx,
@@ -497,7 +525,13 @@ impl Link {
                 }
                 Err(e) => {
                     counters.connect_failures.fetch_add(1, Ordering::Relaxed);
-                    tracing::debug!("policy link: {e}");
+                    // The first failure in a row is worth a line; the retries every backoff are not.
+                    if backoff == self.config.backoff_initial {
+                        tracing::warn!("policy link: {e}; retrying");
+                    } else {
+                        tracing::debug!("policy link: {e}");
+                    }
+                    self.ctx.shared.record_break(e.to_string());
                     SessionEnd::Broken
                 }
             };
@@ -557,6 +591,10 @@ impl Link {
     }
 
     /// One stream session; returns how it ended and whether any chunk was served.
+    ///
+    /// The first observation is queued before the call is awaited: a server may send its response
+    /// headers only with its first reply (grpc-python does), and waiting for headers first would
+    /// deadlock. Every way a session ends is logged with its cause.
     async fn session(
         &mut self,
         channel: Channel,
@@ -564,80 +602,79 @@ impl Link {
     ) -> (SessionEnd, bool) {
         let shared = Arc::clone(&self.ctx.shared);
         let counters = &shared.counters;
-        let mut client = self.ctx.servers.client(channel);
-        let (tx, rx) = mpsc::channel::<v1::PredictRequest>(1);
-        let call = client.stream_predict(tokio_stream::wrappers::ReceiverStream::new(rx));
-        let mut responses = tokio::select! {
-            () = shutdown.cancelled() => return (SessionEnd::Shutdown, false),
-            r = tokio::time::timeout(RPC_TIMEOUT, call) => match r {
-                Ok(Ok(resp)) => resp.into_inner(),
-                Ok(Err(status)) => {
-                    counters.count_grpc_error(status.code() as i32);
-                    tracing::warn!(
-                        "StreamPredict refused: {:?}: {}",
-                        status.code(),
-                        status.message()
-                    );
-                    counters.stream_breaks.fetch_add(1, Ordering::Relaxed);
-                    return (SessionEnd::Broken, false);
-                }
-                Err(_) => {
-                    counters.stream_breaks.fetch_add(1, Ordering::Relaxed);
-                    return (SessionEnd::Broken, false);
-                }
-            }
+        let server = self.config.server.clone();
+        let broken = |cause: &str| {
+            counters.stream_breaks.fetch_add(1, Ordering::Relaxed);
+            tracing::warn!("policy stream to {server} broke: {cause}; holding and reconnecting");
+            shared.record_break(format!("stream to {server}: {cause}"));
+            (SessionEnd::Broken, false)
         };
         let stale_horizon = Duration::from_secs_f64(
             (self.spec.chunk_len() as f64 - 1.0 - self.spec.history_steps as f64)
                 * self.spec.step_s(),
         );
         let response_timeout = stale_horizon + RESPONSE_TIMEOUT_MARGIN;
-        let mut served = false;
+        let mut client = self.ctx.servers.client(channel);
+        let (tx, rx) = mpsc::channel::<v1::PredictRequest>(1);
         // A sync request sent on a previous session may have been lost with it: ask again.
         self.last_sync_request = 0;
-        loop {
-            let Some(obs) = self.next_observation(shutdown).await else {
-                return (SessionEnd::Shutdown, served);
-            };
-            let in_flight = InFlight {
-                id: self.next_id,
-                t_obs: obs.t_obs,
-                t_sent: self.ctx.clock.now(),
-                sync_request: obs.sync_request,
-            };
-            self.next_id += 1;
-            let request = self.request(&obs, in_flight.id);
-            if tx.send(request).await.is_err() {
-                counters.stream_breaks.fetch_add(1, Ordering::Relaxed);
-                return (SessionEnd::Broken, served);
+        let Some(obs) = self.next_observation(shutdown).await else {
+            return (SessionEnd::Shutdown, false);
+        };
+        let mut in_flight = self.in_flight(&obs);
+        let first = self.request(&obs, in_flight.id);
+        if tx.try_send(first).is_err() {
+            return broken("the request channel refused the first observation");
+        }
+        let call = client.stream_predict(tokio_stream::wrappers::ReceiverStream::new(rx));
+        // The headers may come only with the first reply: allow as long as a reply may take.
+        let mut responses = tokio::select! {
+            () = shutdown.cancelled() => return (SessionEnd::Shutdown, false),
+            r = tokio::time::timeout(RPC_TIMEOUT.max(response_timeout), call) => match r {
+                Ok(Ok(resp)) => resp.into_inner(),
+                Ok(Err(status)) => {
+                    counters.count_grpc_error(status.code() as i32);
+                    return broken(&format!(
+                        "StreamPredict refused: {:?}: {}",
+                        status.code(),
+                        status.message()
+                    ));
+                }
+                Err(_) => {
+                    counters.response_timeouts.fetch_add(1, Ordering::Relaxed);
+                    return broken(&format!(
+                        "no response headers within {:?}",
+                        RPC_TIMEOUT.max(response_timeout)
+                    ));
+                }
             }
-            counters.requests.fetch_add(1, Ordering::Relaxed);
+        };
+        counters.requests.fetch_add(1, Ordering::Relaxed);
+        let mut served = false;
+        let broken = |cause: &str, served: bool| {
+            counters.stream_breaks.fetch_add(1, Ordering::Relaxed);
+            tracing::warn!("policy stream to {server} broke: {cause}; holding and reconnecting");
+            shared.record_break(format!("stream to {server}: {cause}"));
+            (SessionEnd::Broken, served)
+        };
+        loop {
             let message = tokio::select! {
                 () = shutdown.cancelled() => return (SessionEnd::Shutdown, served),
                 r = tokio::time::timeout(response_timeout, responses.message()) => r,
             };
             let response = match message {
                 Ok(Ok(Some(response))) => response,
-                Ok(Ok(None)) | Ok(Err(_)) => {
-                    if let Ok(Err(status)) = &message {
-                        counters.count_grpc_error(status.code() as i32);
-                    }
-                    counters.stream_breaks.fetch_add(1, Ordering::Relaxed);
-                    tracing::warn!(
-                        "policy stream to {} broke; holding and reconnecting",
-                        self.config.server
+                Ok(Ok(None)) => return broken("the server closed the stream", served),
+                Ok(Err(status)) => {
+                    counters.count_grpc_error(status.code() as i32);
+                    return broken(
+                        &format!("{:?}: {}", status.code(), status.message()),
+                        served,
                     );
-                    return (SessionEnd::Broken, served);
                 }
                 Err(_) => {
-                    counters.stream_breaks.fetch_add(1, Ordering::Relaxed);
                     counters.response_timeouts.fetch_add(1, Ordering::Relaxed);
-                    tracing::warn!(
-                        "no response from {} within {:?}; reconnecting",
-                        self.config.server,
-                        response_timeout
-                    );
-                    return (SessionEnd::Broken, served);
+                    return broken(&format!("no response within {response_timeout:?}"), served);
                 }
             };
             match self.handle_response(response, in_flight) {
@@ -652,12 +689,30 @@ impl Link {
                         }
                     }
                 }
-                Err(ProtocolViolation) => {
-                    counters.stream_breaks.fetch_add(1, Ordering::Relaxed);
-                    return (SessionEnd::Broken, served);
-                }
+                Err(ProtocolViolation(cause)) => return broken(&cause, served),
             }
+            let Some(obs) = self.next_observation(shutdown).await else {
+                return (SessionEnd::Shutdown, served);
+            };
+            in_flight = self.in_flight(&obs);
+            let request = self.request(&obs, in_flight.id);
+            if tx.send(request).await.is_err() {
+                return broken("the request stream closed", served);
+            }
+            counters.requests.fetch_add(1, Ordering::Relaxed);
         }
+    }
+
+    /// Numbers a request for `obs` and stamps its send time.
+    fn in_flight(&mut self, obs: &Observation) -> InFlight {
+        let sent = InFlight {
+            id: self.next_id,
+            t_obs: obs.t_obs,
+            t_sent: self.ctx.clock.now(),
+            sync_request: obs.sync_request,
+        };
+        self.next_id += 1;
+        sent
     }
 
     /// Sync mode: a request that produced no plan must be asked again, or the arm would wait forever.
@@ -740,19 +795,19 @@ impl Link {
         }
         if response.request_id != sent.id {
             counters.invalid_responses.fetch_add(1, Ordering::Relaxed);
-            tracing::error!(
+            return Err(ProtocolViolation(format!(
                 "response id {} for request {}: stream out of order",
-                response.request_id,
-                sent.id
-            );
-            return Err(ProtocolViolation);
+                response.request_id, sent.id
+            )));
         }
         let chunk = match abp_proto::domain::Chunk::try_from(response) {
             Ok(chunk) => chunk,
             Err(e @ abp_proto::ApiError::Malformed { .. }) => {
                 counters.invalid_responses.fetch_add(1, Ordering::Relaxed);
-                tracing::error!("response {} is malformed: {e}", sent.id);
-                return Err(ProtocolViolation);
+                return Err(ProtocolViolation(format!(
+                    "response {} is malformed: {e}",
+                    sent.id
+                )));
             }
             Err(e) => {
                 counters.error_responses.fetch_add(1, Ordering::Relaxed);
@@ -764,13 +819,31 @@ impl Link {
         let (n, d) = (self.spec.num_control_points, self.spec.action_dim);
         if points.num_points != n || points.action_dim != d {
             counters.invalid_responses.fetch_add(1, Ordering::Relaxed);
-            tracing::error!(
+            return Err(ProtocolViolation(format!(
                 "response {} has {} x {} control points, expected {n} x {d}",
+                sent.id, points.num_points, points.action_dim,
+            )));
+        }
+        // Finite (checked above) is not enough: a point far outside the trained range would drive
+        // the arm at full speed into its joint limits. Refused like a non-finite response.
+        if let Some((i, &v)) = points.data.iter().enumerate().find(|&(i, &v)| {
+            let (lo, hi) = self.action_bounds[i % d];
+            !(lo <= f64::from(v) && f64::from(v) <= hi)
+        }) {
+            counters.invalid_responses.fetch_add(1, Ordering::Relaxed);
+            counters
+                .refused_out_of_range
+                .fetch_add(1, Ordering::Relaxed);
+            let (lo, hi) = self.action_bounds[i % d];
+            return Err(ProtocolViolation(format!(
+                "response {} control point {} (point {}, dimension {}) is outside the model's action range \
+                 widened by {} ranges, [{lo:.6}, {hi:.6}] (--action-range-margin)",
                 sent.id,
-                points.num_points,
-                points.action_dim,
-            );
-            return Err(ProtocolViolation);
+                v,
+                i / d,
+                i % d,
+                self.config.action_range_margin
+            )));
         }
         let predicted = DMatrix::from_row_iterator(n, d, points.data.iter().map(|&v| f64::from(v)));
         let placed = self.place(predicted, sent);
@@ -960,9 +1033,9 @@ enum Served {
     Refused,
 }
 
-/// A response broke the protocol; the session must be replaced.
+/// A response broke the protocol (the cause, for the log); the session must be replaced.
 #[derive(Debug)]
-struct ProtocolViolation;
+struct ProtocolViolation(String);
 
 #[cfg(test)]
 mod tests;

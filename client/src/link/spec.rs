@@ -12,6 +12,35 @@ use crate::robot::RobotProfile;
 /// Largest relative difference between the spec's knots and the clamped uniform knots of DESIGN.md.
 pub const KNOT_TOLERANCE: f64 = 1e-9;
 
+/// Sane bounds on what a served spec may ask the client to allocate or run. A spec outside them is
+/// refused with one line before anything is sized from it: a hostile or broken server must not make
+/// the robot PC allocate gigabytes or freeze its control loop.
+pub mod bounds {
+    /// Most action dimensions (and state width): the control tick's fixed-size records hold this many.
+    pub const MAX_ACTION_DIM: usize = crate::control::record::MAX_DOF;
+    /// Most state vectors per observation (the paper uses 8).
+    pub const MAX_STATE_HISTORY: usize = 256;
+    /// Most control points per chunk.
+    pub const MAX_CONTROL_POINTS: usize = 256;
+    /// Most chunk steps P + H (the executed-history ring and CCR windows scale with it).
+    pub const MAX_CHUNK_STEPS: usize = 4096;
+    /// Highest chunk rate, Hz (a 1 kHz servo loop is the fastest arm the client drives).
+    pub const MAX_CONTROL_RATE_HZ: f64 = 1000.0;
+    /// Shortest future a chunk must cover past its observation, s: `(T - 1 - P) / rate` shorter than
+    /// this makes every reply over a real network stale.
+    pub const MIN_CHUNK_FUTURE_S: f64 = 0.1;
+    /// Most extra tensors.
+    pub const MAX_EXTRAS: usize = 32;
+    /// Most values in one extra tensor.
+    pub const MAX_EXTRA_VALUES: usize = 65_536;
+    /// Most cameras.
+    pub const MAX_CAMERAS: usize = 8;
+    /// Longest camera side, pixels.
+    pub const MAX_CAMERA_SIDE: u32 = 4096;
+    /// Highest spline degree (abp-spline's limit).
+    pub const MAX_DEGREE: usize = abp_spline::MAX_DEGREE;
+}
+
 /// Why a model spec is malformed or does not fit this robot.
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
 pub enum SpecError {
@@ -77,6 +106,10 @@ pub struct ModelSpec {
     pub ccr: CcrConfig,
     /// Largest request in bytes (0 = unknown).
     pub max_request_bytes: u64,
+    /// Lowest value per action dimension the model was trained on.
+    pub action_min: Vec<f64>,
+    /// Highest value per action dimension the model was trained on.
+    pub action_max: Vec<f64>,
 }
 
 impl ModelSpec {
@@ -90,11 +123,13 @@ impl ModelSpec {
         Self::from_domain(&domain)
     }
 
-    /// Converts and checks abp-proto's domain spec (see [`ModelSpec::from_wire`]).
+    /// Converts and checks abp-proto's domain spec (see [`ModelSpec::from_wire`]); refuses a spec
+    /// outside the client's [`bounds`] before anything is allocated from it.
     ///
     /// # Errors
     /// [`SpecError::Malformed`].
     pub fn from_domain(spec: &PolicySpec) -> Result<Self, SpecError> {
+        check_bounds(spec)?;
         let out = Self {
             name: spec.model_name.clone(),
             version: spec.model_version.clone(),
@@ -127,6 +162,8 @@ impl ModelSpec {
                 last_point_weight: spec.ccr.last_point_weight,
             },
             max_request_bytes: spec.max_request_bytes,
+            action_min: spec.action_min.iter().map(|&v| f64::from(v)).collect(),
+            action_max: spec.action_max.iter().map(|&v| f64::from(v)).collect(),
         };
         let positive = [
             ("action_dim", out.action_dim),
@@ -144,6 +181,12 @@ impl ModelSpec {
             return Err(SpecError::Malformed(format!(
                 "control_rate_hz = {} must be > 0",
                 out.control_rate_hz
+            )));
+        }
+        if let Some(d) = (0..out.action_dim).find(|&d| out.action_min[d] >= out.action_max[d]) {
+            return Err(SpecError::Malformed(format!(
+                "action range of dimension {d} is [{}, {}]: min must be below max",
+                out.action_min[d], out.action_max[d]
             )));
         }
         if let Some(&d) = out.refit_dims.iter().find(|&&d| d >= out.action_dim) {
@@ -170,6 +213,16 @@ impl ModelSpec {
             )));
         }
         Ok(out)
+    }
+
+    /// The interval each action dimension's control points must lie in: the trained range widened
+    /// by `margin` range widths on either side.
+    pub fn action_bounds(&self, margin: f64) -> Vec<(f64, f64)> {
+        self.action_min
+            .iter()
+            .zip(&self.action_max)
+            .map(|(&lo, &hi)| (lo - margin * (hi - lo), hi + margin * (hi - lo)))
+            .collect()
     }
 
     /// Chunk length T = P + H.
@@ -290,6 +343,87 @@ impl ModelSpec {
     }
 }
 
+/// One line naming the first value of `spec` outside the client's [`bounds`].
+fn check_bounds(spec: &PolicySpec) -> Result<(), SpecError> {
+    use bounds::*;
+    let too_big = |what: &str, v: String, max: String| {
+        Err(SpecError::Malformed(format!(
+            "{what} = {v} is beyond this client's bound of {max}; refusing the model before sizing anything from it"
+        )))
+    };
+    let o = &spec.observation;
+    let s = &spec.spline;
+    let counts = [
+        ("action_dim", spec.action_dim(), MAX_ACTION_DIM),
+        ("observation.state_dim", o.state_dim, MAX_ACTION_DIM),
+        (
+            "observation.state_history",
+            o.state_history,
+            MAX_STATE_HISTORY,
+        ),
+        ("spline.degree", s.degree, MAX_DEGREE),
+        (
+            "spline.num_control_points",
+            s.num_control_points,
+            MAX_CONTROL_POINTS,
+        ),
+        ("spline.history_steps", s.history_steps, MAX_CHUNK_STEPS),
+        ("spline.horizon_steps", s.horizon_steps, MAX_CHUNK_STEPS),
+        (
+            "spline.history_steps + horizon_steps",
+            s.history_steps.saturating_add(s.horizon_steps),
+            MAX_CHUNK_STEPS,
+        ),
+        ("observation.extras (count)", o.extras.len(), MAX_EXTRAS),
+        ("observation.cameras (count)", o.cameras.len(), MAX_CAMERAS),
+    ];
+    for (what, v, max) in counts {
+        if v > max {
+            return too_big(what, v.to_string(), max.to_string());
+        }
+    }
+    for e in &o.extras {
+        let values = e
+            .shape
+            .iter()
+            .try_fold(1usize, |n, &d| n.checked_mul(d))
+            .unwrap_or(usize::MAX);
+        if values > MAX_EXTRA_VALUES {
+            return too_big(
+                &format!("extra `{}` shape {:?} (values)", e.name, e.shape),
+                values.to_string(),
+                MAX_EXTRA_VALUES.to_string(),
+            );
+        }
+    }
+    for c in &o.cameras {
+        if c.width.max(c.height) > MAX_CAMERA_SIDE {
+            return too_big(
+                &format!("camera `{}` size", c.name),
+                format!("{}x{}", c.width, c.height),
+                format!("{MAX_CAMERA_SIDE} pixels a side"),
+            );
+        }
+    }
+    let rate = spec.control_rate_hz;
+    if !(rate.is_finite() && rate > 0.0 && rate <= MAX_CONTROL_RATE_HZ) {
+        return too_big(
+            "control_rate_hz",
+            rate.to_string(),
+            format!("{MAX_CONTROL_RATE_HZ} Hz"),
+        );
+    }
+    let future_s = (s.history_steps + s.horizon_steps) as f64 - 1.0 - s.history_steps as f64;
+    let future_s = future_s / rate;
+    if future_s < MIN_CHUNK_FUTURE_S {
+        return Err(SpecError::Malformed(format!(
+            "a chunk reaches only {future_s:.3e} s past its observation ((horizon_steps - 1) / control_rate_hz              = ({} - 1) / {rate}); below {MIN_CHUNK_FUTURE_S} s every reply would be stale",
+            s.horizon_steps
+        )));
+    }
+    Ok(())
+}
+
 #[cfg(test)]
 pub(crate) mod tests {
     #![allow(clippy::unwrap_used)] // tests: a failed unwrap is a failed test
@@ -394,6 +528,87 @@ pub(crate) mod tests {
                 .to_string()
                 .contains("cameras")
         );
+    }
+
+    #[test]
+    fn refuses_specs_beyond_the_client_bounds_with_one_line() {
+        type Edit = fn(&mut v1::PolicySpec);
+        let cases: [(Edit, &str); 8] = [
+            (
+                |w| w.observation.as_mut().unwrap().state_history = 100_000_000,
+                "observation.state_history = 100000000 is beyond this client's bound of 256",
+            ),
+            (
+                |w| w.spline.as_mut().unwrap().horizon_steps = 1 << 30,
+                "spline.horizon_steps = 1073741824 is beyond this client's bound of 4096",
+            ),
+            (
+                |w| {
+                    let s = w.spline.as_mut().unwrap();
+                    (s.degree, s.num_control_points, s.knots) = (9, 20, vec![0.0; 30]);
+                },
+                "spline.degree = 9 is beyond this client's bound of 7",
+            ),
+            (
+                |w| w.control_rate_hz = 1e300,
+                "control_rate_hz = 1000000000000000",
+            ),
+            (
+                // 1 kHz is allowed, but then a 32-step horizon covers 31 ms: every reply stale.
+                |w| w.control_rate_hz = 1000.0,
+                "a chunk reaches only 3.100e-2 s past its observation",
+            ),
+            (
+                |w| {
+                    w.observation.as_mut().unwrap().extras[0].shape = vec![1 << 20; 4];
+                },
+                "extra `goal` shape [1048576, 1048576, 1048576, 1048576] (values) = 18446744073709551615",
+            ),
+            (
+                |w| {
+                    w.observation
+                        .as_mut()
+                        .unwrap()
+                        .cameras
+                        .push(v1::CameraSpec {
+                            name: "huge".into(),
+                            width: 100_000,
+                            height: 10,
+                        });
+                },
+                "camera `huge` size = 100000x10 is beyond this client's bound of 4096 pixels a side",
+            ),
+            (
+                |w| {
+                    w.observation.as_mut().unwrap().extras = (0..33)
+                        .map(|i| v1::TensorSpec {
+                            name: format!("e{i}"),
+                            shape: vec![1],
+                        })
+                        .collect();
+                },
+                "observation.extras (count) = 33 is beyond this client's bound of 32",
+            ),
+        ];
+        for (edit, want) in cases {
+            let mut wire = oracle_wire_spec();
+            edit(&mut wire);
+            let err = ModelSpec::from_wire(wire).unwrap_err().to_string();
+            assert!(err.contains(want), "{err}\n  does not contain: {want}");
+            assert!(!err.contains('\n'), "{err}");
+        }
+    }
+
+    #[test]
+    fn action_bounds_widen_the_trained_range() {
+        let spec = ModelSpec::from_wire(oracle_wire_spec()).unwrap();
+        assert_eq!(spec.action_bounds(0.1)[0], (-2.4, 2.4));
+        let mut wire = oracle_wire_spec();
+        wire.action_max[2] = -2.0;
+        assert!(matches!(
+            ModelSpec::from_wire(wire),
+            Err(SpecError::Malformed(m)) if m.contains("dimension 2")
+        ));
     }
 
     #[test]

@@ -54,6 +54,7 @@ fn link_with_observations(
         steps: None,
         backoff_initial: BACKOFF_INITIAL,
         backoff_max: BACKOFF_MAX,
+        action_range_margin: DEFAULT_ACTION_RANGE_MARGIN,
     };
     (
         Link::new(config, spec, ctx).unwrap(),

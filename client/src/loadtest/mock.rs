@@ -184,6 +184,7 @@ impl MockRobot {
                 steps: None,
                 backoff_initial: settings.backoff_initial,
                 backoff_max: settings.backoff_max,
+                action_range_margin: crate::link::DEFAULT_ACTION_RANGE_MARGIN,
             },
             spec.clone(),
             LinkContext {

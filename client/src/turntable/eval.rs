@@ -306,7 +306,7 @@ impl EvalSummary {
             starved_ticks: total(|r| r.starved_ticks),
             sync_wait_ticks: total(|r| r.sync_wait_ticks),
             missed_deadlines: total(|r| r.missed_deadlines),
-            limit_violations: total(|r| r.position_limit_violations + r.velocity_limit_violations),
+            limit_violations: total(RunReport::limit_violations),
         }
     }
 }
@@ -431,6 +431,8 @@ fn session_config(
         backoff_initial: BACKOFF_INITIAL,
         backoff_max: BACKOFF_MAX,
         startup_timeout: config.startup_timeout,
+        action_range_margin: crate::link::DEFAULT_ACTION_RANGE_MARGIN,
+        max_link_down_share: crate::session::DEFAULT_MAX_LINK_DOWN_SHARE,
     }
 }
 
