@@ -53,15 +53,19 @@ def test_training_lowers_validation_loss_and_checkpoints_reload(tmp_path: Path) 
 
     model, spec, ckpt = load_checkpoint(Path(summary["last"]))
     assert ckpt["step"] == 150
-    assert spec.extras == [{"name": "phase", "shape": [1]}]
+    assert [(e["name"], e["shape"]) for e in spec.extras] == [("phase", [1])]
     assert spec.action_names == ["a0", "a1"] and spec.control_rate_hz == 30.0
     assert spec.refit_dims == [0, 1]
-    # The extra's min-max stats are baked into the encoder (it receives extras raw).
+    # The extra's min-max stats are baked into the encoder (it receives extras raw), and policy.json
+    # records the same range so the server can refuse values far outside it.
     train_eps, val_eps = split_episodes(load_episodes(tmp_path / "data"), 0.25, 1)
     assert len(train_eps.episodes) == 9 and len(val_eps.episodes) == 3
     phase = np.concatenate([ep.extras["phase"] for ep in train_eps.episodes])
     np.testing.assert_allclose(model.encoder.extra_low_phase.numpy(), phase.min(0), rtol=1e-6)
     np.testing.assert_allclose(model.encoder.extra_high_phase.numpy(), phase.max(0), rtol=1e-6)
+    extra_json = spec.to_json()["observation"]["extras"][0]
+    np.testing.assert_allclose(extra_json["min"], phase.min(0), rtol=1e-6)
+    np.testing.assert_allclose(extra_json["max"], phase.max(0), rtol=1e-6)
     # Sampled chunks on the held-out episodes beat holding the current action for the whole horizon.
     report = evaluate(Path(summary["last"]), stride=2)
     assert report.chunks == 3 * 20
