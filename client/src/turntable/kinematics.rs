@@ -288,8 +288,8 @@ mod tests {
     fn rest_pose_matches_the_vendor_figure() {
         let kin = PiperKinematics::piper();
         let flange = kin.base_from_flange(&[0.0; NUM_JOINTS]);
-        // The documented pose, to the 0.1 mm the docs give; the exact value from the DH table is
-        // (56.1275, 0, 213.2663) mm.
+        // The documented pose, to the 0.1 mm the docs give (the exact pose is checked against numpy
+        // in robot::piper::kinematics).
         assert!(
             (flange[(0, 3)] - 56.1 * MM).abs() < 0.05 * MM,
             "x = {}",
@@ -353,10 +353,19 @@ mod tests {
                 "q {q:?}: {got_z} vs {approach}"
             );
         }
-        // J1 at +90° turns the rest pose onto the +y axis: (0, 56.1275, 213.2663) mm.
-        let p = kin.base_from_flange(&[std::f64::consts::FRAC_PI_2, 0.0, 0.0, 0.0, 0.0, 0.0]);
-        assert!(p[(0, 3)].abs() < 1e-12);
-        assert!((p[(1, 3)] - 0.056_127_5).abs() < 1e-7, "y = {}", p[(1, 3)]);
+        // In metres, every pose equals numpy's evaluation of the DH table in mm, scaled (J1 at +90°
+        // among them turns the rest pose onto the +y axis).
+        for (q, want_mm) in crate::robot::piper::kinematics::tests::numpy_reference() {
+            let p = kin.base_from_flange(&q);
+            for (axis, row) in want_mm.iter().take(3).enumerate() {
+                let want_m = row[3] * MM;
+                assert!(
+                    (p[(axis, 3)] - want_m).abs() < 1e-12,
+                    "q {q:?} axis {axis}: {} vs numpy {want_m}",
+                    p[(axis, 3)]
+                );
+            }
+        }
     }
 
     #[test]

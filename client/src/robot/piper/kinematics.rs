@@ -140,44 +140,66 @@ pub fn flange_pose(q_rad: &[f64; NUM_JOINTS]) -> FlangePose {
 }
 
 #[cfg(test)]
-mod tests {
+pub(crate) mod tests {
     use super::*;
     use proptest::prelude::*;
 
-    #[test]
-    fn zero_pose_matches_the_documented_flange() {
-        // piper.md: at q = 0 the flange is at about (56.1, 0, 213.3) mm with rpy (0, 85°, 0).
-        let pose = flange_pose(&[0.0; NUM_JOINTS]);
-        let p = pose.position_mm;
-        assert!((p.x - 56.1275).abs() < 1e-3, "{p}");
-        assert!(p.y.abs() < 1e-9, "{p}");
-        assert!((p.z - 213.2663).abs() < 1e-3, "{p}");
-        let (roll, pitch, yaw) = pose.rpy_rad();
-        assert!(roll.abs() < 1e-9 && yaw.abs() < 1e-9, "{roll} {yaw}");
-        assert!((pitch - 85f64.to_radians()).abs() < 1e-9, "{pitch}");
+    /// `client/tests/fixtures/piper_fk.json`: numpy composing piper.md's DH table from elementary
+    /// transforms (`make_piper_fk.py`), at full precision.
+    pub(crate) fn numpy_reference() -> Vec<([f64; NUM_JOINTS], [[f64; 4]; 4])> {
+        #[derive(serde::Deserialize)]
+        struct Case {
+            q_rad: [f64; NUM_JOINTS],
+            base_from_flange_mm: [[f64; 4]; 4],
+        }
+        #[derive(serde::Deserialize)]
+        struct Fixture {
+            cases: Vec<Case>,
+        }
+        let path = concat!(env!("CARGO_MANIFEST_DIR"), "/tests/fixtures/piper_fk.json");
+        let text = std::fs::read_to_string(path).unwrap_or_else(|e| panic!("{path}: {e}"));
+        let fixture: Fixture =
+            serde_json::from_str(&text).unwrap_or_else(|e| panic!("{path}: {e}"));
+        fixture
+            .cases
+            .into_iter()
+            .map(|c| (c.q_rad, c.base_from_flange_mm))
+            .collect()
     }
 
     #[test]
-    fn matches_an_independent_numpy_evaluation() {
-        // numpy, the same table composed link by link, at the codec's golden q.
-        let m = base_from_flange_matrix(&[0.2, 0.2, -0.2, 0.3, -0.2, 0.5]);
-        #[rustfmt::skip]
-        let expected = [
-            [8.68176233e-02, -2.92464242e-01, 9.52327343e-01, 6.58536644e+01],
-            [7.44270344e-01, 6.54473088e-01, 1.33141398e-01, 7.89785170e+00],
-            [-6.62211715e-01, 6.97229979e-01, 2.74492260e-01, 2.85650250e+02],
-            [0.0, 0.0, 0.0, 1.0],
-        ];
-        for (i, row) in expected.iter().enumerate() {
-            for (j, &v) in row.iter().enumerate() {
-                // The reference is printed to 9 significant digits.
-                assert!(
-                    (m[(i, j)] - v).abs() < 1e-6 * v.abs().max(1.0),
-                    "({i},{j}) {} vs {v}",
-                    m[(i, j)]
-                );
+    fn matches_an_independent_numpy_evaluation_of_the_dh_table() {
+        let cases = numpy_reference();
+        assert!(cases.len() >= 6);
+        for (q, expected) in cases {
+            let m = base_from_flange_matrix(&q);
+            for (i, row) in expected.iter().enumerate() {
+                for (j, &v) in row.iter().enumerate() {
+                    // Rotation entries are unitless, translations in mm: both agree to rounding.
+                    assert!(
+                        (m[(i, j)] - v).abs() < 1e-9,
+                        "q {q:?} ({i},{j}): {} vs numpy {v}",
+                        m[(i, j)]
+                    );
+                }
             }
         }
+    }
+
+    #[test]
+    fn zero_pose_is_the_documented_flange() {
+        // piper.md: at q = 0 the flange is at about (56.1, 0, 213.3) mm with rpy (0, 85°, 0); the
+        // document rounds to 0.1 mm.
+        let pose = flange_pose(&[0.0; NUM_JOINTS]);
+        let p = pose.position_mm;
+        assert!(
+            (p.x - 56.1).abs() < 0.05 && p.y.abs() < 0.05 && (p.z - 213.3).abs() < 0.05,
+            "{p}"
+        );
+        let (roll, pitch, yaw) = pose.rpy_rad();
+        assert!(roll.abs() < 1e-9 && yaw.abs() < 1e-9, "{roll} {yaw}");
+        // 85° exactly: -172.22° - 102.78° + 360° leaves the flange pitched by 85°.
+        assert!((pitch - 85f64.to_radians()).abs() < 1e-9, "{pitch}");
     }
 
     #[test]
