@@ -459,25 +459,102 @@ mod tests {
         .unwrap()
     }
 
-    #[test]
-    fn braking_law_reaches_a_target_without_overshoot() {
-        // The tracking law of `track` for a still target: velocity toward it no faster than
-        // braking_speed(error), changing by at most accel * dt per step.
-        let (accel, dt_s) = (4.0, 1.0 / 30.0);
-        for distance in [1e-4, 0.01, 0.3, 2.0] {
-            let (mut x, mut v) = (0.0f64, 0.0f64);
-            for _ in 0..1000 {
-                let error = distance - x;
-                let goal = error.signum() * braking_speed(error.abs(), accel, dt_s);
-                let next_v = goal.clamp(v - accel * dt_s, v + accel * dt_s);
-                assert!((next_v - v).abs() <= accel * dt_s + 1e-12);
-                v = next_v;
-                x += v * dt_s;
-                assert!(x <= distance + 1e-9, "{distance}: overshoot to {x}");
+    /// Runs the expert's own `track` from rest at `start` toward `desired(k)` for `steps` ticks and
+    /// returns the commands; checks the velocity and acceleration fractions on every step.
+    fn run_track(
+        start: [f64; ACTION_DIM],
+        desired: impl Fn(usize) -> [f64; ACTION_DIM],
+        steps: usize,
+    ) -> Vec<[f64; ACTION_DIM]> {
+        let mut e = expert();
+        let dt_s = 1.0 / 30.0;
+        e.command = start;
+        e.command_velocity = [0.0; ACTION_DIM];
+        let mut out = Vec::with_capacity(steps);
+        for k in 0..steps {
+            let (now, before) = (desired(k), desired(k.saturating_sub(1)));
+            let v_before = e.command_velocity;
+            e.track(&now, &before, dt_s);
+            for (d, &v_prev) in v_before.iter().enumerate() {
+                let v_max = e.profile.max_velocity[d] * e.config.velocity_fraction;
+                let a_max = e.profile.max_acceleration[d] * e.config.acceleration_fraction;
+                let v = e.command_velocity[d];
+                assert!(
+                    v.abs() <= v_max * (1.0 + 1e-12),
+                    "step {k} dim {d}: {v} over {v_max}"
+                );
+                assert!(
+                    (v - v_prev).abs() <= a_max * dt_s * (1.0 + 1e-12),
+                    "step {k} dim {d}: velocity change {} over {}",
+                    v - v_prev,
+                    a_max * dt_s
+                );
             }
-            assert!((x - distance).abs() < 1e-9, "{distance}: stopped at {x}");
+            out.push(e.command);
         }
+        out
+    }
+
+    #[test]
+    fn tracking_reaches_a_still_target_without_overshoot() {
+        // Each joint its own distance, from a fraction of a millimetre's worth to most of its range.
+        let start = [0.0, 0.5, -0.5, 0.0, 0.0, 0.0, 0.0];
+        let target = [1e-4, 2.5, -2.4, 0.3, -1.0, 2.0, 1.0];
+        let commands = run_track(start, |_| target, 600);
+        for d in 0..ACTION_DIM {
+            let toward = (target[d] - start[d]).signum();
+            for (k, c) in commands.iter().enumerate() {
+                assert!(
+                    (c[d] - target[d]) * toward <= 1e-9,
+                    "dim {d} step {k}: overshoot to {} past {}",
+                    c[d],
+                    target[d]
+                );
+            }
+            let last = commands[commands.len() - 1][d];
+            assert!(
+                (last - target[d]).abs() < 1e-9,
+                "dim {d}: stopped at {last}"
+            );
+        }
+    }
+
+    #[test]
+    fn tracking_follows_a_moving_target_and_settles_on_it() {
+        // A target sweeping j1 at 0.5 rad/s (within 80 % of 3 rad/s) from 0.3 rad away: the command
+        // catches up, then moves with it at its speed exactly one tick's motion ahead (a command
+        // takes effect at the next tick, where the target will be by then).
+        let speed_rad_s = 0.5;
+        let desired = move |k: usize| {
+            let mut q = [0.0; ACTION_DIM];
+            q[0] = -1.5 + 0.3 + speed_rad_s * k as f64 / 30.0;
+            q
+        };
+        let mut start = [0.0; ACTION_DIM];
+        start[0] = -1.5;
+        let commands = run_track(start, desired, 150);
+        let tick_motion = speed_rad_s / 30.0;
+        for (k, c) in commands.iter().enumerate().skip(60) {
+            let ahead = c[0] - desired(k)[0];
+            assert!(
+                (ahead - tick_motion).abs() < 1e-9,
+                "step {k}: {ahead} rad ahead of the target"
+            );
+            let speed = (c[0] - commands[k - 1][0]) * 30.0;
+            assert!(
+                (speed - speed_rad_s).abs() < 1e-9,
+                "step {k}: {speed} rad/s"
+            );
+        }
+    }
+
+    #[test]
+    fn braking_speed_is_exact_at_its_end_points() {
+        let (accel, dt_s) = (4.0, 1.0 / 30.0);
         assert_eq!(braking_speed(0.0, accel, dt_s), 0.0);
+        // Under one step's worth of braking distance: arrive in one step.
+        let short = 0.5 * accel * dt_s * dt_s;
+        assert!((braking_speed(short, accel, dt_s) - short / dt_s).abs() < 1e-15);
         // Close to the continuous bound sqrt(2 a d) for long distances.
         let long = braking_speed(2.0, accel, dt_s);
         assert!(long < 4.0 && long > 4.0 - accel * dt_s, "{long}");
