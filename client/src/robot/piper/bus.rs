@@ -191,33 +191,34 @@ fn map_io(interface: &str, source: io::Error) -> BusError {
     }
 }
 
+/// What a failed `socket(AF_CAN)` probe means: no SocketCAN in this kernel, or another I/O error.
+fn probe_error(interface: &str, source: io::Error) -> BusError {
+    let interface = interface.to_owned();
+    if source.raw_os_error() == Some(errno::EAFNOSUPPORT) {
+        BusError::NoSocketCan { interface, source }
+    } else {
+        BusError::Io { interface, source }
+    }
+}
+
+/// What a failed open of a named interface means: no such interface, or another I/O error.
+fn open_error(interface: &str, source: io::Error) -> BusError {
+    let interface = interface.to_owned();
+    if source.raw_os_error() == Some(errno::ENODEV) {
+        BusError::NoInterface { interface, source }
+    } else {
+        BusError::Io { interface, source }
+    }
+}
+
 /// Checks that the kernel has SocketCAN, then opens and configures a raw socket on `interface`.
 fn open_socket(interface: &str) -> Result<CanSocket, BusError> {
     // Interface index 0 is "any interface" for a raw CAN socket: this probe fails only when AF_CAN
     // itself is missing, which a lookup of the name alone would report as a missing device.
     if let Err(source) = CanSocket::open_iface(0) {
-        return Err(if source.raw_os_error() == Some(errno::EAFNOSUPPORT) {
-            BusError::NoSocketCan {
-                interface: interface.to_owned(),
-                source,
-            }
-        } else {
-            BusError::Io {
-                interface: interface.to_owned(),
-                source,
-            }
-        });
+        return Err(probe_error(interface, source));
     }
-    let socket = CanSocket::open(interface).map_err(|source| match source.raw_os_error() {
-        Some(errno::ENODEV) => BusError::NoInterface {
-            interface: interface.to_owned(),
-            source,
-        },
-        _ => BusError::Io {
-            interface: interface.to_owned(),
-            source,
-        },
-    })?;
+    let socket = CanSocket::open(interface).map_err(|source| open_error(interface, source))?;
     let io = |source| BusError::Io {
         interface: interface.to_owned(),
         source,
@@ -564,9 +565,38 @@ mod tests {
     }
 
     #[test]
-    fn opening_a_real_interface_fails_with_a_clear_error() {
-        // This host has no SocketCAN (AF_CAN refused); on a host that has it but no such interface,
-        // the name lookup fails instead. Either way: an error naming the interface, no panic.
+    fn open_failures_are_classified_by_errno() {
+        // The kernel's answers, synthesized: whatever this host has, each maps to its own error.
+        let no_af_can = probe_error("can0", io::Error::from_raw_os_error(errno::EAFNOSUPPORT));
+        assert!(
+            matches!(no_af_can, BusError::NoSocketCan { .. }),
+            "{no_af_can:?}"
+        );
+        assert!(
+            no_af_can
+                .to_string()
+                .starts_with("CAN interface can0: this host has no SocketCAN")
+        );
+        let denied = probe_error("can0", io::Error::from_raw_os_error(libc::EACCES));
+        assert!(matches!(denied, BusError::Io { .. }), "{denied:?}");
+        let missing = open_error("can7", io::Error::from_raw_os_error(errno::ENODEV));
+        assert!(
+            matches!(missing, BusError::NoInterface { .. }),
+            "{missing:?}"
+        );
+        assert!(
+            missing
+                .to_string()
+                .contains("ip link set can7 type can bitrate 1000000")
+        );
+        let other = open_error("can7", io::Error::from_raw_os_error(libc::EPERM));
+        assert!(matches!(other, BusError::Io { .. }), "{other:?}");
+    }
+
+    #[test]
+    fn opening_an_interface_that_cannot_exist_fails_with_a_clear_error() {
+        // No host has this interface: without SocketCAN the probe fails, with it the name lookup.
+        // Either way: an error naming the interface, no panic.
         let err = SocketCanBus::open("abpcan9").unwrap_err();
         let text = err.to_string();
         assert!(text.contains("abpcan9"), "{text}");

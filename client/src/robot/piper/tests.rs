@@ -805,19 +805,20 @@ fn check_reports_firmware_limits_and_state_then_stands_down() {
 }
 
 #[test]
-fn opening_a_real_interface_on_this_host_fails_with_one_clear_line() {
-    let err = PiperRobot::open(&PiperConfig::new("can0")).unwrap_err();
+fn opening_an_interface_that_cannot_exist_fails_with_one_clear_line() {
+    // A name no host has, so the test means the same on a robot PC with a real can0.
+    let err = PiperRobot::open(&PiperConfig::new("abpnosuch0")).unwrap_err();
     let RobotError::NotAvailable(msg) = &err else {
         panic!("expected NotAvailable, got {err:?}");
     };
     assert!(!err.to_string().contains('\n'));
-    assert!(msg.starts_with("CAN interface can0"), "{msg}");
-    // This host refuses AF_CAN; a host with SocketCAN but no adapter reports the missing interface.
+    assert!(msg.starts_with("CAN interface abpnosuch0"), "{msg}");
+    // Without SocketCAN the probe fails; with it, the name lookup (bus.rs tests each errno).
     assert!(
         msg.contains("this host has no SocketCAN") || msg.contains("does not exist"),
         "{msg}"
     );
-    let err = check(&PiperConfig::new("can0")).unwrap_err();
+    let err = check(&PiperConfig::new("abpnosuch0")).unwrap_err();
     assert!(matches!(err, RobotError::NotAvailable(_)), "{err:?}");
 }
 
