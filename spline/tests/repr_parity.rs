@@ -10,8 +10,11 @@ use std::process::Command;
 
 use serde_json::Value;
 
-/// Relative agreement required with the reference computation.
-const RELATIVE_TOLERANCE: f64 = 0.01;
+/// Relative agreement required with the numpy/scipy reference on the same data (observed: ~1e-14).
+const RELATIVE_TOLERANCE: f64 = 1e-9;
+/// Relative agreement of figures from an episode's CSV with the same episode's `.npy`: the CSV holds the
+/// actions rounded to its printed digits (observed: 9.2e-7 on the 256-bin error).
+const CSV_RELATIVE_TOLERANCE: f64 = 1e-5;
 
 const BIN: &str = env!("CARGO_BIN_EXE_abp-repr");
 
@@ -61,7 +64,7 @@ fn figures(value: &Value) -> Vec<(String, f64)> {
     out
 }
 
-fn assert_agree(actual: &Value, expected: &Value) {
+fn assert_agree(actual: &Value, expected: &Value, tolerance: f64) {
     assert_eq!(actual["chunks"], expected["chunks"], "chunk count");
     let actual = figures(actual);
     let expected = figures(expected);
@@ -78,7 +81,7 @@ fn assert_agree(actual: &Value, expected: &Value) {
     for ((key, a), (_, e)) in actual.iter().zip(&expected) {
         let relative = (a - e).abs() / e.abs();
         assert!(
-            relative <= RELATIVE_TOLERANCE,
+            relative <= tolerance,
             "{key}: {a} vs reference {e} ({relative:.2e})"
         );
     }
@@ -95,7 +98,7 @@ fn figures_match_the_numpy_reference_on_g1_arm_real() {
             .expect("parse");
     let actual = run_json(&data_dir(), &["--cols", "7:14", "--stride", "40"]);
     assert_eq!(actual["chunks"], 185);
-    assert_agree(&actual, &expected);
+    assert_agree(&actual, &expected, RELATIVE_TOLERANCE);
     // The definitions' qualitative claims on real data: the spline is smoother than the raw actions.
     let raw = &actual["smoothness"]["raw"];
     let spline = &actual["smoothness"]["bspline"];
@@ -121,7 +124,7 @@ fn csv_episodes_give_the_npy_figures() {
     let from_npy = run_json(npy_only.path(), &args);
     // Episodes of 479, 393 and 343 steps, stride 20: starts 0..=420, 0..=340, 0..=300: 22 + 18 + 16.
     assert_eq!(from_npy["chunks"], 56);
-    assert_agree(&from_csv, &from_npy);
+    assert_agree(&from_csv, &from_npy, CSV_RELATIVE_TOLERANCE);
 }
 
 #[test]
