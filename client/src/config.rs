@@ -589,7 +589,6 @@ fn piper_config(
 
 #[cfg(test)]
 mod tests {
-    #![allow(clippy::unwrap_used)] // tests: a failed unwrap is a failed test
     use super::*;
 
     fn parse(args: &[&str]) -> RunArgs {

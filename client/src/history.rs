@@ -204,7 +204,6 @@ impl ExecutedHistory {
 
 #[cfg(test)]
 mod tests {
-    #![allow(clippy::unwrap_used)] // tests: a failed unwrap is a failed test
     use super::*;
     use std::sync::Arc;
 

@@ -282,7 +282,6 @@ fn trim_fusion_chain(plan: &Arc<Plan>, keep: usize) -> Arc<Plan> {
 
 #[cfg(test)]
 mod tests {
-    #![allow(clippy::unwrap_used)] // tests: a failed unwrap is a failed test
     use super::*;
     use crate::trajectory::{PlanSample, chunk_u};
     use approx::assert_abs_diff_eq;

@@ -217,7 +217,6 @@ fn fill_row(rec: &TickRecord, row: &mut Vec<String>) {
 
 #[cfg(test)]
 mod tests {
-    #![allow(clippy::unwrap_used)] // tests: a failed unwrap is a failed test
     use super::*;
 
     #[test]

@@ -215,7 +215,6 @@ pub fn fusion_weight(u: f64, switch_u: f64, window_steps: f64) -> f64 {
 
 #[cfg(test)]
 mod tests {
-    #![allow(clippy::unwrap_used)] // tests: a failed unwrap is a failed test
     use super::*;
     use abp_spline::BSplineBasis;
     use approx::assert_abs_diff_eq;

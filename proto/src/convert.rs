@@ -412,7 +412,6 @@ pub fn is_retryable(code: Code) -> bool {
 
 #[cfg(test)]
 mod tests {
-    #![allow(clippy::unwrap_used, clippy::expect_used)] // tests fail loudly on purpose
 
     use super::*;
 

@@ -287,7 +287,6 @@ fn gather(rx: &Receiver<Job>, jobs: &mut Vec<Job>, max_batch: usize, max_wait: D
 
 #[cfg(test)]
 mod tests {
-    #![allow(clippy::unwrap_used, clippy::expect_used)] // tests fail loudly on purpose
 
     use std::sync::mpsc;
 
@@ -297,7 +296,7 @@ mod tests {
     /// Answers request r with N x D copies of its id; reports each batch (ids, steps) before
     /// running it, then waits for the test to open the gate.
     struct GatedEcho {
-        started: mpsc::Sender<(Vec<u64>, u32)>,
+        started: mpsc::SyncSender<(Vec<u64>, u32)>,
         gate: mpsc::Receiver<()>,
     }
 
@@ -353,13 +352,14 @@ mod tests {
     struct Rig {
         batcher: Batcher,
         started: mpsc::Receiver<(Vec<u64>, u32)>,
-        gate: mpsc::Sender<()>,
+        gate: mpsc::SyncSender<()>,
         metrics: Arc<Metrics>,
     }
 
     fn rig(max_batch: usize, queue_capacity: usize) -> Rig {
-        let (started_tx, started) = mpsc::channel();
-        let (gate, gate_rx) = mpsc::channel();
+        // Bounded like every queue; far more than a test submits.
+        let (started_tx, started) = mpsc::sync_channel(64);
+        let (gate, gate_rx) = mpsc::sync_channel(64);
         let metrics = Arc::new(Metrics::new());
         let config = BatcherConfig {
             max_batch,

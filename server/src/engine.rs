@@ -479,7 +479,6 @@ impl BatchExecutor for PolicyRunner {
 
 #[cfg(test)]
 mod tests {
-    #![allow(clippy::unwrap_used, clippy::expect_used)] // tests fail loudly on purpose
 
     use super::*;
     use crate::package::tests::oracle_dir;

@@ -247,7 +247,6 @@ fn show((lo, hi): (f32, f32)) -> String {
 
 #[cfg(test)]
 mod tests {
-    #![allow(clippy::unwrap_used, clippy::expect_used)] // tests fail loudly on purpose
 
     use super::*;
 

@@ -202,7 +202,6 @@ fn providers(opts: &SessionOptions) -> Vec<(&'static str, ExecutionProviderDispa
 
 #[cfg(test)]
 pub(crate) mod tests {
-    #![allow(clippy::unwrap_used, clippy::expect_used)] // tests fail loudly on purpose
 
     use super::*;
 

@@ -149,7 +149,6 @@ pub fn euler_integrate<E>(
 
 #[cfg(test)]
 mod tests {
-    #![allow(clippy::unwrap_used, clippy::expect_used)] // tests fail loudly on purpose
 
     use super::*;
     use approx::assert_abs_diff_eq;

@@ -823,7 +823,6 @@ impl http_body::Body for GuardedBody {
 
 #[cfg(test)]
 mod tests {
-    #![allow(clippy::unwrap_used, clippy::expect_used)] // tests fail loudly on purpose
 
     use std::time::Duration;
 

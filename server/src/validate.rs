@@ -200,7 +200,6 @@ fn decode_jpeg(data: &[u8], width: u32, height: u32, field: &str) -> Result<Vec<
 
 #[cfg(test)]
 mod tests {
-    #![allow(clippy::unwrap_used, clippy::expect_used)] // tests fail loudly on purpose
 
     use super::*;
     use abp_proto::domain::{

@@ -229,7 +229,6 @@ impl ErrorAccumulator {
 #[cfg(test)]
 mod tests {
     // Test code: unexpected errors should fail loudly.
-    #![allow(clippy::unwrap_used)]
 
     use super::*;
 

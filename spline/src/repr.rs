@@ -380,7 +380,6 @@ pub fn evaluate_representations(
 #[cfg(test)]
 mod tests {
     // Test code: unexpected errors should fail loudly.
-    #![allow(clippy::unwrap_used)]
 
     use super::*;
 

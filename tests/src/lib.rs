@@ -38,6 +38,9 @@ use tonic_health::pb::health_client::HealthClient;
 pub const STARTUP_TIMEOUT: Duration = Duration::from_secs(30);
 /// How long the server may take from binding to reporting SERVING.
 pub const HEALTH_TIMEOUT: Duration = Duration::from_secs(30);
+/// Server output lines the harness keeps until a test reads them (bounded: a flood test must not
+/// grow the test's memory without limit).
+pub const OUTPUT_LINES_KEPT: usize = 65_536;
 /// Pause between health probes while waiting for SERVING.
 const HEALTH_POLL_INTERVAL: Duration = Duration::from_millis(50);
 /// How long [`ServerProcess::terminate`] and `Drop` wait after SIGTERM before SIGKILL.
@@ -243,12 +246,13 @@ pub fn run_to_exit_exact(args: &[&str], envs: &[(&str, &str)]) -> Result<ExitOut
         .stderr(Stdio::piped())
         .spawn()
         .map_err(|e| HarnessError::Process(format!("spawn {}: {e}", bin.display())))?;
-    let (tx, rx) = mpsc::channel();
+    // One message per stream: stdout and stderr, each read whole.
+    let (tx, rx) = mpsc::sync_channel(2);
     let (out_tx, err_tx) = (tx.clone(), tx);
     let stdout = child.stdout.take();
     let stderr = child.stderr.take();
     let read_all =
-        |src: Option<Box<dyn Read + Send>>, tx: mpsc::Sender<(bool, String)>, is_out: bool| {
+        |src: Option<Box<dyn Read + Send>>, tx: mpsc::SyncSender<(bool, String)>, is_out: bool| {
             std::thread::spawn(move || {
                 let mut text = String::new();
                 if let Some(mut s) = src {
@@ -375,7 +379,7 @@ impl ServerProcess {
         let mut child = cmd
             .spawn()
             .map_err(|e| HarnessError::Process(format!("spawn {}: {e}", bin.display())))?;
-        let (tx, rx) = mpsc::channel();
+        let (tx, rx) = mpsc::sync_channel(OUTPUT_LINES_KEPT);
         if let Some(stdout) = child.stdout.take() {
             spawn_line_reader(stdout, tx.clone());
         }
@@ -569,11 +573,13 @@ impl Drop for ServerProcess {
     }
 }
 
-fn spawn_line_reader<R: Read + Send + 'static>(source: R, tx: mpsc::Sender<String>) {
+/// Reads `source` line by line into `tx`, draining it to the end so the server never blocks on a full
+/// pipe; lines beyond [`OUTPUT_LINES_KEPT`] not yet taken by the test are dropped.
+fn spawn_line_reader<R: Read + Send + 'static>(source: R, tx: mpsc::SyncSender<String>) {
     std::thread::spawn(move || {
         for line in BufReader::new(source).lines() {
             let Ok(line) = line else { break };
-            if tx.send(line).is_err() {
+            if let Err(mpsc::TrySendError::Disconnected(_)) = tx.try_send(line) {
                 break;
             }
         }

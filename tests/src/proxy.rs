@@ -338,7 +338,6 @@ async fn pipe(
 
 #[cfg(test)]
 mod tests {
-    #![allow(clippy::unwrap_used, clippy::expect_used)] // tests: a failed unwrap is a failed test
     use super::*;
 
     /// An echo server on loopback.

@@ -1,5 +1,4 @@
 //! Tick-level tests on a manual clock with the simulated arm.
-#![allow(clippy::unwrap_used, clippy::expect_used)] // tests: a failed unwrap is a failed test
 
 use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, Ordering};

@@ -99,7 +99,6 @@ pub fn parse_named(text: &str) -> Result<(String, Vec<f32>), String> {
 
 #[cfg(test)]
 mod tests {
-    #![allow(clippy::unwrap_used)] // tests: a failed unwrap is a failed test
     use super::*;
 
     fn goal(v: f32) -> Extras {

@@ -426,7 +426,6 @@ fn check_bounds(spec: &PolicySpec) -> Result<(), SpecError> {
 
 #[cfg(test)]
 pub(crate) mod tests {
-    #![allow(clippy::unwrap_used)] // tests: a failed unwrap is a failed test
     use super::*;
 
     /// The oracle's spec as DESIGN.md states it.

@@ -1,5 +1,4 @@
 //! Placement of responses on the client clock: switch tick, u_sw, stale drops, the CCR window.
-#![allow(clippy::unwrap_used, clippy::expect_used)] // tests: a failed unwrap is a failed test
 
 use super::*;
 use crate::clock::ManualClock;

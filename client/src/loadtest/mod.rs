@@ -465,7 +465,6 @@ pub async fn find_capacity(
 
 #[cfg(test)]
 mod tests {
-    #![allow(clippy::unwrap_used)] // tests: a failed unwrap is a failed test
     use super::*;
     use crate::link::spec::tests::oracle_wire_spec;
 

@@ -252,7 +252,6 @@ impl Robot for SimArm {
 
 #[cfg(test)]
 mod tests {
-    #![allow(clippy::unwrap_used)] // tests: a failed unwrap is a failed test
     use super::*;
 
     fn quiet() -> SimConfig {

@@ -375,7 +375,6 @@ impl std::fmt::Display for Summary {
 
 #[cfg(test)]
 mod tests {
-    #![allow(clippy::unwrap_used, clippy::expect_used)] // tests: a failed unwrap is a failed test
     use super::*;
     use crate::turntable::scene::DYNAMIC_TURNTABLE_RPS;
 

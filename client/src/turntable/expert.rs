@@ -444,7 +444,6 @@ pub fn braking_speed(distance: f64, accel: f64, dt_s: f64) -> f64 {
 
 #[cfg(test)]
 mod tests {
-    #![allow(clippy::unwrap_used, clippy::expect_used)] // tests: a failed unwrap is a failed test
     use super::*;
     use crate::turntable::scene::TurntableScene;
     use std::time::Duration;

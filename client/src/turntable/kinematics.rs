@@ -270,7 +270,6 @@ fn tool_from_flange(base_from_flange: &Matrix4<f64>, tcp_from_flange_m: f64) -> 
 
 #[cfg(test)]
 mod tests {
-    #![allow(clippy::unwrap_used, clippy::expect_used)] // tests: a failed unwrap is a failed test
     use super::*;
     use nalgebra::Rotation3;
 

@@ -313,7 +313,6 @@ pub fn plot_trajectories(path: &Path, series: &TickSeries, title: &str) -> Resul
 
 #[cfg(test)]
 mod tests {
-    #![allow(clippy::unwrap_used, clippy::expect_used)] // tests: a failed unwrap is a failed test
     use super::*;
 
     fn write_csv(dir: &Path, body: &str) -> PathBuf {

@@ -294,7 +294,6 @@ impl RecordingWriter {
 
 #[cfg(test)]
 mod tests {
-    #![allow(clippy::unwrap_used, clippy::expect_used)] // tests: a failed unwrap is a failed test
     use super::*;
     use crate::robot::RobotProfile;
     use crate::turntable::episode::{EpisodeConfig, run_expert_episode};

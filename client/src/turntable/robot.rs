@@ -125,7 +125,6 @@ impl<R: Robot> Robot for TurntableRobot<R> {
 
 #[cfg(test)]
 mod tests {
-    #![allow(clippy::unwrap_used, clippy::expect_used)] // tests: a failed unwrap is a failed test
     use super::*;
     use crate::robot::sim::{SimArm, SimConfig};
     use crate::turntable::episode::{EpisodeConfig, episode_scene, run_episode_with};

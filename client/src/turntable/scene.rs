@@ -490,7 +490,6 @@ impl TurntableScene {
 
 #[cfg(test)]
 mod tests {
-    #![allow(clippy::unwrap_used, clippy::expect_used)] // tests: a failed unwrap is a failed test
     use super::*;
     use crate::turntable::kinematics::IkConfig;
 

@@ -491,7 +491,6 @@ impl CanBus for MemoryBus {
 #[cfg(test)]
 mod tests {
     // Tests may unwrap: a failure is the assertion.
-    #![allow(clippy::unwrap_used, clippy::expect_used)]
 
     use super::*;
 

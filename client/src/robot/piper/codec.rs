@@ -1292,7 +1292,6 @@ impl Command {
 #[cfg(test)]
 mod tests {
     // Tests may unwrap: a failure is the assertion.
-    #![allow(clippy::unwrap_used, clippy::expect_used)]
 
     use super::*;
     use proptest::prelude::*;

@@ -680,7 +680,6 @@ impl SimSetup {
 #[cfg(test)]
 mod tests {
     // Tests may unwrap: a failure is the assertion.
-    #![allow(clippy::unwrap_used, clippy::expect_used)]
 
     use super::*;
     use crate::robot::piper::codec::{MotionCtrl2, MotorEnable, MotorSelect};

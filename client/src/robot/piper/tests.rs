@@ -1,7 +1,6 @@
 //! Driver tests against the simulated Piper on the in-memory bus, in simulated time.
 
 // Tests may unwrap: a failure is the assertion.
-#![allow(clippy::unwrap_used, clippy::expect_used)]
 
 use std::sync::Arc;
 use std::time::Duration;

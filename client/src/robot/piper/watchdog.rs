@@ -281,7 +281,6 @@ impl Drop for WatchdogThread {
 #[cfg(test)]
 mod tests {
     // Tests may unwrap: a failure is the assertion.
-    #![allow(clippy::unwrap_used, clippy::expect_used)]
 
     use super::*;
     use crate::clock::ManualClock;
