@@ -16,6 +16,9 @@ use clap::{Parser, Subcommand};
 struct MainCli {
     #[command(subcommand)]
     command: MainCommand,
+    /// Log line format on stderr: `text` (colour only on a terminal) or `json` (one object a line).
+    #[arg(long, value_enum, default_value_t, global = true)]
+    log_format: abp_logging::LogFormat,
 }
 
 /// The library's sub-commands plus `loadtest`.
@@ -28,14 +31,8 @@ enum MainCommand {
 }
 
 fn main() -> std::process::ExitCode {
-    tracing_subscriber::fmt()
-        .with_env_filter(
-            tracing_subscriber::EnvFilter::try_from_default_env()
-                .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new("info")),
-        )
-        .with_writer(std::io::stderr)
-        .init();
     let cli = MainCli::parse();
+    abp_logging::init(cli.log_format, "info");
     let result = match cli.command {
         MainCommand::Base(Command::Run(args)) => run(&args),
         MainCommand::Base(Command::Piper {
@@ -48,7 +45,7 @@ fn main() -> std::process::ExitCode {
     match result {
         Ok(code) => code,
         Err(e) => {
-            eprintln!("abp-client: {e:#}");
+            eprintln!("abp-client: {}", abp_logging::error_chain(e.as_ref()));
             std::process::ExitCode::FAILURE
         }
     }

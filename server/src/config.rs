@@ -131,6 +131,9 @@ pub struct Cli {
     /// range checks; non-finite outputs are always refused) [default: 10].
     #[arg(long, value_name = "RANGES")]
     pub range_margin: Option<f64>,
+    /// Log line format on stderr: `text` (colour only on a terminal) or `json` (one object a line).
+    #[arg(long, value_enum, default_value_t)]
+    pub log_format: abp_logging::LogFormat,
 }
 
 /// The TOML file: every key optional, same names as the flags plus tuning keys.

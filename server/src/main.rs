@@ -1,7 +1,5 @@
 //! `abp-server`: the ABPolicy gRPC policy server. See `abp_server` for the parts.
 
-use std::io::IsTerminal as _;
-
 use anyhow::Context as _;
 use clap::Parser as _;
 
@@ -11,35 +9,16 @@ use abp_server::config::{Cli, ServerConfig};
 /// Log filter when `RUST_LOG` is unset: our info, ONNX Runtime's warnings only.
 const DEFAULT_LOG_FILTER: &str = "info,ort=warn";
 
-/// The chain of causes on one line, outermost first, skipping causes the message already quotes.
-fn one_line(e: &anyhow::Error) -> String {
-    let mut line = String::new();
-    for cause in e.chain() {
-        let text = cause.to_string();
-        if !line.contains(&text) {
-            if !line.is_empty() {
-                line.push_str(": ");
-            }
-            line.push_str(&text);
-        }
-    }
-    line.replace('\n', " ")
-}
-
 fn main() -> std::process::ExitCode {
-    tracing_subscriber::fmt()
-        .with_env_filter(
-            tracing_subscriber::EnvFilter::try_from_default_env()
-                .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new(DEFAULT_LOG_FILTER)),
-        )
-        .with_writer(std::io::stderr)
-        // Colour codes only on a terminal: log files and collectors get plain `key=value` lines.
-        .with_ansi(std::io::stderr().is_terminal())
-        .init();
-    match run(Cli::parse()) {
+    let cli = Cli::parse();
+    abp_logging::init(cli.log_format, DEFAULT_LOG_FILTER);
+    match run(cli) {
         Ok(()) => std::process::ExitCode::SUCCESS,
         Err(e) => {
-            eprintln!("abp-server: error: {}", one_line(&e));
+            eprintln!(
+                "abp-server: error: {}",
+                abp_logging::error_chain(e.as_ref())
+            );
             std::process::ExitCode::FAILURE
         }
     }

@@ -118,19 +118,8 @@ pub fn load_tls(files: &TlsFiles) -> Result<ServerTlsConfig, SecurityError> {
     }
     tonic::transport::Server::builder()
         .tls_config(tls.clone())
-        .map_err(|e| SecurityError::Tls(source_chain(&e)))?;
+        .map_err(|e| SecurityError::Tls(abp_logging::error_chain(&e)))?;
     Ok(tls)
-}
-
-fn source_chain(e: &dyn std::error::Error) -> String {
-    let mut text = e.to_string();
-    let mut cause = e.source();
-    while let Some(c) = cause {
-        text.push_str(": ");
-        text.push_str(&c.to_string());
-        cause = c.source();
-    }
-    text
 }
 
 /// The accepted bearer tokens, kept only as SHA-256 digests with their names.

@@ -131,6 +131,11 @@ async fn run_client(url: &str, duration_s: f64, extra: &[&str]) -> Run {
     .unwrap();
     let rows = read_csv(&csv);
     print_report("hostile", &report);
+    // stderr is a file here: one logging set-up, no colour codes outside a terminal.
+    assert!(
+        !stderr.contains('\u{1b}'),
+        "colour codes in the log file:\n{stderr}"
+    );
     Run {
         status,
         stderr,

@@ -43,23 +43,22 @@ async fn try_spec(url: String, tls: Option<ClientTlsConfig>) -> Result<v1::Polic
     if let Some(tls) = tls {
         endpoint = endpoint.tls_config(tls).map_err(|e| e.to_string())?;
     }
-    let channel = endpoint.connect().await.map_err(|e| error_chain(&e))?;
+    let channel = endpoint
+        .connect()
+        .await
+        .map_err(|e| abp_logging::error_chain(&e))?;
     PolicyServiceClient::new(channel)
         .get_policy_spec(v1::GetPolicySpecRequest {})
         .await
         .map(tonic::Response::into_inner)
-        .map_err(|s| format!("{:?}: {}: {}", s.code(), s.message(), error_chain(&s)))
-}
-
-fn error_chain(e: &dyn std::error::Error) -> String {
-    let mut text = e.to_string();
-    let mut cause = e.source();
-    while let Some(c) = cause {
-        text.push_str(": ");
-        text.push_str(&c.to_string());
-        cause = c.source();
-    }
-    text
+        .map_err(|s| {
+            format!(
+                "{:?}: {}: {}",
+                s.code(),
+                s.message(),
+                abp_logging::error_chain(&s)
+            )
+        })
 }
 
 /// One oracle `Predict` over `client`, checked against the closed form.

@@ -41,6 +41,9 @@ const PROGRESS_TEMPLATE: &str =
 struct Cli {
     #[command(subcommand)]
     command: Command,
+    /// Log line format on stderr: `text` (colour only on a terminal) or `json` (one object a line).
+    #[arg(long, value_enum, default_value_t, global = true)]
+    log_format: abp_logging::LogFormat,
 }
 
 #[derive(Debug, Subcommand)]
@@ -168,18 +171,13 @@ fn run(
 }
 
 fn main() -> ExitCode {
-    tracing_subscriber::fmt()
-        .with_env_filter(
-            tracing_subscriber::EnvFilter::try_from_default_env()
-                .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new("warn")),
-        )
-        .with_writer(std::io::stderr)
-        .init();
-    match run_cli(Cli::parse()) {
+    let cli = Cli::parse();
+    abp_logging::init(cli.log_format, "warn");
+    match run_cli(cli) {
         Ok(()) => ExitCode::SUCCESS,
         Err(err) => {
             // One line: the error and its causes.
-            eprintln!("abp-sim: {err:#}");
+            eprintln!("abp-sim: {}", abp_logging::error_chain(err.as_ref()));
             ExitCode::FAILURE
         }
     }

@@ -40,6 +40,9 @@ const GOALS: [[f32; 7]; 2] = [
 #[derive(Debug, Parser)]
 #[command(name = "abp-tick-jitter", version, about)]
 struct Args {
+    /// Log line format on stderr: `text` (colour only on a terminal) or `json` (one object a line).
+    #[arg(long, value_enum, default_value_t)]
+    log_format: abp_logging::LogFormat,
     /// Loop rate, Hz.
     #[arg(long, default_value_t = 30.0)]
     rate: f64,
@@ -58,14 +61,8 @@ struct Args {
 }
 
 fn main() -> anyhow::Result<()> {
-    tracing_subscriber::fmt()
-        .with_env_filter(
-            tracing_subscriber::EnvFilter::try_from_default_env()
-                .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new("warn")),
-        )
-        .with_writer(std::io::stderr)
-        .init();
     let args = Args::parse();
+    abp_logging::init(args.log_format, "warn");
     let priority = (args.realtime_priority > 0).then_some(args.realtime_priority);
     let (period_error, wake_late, compute, ticks, realtime) = match &args.server {
         Some(url) => session_run(&args, url, priority)?,

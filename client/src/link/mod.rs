@@ -304,7 +304,7 @@ pub async fn fetch_spec(url: &str) -> Result<(ModelSpec, Channel), LinkError> {
     let channel = tokio::time::timeout(RPC_TIMEOUT, endpoint(url)?.connect())
         .await
         .map_err(|_| unreachable("connect timed out".to_owned()))?
-        .map_err(|e| unreachable(format!("connect: {}", error_chain(&e))))?;
+        .map_err(|e| unreachable(format!("connect: {}", abp_logging::error_chain(&e))))?;
     let mut client = PolicyServiceClient::new(channel.clone());
     let spec = tokio::time::timeout(
         RPC_TIMEOUT,
@@ -376,7 +376,7 @@ async fn fetch_spec_at(
     let channel = tokio::time::timeout(RPC_TIMEOUT, pool.endpoint(target)?.connect())
         .await
         .map_err(|_| unreachable("connect timed out".to_owned()))?
-        .map_err(|e| unreachable(format!("connect: {}", error_chain(&e))))?;
+        .map_err(|e| unreachable(format!("connect: {}", abp_logging::error_chain(&e))))?;
     let mut client = pool.client(channel.clone());
     let spec = tokio::time::timeout(
         RPC_TIMEOUT,
@@ -399,21 +399,6 @@ async fn fetch_spec_at(
     })?
     .into_inner();
     Ok((ModelSpec::from_wire(spec)?, channel))
-}
-
-/// `error: cause: cause ...`, so a transport error says what really failed (e.g. connection refused).
-fn error_chain(e: &dyn std::error::Error) -> String {
-    let mut text = e.to_string();
-    let mut source = e.source();
-    while let Some(cause) = source {
-        let cause_text = cause.to_string();
-        if !text.contains(&cause_text) {
-            text.push_str(": ");
-            text.push_str(&cause_text);
-        }
-        source = cause.source();
-    }
-    text
 }
 
 /// A request in flight.

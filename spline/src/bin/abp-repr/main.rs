@@ -8,7 +8,6 @@
 
 mod dataset;
 
-use std::io::IsTerminal;
 use std::path::PathBuf;
 use std::time::Instant;
 
@@ -32,6 +31,9 @@ const DEFAULT_RATE_HZ: f64 = 30.0;
 #[derive(Debug, Parser)]
 #[command(version)]
 struct Args {
+    /// Log line format on stderr: `text` (colour only on a terminal) or `json` (one object a line).
+    #[arg(long, value_enum, default_value_t)]
+    log_format: abp_logging::LogFormat,
     /// Directory of episode_*_action.npy or episode_*_action.csv files.
     #[arg(long)]
     data: PathBuf,
@@ -280,19 +282,12 @@ fn run(args: &Args) -> Result<()> {
 }
 
 fn main() -> std::process::ExitCode {
-    tracing_subscriber::fmt()
-        .with_writer(std::io::stderr)
-        .with_ansi(std::io::stderr().is_terminal())
-        .with_env_filter(
-            tracing_subscriber::EnvFilter::try_from_default_env()
-                .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new("info")),
-        )
-        .init();
     let args = Args::parse();
+    abp_logging::init(args.log_format, "info");
     match run(&args) {
         Ok(()) => std::process::ExitCode::SUCCESS,
         Err(e) => {
-            eprintln!("abp-repr: {e:#}");
+            eprintln!("abp-repr: {}", abp_logging::error_chain(e.as_ref()));
             std::process::ExitCode::FAILURE
         }
     }
