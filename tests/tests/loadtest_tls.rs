@@ -6,6 +6,8 @@
 
 #![allow(clippy::unwrap_used, clippy::expect_used)] // a failed test should fail loudly
 
+mod tls_common;
+
 use std::path::{Path, PathBuf};
 use std::sync::Arc;
 use std::time::{Duration, Instant};
@@ -14,41 +16,14 @@ use abp_client::link::transport::{Security, ServerPool};
 use abp_client::loadtest::{LoadConfig, run_load};
 use abp_client::merge::MergeMode;
 use abp_tests::{ServerProcess, oracle_model_dir};
-use rcgen::{
-    BasicConstraints, CertificateParams, CertifiedIssuer, DnType, ExtendedKeyUsagePurpose, IsCa,
-    KeyPair, KeyUsagePurpose,
-};
+use rcgen::ExtendedKeyUsagePurpose;
+use tls_common::Ca;
 use tonic::transport::{Certificate, ClientTlsConfig, Identity};
 
 const ROBOTS: usize = 4;
 const TOKENS: &str = "# cell 3\nrobot-1:tok-robot-1-secret\n";
 /// The start-up wait of the refused runs: a refusal must come long before it.
 const STARTUP_TIMEOUT: Duration = Duration::from_secs(5);
-
-struct Ca(CertifiedIssuer<'static, KeyPair>);
-
-impl Ca {
-    fn new(name: &str) -> Self {
-        let mut params = CertificateParams::new(Vec::<String>::new()).unwrap();
-        params.is_ca = IsCa::Ca(BasicConstraints::Unconstrained);
-        params.distinguished_name.push(DnType::CommonName, name);
-        params.key_usages = vec![KeyUsagePurpose::KeyCertSign, KeyUsagePurpose::CrlSign];
-        Ca(CertifiedIssuer::self_signed(params, KeyPair::generate().unwrap()).unwrap())
-    }
-
-    /// A certificate and key (PEM) for `common_name`, valid for 127.0.0.1.
-    fn leaf(&self, common_name: &str, usage: ExtendedKeyUsagePurpose) -> (String, String) {
-        let mut params =
-            CertificateParams::new(vec!["localhost".to_owned(), "127.0.0.1".to_owned()]).unwrap();
-        params
-            .distinguished_name
-            .push(DnType::CommonName, common_name);
-        params.extended_key_usages = vec![usage];
-        let key = KeyPair::generate().unwrap();
-        let cert = params.signed_by(&key, &self.0).unwrap();
-        (cert.pem(), key.serialize_pem())
-    }
-}
 
 fn write(dir: &Path, name: &str, text: &str) -> PathBuf {
     let path = dir.join(name);
@@ -76,7 +51,7 @@ async fn robots_stream_over_mutual_tls_with_a_token_and_bad_credentials_are_refu
     let ca = Ca::new("abp test CA");
     let (server_cert, server_key) = ca.leaf("abp-server", ExtendedKeyUsagePurpose::ServerAuth);
     let (client_cert, client_key) = ca.leaf("robot-1", ExtendedKeyUsagePurpose::ClientAuth);
-    let ca_pem = ca.0.pem();
+    let ca_pem = ca.pem();
     let paths = [
         write(d, "server.crt", &server_cert),
         write(d, "server.key", &server_key),
@@ -87,7 +62,7 @@ async fn robots_stream_over_mutual_tls_with_a_token_and_bad_credentials_are_refu
     let client_key_path = write(d, "client.key", &client_key);
     let token = write(d, "token", "robot-1:tok-robot-1-secret\n");
     let wrong_token = write(d, "wrong", "tok-guessed-secret\n");
-    let other_ca = write(d, "other-ca.crt", &Ca::new("some other CA").0.pem());
+    let other_ca = write(d, "other-ca.crt", &Ca::new("some other CA").pem());
     let s = |p: &PathBuf| p.to_str().unwrap().to_owned();
     let harness_tls = ClientTlsConfig::new()
         .ca_certificate(Certificate::from_pem(&ca_pem))

@@ -115,19 +115,24 @@ async fn robot_under_attack(server: &ServerProcess) -> (u32, Vec<AttackOutcome>)
     (largest_batch, outcomes)
 }
 
+/// Every refusal the attackers got; at least one per attacker.
+fn refusals(outcomes: &[AttackOutcome]) -> Vec<&(Code, String)> {
+    let all: Vec<_> = outcomes.iter().flat_map(|o| &o.refusals).collect();
+    assert!(
+        all.len() >= ATTACKERS,
+        "the attack sent too little: {}",
+        all.len()
+    );
+    all
+}
+
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn out_of_range_states_are_refused_before_they_reach_a_batch() {
     let server = ServerProcess::start(&oracle_model_dir(), &BATCH_ARGS)
         .await
         .unwrap();
     let (_, outcomes) = robot_under_attack(&server).await;
-    let refusals: Vec<_> = outcomes.iter().flat_map(|o| &o.refusals).collect();
-    assert!(
-        refusals.len() >= ATTACKERS,
-        "the attack sent too little: {}",
-        refusals.len()
-    );
-    for (code, message) in refusals {
+    for (code, message) in refusals(&outcomes) {
         assert_eq!(*code, Code::InvalidArgument, "{message}");
         // The oracle's states lie in [-2, 2]: 10 widths (40) beyond either end are allowed.
         assert_eq!(
@@ -152,13 +157,7 @@ async fn a_poisoned_request_in_a_shared_batch_fails_alone() {
         largest_batch >= 2,
         "the robot never shared a batch: {largest_batch}"
     );
-    let refusals: Vec<_> = outcomes.iter().flat_map(|o| &o.refusals).collect();
-    assert!(
-        refusals.len() >= ATTACKERS,
-        "the attack sent too little: {}",
-        refusals.len()
-    );
-    for (code, message) in refusals {
+    for (code, message) in refusals(&outcomes) {
         assert_eq!(*code, Code::Internal, "{message}");
         // The error names a position in the attacker's own N x D points, never another request's.
         assert!(
