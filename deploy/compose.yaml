@@ -71,9 +71,13 @@ services:
       - "50052:50051"
       - "9465:9464"
 
-  # N mock robots in one process, each a full policy link streaming at the control rate.
+  # N mock robots in one process (abp-loadtest), each a full policy link streaming at the control rate.
   loadtest:
     <<: *client
+    build:
+      context: ..
+      dockerfile: deploy/docker/loadtest.Dockerfile
+    image: abp-loadtest:latest
     depends_on:
       server:
         condition: service_healthy
@@ -81,7 +85,6 @@ services:
         condition: service_healthy
         required: false
     command:
-      - loadtest
       - --server=${ABP_SERVERS:-http://server:50051}
       - --robots=${ROBOTS:-16}
       - --duration=${DURATION_S:-60}

@@ -31,7 +31,7 @@ if [[ -z "${ORT_DYLIB_PATH:-}" || ! -f "${ORT_DYLIB_PATH}" ]]; then
 fi
 cd "$ROOT"
 echo "demo: building abp-server and abp-sim (release)"
-"$CARGO" build --release --quiet -p abp-server -p abp-client --bin abp-server --bin abp-sim
+"$CARGO" build --release --quiet -p abp-server -p abp-sim
 mkdir -p "$OUT"
 SERVER_LOG="$OUT/demo_server.log"
 SERVER_PID=""

@@ -14,9 +14,9 @@ use abp_client::control::{
 };
 use abp_client::history::ExecutedHistory;
 use abp_client::observation::Observation;
-use abp_client::robot::Robot;
-use abp_client::robot::sim::{SimArm, SimConfig};
-use abp_client::trajectory::{Blend, Plan, Trajectory};
+use abp_client::trajectory::{Plan, Trajectory};
+use abp_robot::Robot;
+use abp_robot::sim::{SimArm, SimConfig};
 use abp_spline::{BSplineBasis, Spline};
 use arc_swap::ArcSwapOption;
 use criterion::{Criterion, criterion_group, criterion_main};
@@ -42,7 +42,7 @@ fn plan_with_step(step_s: f64) -> Arc<Plan> {
             history_steps: 8.0,
             step_s,
         }),
-        blend: Blend::Replace,
+        blend: None,
     })
 }
 

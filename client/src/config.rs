@@ -14,16 +14,16 @@ use std::time::Duration;
 use clap::{Args, Parser, Subcommand, ValueEnum};
 use serde::Deserialize;
 
-use crate::clock::Clock;
 use crate::control::ExecutionMode;
 use crate::link::extras::{Extras, ExtrasSchedule, ScheduledExtras, parse_named, parse_values};
 use crate::link::{BACKOFF_INITIAL, BACKOFF_MAX, DEFAULT_ACTION_RANGE_MARGIN};
-use crate::merge::{DEFAULT_ENSEMBLE_DECAY, DEFAULT_FUSION_WINDOW_STEPS, MergeMode};
-use crate::robot::piper::sim::SimConfig as PiperSimConfig;
-use crate::robot::piper::{AngleFactor, PiperConfig, PiperRobot};
-use crate::robot::sim::{SimArm, SimConfig};
-use crate::robot::{Robot, RobotError};
+use crate::merge::{MergeMode, MergeSettings};
 use crate::session::{DEFAULT_MAX_LINK_DOWN_SHARE, DEFAULT_STARTUP_TIMEOUT, SessionConfig};
+use abp_piper::sim::SimConfig as PiperSimConfig;
+use abp_piper::{AngleFactor, PiperConfig, PiperRobot};
+use abp_robot::clock::Clock;
+use abp_robot::sim::{SimArm, SimConfig};
+use abp_robot::{Robot, RobotError};
 
 /// Default loop rate (the published deployment).
 pub const DEFAULT_RATE_HZ: f64 = 30.0;
@@ -161,9 +161,14 @@ pub struct RunArgs {
     /// Control loop rate, Hz [default: 30].
     #[arg(long = "rate")]
     pub rate_hz: Option<f64>,
-    /// How a new chunk takes over [default: ccr].
+    /// How a new chunk takes over [default: ccr]; the file's `[merge]` keys apply when it names the
+    /// same mode.
     #[arg(long, value_enum)]
     pub merge: Option<MergeMode>,
+    /// One setting of the merge mode, KEY=VALUE (TOML value), repeatable: `window_steps=4` (fusion),
+    /// `decay=0.05` (ensemble), `n_free=3` or `last_point_weight=0.1` (ccr; default: the model's).
+    #[arg(long = "merge-set", value_name = "KEY=VALUE")]
+    pub merge_set: Vec<String>,
     /// Execution mode [default: async].
     #[arg(long, value_enum)]
     pub mode: Option<ExecutionMode>,
@@ -194,18 +199,6 @@ pub struct RunArgs {
     /// Sync mode: steps executed per chunk (default: half the model's horizon).
     #[arg(long)]
     pub execute_horizon: Option<usize>,
-    /// Fusion cross-fade length, chunk steps [default: 8].
-    #[arg(long)]
-    pub fusion_window: Option<f64>,
-    /// Ensemble decay per chunk (ACT's k) [default: 0.01].
-    #[arg(long)]
-    pub ensemble_decay: Option<f64>,
-    /// CCR free control points (default: the model's).
-    #[arg(long)]
-    pub ccr_n_free: Option<usize>,
-    /// CCR penalty weight on the last free point (default: the model's).
-    #[arg(long)]
-    pub ccr_weight: Option<f64>,
     /// SCHED_FIFO priority of the control thread, 1..=99; 0 = normal priority [default: 80].
     #[arg(long)]
     pub realtime_priority: Option<u8>,
@@ -237,7 +230,7 @@ pub struct RunArgs {
     pub status_interval_s: Option<f64>,
     /// TLS and bearer token (`--server` may list several replicas, comma-separated).
     #[command(flatten)]
-    pub transport: crate::loadtest::args::TransportArgs,
+    pub transport: crate::link::transport_flags::TransportArgs,
 }
 
 /// One `[[schedule]]` entry of the file.
@@ -250,16 +243,6 @@ pub struct FileScheduleEntry {
     pub goal: Option<Vec<f32>>,
     /// Other extras.
     pub extras: Option<BTreeMap<String, Vec<f32>>>,
-}
-
-/// `[ccr]` of the file.
-#[derive(Debug, Clone, Default, Deserialize)]
-#[serde(deny_unknown_fields)]
-pub struct FileCcr {
-    /// Free control points.
-    pub n_free: Option<usize>,
-    /// Penalty weight.
-    pub last_point_weight: Option<f64>,
 }
 
 /// `[piper]` of the file (for `robot = "piper"` and `"piper-sim"`).
@@ -286,8 +269,8 @@ pub struct FileConfig {
     pub can: Option<String>,
     /// Loop rate, Hz.
     pub rate_hz: Option<f64>,
-    /// Merge mode.
-    pub merge: Option<MergeMode>,
+    /// `[merge]`: `mode = "<name>"` plus that mode's keys (see `--merge-set`).
+    pub merge: Option<MergeSettings>,
     /// Execution mode.
     pub mode: Option<ExecutionMode>,
     /// Run length, s.
@@ -306,12 +289,6 @@ pub struct FileConfig {
     pub report: Option<PathBuf>,
     /// Sync steps per chunk.
     pub execute_horizon: Option<usize>,
-    /// Fusion window, steps.
-    pub fusion_window_steps: Option<f64>,
-    /// Ensemble decay.
-    pub ensemble_decay: Option<f64>,
-    /// CCR settings.
-    pub ccr: Option<FileCcr>,
     /// SCHED_FIFO priority (0 = off).
     pub realtime_priority: Option<u8>,
     /// Request seed base.
@@ -471,7 +448,7 @@ pub fn resolve(args: &RunArgs) -> Result<RunPlan, ConfigError> {
         });
     }
 
-    let ccr = file.ccr.clone().unwrap_or_default();
+    let merge = merge_settings(args, &file)?;
     let realtime = args
         .realtime_priority
         .or(file.realtime_priority)
@@ -500,21 +477,11 @@ pub fn resolve(args: &RunArgs) -> Result<RunPlan, ConfigError> {
         server,
         rate_hz: args.rate_hz.or(file.rate_hz).unwrap_or(DEFAULT_RATE_HZ),
         mode: args.mode.or(file.mode).unwrap_or_default(),
-        merge: args.merge.or(file.merge).unwrap_or_default(),
+        merge,
         duration,
         extras: ExtrasSchedule::new(base, changes),
         record_csv: args.record.clone().or(file.record.clone()),
         execute_horizon: args.execute_horizon.or(file.execute_horizon),
-        fusion_window_steps: args
-            .fusion_window
-            .or(file.fusion_window_steps)
-            .unwrap_or(DEFAULT_FUSION_WINDOW_STEPS),
-        ensemble_decay: args
-            .ensemble_decay
-            .or(file.ensemble_decay)
-            .unwrap_or(DEFAULT_ENSEMBLE_DECAY),
-        ccr_n_free: args.ccr_n_free.or(ccr.n_free),
-        ccr_last_point_weight: args.ccr_weight.or(ccr.last_point_weight),
         realtime_priority: (realtime > 0).then_some(realtime),
         seed: args.seed.or(file.seed),
         steps: args.steps.or(file.steps),
@@ -561,6 +528,25 @@ pub fn resolve(args: &RunArgs) -> Result<RunPlan, ConfigError> {
         report: args.report.clone().or(file.report.clone()),
         status_interval,
     })
+}
+
+/// The merge mode and its settings: `--merge` (the file's `[merge]` keys apply when it names the
+/// same mode, else that mode's defaults), then each `--merge-set KEY=VALUE`.
+fn merge_settings(args: &RunArgs, file: &FileConfig) -> Result<MergeSettings, ConfigError> {
+    let mut merge = match (args.merge, file.merge.clone()) {
+        (Some(mode), Some(from_file)) if from_file.mode() == mode => from_file,
+        (Some(mode), _) => MergeSettings::defaults_for(mode),
+        (None, from_file) => from_file.unwrap_or_default(),
+    };
+    for pair in &args.merge_set {
+        let (key, value) = pair.split_once('=').ok_or_else(|| {
+            ConfigError::Invalid(format!("--merge-set {pair}: expected KEY=VALUE"))
+        })?;
+        merge = merge
+            .with(key.trim(), value.trim())
+            .map_err(|e| ConfigError::Invalid(format!("--merge-set: {e}")))?;
+    }
+    Ok(merge)
 }
 
 /// The Piper driver's settings on `interface`: the defaults, then `[piper]`, then the flags.
@@ -611,7 +597,7 @@ mod tests {
         .unwrap();
         let s = &plan.session;
         assert_eq!(s.rate_hz, 30.0);
-        assert_eq!(s.merge, MergeMode::Ccr);
+        assert_eq!(s.merge, MergeSettings::default());
         assert_eq!(s.mode, ExecutionMode::Async);
         assert_eq!(s.duration, None);
         assert_eq!(s.realtime_priority, Some(DEFAULT_REALTIME_PRIORITY));
@@ -639,12 +625,12 @@ mod tests {
                 r#"
 server = "http://file:1"
 rate_hz = 50
-merge = "fusion"
 duration_s = 4
 goal = [0, 0, 0, 0, 0, 0, 0]
 extras_file = "{}"
 realtime_priority = 0
-[ccr]
+[merge]
+mode = "ccr"
 n_free = 3
 [[schedule]]
 at_s = 2.0
@@ -661,8 +647,8 @@ seed = 9
             cfg.to_str().unwrap(),
             "--rate",
             "25",
-            "--merge",
-            "raw",
+            "--merge-set",
+            "last_point_weight=0.25",
             "--goal-at",
             "3.5=-1,-1,-1,-1,-1,-1,-1",
         ]))
@@ -670,9 +656,15 @@ seed = 9
         let s = &plan.session;
         assert_eq!(s.server, "http://file:1");
         assert_eq!(s.rate_hz, 25.0);
-        assert_eq!(s.merge, MergeMode::Raw);
+        // The file's [merge] keys, then --merge-set on top.
+        assert_eq!(
+            s.merge,
+            MergeSettings::Ccr(crate::merge::ccr::CcrSettings {
+                n_free: Some(3),
+                last_point_weight: Some(0.25),
+            })
+        );
         assert_eq!(s.duration, Some(Duration::from_secs(4)));
-        assert_eq!(s.ccr_n_free, Some(3));
         assert_eq!(s.realtime_priority, None);
         // The extras file overrides the file's goal.
         assert_eq!(s.extras.base()["goal"], vec![1.0; 7]);

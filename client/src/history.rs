@@ -12,7 +12,7 @@
 use std::sync::atomic::{AtomicU64, Ordering, fence};
 use std::time::Duration;
 
-use crate::clock::duration_to_ns;
+use abp_robot::clock::duration_to_ns;
 
 /// One slot of the ring. `seq` is `2n + 1` while write number `n` is in progress and `2n + 2` once it
 /// is complete (0 = never written).

@@ -8,7 +8,6 @@
 //! executed history, a `watch` channel for the newest observation, and a wait-free ring for records.
 //!
 //! Modules, one job each:
-//! - [`clock`]: the injected clock (monotonic with absolute-deadline sleep, or manual for tests);
 //! - [`control`]: the fixed-rate loop thread and the tick ([`control::Controller`]);
 //! - [`trajectory`]: a chunk on the client clock (u of a tick, staleness) and the plan the tick evaluates;
 //! - [`merge`]: how a new chunk takes over: `ccr`, `raw`, `fusion`, `ensemble`;
@@ -17,28 +16,24 @@
 //! - [`safety`]: joint position, velocity and acceleration limits on every command;
 //! - [`link`]: the tokio policy link (spec check, one request in flight, reconnect with backoff, TLS,
 //!   token, failover across replicas);
-//! - [`loadtest`]: many mock robots in one process against a server, with the capacity search;
 //! - [`recorder`]: per-tick CSV and the series the report needs;
 //! - [`report`]: the JSON run report;
 //! - [`session`]: the library entry point that runs all of the above;
 //! - [`config`]: TOML file plus command-line flags (flags win);
-//! - [`robot`]: the robot driver trait, the simulated arm and the AgileX Piper;
-//! - [`turntable`]: the turntable scene simulator used for training data and the demo.
+//!
+//! Elsewhere: the robot trait, the clock and the simulated arm are `abp-robot`; the Piper driver is
+//! `abp-piper`; the turntable simulator is `abp-sim`; the load tester is `abp-loadtest`.
 
-pub mod clock;
 pub mod config;
 pub mod control;
 pub mod history;
 pub mod link;
-pub mod loadtest;
 pub mod merge;
 pub mod observation;
 pub mod recorder;
 pub mod report;
-pub mod robot;
 pub mod safety;
 pub mod session;
 pub mod trajectory;
-pub mod turntable;
 
 pub use session::{ClientError, Session, SessionConfig};

@@ -1,46 +1,33 @@
-//! `abp-client`: drive a robot from an ABPolicy server (`run`), check an AgileX Piper (`piper check`),
-//! or load-test servers with many mock robots (`loadtest`).
+//! `abp-client`: drive a robot from an ABPolicy server (`run`), or check an AgileX Piper (`piper check`).
+//! The load tester is its own binary, `abp-loadtest`.
 
 use std::io::{IsTerminal, Write};
 
 use abp_client::Session;
 use abp_client::config::{Command, PiperCommand, resolve};
-use abp_client::loadtest::args::LoadtestArgs;
-use abp_client::robot::piper::{self, PiperConfig};
+use abp_piper::PiperConfig;
 use anyhow::Context;
-use clap::{Parser, Subcommand};
+use clap::Parser;
 
 /// `abp-client`: the robot-side ABPolicy runtime.
 #[derive(Debug, Parser)]
 #[command(name = "abp-client", version, about)]
 struct MainCli {
     #[command(subcommand)]
-    command: MainCommand,
+    command: Command,
     /// Log line format on stderr: `text` (colour only on a terminal) or `json` (one object a line).
     #[arg(long, value_enum, default_value_t, global = true)]
     log_format: abp_logging::LogFormat,
-}
-
-/// The library's sub-commands plus `loadtest`.
-#[derive(Debug, Subcommand)]
-enum MainCommand {
-    #[command(flatten)]
-    Base(Command),
-    /// Run many mock robots against policy servers and report throughput, latency and failovers.
-    Loadtest(Box<LoadtestArgs>),
 }
 
 fn main() -> std::process::ExitCode {
     let cli = MainCli::parse();
     abp_logging::init(cli.log_format, "info");
     let result = match cli.command {
-        MainCommand::Base(Command::Run(args)) => run(&args),
-        MainCommand::Base(Command::Piper {
+        Command::Run(args) => run(&args),
+        Command::Piper {
             command: PiperCommand::Check { can },
-        }) => piper_check(&can),
-        MainCommand::Loadtest(args) => {
-            abp_client::loadtest::args::run_command(&args).map_err(anyhow::Error::from)
-        }
+        } => piper_check(&can),
     };
     match result {
         Ok(code) => code,
@@ -52,8 +39,8 @@ fn main() -> std::process::ExitCode {
 }
 
 fn piper_check(can: &str) -> anyhow::Result<std::process::ExitCode> {
-    let report =
-        piper::check(&PiperConfig::new(can)).with_context(|| format!("piper check on {can}"))?;
+    let report = abp_piper::check(&PiperConfig::new(can))
+        .with_context(|| format!("piper check on {can}"))?;
     println!("{report}");
     Ok(std::process::ExitCode::SUCCESS)
 }
@@ -86,7 +73,7 @@ fn run(args: &abp_client::config::RunArgs) -> anyhow::Result<std::process::ExitC
             spec.horizon_steps,
             spec.control_rate_hz,
             plan.session.mode.as_str(),
-            plan.session.merge.as_str()
+            plan.session.merge.mode().as_str()
         );
         let tty = std::io::stderr().is_terminal();
         let mut ticker = plan.status_interval.map(tokio::time::interval);

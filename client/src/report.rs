@@ -10,7 +10,7 @@ use serde::{Deserialize, Serialize};
 use crate::control::{LiveStats, RealtimeStatus};
 use crate::link::LinkShared;
 use crate::recorder::Recording;
-use crate::robot::RobotProfile;
+use abp_robot::RobotProfile;
 
 /// Relative slack when checking recorded commands against the profile's limits (float rounding).
 pub const LIMIT_CHECK_SLACK: f64 = 1e-9;

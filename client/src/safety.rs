@@ -14,7 +14,7 @@
 //! `A` per tick until the joint is at rest and only then repeats the command. A non-finite target is
 //! never sent: that dimension holds the same way.
 
-use crate::robot::RobotProfile;
+use abp_robot::RobotProfile;
 
 /// Per-tick limits derived from a [`RobotProfile`] and the loop period.
 #[derive(Debug, Clone, PartialEq)]

@@ -14,7 +14,6 @@ use arc_swap::ArcSwapOption;
 use tokio::sync::{oneshot, watch};
 use tokio_util::sync::CancellationToken;
 
-use crate::clock::{Clock, MonotonicClock};
 use crate::control::{
     Controller, ControllerConfig, ControllerLinks, ExecutionMode, LiveStats, LoopConfig,
     LoopOutcome, RealtimeStatus, spawn_control_thread,
@@ -24,16 +23,19 @@ use crate::link::extras::{Extras, ExtrasSchedule};
 use crate::link::spec::{ModelSpec, SpecError};
 use crate::link::transport::ServerPool;
 use crate::link::{Connection, Link, LinkConfig, LinkError, LinkShared, fetch_spec_from};
-use crate::merge::{MergeMode, MergeSettings};
+use crate::merge::MergeSettings;
 use crate::observation::Observation;
 use crate::recorder::{RecorderConfig, RecorderError, spawn_recorder};
 use crate::report::{ReportInputs, ReportSettings, RunReport, build_report};
-use crate::robot::{Robot, RobotError};
+use abp_robot::clock::{Clock, MonotonicClock};
+use abp_robot::{Robot, RobotError};
 
 /// Tick records the ring between the tick and the recorder holds (34 s at 30 Hz).
 pub const RECORD_RING_CAPACITY: usize = 1024;
 /// Smallest executed-history ring, ticks.
 pub const MIN_HISTORY_CAPACITY: usize = 256;
+/// Default server of [`SessionConfig::default`]: a policy server on this machine's default port.
+pub const DEFAULT_SERVER: &str = "http://127.0.0.1:50051";
 /// Default wait for the server at start-up.
 pub const DEFAULT_STARTUP_TIMEOUT: Duration = Duration::from_secs(10);
 /// Delay between spec fetch attempts at start-up.
@@ -74,8 +76,8 @@ pub struct SessionConfig {
     pub rate_hz: f64,
     /// Execution mode.
     pub mode: ExecutionMode,
-    /// Merge mode.
-    pub merge: MergeMode,
+    /// Merge mode with its settings.
+    pub merge: MergeSettings,
     /// Run length (`None`: until stopped).
     pub duration: Option<Duration>,
     /// Extras and their schedule.
@@ -84,14 +86,6 @@ pub struct SessionConfig {
     pub record_csv: Option<PathBuf>,
     /// Sync mode: steps per chunk (`None`: half the model's horizon).
     pub execute_horizon: Option<usize>,
-    /// Fusion cross-fade, chunk steps.
-    pub fusion_window_steps: f64,
-    /// Ensemble decay per chunk.
-    pub ensemble_decay: f64,
-    /// CCR free points (`None`: the model's default).
-    pub ccr_n_free: Option<usize>,
-    /// CCR penalty weight (`None`: the model's default).
-    pub ccr_last_point_weight: Option<f64>,
     /// `SCHED_FIFO` priority to ask for.
     pub realtime_priority: Option<u8>,
     /// Seed base for request noise.
@@ -109,6 +103,32 @@ pub struct SessionConfig {
     /// A run whose share of ticks held without a plan from the link (waiting for the first plan, or
     /// starved) exceeds this fails (non-zero exit, `error` in the report); 1 never fails on it.
     pub max_link_down_share: f64,
+}
+
+impl Default for SessionConfig {
+    /// A session against a server on this machine's default port, at 30 Hz, async with CCR, until
+    /// stopped, at normal priority, with the link's default backoff and the shared defaults of the
+    /// range check and the link-down share; callers set `server` and what they need on top.
+    fn default() -> Self {
+        Self {
+            server: DEFAULT_SERVER.to_owned(),
+            rate_hz: crate::config::DEFAULT_RATE_HZ,
+            mode: ExecutionMode::default(),
+            merge: MergeSettings::default(),
+            duration: None,
+            extras: ExtrasSchedule::default(),
+            record_csv: None,
+            execute_horizon: None,
+            realtime_priority: None,
+            seed: None,
+            steps: None,
+            backoff_initial: crate::link::BACKOFF_INITIAL,
+            backoff_max: crate::link::BACKOFF_MAX,
+            startup_timeout: DEFAULT_STARTUP_TIMEOUT,
+            action_range_margin: crate::link::DEFAULT_ACTION_RANGE_MARGIN,
+            max_link_down_share: DEFAULT_MAX_LINK_DOWN_SHARE,
+        }
+    }
 }
 
 /// One line of live status.
@@ -163,7 +183,7 @@ impl std::fmt::Display for Status {
 pub struct Session {
     config: SessionConfig,
     spec: ModelSpec,
-    profile: crate::robot::RobotProfile,
+    profile: abp_robot::RobotProfile,
     clock: Arc<dyn Clock>,
     live: Arc<LiveStats>,
     link_shared: Arc<LinkShared>,
@@ -296,18 +316,7 @@ impl Session {
             LinkConfig {
                 server: config.server.clone(),
                 mode: config.mode,
-                merge: MergeSettings {
-                    mode: config.merge,
-                    ccr: abp_spline::CcrConfig {
-                        n_free: config.ccr_n_free.unwrap_or(spec.ccr.n_free),
-                        last_point_weight: config
-                            .ccr_last_point_weight
-                            .unwrap_or(spec.ccr.last_point_weight),
-                    },
-                    refit_dims: spec.refit_dims.clone(),
-                    fusion_window_steps: config.fusion_window_steps,
-                    ensemble_decay: config.ensemble_decay,
-                },
+                merge: config.merge.clone(),
                 period_s,
                 seed: config.seed,
                 steps: config.steps,
@@ -346,17 +355,16 @@ impl Session {
         )
         .map_err(|e| ClientError::Thread(format!("control: {e}")))?;
         tracing::info!(
-            "running {} {} against {} {} at {} Hz ({} refit dims, CCR n_free {}, w {})",
+            "running {} {} against {} {} at {} Hz ({} refit dims, model CCR n_free {}, w {}; merge {:?})",
             config.mode.as_str(),
-            config.merge.as_str(),
+            config.merge.mode().as_str(),
             spec.name,
             spec.version,
             config.rate_hz,
             spec.refit_dims.len(),
-            config.ccr_n_free.unwrap_or(spec.ccr.n_free),
-            config
-                .ccr_last_point_weight
-                .unwrap_or(spec.ccr.last_point_weight),
+            spec.ccr.n_free,
+            spec.ccr.last_point_weight,
+            config.merge,
         );
         Ok(Self {
             config,
@@ -473,7 +481,7 @@ impl Session {
             settings: ReportSettings {
                 server: self.config.server.clone(),
                 rate_hz: self.config.rate_hz,
-                merge: self.config.merge.as_str().to_owned(),
+                merge: self.config.merge.mode().as_str().to_owned(),
                 mode: self.config.mode.as_str().to_owned(),
                 execute_horizon: self
                     .config
@@ -545,24 +553,13 @@ fn validate(config: &SessionConfig) -> Result<(), ClientError> {
             config.rate_hz
         )));
     }
-    if config.mode == ExecutionMode::Sync
-        && matches!(config.merge, MergeMode::Fusion | MergeMode::Ensemble)
-    {
+    if !config.merge.supports(config.mode) {
         return Err(ClientError::Config(format!(
             "merge mode {} blends overlapping chunks and needs --mode async (sync runs ccr or raw)",
-            config.merge.as_str()
+            config.merge.mode().as_str()
         )));
     }
-    if !(config.fusion_window_steps.is_finite() && config.fusion_window_steps >= 0.0) {
-        return Err(ClientError::Config(
-            "fusion_window_steps must be >= 0".to_owned(),
-        ));
-    }
-    if !(config.ensemble_decay.is_finite() && config.ensemble_decay >= 0.0) {
-        return Err(ClientError::Config(
-            "ensemble_decay must be >= 0".to_owned(),
-        ));
-    }
+    config.merge.validate().map_err(ClientError::Config)?;
     if !(config.action_range_margin.is_finite() && config.action_range_margin >= 0.0) {
         return Err(ClientError::Config(format!(
             "action_range_margin = {} must be a finite number >= 0",

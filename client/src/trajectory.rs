@@ -1,6 +1,6 @@
 //! The active trajectory: a chunk's spline placed on the client clock, and the plan the control tick
-//! evaluates (one spline, or a blend of the newest with older ones for the `fusion` and `ensemble`
-//! merge modes).
+//! evaluates (one spline, or the newest blended with older ones through the [`Blend`] a merge mode
+//! attaches, e.g. `fusion` and `ensemble` in `merge/`).
 //!
 //! Timing model (DESIGN.md, "Timing and CCR"): chunk index `u = k` is the action at
 //! `t_obs + (k - P) * dt`, so at client time `t` the chunk is at `u = P + (t - t_obs) / dt`, a real
@@ -66,26 +66,30 @@ impl Trajectory {
     }
 }
 
-/// How a plan combines its newest trajectory with older ones.
-#[derive(Debug, Clone)]
-pub enum Blend {
-    /// The newest trajectory alone (`ccr` and `raw`).
-    Replace,
-    /// Linear cross-fade from the previous plan to this one over `window_steps` chunk steps after the
-    /// switch (SmolVLA / RTC-style fusion).
-    Fusion {
-        /// The plan that was active when this one arrived.
-        previous: Arc<Plan>,
-        /// Length of the cross-fade in chunk steps.
-        window_steps: f64,
-    },
-    /// ACT temporal ensembling: the weighted mean of every chunk that still covers the tick.
-    Ensemble {
-        /// Weight of the newest trajectory.
-        newest_weight: f64,
-        /// Older trajectories, newest first, with their weights.
-        older: Vec<(Arc<Trajectory>, f64)>,
-    },
+/// How a plan combines its newest trajectory with older ones on the control tick; a merge mode that
+/// blends (`merge/fusion.rs`, `merge/ensemble.rs`) attaches one to the plans it builds.
+///
+/// Runs on the control thread: an implementation allocates nothing, locks nothing and logs nothing.
+pub trait Blend: std::any::Any + std::fmt::Debug + Send + Sync {
+    /// Combines `out`, the newest trajectory's action at client time `t` (chunk position `u`), with
+    /// the older parts in place. `scratch` holds at least `D * self.depth()` values.
+    ///
+    /// # Errors
+    /// As [`Spline::eval_into`].
+    fn apply(
+        &self,
+        plan: &Plan,
+        t: Duration,
+        u: f64,
+        out: &mut [f64],
+        scratch: &mut [f64],
+    ) -> Result<(), SplineError>;
+
+    /// Older plans this blend evaluates one inside the other (a fusion chain), which the tick's
+    /// scratch must have room for; 0 for a blend that needs one scratch row only.
+    fn depth(&self) -> usize {
+        0
+    }
 }
 
 /// What the control tick evaluates: built by the policy link, handed over through an `ArcSwap`.
@@ -101,8 +105,8 @@ pub struct Plan {
     pub switch_u: f64,
     /// The newest trajectory.
     pub trajectory: Arc<Trajectory>,
-    /// How older trajectories take part.
-    pub blend: Blend,
+    /// How older trajectories take part; `None` runs the newest trajectory alone (`ccr`, `raw`).
+    pub blend: Option<Arc<dyn Blend>>,
 }
 
 /// The result of evaluating a plan at one tick.
@@ -143,78 +147,21 @@ impl Plan {
             return Ok(PlanSample::Exhausted { u });
         }
         self.trajectory.eval_into(u, out)?;
-        let dim = out.len();
-        match &self.blend {
-            Blend::Replace => {}
-            Blend::Fusion {
-                previous,
-                window_steps,
-            } => {
-                let alpha = fusion_weight(u, self.switch_u, *window_steps);
-                if alpha < 1.0 && scratch.len() >= dim {
-                    let (mine, rest) = scratch.split_at_mut(dim);
-                    if let PlanSample::Active { .. } = previous.sample_into(t, mine, rest)? {
-                        for (o, p) in out.iter_mut().zip(mine.iter()) {
-                            *o = alpha * *o + (1.0 - alpha) * p;
-                        }
-                    }
-                }
-            }
-            Blend::Ensemble {
-                newest_weight,
-                older,
-            } => {
-                if scratch.len() >= dim {
-                    let mine = &mut scratch[..dim];
-                    let mut weight_sum = *newest_weight;
-                    for o in out.iter_mut() {
-                        *o *= newest_weight;
-                    }
-                    for (trajectory, weight) in older {
-                        let u_old = trajectory.u_at(t);
-                        if !trajectory.covers(u_old) {
-                            continue;
-                        }
-                        trajectory.eval_into(u_old, mine)?;
-                        for (o, m) in out.iter_mut().zip(mine.iter()) {
-                            *o += weight * m;
-                        }
-                        weight_sum += weight;
-                    }
-                    if weight_sum > 0.0 {
-                        for o in out.iter_mut() {
-                            *o /= weight_sum;
-                        }
-                    }
-                }
-            }
+        if let Some(blend) = &self.blend {
+            blend.apply(self, t, u, out, scratch)?;
         }
         Ok(PlanSample::Active { u })
     }
 
-    /// Number of plans in this plan's fusion chain (1 without fusion).
-    pub fn fusion_depth(&self) -> usize {
-        let mut depth = 1;
-        let mut node = self;
-        while let Blend::Fusion { previous, .. } = &node.blend {
-            depth += 1;
-            node = previous;
-        }
-        depth
+    /// Number of plans this plan evaluates one inside the other (1 without a nested blend); the
+    /// tick's scratch holds `D` values per level.
+    pub fn depth(&self) -> usize {
+        1 + self.blend.as_ref().map_or(0, |b| b.depth())
     }
-}
-
-/// Weight of the new chunk in a fusion cross-fade at position `u`: 0 at the switch, rising linearly to
-/// 1 after `window_steps` steps (1 at once for a window of 0).
-pub fn fusion_weight(u: f64, switch_u: f64, window_steps: f64) -> f64 {
-    if window_steps <= 0.0 {
-        return 1.0;
-    }
-    ((u - switch_u) / window_steps).clamp(0.0, 1.0)
 }
 
 #[cfg(test)]
-mod tests {
+pub(crate) mod tests {
     use super::*;
     use abp_spline::BSplineBasis;
     use approx::assert_abs_diff_eq;
@@ -224,7 +171,7 @@ mod tests {
     const DT: f64 = 1.0 / 30.0;
 
     /// A 1-D chunk with all control points at `value` (a constant curve).
-    fn constant(id: u64, value: f64, t_ref: Duration) -> Trajectory {
+    pub(crate) fn constant(id: u64, value: f64, t_ref: Duration) -> Trajectory {
         let basis = BSplineBasis::for_chunk(3, 8, 40).unwrap();
         Trajectory {
             id,
@@ -286,7 +233,7 @@ mod tests {
             request_seq: 0,
             switch_u: P,
             trajectory: Arc::new(ramp(1, t_obs)),
-            blend: Blend::Replace,
+            blend: None,
         };
         let mut out = [0.0];
         let mut scratch = [0.0; 4];
@@ -298,85 +245,5 @@ mod tests {
         let s = plan.sample_into(late, &mut out, &mut scratch).unwrap();
         assert!(matches!(s, PlanSample::Exhausted { u } if (u - 39.5).abs() < 1e-9));
         assert_abs_diff_eq!(out[0], 23.0, epsilon = 1e-9); // untouched
-    }
-
-    #[test]
-    fn fusion_cross_fades_from_the_previous_plan() {
-        let t_obs = Duration::from_secs(1);
-        let old = Arc::new(Plan {
-            id: 1,
-            start_tick: 0,
-            request_seq: 0,
-            switch_u: P,
-            trajectory: Arc::new(constant(1, 0.0, t_obs)),
-            blend: Blend::Replace,
-        });
-        let new = Plan {
-            id: 2,
-            start_tick: 3,
-            request_seq: 0,
-            switch_u: 10.0,
-            trajectory: Arc::new(constant(2, 1.0, t_obs)),
-            blend: Blend::Fusion {
-                previous: old,
-                window_steps: 4.0,
-            },
-        };
-        assert_eq!(new.fusion_depth(), 2);
-        let mut out = [0.0];
-        let mut scratch = [0.0; 2];
-        for (u, expected) in [
-            (10.0, 0.0),
-            (11.0, 0.25),
-            (13.0, 0.75),
-            (14.0, 1.0),
-            (20.0, 1.0),
-        ] {
-            let t = t_obs + Duration::from_secs_f64((u - P) * DT);
-            new.sample_into(t, &mut out, &mut scratch).unwrap();
-            assert_abs_diff_eq!(out[0], expected, epsilon = 1e-6);
-        }
-    }
-
-    #[test]
-    fn ensemble_weights_every_chunk_that_covers_the_tick() {
-        // ACT: weights exp(-k i), i = 0 the oldest. Three chunks 0, 1, 2 of constant value 0, 3, 6.
-        let k: f64 = 0.5;
-        let t0 = Duration::from_secs(1);
-        let chunk = |id: u64, v: f64, dt_ms: u64| {
-            Arc::new(constant(id, v, t0 + Duration::from_millis(dt_ms)))
-        };
-        let plan = Plan {
-            id: 3,
-            start_tick: 0,
-            request_seq: 0,
-            switch_u: P,
-            trajectory: chunk(3, 6.0, 200),
-            blend: Blend::Ensemble {
-                newest_weight: (-2.0 * k).exp(),
-                older: vec![(chunk(2, 3.0, 100), (-k).exp()), (chunk(1, 0.0, 0), 1.0)],
-            },
-        };
-        let mut out = [0.0];
-        let mut scratch = [0.0; 1];
-        let t = t0 + Duration::from_millis(300);
-        plan.sample_into(t, &mut out, &mut scratch).unwrap();
-        let w = [1.0, (-k).exp(), (-2.0 * k).exp()];
-        let expected = (w[1] * 3.0 + w[2] * 6.0) / (w[0] + w[1] + w[2]);
-        assert_abs_diff_eq!(out[0], expected, epsilon = 1e-12);
-        // Once the oldest chunk has run out, only the two newer ones count.
-        let t = t0 + Duration::from_secs_f64(31.5 * DT);
-        plan.sample_into(t, &mut out, &mut scratch).unwrap();
-        let expected = (w[1] * 3.0 + w[2] * 6.0) / (w[1] + w[2]);
-        assert_abs_diff_eq!(out[0], expected, epsilon = 1e-12);
-    }
-
-    #[test]
-    fn fusion_weight_ramps_linearly() {
-        assert_eq!(fusion_weight(5.0, 5.0, 10.0), 0.0);
-        assert_eq!(fusion_weight(7.5, 5.0, 10.0), 0.25);
-        assert_eq!(fusion_weight(4.0, 5.0, 10.0), 0.0);
-        assert_eq!(fusion_weight(99.0, 5.0, 10.0), 1.0);
-        assert_eq!(fusion_weight(5.0, 5.0, 0.0), 1.0);
     }
 }

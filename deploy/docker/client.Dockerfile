@@ -1,5 +1,5 @@
 # syntax=docker/dockerfile:1.7
-# abp-client container image: the edge client and the load generator (`abp-client loadtest`).
+# abp-client container image: the edge client alone (the load generator is loadtest.Dockerfile).
 # Build from the repository root, which is the build context:
 #
 #   docker build -f deploy/docker/client.Dockerfile -t abp-client .

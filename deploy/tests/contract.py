@@ -16,20 +16,10 @@ REPO = Path(__file__).resolve().parents[2]
 # Flags the security work (issue 7, item 2) adds to abp-server and abp-client: agreed names that may not
 # be in the sources yet. A manifest flag must be in the binary's clap arguments or in these sets.
 SERVER_PENDING_FLAGS: set[str] = set()  # all of them are in server/src/config.rs now
-# The TLS and token flags live in one struct that `run` and `loadtest` both flatten in.
-CLIENT_TRANSPORT_STRUCT = ("client/src/loadtest/args.rs", "TransportArgs")
-# `abp-client loadtest` as agreed in issue 7 (used until its clap struct exists).
-CLIENT_LOADTEST_CONTRACT = {
-    "--server",
-    "--robots",
-    "--duration",
-    "--rate",
-    "--ramp",
-    "--report",
-    "--find-capacity",
-}
-# Names the load test's argument struct may have.
-LOADTEST_STRUCTS = ("LoadtestArgs", "LoadTestArgs")
+# The TLS and token flags live in one struct that `abp-client run` and `abp-loadtest` both flatten in.
+CLIENT_TRANSPORT_STRUCT = ("client/src/link/transport_flags.rs", "TransportArgs")
+# The flags of the `abp-loadtest` binary.
+LOADTEST_ARGS_STRUCT = ("loadtest/src/args.rs", "LoadtestArgs")
 
 
 def read(rel: str) -> str:
@@ -86,13 +76,9 @@ def client_file_config_keys() -> set[str]:
 
 
 def client_loadtest_flags() -> set[str]:
-    """Flags of `abp-client loadtest`: its clap struct once it exists, else the issue's contract."""
-    for path in sorted((REPO / "client" / "src").rglob("*.rs")):
-        text = path.read_text(encoding="utf-8")
-        for struct in LOADTEST_STRUCTS:
-            if re.search(r"pub struct " + struct + r"\b", text):
-                return clap_flags(text, struct) | client_transport_flags()
-    return CLIENT_LOADTEST_CONTRACT | client_transport_flags()
+    """Flags of `abp-loadtest`: its clap struct plus the shared transport flags."""
+    path, struct = LOADTEST_ARGS_STRUCT
+    return clap_flags(read(path), struct) | client_transport_flags()
 
 
 def server_file_config_keys() -> set[str]:

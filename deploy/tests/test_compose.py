@@ -49,7 +49,9 @@ def test_services_and_profiles(compose: dict[str, Any]) -> None:
     assert compose["volumes"] == {"reports": {}}
 
 
-@pytest.mark.parametrize(("service", "dockerfile_name"), [("server", "server"), ("loadtest", "client")])
+@pytest.mark.parametrize(
+    ("service", "dockerfile_name"), [("server", "server"), ("loadtest", "loadtest"), ("robot", "client")]
+)
 def test_images_build_from_the_repository_with_the_deploy_dockerfiles(
     compose: dict[str, Any], service: str, dockerfile_name: str
 ) -> None:
@@ -94,9 +96,10 @@ def test_mock_robots_wait_for_a_healthy_server_and_dial_it(compose: dict[str, An
     assert lt["depends_on"]["server"] == {"condition": "service_healthy"}
     assert lt["depends_on"]["server-2"] == {"condition": "service_healthy", "required": False}
     args = lt["command"]
-    assert args[0] == "loadtest"
-    assert contract.flags_in(args[1:]) <= contract.client_loadtest_flags()
-    v = flag_values(args[1:])
+    # The abp-loadtest image's entrypoint is the load tester: the command is its flags alone.
+    assert all(a.startswith("--") for a in args), args
+    assert contract.flags_in(args) <= contract.client_loadtest_flags()
+    v = flag_values(args)
     assert int(resolve_default(v["--robots"])) >= 1
     assert float(resolve_default(v["--duration"])) > 0 and v["--rate"] == "30"
     grpc, _ = contract.server_default_ports()

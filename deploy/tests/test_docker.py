@@ -15,6 +15,7 @@ import dockerfile
 REPO = contract.REPO
 SERVER = REPO / "deploy" / "docker" / "server.Dockerfile"
 CLIENT = REPO / "deploy" / "docker" / "client.Dockerfile"
+LOADTEST = REPO / "deploy" / "docker" / "loadtest.Dockerfile"
 IGNORE = REPO / ".dockerignore"
 UID = "10001"
 # onnxruntime-gpu 1.31.1 asks for nvidia-cuda-runtime~=13.0 and nvidia-cudnn-cu13~=9.0 (wheel metadata),
@@ -60,20 +61,22 @@ def test_server_stages_and_default_target(server: dockerfile.Dockerfile) -> None
     assert server.stages[-1].name == "gpu"
 
 
-@pytest.mark.parametrize(("path", "package"), [(SERVER, "abp-server"), (CLIENT, "abp-client")])
+@pytest.mark.parametrize(
+    ("path", "package"), [(SERVER, "abp-server"), (CLIENT, "abp-client"), (LOADTEST, "abp-loadtest")]
+)
 def test_builder_is_the_official_rust_image_at_the_workspace_msrv(path: Path, package: str) -> None:
     df = dockerfile.parse(path)
     builder = df.stage("builder")
     msrv = contract.workspace()["workspace"]["package"]["rust-version"]
     assert df.expand(builder.base) == f"rust:{msrv}-bookworm"
-    member = {"abp-server": "server", "abp-client": "client"}[package]
+    member = {"abp-server": "server", "abp-client": "client", "abp-loadtest": "loadtest"}[package]
     assert contract.package_name(member) == package
     assert f"cargo build --release --locked -p {package} --bin {package}" in run_text(builder, df)
     assert f"install -D -m 0755 target/release/{package} /out/{package}" in run_text(builder, df)
     assert copies(builder) == [(None, ["."], ".")]
 
 
-@pytest.mark.parametrize("member", ["server", "client"])
+@pytest.mark.parametrize("member", ["server", "client", "loadtest"])
 def test_the_built_binaries_exist_in_their_crates(member: str) -> None:
     assert contract.has_default_bin(member)
 
@@ -160,19 +163,21 @@ def test_health_probe_is_pinned(server: dockerfile.Dockerfile) -> None:
     assert "CGO_ENABLED=0 GOBIN=/out" in run_text(hp, server)
 
 
-def test_client_image_is_slim_debian_without_onnx_runtime(client: dockerfile.Dockerfile) -> None:
-    assert [s.name for s in client.stages] == ["builder", "runtime"]
-    rt = client.stage("runtime")
-    assert re.fullmatch(r"debian:\w+-slim", client.expand(rt.base))
-    assert "onnxruntime" not in CLIENT.read_text().split("FROM ${RUNTIME_IMAGE}")[1]
-    assert copies(rt) == [("builder", ["/out/abp-client"], "/usr/local/bin/abp-client")]
+@pytest.mark.parametrize(("path", "binary"), [(CLIENT, "abp-client"), (LOADTEST, "abp-loadtest")])
+def test_client_side_images_are_slim_debian_with_one_binary_and_no_onnx_runtime(path: Path, binary: str) -> None:
+    df = dockerfile.parse(path)
+    assert [s.name for s in df.stages] == ["builder", "runtime"]
+    rt = df.stage("runtime")
+    assert re.fullmatch(r"debian:\w+-slim", df.expand(rt.base))
+    assert "onnxruntime" not in path.read_text().split("FROM ${RUNTIME_IMAGE}")[1]
+    assert copies(rt) == [("builder", [f"/out/{binary}"], f"/usr/local/bin/{binary}")]
     [user] = rt.all("USER")
     assert user.rest == f"{UID}:{UID}"
     [entry] = rt.all("ENTRYPOINT")
-    assert entry.words() == ["/usr/local/bin/abp-client"]
+    assert entry.words() == [f"/usr/local/bin/{binary}"]
     [workdir] = rt.all("WORKDIR")
     # The working directory exists and belongs to the user (created in RUN, not by WORKDIR as root).
-    assert f"install -d -o {UID} -g {UID} -m 0750 {workdir.rest}" in run_text(rt, client)
+    assert f"install -d -o {UID} -g {UID} -m 0750 {workdir.rest}" in run_text(rt, df)
 
 
 def test_dockerignore_keeps_the_workspace_and_drops_the_heavy_paths() -> None:

@@ -401,8 +401,12 @@ def test_notes_show_a_client_command_with_known_flags(variant: str, request: pyt
     words = line.split()
     assert words[words.index("run") + 1 :][0] == "--server"
     assert {w for w in words if w.startswith("--")} <= contract.client_run_flags()
-    loadtest = [x for x in r.notes.splitlines() if x.strip().startswith("loadtest")]
-    assert loadtest and {w for w in loadtest[0].split() if w.startswith("--")} <= contract.client_loadtest_flags()
+    # `kubectl run abp-loadtest ... -- \` then the load tester's own flags on the next line.
+    lines = r.notes.splitlines()
+    [run] = [i for i, x in enumerate(lines) if "run abp-loadtest" in x]
+    assert "--image=<abp-loadtest image>" in lines[run]
+    flags = {w for w in lines[run + 1].split() if w.startswith("--")}
+    assert "--server" in flags and flags <= contract.client_loadtest_flags()
 
 
 def test_long_release_names_are_cut_to_dns_labels(renderer: Path) -> None:

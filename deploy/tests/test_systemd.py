@@ -174,7 +174,7 @@ def test_can_network_matches_the_unit_and_the_piper_bitrate(env: dict[str, str])
     assert net["Match"]["Name"] == [env["ABP_CAN"]]
     assert net["CAN"]["BitRate"] == ["1M"]
     # The Piper driver's own hint names the same bitrate.
-    assert "bitrate 1000000" in contract.read("client/src/robot/piper/bus.rs")
+    assert "bitrate 1000000" in contract.read("piper/src/bus.rs")
     assert net["CAN"]["RestartSec"] == ["100ms"]
 
 

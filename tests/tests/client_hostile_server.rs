@@ -22,9 +22,9 @@ use std::sync::atomic::Ordering;
 use std::time::{Duration, Instant};
 
 use abp_client::report::RunReport;
-use abp_client::robot::RobotProfile;
 use abp_proto::domain::{CcrDefaults, ObservationSpec, PolicySpec, SplineSpec, TensorSpec};
 use abp_proto::v1;
+use abp_robot::RobotProfile;
 use abp_tests::fake_policy::{AnswerFn, FakeBehaviour, FakePolicyServer};
 use client_common::*;
 

@@ -9,8 +9,8 @@ use std::sync::Arc;
 use std::time::Duration;
 
 use abp_client::link::transport::ServerPool;
-use abp_client::loadtest::{LoadConfig, run_load};
 use abp_client::merge::MergeMode;
+use abp_loadtest::{LoadConfig, run_load};
 use abp_tests::{ServerProcess, oracle_model_dir};
 use nix::sys::signal::{Signal, kill};
 use nix::unistd::Pid;

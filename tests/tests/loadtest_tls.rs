@@ -13,8 +13,8 @@ use std::sync::Arc;
 use std::time::{Duration, Instant};
 
 use abp_client::link::transport::{Security, ServerPool};
-use abp_client::loadtest::{LoadConfig, run_load};
 use abp_client::merge::MergeMode;
+use abp_loadtest::{LoadConfig, run_load};
 use abp_tests::{ServerProcess, oracle_model_dir};
 use rcgen::ExtendedKeyUsagePurpose;
 use tls_common::Ca;

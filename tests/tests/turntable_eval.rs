@@ -1,6 +1,6 @@
 //! The demo pipeline end to end: the committed turntable policy (`models/turntable`) served by the
 //! real `abp-server`, the real client session driving the simulated Piper on the dynamic turntable
-//! (`abp_client::turntable::eval`), in async + CCR and in sync + CCR. The checks are about the
+//! (`abp_sim::eval`), in async + CCR and in sync + CCR. The checks are about the
 //! pipeline, not the policy's skill (a success rate would flake): the episode runs to an outcome,
 //! chunks keep switching, no tick starves at loopback latency, the boundary jump stays bounded, the
 //! commands respect the limits, and the tick CSV and the plot are written.
@@ -8,9 +8,9 @@
 #![allow(clippy::unwrap_used, clippy::expect_used)] // a failed test should fail loudly
 
 use abp_client::control::ExecutionMode;
-use abp_client::robot::RobotProfile;
-use abp_client::turntable::eval::{EvalConfig, EvalEnd, run_eval};
-use abp_client::turntable::plot::{TickSeries, plot_trajectories};
+use abp_robot::RobotProfile;
+use abp_sim::eval::{EvalConfig, EvalEnd, run_eval};
+use abp_sim::plot::{TickSeries, plot_trajectories};
 use abp_tests::{ServerProcess, repo_root};
 
 /// How close to its outcome (success, timeout) an episode must stop, s.

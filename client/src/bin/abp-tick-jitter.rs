@@ -11,19 +11,18 @@ use std::sync::Arc;
 use std::sync::atomic::AtomicBool;
 use std::time::Duration;
 
-use abp_client::clock::MonotonicClock;
 use abp_client::control::{
     Controller, ControllerConfig, ControllerLinks, ExecutionMode, LiveStats, LoopConfig, run_loop,
     setup_realtime,
 };
 use abp_client::history::ExecutedHistory;
 use abp_client::link::extras::{Extras, ExtrasSchedule, ScheduledExtras};
-use abp_client::merge::MergeMode;
 use abp_client::observation::Observation;
 use abp_client::recorder::{RecorderConfig, spawn_recorder};
 use abp_client::report::Percentiles;
-use abp_client::robot::sim::{SimArm, SimConfig};
 use abp_client::{Session, SessionConfig};
+use abp_robot::clock::MonotonicClock;
+use abp_robot::sim::{SimArm, SimConfig};
 use anyhow::Context;
 use arc_swap::ArcSwapOption;
 use clap::Parser;
@@ -116,26 +115,13 @@ fn session_run(args: &Args, url: &str, priority: Option<u8>) -> anyhow::Result<F
         server: url.to_owned(),
         rate_hz: args.rate,
         mode: ExecutionMode::Async,
-        merge: MergeMode::Ccr,
         duration: Some(Duration::from_secs_f64(args.duration)),
         extras: ExtrasSchedule::new(
             Extras::from([("goal".to_owned(), GOALS[0].to_vec())]),
             changes,
         ),
-        record_csv: None,
-        execute_horizon: None,
-        fusion_window_steps: abp_client::merge::DEFAULT_FUSION_WINDOW_STEPS,
-        ensemble_decay: abp_client::merge::DEFAULT_ENSEMBLE_DECAY,
-        ccr_n_free: None,
-        ccr_last_point_weight: None,
         realtime_priority: priority,
-        seed: None,
-        steps: None,
-        backoff_initial: abp_client::link::BACKOFF_INITIAL,
-        backoff_max: abp_client::link::BACKOFF_MAX,
-        startup_timeout: Duration::from_secs(10),
-        action_range_margin: abp_client::link::DEFAULT_ACTION_RANGE_MARGIN,
-        max_link_down_share: abp_client::session::DEFAULT_MAX_LINK_DOWN_SHARE,
+        ..SessionConfig::default()
     };
     let robot = Box::new(SimArm::piper(SimConfig::default())?);
     let runtime = tokio::runtime::Builder::new_multi_thread()

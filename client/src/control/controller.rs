@@ -17,11 +17,11 @@ use tokio::sync::watch;
 use super::ExecutionMode;
 use super::record::{MAX_DOF, TickFlags, TickRecord};
 use crate::history::ExecutedHistory;
-use crate::merge::MAX_FUSION_DEPTH;
+use crate::merge::MAX_BLEND_DEPTH;
 use crate::observation::{Observation, StateWindow};
-use crate::robot::{Robot, RobotError};
 use crate::safety::{SafetyFilter, SafetyLimits};
 use crate::trajectory::{Plan, PlanSample};
+use abp_robot::{Robot, RobotError};
 
 /// Slack on the sync execution window, in chunk steps: a tick within half a step of the window's end
 /// belongs to the next wait (absorbs wake-up jitter).
@@ -162,7 +162,7 @@ impl Controller {
             measured: vec![0.0; dof],
             planned: vec![0.0; dof],
             commanded: vec![0.0; dof],
-            scratch: vec![0.0; dof * MAX_FUSION_DEPTH],
+            scratch: vec![0.0; dof * MAX_BLEND_DEPTH],
             config,
             links,
         })

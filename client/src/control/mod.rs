@@ -17,8 +17,8 @@ use serde::{Deserialize, Serialize};
 
 pub use controller::{Controller, ControllerConfig, ControllerLinks, LiveStats, TickTiming};
 
-use crate::clock::{Clock, duration_to_ns};
-use crate::robot::RobotError;
+use abp_robot::RobotError;
+use abp_robot::clock::{Clock, duration_to_ns};
 
 /// Timer slack requested for the control thread (the Linux default is 50 µs).
 pub const CONTROL_TIMER_SLACK_NS: u64 = 1_000;

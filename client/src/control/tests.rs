@@ -11,11 +11,11 @@ use nalgebra::DMatrix;
 use tokio::sync::watch;
 
 use super::*;
-use crate::clock::ManualClock;
 use crate::history::{ExecutedHistory, HistorySnapshot};
 use crate::observation::Observation;
-use crate::robot::sim::{SimArm, SimConfig};
-use crate::trajectory::{Blend, Plan, Trajectory};
+use crate::trajectory::{Plan, Trajectory};
+use abp_robot::clock::ManualClock;
+use abp_robot::sim::{SimArm, SimConfig};
 
 const RATE_HZ: f64 = 30.0;
 const P: f64 = 8.0;
@@ -42,7 +42,7 @@ fn rig(mode: ExecutionMode) -> Rig {
 }
 
 /// A controller over `robot` with the test's rate, history and horizon.
-fn rig_on(robot: Box<dyn crate::robot::Robot>, mode: ExecutionMode) -> Rig {
+fn rig_on(robot: Box<dyn abp_robot::Robot>, mode: ExecutionMode) -> Rig {
     let plans = Arc::new(ArcSwapOption::empty());
     let history = Arc::new(ExecutedHistory::new(64, DOF));
     let (tx, rx) = watch::channel(Observation::empty(8, DOF));
@@ -115,7 +115,7 @@ fn linear_plan(
             history_steps: P,
             step_s: 1.0 / RATE_HZ,
         }),
-        blend: Blend::Replace,
+        blend: None,
     }
 }
 
@@ -385,28 +385,28 @@ struct SlowRobot {
     stall: Duration,
 }
 
-impl crate::robot::Robot for SlowRobot {
-    fn profile(&self) -> &crate::robot::RobotProfile {
+impl abp_robot::Robot for SlowRobot {
+    fn profile(&self) -> &abp_robot::RobotProfile {
         self.inner.profile()
     }
-    fn start(&mut self, now: Duration) -> Result<(), crate::robot::RobotError> {
+    fn start(&mut self, now: Duration) -> Result<(), abp_robot::RobotError> {
         self.inner.start(now)
     }
     fn read_state(
         &mut self,
         now: Duration,
         state: &mut [f64],
-    ) -> Result<(), crate::robot::RobotError> {
+    ) -> Result<(), abp_robot::RobotError> {
         if self.reads == self.slow_tick {
             self.clock.advance(self.stall);
         }
         self.reads += 1;
         self.inner.read_state(now, state)
     }
-    fn command(&mut self, now: Duration, target: &[f64]) -> Result<(), crate::robot::RobotError> {
+    fn command(&mut self, now: Duration, target: &[f64]) -> Result<(), abp_robot::RobotError> {
         self.inner.command(now, target)
     }
-    fn stop(&mut self, now: Duration) -> Result<(), crate::robot::RobotError> {
+    fn stop(&mut self, now: Duration) -> Result<(), abp_robot::RobotError> {
         self.inner.stop(now)
     }
 }
@@ -445,10 +445,10 @@ fn an_overrun_skips_the_deadlines_it_missed_and_counts_them() {
 mod piper_loop {
     //! The control loop over the real Piper driver on the simulated arm, in simulated time.
     use super::*;
-    use crate::clock::Clock;
-    use crate::robot::piper::codec::{ArmStatusCode, Command as PiperCommand, MotionAction};
-    use crate::robot::piper::sim::{SimClock, SimConfig as PiperSimConfig, SimSetup};
-    use crate::robot::piper::{PiperConfig, PiperRobot};
+    use abp_piper::codec::{ArmStatusCode, Command as PiperCommand, MotionAction};
+    use abp_piper::sim::{SimClock, SimConfig as PiperSimConfig, SimSetup};
+    use abp_piper::{PiperConfig, PiperRobot};
+    use abp_robot::clock::Clock;
 
     const START_Q_RAD: [f64; 6] = [0.1, 0.5, -0.5, 0.0, 0.2, 0.0];
 
@@ -475,7 +475,7 @@ mod piper_loop {
     fn run(
         fault_at: Option<Duration>,
     ) -> (
-        Result<(), crate::robot::RobotError>,
+        Result<(), abp_robot::RobotError>,
         u64,
         Vec<record::TickRecord>,
         Arc<SimClock>,
@@ -559,7 +559,7 @@ mod piper_loop {
         let fault_at = Duration::from_millis(500);
         let (result, ticks, recs, clock) = run(Some(fault_at));
         let err = result.unwrap_err();
-        assert!(matches!(err, crate::robot::RobotError::Fault(_)), "{err:?}");
+        assert!(matches!(err, abp_robot::RobotError::Fault(_)), "{err:?}");
         assert!(
             err.to_string().to_lowercase().contains("collision"),
             "{err}"

@@ -7,11 +7,13 @@
 //! - [`spec`]: the model spec and the checks that it fits the robot;
 //! - [`extras`]: the extra tensors (goal) per observation, with schedules and run-time changes;
 //! - [`transport`]: TLS, the bearer token, and the pool of replicas sessions spread and fail over across;
+//! - [`transport_flags`]: the TLS and token flags that become a [`transport::ServerPool`];
 //! - this module: the session loop and its counters.
 
 pub mod extras;
 pub mod spec;
 pub mod transport;
+pub mod transport_flags;
 
 use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 use std::sync::{Arc, Mutex};
@@ -26,12 +28,14 @@ use tokio::sync::{mpsc, watch};
 use tokio_util::sync::CancellationToken;
 use tonic::transport::{Channel, Endpoint};
 
-use crate::clock::Clock;
 use crate::control::ExecutionMode;
 use crate::history::{ExecutedHistory, HistorySnapshot};
-use crate::merge::{ExecutedWindow, MergeMode, MergeOutcome, MergeSettings, Merger, Placement};
+use crate::merge::{
+    ExecutedWindow, MergeOutcome, MergeSettings, Merger, ModelMergeDefaults, Placement,
+};
 use crate::observation::Observation;
 use crate::trajectory::{Plan, chunk_u, is_stale};
+use abp_robot::clock::Clock;
 use extras::{Extras, ExtrasSchedule};
 use spec::{ModelSpec, SpecError};
 use transport::{ServerPool, Target};
@@ -442,7 +446,12 @@ impl Link {
     /// # Errors
     /// [`LinkError::Spec`] if the spec's basis cannot be built.
     pub fn new(config: LinkConfig, spec: ModelSpec, ctx: LinkContext) -> Result<Self, LinkError> {
-        let merger = Merger::new(config.merge.clone(), spec.basis()?);
+        let model = ModelMergeDefaults {
+            basis: spec.basis()?,
+            refit_dims: spec.refit_dims.clone(),
+            ccr: spec.ccr,
+        };
+        let merger = Merger::new(config.merge.clone(), &model);
         let action_bounds = spec.action_bounds(config.action_range_margin);
         Ok(Self {
             action_bounds,
@@ -885,13 +894,14 @@ impl Link {
                 switch_u: u_sw,
                 request_seq: sent.sync_request,
             };
-            // A fusion cross-fades from what the tick runs: if the newest plan was superseded before
-            // its start tick came, the tick never ran it and still runs the plan it was built on.
-            let base = match (&self.current, self.merger.settings().mode) {
-                (Some(cur), MergeMode::Fusion) if cur.start_tick > last.tick => {
+            // A blend over the running plan (fusion) starts from what the tick runs: if the newest
+            // plan was superseded before its start tick came, the tick never ran it and still runs
+            // the plan it was built on.
+            let base = match &self.current {
+                Some(cur) if self.merger.reads_running_plan() && cur.start_tick > last.tick => {
                     self.current_base.clone()
                 }
-                (cur, _) => cur.clone(),
+                cur => cur.clone(),
             };
             let built = self
                 .merger
@@ -990,8 +1000,9 @@ impl Link {
     /// it, so the control thread never frees one.
     fn publish(&mut self, plan: Plan, base: Option<Arc<Plan>>) {
         let plan = Arc::new(plan);
-        // Only a fusion reads it; holding it otherwise would keep a retired plan alive.
-        self.current_base = base.filter(|_| self.merger.settings().mode == MergeMode::Fusion);
+        // Only a blend over the running plan reads it; holding it otherwise would keep a retired
+        // plan alive.
+        self.current_base = base.filter(|_| self.merger.reads_running_plan());
         self.ctx.plans.store(Some(Arc::clone(&plan)));
         if let Some(old) = self.current.replace(plan) {
             self.retired.push(old);

@@ -7,7 +7,7 @@ use abp_proto::domain::PolicySpec;
 use abp_proto::v1;
 use abp_spline::{BSplineBasis, CcrConfig};
 
-use crate::robot::RobotProfile;
+use abp_robot::RobotProfile;
 
 /// Largest relative difference between the spec's knots and the clamped uniform knots of DESIGN.md.
 pub const KNOT_TOLERANCE: f64 = 1e-9;
@@ -424,46 +424,48 @@ fn check_bounds(spec: &PolicySpec) -> Result<(), SpecError> {
     Ok(())
 }
 
+/// The oracle test model's spec as DESIGN.md states it (D = 7, N = 8, P = 8, H = 32, 30 Hz, a `goal`
+/// extra), for tests and mock servers that need a valid spec without a model package.
+pub fn oracle_wire_spec() -> v1::PolicySpec {
+    #[allow(clippy::expect_used)] // constant, valid arguments: degree 3, 8 points over 40 steps
+    let basis = BSplineBasis::for_chunk(3, 8, 40).expect("the oracle's basis");
+    v1::PolicySpec {
+        model_name: "oracle".into(),
+        model_version: "1".into(),
+        action_dim: 7,
+        action_names: (0..7).map(|i| format!("a{i}")).collect(),
+        spline: Some(v1::SplineSpec {
+            degree: 3,
+            num_control_points: 8,
+            history_steps: 8,
+            horizon_steps: 32,
+            knots: basis.knots().to_vec(),
+        }),
+        control_rate_hz: 30.0,
+        observation: Some(v1::ObservationSpec {
+            state_dim: 7,
+            state_history: 8,
+            cameras: vec![],
+            extras: vec![v1::TensorSpec {
+                name: "goal".into(),
+                shape: vec![7],
+            }],
+        }),
+        refit_dims: (0..6).collect(),
+        default_steps: 10,
+        ccr: Some(v1::CcrDefaults {
+            n_free: 4,
+            last_point_weight: 0.05,
+        }),
+        action_min: vec![-2.0; 7],
+        action_max: vec![2.0; 7],
+        max_request_bytes: 4 << 20,
+    }
+}
+
 #[cfg(test)]
 pub(crate) mod tests {
     use super::*;
-
-    /// The oracle's spec as DESIGN.md states it.
-    pub(crate) fn oracle_wire_spec() -> v1::PolicySpec {
-        let basis = BSplineBasis::for_chunk(3, 8, 40).unwrap();
-        v1::PolicySpec {
-            model_name: "oracle".into(),
-            model_version: "1".into(),
-            action_dim: 7,
-            action_names: (0..7).map(|i| format!("a{i}")).collect(),
-            spline: Some(v1::SplineSpec {
-                degree: 3,
-                num_control_points: 8,
-                history_steps: 8,
-                horizon_steps: 32,
-                knots: basis.knots().to_vec(),
-            }),
-            control_rate_hz: 30.0,
-            observation: Some(v1::ObservationSpec {
-                state_dim: 7,
-                state_history: 8,
-                cameras: vec![],
-                extras: vec![v1::TensorSpec {
-                    name: "goal".into(),
-                    shape: vec![7],
-                }],
-            }),
-            refit_dims: (0..6).collect(),
-            default_steps: 10,
-            ccr: Some(v1::CcrDefaults {
-                n_free: 4,
-                last_point_weight: 0.05,
-            }),
-            action_min: vec![-2.0; 7],
-            action_max: vec![2.0; 7],
-            max_request_bytes: 4 << 20,
-        }
-    }
 
     fn goal(n: usize) -> BTreeMap<String, Vec<f32>> {
         BTreeMap::from([("goal".to_owned(), vec![0.1; n])])

@@ -1,9 +1,11 @@
 //! Placement of responses on the client clock: switch tick, u_sw, stale drops, the CCR window.
 
 use super::*;
-use crate::clock::ManualClock;
+use crate::merge::MergeMode;
+use crate::merge::fusion::FusionBlend;
+use abp_robot::clock::ManualClock;
 use approx::assert_abs_diff_eq;
-use spec::tests::oracle_wire_spec;
+use spec::oracle_wire_spec;
 
 const PERIOD_S: f64 = 1.0 / 30.0;
 
@@ -41,13 +43,7 @@ fn link_with_observations(
     let config = LinkConfig {
         server: "http://127.0.0.1:1".into(),
         mode: exec,
-        merge: MergeSettings {
-            mode,
-            ccr: spec.ccr,
-            refit_dims: spec.refit_dims.clone(),
-            fusion_window_steps: 8.0,
-            ensemble_decay: 0.01,
-        },
+        merge: MergeSettings::defaults_for(mode),
         period_s: PERIOD_S,
         seed: None,
         steps: None,
@@ -251,6 +247,13 @@ impl InFlight {
     }
 }
 
+fn fusion_of(plan: &Plan) -> &FusionBlend {
+    plan.blend
+        .as_deref()
+        .and_then(|b| (b as &dyn std::any::Any).downcast_ref::<FusionBlend>())
+        .expect("a fusion blend")
+}
+
 #[test]
 fn fusion_fades_from_the_plan_the_tick_runs_not_from_a_superseded_one() {
     let (mut link, plans, history) = link(MergeMode::Fusion, ExecutionMode::Async);
@@ -262,16 +265,12 @@ fn fusion_fades_from_the_plan_the_tick_runs_not_from_a_superseded_one() {
     link.place(oracle_chunk(0.0, 2.0), sent(2, tick_time(11)));
     let b = plans.load_full().unwrap();
     assert_eq!(b.start_tick, 12);
-    let crate::trajectory::Blend::Fusion { previous, .. } = &b.blend else {
-        panic!("expected a fusion");
-    };
+    let previous = &fusion_of(&b).previous;
     assert!(Arc::ptr_eq(previous, &a), "B fades from A, which runs");
     // C arrives before tick 12: B never ran, so C fades from A as well.
     link.place(oracle_chunk(0.0, 3.0), sent(3, tick_time(11)));
     let c = plans.load_full().unwrap();
-    let crate::trajectory::Blend::Fusion { previous, .. } = &c.blend else {
-        panic!("expected a fusion");
-    };
+    let previous = &fusion_of(&c).previous;
     assert!(
         Arc::ptr_eq(previous, &a),
         "C fades from A, not from the superseded B"

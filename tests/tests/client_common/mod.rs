@@ -9,10 +9,10 @@ use std::time::Duration;
 use abp_client::SessionConfig;
 use abp_client::control::ExecutionMode;
 use abp_client::link::extras::{Extras, ExtrasSchedule};
-use abp_client::merge::MergeMode;
+use abp_client::merge::{MergeMode, MergeSettings};
 use abp_client::report::RunReport;
-use abp_client::robot::sim::{SimArm, SimConfig};
-use abp_client::robot::{Robot, RobotProfile};
+use abp_robot::sim::{SimArm, SimConfig};
+use abp_robot::{Robot, RobotProfile};
 
 /// Joints then gripper; the gripper stays closed (CCR does not refit it).
 pub const GOAL_A: [f32; 7] = [0.4, 0.8, -0.6, 0.3, 0.2, -0.3, 0.0];
@@ -35,15 +35,11 @@ pub fn session(
         server: url.to_owned(),
         rate_hz: RATE_HZ,
         mode,
-        merge,
+        merge: MergeSettings::defaults_for(merge),
         duration: Some(Duration::from_secs_f64(duration_s)),
         extras: ExtrasSchedule::new(Extras::from([("goal".to_owned(), GOAL_A.to_vec())]), vec![]),
         record_csv: Some(csv.to_owned()),
         execute_horizon: None,
-        fusion_window_steps: 8.0,
-        ensemble_decay: 0.01,
-        ccr_n_free: None,
-        ccr_last_point_weight: None,
         // Tests share the machine with other tests: no real-time priority.
         realtime_priority: None,
         seed: Some(1),

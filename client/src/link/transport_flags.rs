@@ -1,0 +1,52 @@
+//! The TLS and bearer-token flags of every binary that talks to policy servers (`abp-client run`,
+//! `abp-loadtest`), and how they become a [`ServerPool`].
+
+use std::path::PathBuf;
+
+use clap::Args;
+
+use super::transport::{Security, ServerPool, TransportError};
+use crate::ClientError;
+
+/// TLS and bearer-token flags (`abp-client run`, `abp-loadtest`).
+#[derive(Debug, Clone, Default, Args)]
+pub struct TransportArgs {
+    /// CA certificate (PEM) that signed the server's certificate; needed for https:// servers.
+    #[arg(long)]
+    pub tls_ca: Option<PathBuf>,
+    /// Client certificate chain (PEM) for mutual TLS (with --tls-key).
+    #[arg(long)]
+    pub tls_cert: Option<PathBuf>,
+    /// Client private key (PEM) for mutual TLS (with --tls-cert).
+    #[arg(long)]
+    pub tls_key: Option<PathBuf>,
+    /// File holding the bearer token sent with every call (first non-comment line; `name:token` too).
+    #[arg(long)]
+    pub token_file: Option<PathBuf>,
+}
+
+impl TransportArgs {
+    /// Reads the files into the security settings.
+    ///
+    /// # Errors
+    /// [`TransportError`] naming the file.
+    pub fn security(&self) -> Result<Security, TransportError> {
+        Security::load(
+            self.tls_ca.as_deref(),
+            self.tls_cert.as_deref(),
+            self.tls_key.as_deref(),
+            self.token_file.as_deref(),
+        )
+    }
+
+    /// The pool over `servers` (comma-separated URLs) with these settings.
+    ///
+    /// # Errors
+    /// [`ClientError::Config`] for unreadable files or bad URLs.
+    pub fn pool(&self, servers: &str) -> Result<ServerPool, ClientError> {
+        let security = self
+            .security()
+            .map_err(|e| ClientError::Config(e.to_string()))?;
+        Ok(ServerPool::new(servers, security)?)
+    }
+}

@@ -1,0 +1,226 @@
+//! The flags of `abp-loadtest` (the TLS and token flags are `abp-client run`'s own), and the command
+//! itself: resolve the flags, start the runtime, show progress, print the table, write the JSON.
+
+use std::io::IsTerminal;
+use std::path::PathBuf;
+use std::sync::Arc;
+use std::time::Duration;
+
+use clap::Args;
+
+use super::report::{CapacityStep, LoadReport};
+use super::{LiveView, LoadConfig, MAX_ROBOTS, find_capacity, run_load};
+use abp_client::ClientError;
+use abp_client::link::extras::{Extras, parse_named, parse_values};
+use abp_client::link::transport_flags::TransportArgs;
+use abp_client::merge::MergeMode;
+use abp_client::session::DEFAULT_STARTUP_TIMEOUT;
+
+/// Default run length of one load test (or of each capacity step), s.
+pub const DEFAULT_DURATION_S: f64 = 10.0;
+/// Default largest robot count `--find-capacity` tries.
+pub const DEFAULT_MAX_ROBOTS: usize = 1024;
+
+/// Flags of `abp-loadtest`.
+#[derive(Debug, Clone, Args)]
+pub struct LoadtestArgs {
+    /// Policy servers: comma-separated URLs (a host name is expanded to all its addresses).
+    #[arg(long)]
+    pub server: String,
+    /// Mock robots (with --find-capacity: the first count tried).
+    #[arg(long, default_value_t = 8)]
+    pub robots: usize,
+    /// Run length after the ramp, s (with --find-capacity: of each step).
+    #[arg(long = "duration", default_value_t = DEFAULT_DURATION_S)]
+    pub duration_s: f64,
+    /// Tick rate of every robot, Hz.
+    #[arg(long = "rate", default_value_t = abp_client::config::DEFAULT_RATE_HZ)]
+    pub rate_hz: f64,
+    /// Start the robots evenly over this many seconds (0: all within one tick period).
+    #[arg(long = "ramp", default_value_t = 0.0)]
+    pub ramp_s: f64,
+    /// How each chunk takes over.
+    #[arg(long, value_enum, default_value_t = MergeMode::Ccr)]
+    pub merge: MergeMode,
+    /// Goal sent as the model's `goal` extra (default: a fixed reachable pose).
+    #[arg(long, allow_hyphen_values = true)]
+    pub goal: Option<String>,
+    /// Any extra tensor: NAME=V,V,...; repeatable (missing extras are zeros).
+    #[arg(long = "extra", allow_hyphen_values = true)]
+    pub extra: Vec<String>,
+    /// Write the report (or the capacity search) to this JSON file.
+    #[arg(long)]
+    pub report: Option<PathBuf>,
+    /// Ramp the robot count until the round trip p99 exceeds the budget; report the largest that holds.
+    #[arg(long)]
+    pub find_capacity: bool,
+    /// Round-trip budget, ms (default: (H - 1) / rate / 2 from the served spec: a chunk lasts two
+    /// round trips with one request in flight).
+    #[arg(long)]
+    pub budget_ms: Option<f64>,
+    /// Largest robot count --find-capacity tries.
+    #[arg(long, default_value_t = DEFAULT_MAX_ROBOTS)]
+    pub max_robots: usize,
+    /// How long to wait for the servers at start-up, s.
+    #[arg(long = "startup-timeout", default_value_t = DEFAULT_STARTUP_TIMEOUT.as_secs_f64())]
+    pub startup_timeout_s: f64,
+    /// TLS and token.
+    #[command(flatten)]
+    pub transport: TransportArgs,
+}
+
+fn seconds(what: &str, s: f64) -> Result<Duration, ClientError> {
+    Duration::try_from_secs_f64(s).map_err(|_| {
+        ClientError::Config(format!(
+            "{what} = {s} must be a non-negative number of seconds"
+        ))
+    })
+}
+
+impl LoadtestArgs {
+    /// The run settings.
+    ///
+    /// # Errors
+    /// [`ClientError::Config`] naming the bad flag.
+    pub fn config(&self) -> Result<LoadConfig, ClientError> {
+        let mut extras = Extras::new();
+        for text in &self.extra {
+            let (name, values) =
+                parse_named(text).map_err(|e| ClientError::Config(format!("--extra: {e}")))?;
+            extras.insert(name, values);
+        }
+        if let Some(goal) = &self.goal {
+            let values =
+                parse_values(goal).map_err(|e| ClientError::Config(format!("--goal: {e}")))?;
+            extras.insert(abp_client::config::GOAL_EXTRA.to_owned(), values);
+        }
+        let budget = match self.budget_ms {
+            Some(ms) if ms.is_finite() && ms > 0.0 => Some(Duration::from_secs_f64(ms / 1e3)),
+            Some(ms) => return Err(ClientError::Config(format!("--budget-ms {ms} must be > 0"))),
+            None => None,
+        };
+        if self.robots == 0 || self.robots > MAX_ROBOTS {
+            return Err(ClientError::Config(format!(
+                "--robots must be 1..={MAX_ROBOTS}"
+            )));
+        }
+        Ok(LoadConfig {
+            robots: self.robots,
+            duration: seconds("--duration", self.duration_s)?,
+            rate_hz: self.rate_hz,
+            ramp: seconds("--ramp", self.ramp_s)?,
+            merge: self.merge,
+            extras,
+            budget,
+            startup_timeout: seconds("--startup-timeout", self.startup_timeout_s)?,
+        })
+    }
+}
+
+/// Why the command failed.
+#[derive(Debug, thiserror::Error)]
+pub enum LoadtestError {
+    /// The run could not start.
+    #[error(transparent)]
+    Client(#[from] ClientError),
+    /// The runtime or the report file failed.
+    #[error("{0}")]
+    Io(String),
+}
+
+fn progress_bar() -> indicatif::ProgressBar {
+    if !std::io::stderr().is_terminal() {
+        return indicatif::ProgressBar::hidden();
+    }
+    let bar = indicatif::ProgressBar::new(1000);
+    if let Ok(style) = indicatif::ProgressStyle::with_template("{bar:30} {msg}") {
+        bar.set_style(style);
+    }
+    bar
+}
+
+fn show(bar: &indicatif::ProgressBar, v: &LiveView) {
+    bar.set_position((1000.0 * v.elapsed_s / v.total_s.max(1e-9)).min(1000.0) as u64);
+    bar.set_message(format!(
+        "{:5.1}/{:.0} s  robots {:4} up {:4}  requests {:7}  rtt p99 {:7.1} ms  errors {}  failovers {}  starved {}",
+        v.elapsed_s, v.total_s, v.robots_started, v.connected, v.requests, v.round_trip_p99_ms, v.errors, v.failovers, v.starved_ticks
+    ));
+}
+
+/// Runs `abp-loadtest`: exit status 0 when the run held (or the capacity search finished), 1
+/// when a single run did not hold.
+///
+/// # Errors
+/// [`LoadtestError`] if the run could not start or the report could not be written.
+pub fn run_command(args: &LoadtestArgs) -> Result<std::process::ExitCode, LoadtestError> {
+    let config = args.config()?;
+    let servers = Arc::new(args.transport.pool(&args.server)?);
+    // Every core: the robots' links decode, merge (CCR) and tick on these workers.
+    let runtime = tokio::runtime::Builder::new_multi_thread()
+        .enable_all()
+        .thread_name("abp-loadtest")
+        .build()
+        .map_err(|e| LoadtestError::Io(format!("starting the tokio runtime: {e}")))?;
+    let bar = progress_bar();
+    let mut on_progress = |v: &LiveView| show(&bar, v);
+    let (json, held) = if args.find_capacity {
+        let capacity = runtime.block_on(find_capacity(
+            servers,
+            &config,
+            args.max_robots,
+            &mut on_progress,
+            |s: &CapacityStep| {
+                let line = format!(
+                    "{:5} robots: rtt p99 {:8.2} ms, {:8.1} requests/s, mean batch {:5.2}: {}",
+                    s.robots,
+                    s.round_trip_p99_ms,
+                    s.requests_per_s,
+                    s.batch_size_mean,
+                    if s.holds {
+                        "holds".to_owned()
+                    } else {
+                        format!("does not hold ({})", s.failed_because.join("; "))
+                    }
+                );
+                // A hidden bar (stderr is not a terminal) prints nothing.
+                if bar.is_hidden() {
+                    eprintln!("{line}");
+                } else {
+                    bar.println(line);
+                }
+            },
+        ))?;
+        bar.finish_and_clear();
+        if let Some(best) = &capacity.best {
+            println!("{}", best.table());
+        }
+        println!(
+            "capacity: {} robots hold a round trip p99 within {:.1} ms{}",
+            capacity.capacity_robots,
+            capacity.budget_ms,
+            if capacity.capped {
+                " (the largest count tried; raise --max-robots)"
+            } else {
+                ""
+            }
+        );
+        (serde_json::to_string_pretty(&capacity), true)
+    } else {
+        let report: LoadReport =
+            runtime.block_on(run_load(servers, &config, &mut on_progress, async {}))?;
+        bar.finish_and_clear();
+        println!("{}", report.table());
+        (serde_json::to_string_pretty(&report), report.holds)
+    };
+    if let Some(path) = &args.report {
+        let json = json.map_err(|e| LoadtestError::Io(format!("encoding the report: {e}")))?;
+        std::fs::write(path, json)
+            .map_err(|e| LoadtestError::Io(format!("writing {}: {e}", path.display())))?;
+        eprintln!("abp-loadtest: report written to {}", path.display());
+    }
+    Ok(if held {
+        std::process::ExitCode::SUCCESS
+    } else {
+        std::process::ExitCode::FAILURE
+    })
+}

@@ -1,0 +1,497 @@
+//! `abp-client loadtest`: many mock robots in one process, each a full policy link (the production
+//! link, merge and tick code with a [`mock::MockArm`]), streaming as a real robot does (one request in
+//! flight, always the newest observation), to measure what a server (or a set of replicas) sustains.
+//!
+//! - [`mock`]: one mock robot (tick task + link task on the tokio runtime);
+//! - [`report`]: the figures, as JSON and as a table;
+//! - [`args`]: the command-line flags and the command itself (progress display, capacity search);
+//! - this module: one run ([`run_load`]) and the capacity search ([`find_capacity`]).
+//!
+//! The robots run on a multi-thread tokio runtime and tick on tokio intervals: they are not real-time
+//! arms (a late tick is late, an overrun one skipped), which costs nothing when the runtime keeps up and
+//! shows as starved ticks when it does not.
+
+pub mod args;
+pub mod mock;
+pub mod report;
+
+use std::collections::BTreeMap;
+use std::sync::Arc;
+use std::sync::atomic::Ordering;
+use std::time::Duration;
+
+use hdrhistogram::Histogram;
+use tokio_util::sync::CancellationToken;
+
+use abp_client::ClientError;
+use abp_client::link::extras::Extras;
+use abp_client::link::spec::ModelSpec;
+use abp_client::link::transport::ServerPool;
+use abp_client::link::{BATCH_HISTOGRAM_MAX, GRPC_CODES, RTT_HISTOGRAM_MAX_US};
+use abp_client::merge::MergeMode;
+use abp_client::session::fetch_spec_with_retry;
+use abp_robot::RobotProfile;
+use abp_robot::clock::{Clock, MonotonicClock};
+use mock::{MockRobot, RobotSettings};
+use report::{CapacityReport, CapacityStep, LoadReport, Quantiles, RobotFigures};
+
+/// Most robots one load test runs.
+pub const MAX_ROBOTS: usize = 4096;
+/// Chunk steps kept as margin when the round-trip budget is derived from the spec: a chunk's last
+/// usable point is step `H - 1` after its observation.
+pub const EXECUTE_MARGIN_STEPS: usize = 1;
+/// Default goal of the oracle's `goal` extra (joints then gripper), when the model takes one.
+pub const DEFAULT_GOAL: [f32; 7] = [0.4, 0.8, -0.6, 0.3, 0.2, -0.3, 0.5];
+/// Longest `--find-capacity` search, steps.
+pub const MAX_CAPACITY_STEPS: usize = 16;
+
+/// Settings of one load test run.
+#[derive(Debug, Clone, PartialEq)]
+pub struct LoadConfig {
+    /// Robots to run.
+    pub robots: usize,
+    /// Run length after the ramp.
+    pub duration: Duration,
+    /// Tick rate per robot, Hz.
+    pub rate_hz: f64,
+    /// The robots start evenly over this long (zero: all within one tick period).
+    pub ramp: Duration,
+    /// Merge mode of every robot.
+    pub merge: MergeMode,
+    /// Extras given (missing ones of the model are filled in, see [`extras_for`]).
+    pub extras: Extras,
+    /// Round-trip budget (`None`: derived from the spec, [`default_budget`]).
+    pub budget: Option<Duration>,
+    /// How long to wait for the servers at start-up.
+    pub startup_timeout: Duration,
+}
+
+/// The default round-trip budget: the round trip the trajectory horizon allows before the arm starves,
+/// `(H - EXECUTE_MARGIN_STEPS) / rate / 2`.
+///
+/// Why half: with one request in flight, the next observation is taken when a chunk arrives, so the
+/// chunk observed at `t0` is in use until the answer to the observation taken at `t0 + rtt` arrives at
+/// `t0 + 2 rtt`; it runs out at `t0 + (H - 1) / rate`. (`(H - 1) / rate` alone is when a single chunk
+/// goes stale: measured with the DiT package, robots at a 500 ms median round trip, under that but over
+/// half of it, starved.)
+pub fn default_budget(spec: &ModelSpec) -> Duration {
+    let steps = spec
+        .horizon_steps
+        .saturating_sub(EXECUTE_MARGIN_STEPS)
+        .max(1);
+    Duration::from_secs_f64(steps as f64 * spec.step_s() / 2.0)
+}
+
+/// The extras each robot sends: those given, the model's `goal` set to [`DEFAULT_GOAL`] when it takes
+/// one of that size and none was given, any other missing extra zeros of its shape (a load test
+/// measures serving, not the task).
+pub fn extras_for(spec: &ModelSpec, given: &Extras) -> Extras {
+    let mut extras = given.clone();
+    for e in &spec.extras {
+        if extras.contains_key(&e.name) {
+            continue;
+        }
+        let len: usize = e.shape.iter().product();
+        let values = if e.name == abp_client::config::GOAL_EXTRA && len == DEFAULT_GOAL.len() {
+            DEFAULT_GOAL.to_vec()
+        } else {
+            vec![0.0; len]
+        };
+        extras.insert(e.name.clone(), values);
+    }
+    extras
+}
+
+/// Called about every `PROGRESS_INTERVAL` while a run goes, with a live view.
+pub type Progress<'a> = &'a mut (dyn FnMut(&LiveView) + Send);
+
+/// How often the progress callback runs.
+pub const PROGRESS_INTERVAL: Duration = Duration::from_millis(500);
+
+/// A live view of a run, for the progress display.
+#[derive(Debug, Clone, Copy, Default, PartialEq)]
+pub struct LiveView {
+    /// Seconds since the start.
+    pub elapsed_s: f64,
+    /// Planned run length including the ramp, s.
+    pub total_s: f64,
+    /// Robots started.
+    pub robots_started: usize,
+    /// Robots with a session up.
+    pub connected: usize,
+    /// Requests so far.
+    pub requests: u64,
+    /// Round trip p99 so far, ms.
+    pub round_trip_p99_ms: f64,
+    /// Errors so far.
+    pub errors: u64,
+    /// Failovers so far.
+    pub failovers: u64,
+    /// Starved ticks so far.
+    pub starved_ticks: u64,
+}
+
+/// Fetches the spec from any replica and checks it fits the mock robot and the extras.
+///
+/// # Errors
+/// [`ClientError`] if no replica answers in time or the model does not fit.
+pub async fn connect(
+    servers: &ServerPool,
+    config: &LoadConfig,
+) -> Result<(ModelSpec, Extras), ClientError> {
+    let (spec, _conn) = fetch_spec_with_retry(servers, config.startup_timeout).await?;
+    let extras = extras_for(&spec, &config.extras);
+    spec.check_fits(&RobotProfile::piper(), &extras)?;
+    Ok((spec, extras))
+}
+
+/// Runs `config.robots` mock robots against `servers` (must be called inside a multi-thread tokio
+/// runtime), calling `progress` about every [`PROGRESS_INTERVAL`]; `during` runs beside the robots
+/// (e.g. a test killing a replica) and the run lasts until the later of it and the duration.
+///
+/// # Errors
+/// [`ClientError`] if the spec cannot be fetched or does not fit, or a setting is invalid.
+pub async fn run_load<F>(
+    servers: Arc<ServerPool>,
+    config: &LoadConfig,
+    progress: Progress<'_>,
+    during: F,
+) -> Result<LoadReport, ClientError>
+where
+    F: std::future::Future<Output = ()>,
+{
+    validate(config)?;
+    let (spec, extras) = connect(&servers, config).await?;
+    let budget = config.budget.unwrap_or_else(|| default_budget(&spec));
+    let clock: Arc<dyn Clock> = Arc::new(MonotonicClock::new());
+    let settings = RobotSettings {
+        spec: spec.clone(),
+        servers: Arc::clone(&servers),
+        extras,
+        rate_hz: config.rate_hz,
+        merge: config.merge,
+        backoff_initial: abp_client::link::BACKOFF_INITIAL,
+        backoff_max: abp_client::link::BACKOFF_MAX,
+        clock: Arc::clone(&clock),
+    };
+    let shutdown = CancellationToken::new();
+    let period = Duration::from_secs_f64(1.0 / config.rate_hz);
+    let mut robots = Vec::with_capacity(config.robots);
+    for index in 0..config.robots {
+        // Spread over the ramp, and within a tick period so that robots do not tick in lockstep.
+        let ramp_at = config.ramp.mul_f64(index as f64 / config.robots as f64);
+        let phase = period.mul_f64(index as f64 / config.robots as f64);
+        robots.push(MockRobot::spawn(
+            index,
+            ramp_at + phase,
+            &settings,
+            &shutdown,
+        )?);
+    }
+    let total = config.ramp + config.duration;
+    let started = clock.now();
+    let run = async {
+        let mut ticker = tokio::time::interval(PROGRESS_INTERVAL);
+        let deadline = tokio::time::sleep(total);
+        tokio::pin!(deadline);
+        loop {
+            tokio::select! {
+                () = &mut deadline => break,
+                _ = ticker.tick() => progress(&live_view(&robots, clock.now() - started, total, config)),
+            }
+        }
+    };
+    tokio::join!(run, during);
+    let elapsed = clock.now() - started;
+    shutdown.cancel();
+    for robot in &mut robots {
+        robot.join().await;
+    }
+    Ok(build_report(
+        &robots, &servers, &spec, config, budget, elapsed,
+    ))
+}
+
+fn validate(config: &LoadConfig) -> Result<(), ClientError> {
+    if config.robots == 0 || config.robots > MAX_ROBOTS {
+        return Err(ClientError::Config(format!(
+            "--robots must be 1..={MAX_ROBOTS}"
+        )));
+    }
+    if !(config.rate_hz.is_finite() && config.rate_hz > 0.0 && config.rate_hz <= 1000.0) {
+        return Err(ClientError::Config(
+            "--rate must be in (0, 1000] Hz".to_owned(),
+        ));
+    }
+    if config.duration.is_zero() {
+        return Err(ClientError::Config("--duration must be > 0".to_owned()));
+    }
+    if config.budget.is_some_and(|b| b.is_zero()) {
+        return Err(ClientError::Config("--budget-ms must be > 0".to_owned()));
+    }
+    Ok(())
+}
+
+fn live_view(
+    robots: &[MockRobot],
+    elapsed: Duration,
+    total: Duration,
+    config: &LoadConfig,
+) -> LiveView {
+    let mut rtt = empty_histogram(RTT_HISTOGRAM_MAX_US);
+    let mut view = LiveView {
+        elapsed_s: elapsed.as_secs_f64(),
+        total_s: total.as_secs_f64(),
+        ..LiveView::default()
+    };
+    for r in robots {
+        let c = &r.link.counters;
+        if r.live.ticks.load(Ordering::Relaxed) > 0 {
+            view.robots_started += 1;
+        }
+        view.connected += usize::from(c.connected.load(Ordering::Relaxed));
+        view.requests += c.requests.load(Ordering::Relaxed);
+        view.errors += c
+            .grpc_errors
+            .iter()
+            .map(|e| e.load(Ordering::Relaxed))
+            .sum::<u64>();
+        view.failovers += c.failovers.load(Ordering::Relaxed);
+        view.starved_ticks += r.live.starved_ticks.load(Ordering::Relaxed);
+        if let Ok(h) = r.link.round_trip_us.lock() {
+            let _ = rtt.add(&*h);
+        }
+    }
+    let _ = config;
+    view.round_trip_p99_ms = Quantiles::of(&rtt, 1e3).p99;
+    view
+}
+
+fn empty_histogram(max: u64) -> Histogram<u64> {
+    #[allow(clippy::expect_used)] // constant bounds (1 <= 2 <= max, 3 digits) that cannot fail
+    Histogram::new_with_bounds(1, max, 3).expect("valid histogram bounds")
+}
+
+/// Name of gRPC status code `code` (`OK`, `UNAVAILABLE`, ...).
+pub fn code_name(code: usize) -> String {
+    let name = format!("{:?}", tonic::Code::from(code as i32));
+    // CamelCase -> SCREAMING_SNAKE_CASE, as gRPC spells them.
+    let mut out = String::new();
+    for (i, c) in name.chars().enumerate() {
+        if c.is_uppercase() && i > 0 {
+            out.push('_');
+        }
+        out.push(c.to_ascii_uppercase());
+    }
+    out
+}
+
+fn build_report(
+    robots: &[MockRobot],
+    servers: &ServerPool,
+    spec: &ModelSpec,
+    config: &LoadConfig,
+    budget: Duration,
+    elapsed: Duration,
+) -> LoadReport {
+    let period_ms = 1e3 / config.rate_hz;
+    let budget_ms = budget.as_secs_f64() * 1e3;
+    let mut rtt = empty_histogram(RTT_HISTOGRAM_MAX_US);
+    let mut batches = empty_histogram(BATCH_HISTOGRAM_MAX);
+    let mut codes = [0u64; GRPC_CODES];
+    let mut report = LoadReport {
+        servers: servers.describe(),
+        model: format!("{} {}", spec.name, spec.version),
+        robots: robots.len(),
+        duration_s: elapsed.as_secs_f64(),
+        rate_hz: config.rate_hz,
+        budget_ms,
+        ..LoadReport::default()
+    };
+    for (index, r) in robots.iter().enumerate() {
+        let c = &r.link.counters;
+        let load = |a: &std::sync::atomic::AtomicU64| a.load(Ordering::Relaxed);
+        let robot_rtt_p99 = match r.link.round_trip_us.lock() {
+            Ok(h) => {
+                let _ = rtt.add(&*h);
+                Quantiles::of(&h, 1e3).p99
+            }
+            Err(_) => 0.0,
+        };
+        if let Ok(h) = r.link.batch_sizes.lock() {
+            let _ = batches.add(&*h);
+        }
+        for (total, count) in codes.iter_mut().zip(c.grpc_errors.iter()) {
+            *total += load(count);
+        }
+        let figures = RobotFigures {
+            robot: index,
+            ticks: load(&r.live.ticks),
+            requests: load(&c.requests),
+            inferences: load(&c.inferences),
+            stale: load(&c.stale_responses),
+            starved_ticks: load(&r.live.starved_ticks),
+            longest_starved_ms: load(&r.ticks.longest_starved_run_ticks) as f64 * period_ms,
+            last_inference_s: load(&r.ticks.last_inference_us) as f64 / 1e6,
+            reconnects: load(&c.reconnects),
+            failovers: load(&c.failovers),
+            round_trip_p99_ms: robot_rtt_p99,
+        };
+        report.requests += figures.requests;
+        report.inferences += figures.inferences;
+        report.stale += figures.stale;
+        report.starved_ticks += figures.starved_ticks;
+        report.reconnects += figures.reconnects;
+        report.failovers += figures.failovers;
+        report.stream_breaks += load(&c.stream_breaks);
+        report.response_timeouts += load(&c.response_timeouts);
+        report.connect_failures += load(&c.connect_failures);
+        report.longest_starved_ms = report.longest_starved_ms.max(figures.longest_starved_ms);
+        report.robots_starved_beyond_budget += usize::from(figures.longest_starved_ms > budget_ms);
+        report.robots_never_served += usize::from(figures.inferences == 0);
+        report.per_robot.push(figures);
+    }
+    report.errors_by_code = codes
+        .iter()
+        .enumerate()
+        .filter(|(_, n)| **n > 0)
+        .map(|(code, n)| (code_name(code), *n))
+        .collect::<BTreeMap<_, _>>();
+    report.requests_per_s = report.requests as f64 / elapsed.as_secs_f64().max(1e-9);
+    report.round_trip_ms = Quantiles::of(&rtt, 1e3);
+    report.batch_size = Quantiles::of(&batches, 1.0);
+    let mut failed = Vec::new();
+    if report.round_trip_ms.count == 0 {
+        failed.push("no response".to_owned());
+    } else if report.round_trip_ms.p99 > budget_ms {
+        failed.push(format!(
+            "round trip p99 {:.1} ms > budget {budget_ms:.1} ms",
+            report.round_trip_ms.p99
+        ));
+    }
+    if report.robots_starved_beyond_budget > 0 {
+        failed.push(format!(
+            "{} robots starved beyond the budget",
+            report.robots_starved_beyond_budget
+        ));
+    }
+    if report.robots_never_served > 0 {
+        failed.push(format!(
+            "{} robots never served",
+            report.robots_never_served
+        ));
+    }
+    if !report.errors_by_code.is_empty() {
+        let errors: Vec<String> = report
+            .errors_by_code
+            .iter()
+            .map(|(code, n)| format!("{code} {n}"))
+            .collect();
+        failed.push(format!("errors {}", errors.join(", ")));
+    }
+    report.holds = failed.is_empty();
+    report.failed_because = failed;
+    report
+}
+
+/// Ramps the robot count until a run no longer holds (round trip p99 over the budget, a robot starved
+/// beyond it, or errors): doubles from `config.robots` while runs hold, then bisects between the last
+/// count that held and the first that did not, to within 10 % (at most [`MAX_CAPACITY_STEPS`] runs, and
+/// never more than `max_robots`). Reports the largest count that held.
+///
+/// # Errors
+/// As [`run_load`].
+pub async fn find_capacity(
+    servers: Arc<ServerPool>,
+    config: &LoadConfig,
+    max_robots: usize,
+    progress: Progress<'_>,
+    mut on_step: impl FnMut(&CapacityStep),
+) -> Result<CapacityReport, ClientError> {
+    let max_robots = max_robots.clamp(1, MAX_ROBOTS);
+    let mut n = config.robots.clamp(1, max_robots);
+    let mut best: Option<LoadReport> = None;
+    let mut failed_at: Option<usize> = None;
+    let mut steps = Vec::new();
+    let mut budget_ms = 0.0;
+    for _ in 0..MAX_CAPACITY_STEPS {
+        let run = LoadConfig {
+            robots: n,
+            ..config.clone()
+        };
+        let report = run_load(Arc::clone(&servers), &run, &mut *progress, async {}).await?;
+        budget_ms = report.budget_ms;
+        let step = CapacityStep {
+            robots: n,
+            round_trip_p99_ms: report.round_trip_ms.p99,
+            requests_per_s: report.requests_per_s,
+            batch_size_mean: report.batch_size.mean,
+            holds: report.holds,
+            failed_because: report.failed_because.clone(),
+        };
+        on_step(&step);
+        steps.push(step);
+        let held = best.as_ref().map_or(0, |b| b.robots);
+        if report.holds {
+            best = Some(report);
+        } else {
+            failed_at = Some(n);
+        }
+        let held = held.max(best.as_ref().map_or(0, |b| b.robots));
+        let next = match failed_at {
+            None if n >= max_robots => break,
+            None => (n * 2).min(max_robots),
+            Some(fail) => {
+                if fail <= held + (held / 10).max(1) {
+                    break;
+                }
+                (held + fail) / 2
+            }
+        };
+        if next == 0 || next == n {
+            break;
+        }
+        n = next;
+    }
+    let capacity = best.as_ref().map_or(0, |b| b.robots);
+    Ok(CapacityReport {
+        budget_ms,
+        capacity_robots: capacity,
+        capped: failed_at.is_none() && capacity >= max_robots,
+        steps,
+        best,
+    })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use abp_client::link::spec::oracle_wire_spec;
+
+    #[test]
+    fn the_default_budget_is_the_horizon_less_the_margin() {
+        let spec = ModelSpec::from_wire(oracle_wire_spec()).unwrap();
+        let budget = default_budget(&spec);
+        // Oracle: H = 32 at 30 Hz, 31 steps over two round trips = 516.7 ms.
+        let expected = (spec.horizon_steps - 1) as f64 / spec.control_rate_hz / 2.0;
+        assert!((expected - 0.516_666).abs() < 1e-5, "{expected}");
+        assert!((budget.as_secs_f64() - expected).abs() < 1e-9, "{budget:?}");
+    }
+
+    #[test]
+    fn missing_extras_are_filled_and_given_ones_kept() {
+        let spec = ModelSpec::from_wire(oracle_wire_spec()).unwrap();
+        let filled = extras_for(&spec, &Extras::new());
+        assert_eq!(filled["goal"], DEFAULT_GOAL.to_vec());
+        let given = Extras::from([("goal".to_owned(), vec![0.1; 7])]);
+        assert_eq!(extras_for(&spec, &given)["goal"], vec![0.1; 7]);
+    }
+
+    #[test]
+    fn grpc_code_names_are_spelled_as_grpc_does() {
+        assert_eq!(code_name(14), "UNAVAILABLE");
+        assert_eq!(code_name(8), "RESOURCE_EXHAUSTED");
+        assert_eq!(code_name(16), "UNAUTHENTICATED");
+        assert_eq!(code_name(0), "OK");
+    }
+}

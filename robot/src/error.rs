@@ -1,0 +1,140 @@
+//! Why a robot could not be brought up, read or commanded, typed so that the control loop and the run
+//! report can tell a bus-off from an emergency stop from lost feedback, and keeping the underlying
+//! error as the [`source`](std::error::Error::source) instead of flattening it into text.
+//!
+//! Every variant is [`Clone`] (causes are shared behind an [`Arc`]) because a driver latches its first
+//! fault and returns it again on every later call until the operator recovers the arm.
+
+use std::sync::Arc;
+
+/// The underlying error of a [`RobotError`], shared so that a latched fault can be returned again.
+pub type Cause = Arc<dyn std::error::Error + Send + Sync + 'static>;
+
+/// Why a robot could not be brought up, read or commanded.
+#[derive(Debug, Clone, thiserror::Error)]
+pub enum RobotError {
+    /// The hardware or its bus is not present on this host (e.g. no SocketCAN, no such interface).
+    #[error("robot not available: {what}")]
+    NotAvailable {
+        /// Which robot or bus was asked for.
+        what: String,
+        /// What the operating system said, when it said something.
+        #[source]
+        cause: Option<Cause>,
+    },
+    /// Bring-up or a feedback wait did not finish in time.
+    #[error("robot timed out: {0}")]
+    Timeout(String),
+    /// The bus to the robot went bus-off, down or away; it needs a reconnect before anything else.
+    #[error("robot bus off: {what}")]
+    BusOff {
+        /// Which robot lost its bus.
+        what: String,
+        /// The bus error.
+        #[source]
+        cause: Option<Cause>,
+    },
+    /// Feedback stopped arriving, or frames to the robot are no longer acknowledged.
+    #[error("robot communication lost: {what}")]
+    CommsLoss {
+        /// What went silent.
+        what: String,
+        /// The transport error, when one was raised.
+        #[source]
+        cause: Option<Cause>,
+    },
+    /// The robot reports an emergency stop (pressed, or after a quick stop).
+    #[error("robot emergency stop: {0}")]
+    EStop(String),
+    /// The robot reports a joint beyond its limit; it needs a reset before it moves again.
+    #[error("robot limit: {0}")]
+    Limit(String),
+    /// Any other fault the robot reports (collision, a motor driver fault, the command watchdog); the
+    /// arm has been stopped.
+    #[error("robot fault: {0}")]
+    Fault(String),
+    /// A command was refused before it reached the robot (e.g. a target outside the joint limits).
+    #[error("command refused: {0}")]
+    Refused(String),
+    /// A buffer passed in does not have the robot's number of dimensions.
+    #[error("expected {expected} values, got {got}")]
+    Dimension {
+        /// The robot's number of dimensions.
+        expected: usize,
+        /// The length that was passed.
+        got: usize,
+    },
+    /// An I/O error from the transport.
+    #[error("robot I/O")]
+    Io(#[source] Arc<std::io::Error>),
+}
+
+impl From<std::io::Error> for RobotError {
+    fn from(e: std::io::Error) -> Self {
+        Self::Io(Arc::new(e))
+    }
+}
+
+impl RobotError {
+    /// A stable snake_case name of the variant, for the run report and log fields.
+    pub fn kind(&self) -> &'static str {
+        match self {
+            Self::NotAvailable { .. } => "not_available",
+            Self::Timeout(_) => "timeout",
+            Self::BusOff { .. } => "bus_off",
+            Self::CommsLoss { .. } => "comms_loss",
+            Self::EStop(_) => "estop",
+            Self::Limit(_) => "limit",
+            Self::Fault(_) => "fault",
+            Self::Refused(_) => "refused",
+            Self::Dimension { .. } => "dimension",
+            Self::Io(_) => "io",
+        }
+    }
+
+    /// Whether the robot itself stopped (fault, e-stop, limit) or was cut off from the loop (bus-off,
+    /// lost feedback), as opposed to a refusal or a bring-up problem: after one of these the arm needs
+    /// an operator before it moves again.
+    pub fn stopped_the_arm(&self) -> bool {
+        matches!(
+            self,
+            Self::BusOff { .. }
+                | Self::CommsLoss { .. }
+                | Self::EStop(_)
+                | Self::Limit(_)
+                | Self::Fault(_)
+        )
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[derive(Debug, thiserror::Error)]
+    #[error("CAN interface can0 is bus-off")]
+    struct FakeBusError;
+
+    #[test]
+    fn the_cause_is_kept_as_the_source_and_survives_a_clone() {
+        let e = RobotError::BusOff {
+            what: "the Piper on can0".to_owned(),
+            cause: Some(Arc::new(FakeBusError)),
+        };
+        let latched = e.clone();
+        assert_eq!(latched.to_string(), "robot bus off: the Piper on can0");
+        let source = std::error::Error::source(&latched).map(ToString::to_string);
+        assert_eq!(source.as_deref(), Some("CAN interface can0 is bus-off"));
+        assert_eq!(latched.kind(), "bus_off");
+        assert!(latched.stopped_the_arm());
+    }
+
+    #[test]
+    fn io_errors_convert_and_keep_their_message_as_the_source() {
+        let e = RobotError::from(std::io::Error::other("socket closed"));
+        assert_eq!(e.kind(), "io");
+        assert!(!e.stopped_the_arm());
+        let source = std::error::Error::source(&e).map(ToString::to_string);
+        assert_eq!(source.as_deref(), Some("socket closed"));
+    }
+}

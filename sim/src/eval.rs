@@ -1,0 +1,562 @@
+//! Policy evaluation on the turntable: a trained policy served by `abp-server` drives the simulated
+//! Piper through the real client (control loop, policy link, merge, safety, recorder) for a number of
+//! episodes, and the task figures (success rate, completion time) are reported together with the
+//! run figures of every episode (round trip, boundary jump, velocity ZCR, acceleration p95).
+//!
+//! One episode is one [`Session`]: the arm is a [`TurntableRobot`] around a [`SimArm`], the scene is
+//! the expert's scene for the same seed ([`episode_scene`]), the `block` extra is refreshed from the
+//! [`super::robot::SceneMonitor`] every tick period, and the session stops at the first terminal
+//! outcome (success or collision) or runs out at the task timeout. The scene runs on the loop's clock,
+//! so the completion time includes the wait for the first chunk and every round trip.
+//!
+//! Aggregates over episodes: round trip p50 is the median of the episodes' medians and p99 the largest
+//! episode p99; the boundary jump mean is over all chunk switches of all episodes (each episode's mean
+//! weighted by its switch count) and the max is the largest; velocity ZCR and acceleration p95 are
+//! per-dimension means over the episodes (each computed by `abp_spline::metrics` in the run report).
+
+use std::collections::BTreeMap;
+use std::path::PathBuf;
+use std::time::Duration;
+
+use serde::Serialize;
+
+use super::episode::{
+    DEFAULT_RATE_HZ, EPISODE_TIMEOUT_S, EpisodeConfig, EpisodeEnd, EpisodeReport, Summary,
+    derive_seed, episode_scene,
+};
+use super::robot::TurntableRobot;
+use super::scene::{BLOCK_EXTRA_NAME, Outcome, SceneError};
+use abp_client::control::ExecutionMode;
+use abp_client::link::extras::{Extras, ExtrasSchedule};
+use abp_client::merge::{MergeMode, MergeSettings};
+use abp_client::report::RunReport;
+use abp_client::session::{ClientError, DEFAULT_STARTUP_TIMEOUT, Session, SessionConfig};
+use abp_robot::RobotError;
+use abp_robot::sim::SimArm;
+
+/// Seed stream of the evaluation arm's measurement noise (mixed with the episode seed).
+const EVAL_ARM_NOISE_SEED_STREAM: u64 = 2;
+/// Seed stream of the request noise base (mixed with the episode seed).
+const EVAL_REQUEST_SEED_STREAM: u64 = 3;
+/// Fusion window passed to the session (used only by `--merge fusion`), chunk steps.
+pub const DEFAULT_FUSION_WINDOW_STEPS: f64 = 8.0;
+/// Ensemble decay passed to the session (used only by `--merge ensemble`).
+pub const DEFAULT_ENSEMBLE_DECAY: f64 = 0.01;
+/// First reconnect delay of the link.
+const BACKOFF_INITIAL: Duration = Duration::from_millis(100);
+/// Longest reconnect delay of the link.
+const BACKOFF_MAX: Duration = Duration::from_secs(1);
+
+/// Why an evaluation could not run.
+#[derive(Debug, thiserror::Error)]
+pub enum EvalError {
+    /// A setting is invalid.
+    #[error("invalid evaluation settings: {0}")]
+    Config(String),
+    /// The scene could not be built.
+    #[error(transparent)]
+    Scene(#[from] SceneError),
+    /// The simulated arm could not be built.
+    #[error(transparent)]
+    Robot(#[from] RobotError),
+    /// The client session failed (server unreachable, model does not fit, thread failure).
+    #[error(transparent)]
+    Client(#[from] ClientError),
+}
+
+/// Settings of an evaluation.
+#[derive(Debug, Clone, PartialEq)]
+pub struct EvalConfig {
+    /// Server URL, e.g. `http://127.0.0.1:50051`.
+    pub server: String,
+    /// Episodes to run.
+    pub episodes: usize,
+    /// Turntable speed, rev/s (0.1 dynamic, 0 static).
+    pub turntable_rps: f64,
+    /// Seed of the first episode; episode i uses `seed + i` (the expert's block starts for those seeds).
+    pub seed: u64,
+    /// Control rate, Hz.
+    pub rate_hz: f64,
+    /// Episode timeout, s.
+    pub timeout_s: f64,
+    /// Execution mode.
+    pub mode: ExecutionMode,
+    /// Merge mode.
+    pub merge: MergeMode,
+    /// Sync mode: steps per chunk (`None`: half the model's horizon).
+    pub execute_horizon: Option<usize>,
+    /// Denoising steps per request (`None`: the model's default).
+    pub steps: Option<u32>,
+    /// How long each session waits for the server at start-up.
+    pub startup_timeout: Duration,
+}
+
+impl EvalConfig {
+    /// `episodes` episodes against `server` at `turntable_rps`, every other setting at its default
+    /// (30 Hz, 15 s timeout, async + CCR, seed 0).
+    pub fn new(server: &str, episodes: usize, turntable_rps: f64) -> Self {
+        Self {
+            server: server.to_owned(),
+            episodes,
+            turntable_rps,
+            seed: 0,
+            rate_hz: DEFAULT_RATE_HZ,
+            timeout_s: EPISODE_TIMEOUT_S,
+            mode: ExecutionMode::Async,
+            merge: MergeMode::Ccr,
+            execute_horizon: None,
+            steps: None,
+            startup_timeout: DEFAULT_STARTUP_TIMEOUT,
+        }
+    }
+
+    /// The task settings of one episode.
+    ///
+    /// # Errors
+    /// [`EvalError::Config`] for a bad rate, timeout, speed or episode count.
+    pub fn episode_config(&self) -> Result<EpisodeConfig, EvalError> {
+        if self.episodes == 0 {
+            return Err(EvalError::Config("episodes must be at least 1".to_owned()));
+        }
+        let mut config = EpisodeConfig::with_rps(self.turntable_rps);
+        config.rate_hz = self.rate_hz;
+        config.timeout_s = self.timeout_s;
+        config
+            .validate()
+            .map_err(|e| EvalError::Config(e.to_string()))?;
+        Ok(config)
+    }
+}
+
+/// How an evaluation episode ended.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize)]
+#[serde(rename_all = "snake_case")]
+pub enum EvalEnd {
+    /// The block was lifted.
+    Success,
+    /// The tool hit the turntable.
+    Collision,
+    /// The timeout passed without success.
+    Timeout,
+    /// The run ended early on a robot or safety fault (see the run report's `error`).
+    Error,
+}
+
+/// One evaluation episode.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct EvalEpisode {
+    /// Episode seed (block start, arm noise and request noise derive from it).
+    pub seed: u64,
+    /// How it ended.
+    pub end: EvalEnd,
+    /// Scene time of success, s.
+    pub completion_time_s: Option<f64>,
+    /// Grasps tried.
+    pub grasp_attempts: u32,
+    /// Tick CSV of the episode, if recorded.
+    pub ticks_csv: Option<PathBuf>,
+    /// The client's run report of the episode.
+    pub run: RunReport,
+}
+
+impl EvalEpisode {
+    /// Whether the episode succeeded.
+    pub fn success(&self) -> bool {
+        self.end == EvalEnd::Success
+    }
+}
+
+/// Task and run figures over all episodes of an evaluation.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct EvalSummary {
+    /// Episodes run.
+    pub episodes: usize,
+    /// Episodes that succeeded.
+    pub successes: usize,
+    /// Episodes that ended in a collision.
+    pub collisions: usize,
+    /// Episodes that timed out.
+    pub timeouts: usize,
+    /// Episodes that ended on a fault.
+    pub errors: usize,
+    /// successes / episodes.
+    pub success_rate: f64,
+    /// Mean completion time of the successes, s.
+    pub completion_time_mean_s: Option<f64>,
+    /// Median completion time of the successes, s.
+    pub completion_time_p50_s: Option<f64>,
+    /// 95th percentile (nearest rank) completion time, s.
+    pub completion_time_p95_s: Option<f64>,
+    /// Mean grasps per episode.
+    pub grasp_attempts_mean: f64,
+    /// Median over episodes of the round-trip median, ms.
+    pub round_trip_p50_ms: f64,
+    /// Largest episode round-trip p99, ms.
+    pub round_trip_p99_ms: f64,
+    /// Chunk switches with a boundary jump measured, all episodes.
+    pub boundary_jump_count: usize,
+    /// Mean boundary jump over all those switches (refit dimensions), units per tick².
+    pub boundary_jump_mean: f64,
+    /// Largest boundary jump, units per tick².
+    pub boundary_jump_max: f64,
+    /// Velocity zero-crossing rate of the commands, mean over episodes, per dimension.
+    pub velocity_zcr: BTreeMap<String, f64>,
+    /// 95th percentile |acceleration| of the commands, mean over episodes, per dimension, units/s².
+    pub acceleration_p95: BTreeMap<String, f64>,
+    /// Requests answered, all episodes.
+    pub inferences: u64,
+    /// Chunk switches, all episodes.
+    pub chunk_switches: u64,
+    /// Ticks that held because the trajectory ran out, all episodes.
+    pub starved_ticks: u64,
+    /// Sync-mode ticks spent waiting for a chunk, all episodes.
+    pub sync_wait_ticks: u64,
+    /// Deadlines the loop skipped, all episodes.
+    pub missed_deadlines: u64,
+    /// Commands outside the position or velocity limits, all episodes (must be 0).
+    pub limit_violations: u64,
+}
+
+fn median(values: &mut [f64]) -> f64 {
+    values.sort_by(f64::total_cmp);
+    match values.len() {
+        0 => f64::NAN,
+        n if n % 2 == 1 => values[n / 2],
+        n => 0.5 * (values[n / 2 - 1] + values[n / 2]),
+    }
+}
+
+fn mean_per_dimension(maps: impl Iterator<Item = BTreeMap<String, f64>>) -> BTreeMap<String, f64> {
+    let mut sums: BTreeMap<String, (f64, usize)> = BTreeMap::new();
+    for map in maps {
+        for (name, value) in map {
+            let entry = sums.entry(name).or_insert((0.0, 0));
+            entry.0 += value;
+            entry.1 += 1;
+        }
+    }
+    sums.into_iter()
+        .map(|(name, (sum, n))| (name, sum / n as f64))
+        .collect()
+}
+
+impl EvalSummary {
+    /// The summary of `episodes` (task figures through [`Summary::of`], run figures as the module
+    /// documentation says).
+    pub fn of(episodes: &[EvalEpisode]) -> Self {
+        let task: Vec<EpisodeReport> = episodes
+            .iter()
+            .map(|e| EpisodeReport {
+                seed: e.seed,
+                end: match e.end {
+                    EvalEnd::Success => EpisodeEnd::Success,
+                    EvalEnd::Collision => EpisodeEnd::Collision,
+                    // A fault is a failure; it is counted apart in `errors`.
+                    EvalEnd::Timeout | EvalEnd::Error => EpisodeEnd::Timeout,
+                },
+                completion_time_s: e.completion_time_s,
+                grasp_attempts: e.grasp_attempts,
+                // Expert-only figures: there is no expert here.
+                missed_grasps: 0,
+                ik_failures: 0,
+                ticks: e.run.ticks as usize,
+            })
+            .collect();
+        let task = Summary::of(&task);
+        let count = |end: EvalEnd| episodes.iter().filter(|e| e.end == end).count();
+        let mut p50s: Vec<f64> = episodes.iter().map(|e| e.run.round_trip_ms.p50).collect();
+        let jump_count: usize = episodes.iter().map(|e| e.run.boundary_jump.count).sum();
+        let jump_sum: f64 = episodes
+            .iter()
+            .map(|e| e.run.boundary_jump.mean * e.run.boundary_jump.count as f64)
+            .sum();
+        let total = |f: fn(&RunReport) -> u64| episodes.iter().map(|e| f(&e.run)).sum::<u64>();
+        Self {
+            episodes: episodes.len(),
+            successes: task.successes,
+            collisions: task.collisions,
+            timeouts: count(EvalEnd::Timeout),
+            errors: count(EvalEnd::Error),
+            success_rate: task.success_rate,
+            completion_time_mean_s: task.completion_time_mean_s,
+            completion_time_p50_s: task.completion_time_p50_s,
+            completion_time_p95_s: task.completion_time_p95_s,
+            grasp_attempts_mean: task.grasp_attempts_mean,
+            round_trip_p50_ms: median(&mut p50s),
+            round_trip_p99_ms: episodes
+                .iter()
+                .map(|e| e.run.round_trip_ms.p99)
+                .fold(0.0, f64::max),
+            boundary_jump_count: jump_count,
+            boundary_jump_mean: if jump_count > 0 {
+                jump_sum / jump_count as f64
+            } else {
+                0.0
+            },
+            boundary_jump_max: episodes
+                .iter()
+                .map(|e| e.run.boundary_jump.max)
+                .fold(0.0, f64::max),
+            velocity_zcr: mean_per_dimension(episodes.iter().map(|e| e.run.velocity_zcr.clone())),
+            acceleration_p95: mean_per_dimension(
+                episodes.iter().map(|e| e.run.acceleration_p95.clone()),
+            ),
+            inferences: total(|r| r.inferences),
+            chunk_switches: total(|r| r.chunk_switches),
+            starved_ticks: total(|r| r.starved_ticks),
+            sync_wait_ticks: total(|r| r.sync_wait_ticks),
+            missed_deadlines: total(|r| r.missed_deadlines),
+            limit_violations: total(RunReport::limit_violations),
+        }
+    }
+}
+
+impl std::fmt::Display for EvalSummary {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        let secs = |v: Option<f64>| v.map_or_else(|| "-".to_owned(), |s| format!("{s:.2} s"));
+        let per_dim = |m: &BTreeMap<String, f64>, digits: usize| {
+            m.iter()
+                .map(|(k, v)| format!("{k} {v:.digits$}"))
+                .collect::<Vec<_>>()
+                .join(", ")
+        };
+        writeln!(
+            f,
+            "success {}/{} ({:.1}%)  collisions {}  timeouts {}  faults {}",
+            self.successes,
+            self.episodes,
+            100.0 * self.success_rate,
+            self.collisions,
+            self.timeouts,
+            self.errors
+        )?;
+        writeln!(
+            f,
+            "completion time mean {}  p50 {}  p95 {}  (grasps per episode {:.2})",
+            secs(self.completion_time_mean_s),
+            secs(self.completion_time_p50_s),
+            secs(self.completion_time_p95_s),
+            self.grasp_attempts_mean
+        )?;
+        writeln!(
+            f,
+            "round trip p50 {:.2} ms  p99 {:.2} ms  ({} inferences, {} chunk switches, starved ticks {}, sync waits {}, missed deadlines {})",
+            self.round_trip_p50_ms,
+            self.round_trip_p99_ms,
+            self.inferences,
+            self.chunk_switches,
+            self.starved_ticks,
+            self.sync_wait_ticks,
+            self.missed_deadlines
+        )?;
+        writeln!(
+            f,
+            "boundary jump mean {:.3e}  max {:.3e} rad/tick^2 over {} switches; limit violations {}",
+            self.boundary_jump_mean,
+            self.boundary_jump_max,
+            self.boundary_jump_count,
+            self.limit_violations
+        )?;
+        writeln!(f, "velocity ZCR: {}", per_dim(&self.velocity_zcr, 3))?;
+        write!(
+            f,
+            "acceleration p95 (/s^2): {}",
+            per_dim(&self.acceleration_p95, 2)
+        )
+    }
+}
+
+/// Settings echo of an evaluation report.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct EvalSettings {
+    /// Server URL.
+    pub server: String,
+    /// Turntable speed, rev/s.
+    pub turntable_rps: f64,
+    /// First episode seed.
+    pub seed: u64,
+    /// Control rate, Hz.
+    pub rate_hz: f64,
+    /// Episode timeout, s.
+    pub timeout_s: f64,
+    /// Execution mode.
+    pub mode: String,
+    /// Merge mode.
+    pub merge: String,
+    /// Served model name.
+    pub model: String,
+    /// Served model version.
+    pub model_version: String,
+}
+
+/// Everything an evaluation measured: the settings, the summary, and every episode.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct EvalReport {
+    /// Settings.
+    pub settings: EvalSettings,
+    /// Figures over all episodes.
+    pub summary: EvalSummary,
+    /// Every episode.
+    pub episodes: Vec<EvalEpisode>,
+}
+
+/// Session settings of one episode.
+fn session_config(
+    config: &EvalConfig,
+    seed: u64,
+    block: &[f32],
+    csv: Option<PathBuf>,
+) -> SessionConfig {
+    SessionConfig {
+        server: config.server.clone(),
+        rate_hz: config.rate_hz,
+        mode: config.mode,
+        merge: MergeSettings::defaults_for(config.merge),
+        // The loop ends by itself at the task timeout; success or a collision stops it earlier.
+        duration: Some(Duration::from_secs_f64(config.timeout_s)),
+        extras: ExtrasSchedule::new(
+            Extras::from([(BLOCK_EXTRA_NAME.to_owned(), block.to_vec())]),
+            vec![],
+        ),
+        record_csv: csv,
+        execute_horizon: config.execute_horizon,
+        // An evaluation shares the machine with the server: no real-time priority asked for.
+        realtime_priority: None,
+        seed: Some(derive_seed(seed, EVAL_REQUEST_SEED_STREAM)),
+        steps: config.steps,
+        backoff_initial: BACKOFF_INITIAL,
+        backoff_max: BACKOFF_MAX,
+        startup_timeout: config.startup_timeout,
+        action_range_margin: abp_client::link::DEFAULT_ACTION_RANGE_MARGIN,
+        max_link_down_share: abp_client::session::DEFAULT_MAX_LINK_DOWN_SHARE,
+    }
+}
+
+/// Runs one episode with `seed`, recording its ticks to `csv` when given. Must be called inside a
+/// tokio runtime.
+///
+/// # Errors
+/// [`EvalError`] if the settings are bad or the session cannot start or finish (a fault during the
+/// episode is not an error: it ends the episode as [`EvalEnd::Error`]).
+pub async fn run_episode(
+    config: &EvalConfig,
+    seed: u64,
+    csv: Option<PathBuf>,
+) -> Result<EvalEpisode, EvalError> {
+    let task = config.episode_config()?;
+    let mut arm_config = task.arm.clone();
+    arm_config.seed = derive_seed(seed, EVAL_ARM_NOISE_SEED_STREAM);
+    let arm = SimArm::piper(arm_config)?;
+    let (robot, monitor) = TurntableRobot::new(arm, episode_scene(&task, seed)?);
+    let start_block = monitor.latest().block;
+    let session = Session::start(
+        session_config(config, seed, &start_block, csv.clone()),
+        Box::new(robot),
+    )
+    .await?;
+    let mut ticker = tokio::time::interval(Duration::from_secs_f64(task.dt_s()));
+    ticker.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Skip);
+    while !session.is_finished() {
+        ticker.tick().await;
+        let scene = monitor.latest();
+        if scene.outcome != Outcome::Running {
+            session.stop();
+            break;
+        }
+        session.set_extra(BLOCK_EXTRA_NAME, scene.block.to_vec())?;
+    }
+    let run = session.finish().await?;
+    let scene = monitor.latest();
+    let end = match scene.outcome {
+        Outcome::Success => EvalEnd::Success,
+        Outcome::Collision => EvalEnd::Collision,
+        Outcome::Running if run.error.is_some() => EvalEnd::Error,
+        Outcome::Running => EvalEnd::Timeout,
+    };
+    Ok(EvalEpisode {
+        seed,
+        end,
+        completion_time_s: scene.completion_time_s,
+        grasp_attempts: scene.grasp_attempts,
+        ticks_csv: csv,
+        run,
+    })
+}
+
+/// Runs `config.episodes` episodes one after the other (seeds `seed`, `seed + 1`, ...); `csv_for(i,
+/// seed)` says where to record episode i's ticks, and `on_episode` sees every finished episode (for a
+/// progress bar). Must be called inside a tokio runtime.
+///
+/// # Errors
+/// As [`run_episode`]; the first failing episode ends the evaluation.
+pub async fn run_eval(
+    config: &EvalConfig,
+    csv_for: impl Fn(usize, u64) -> Option<PathBuf>,
+    mut on_episode: impl FnMut(&EvalEpisode),
+) -> Result<EvalReport, EvalError> {
+    config.episode_config()?;
+    let mut episodes = Vec::with_capacity(config.episodes);
+    for i in 0..config.episodes {
+        let seed = config.seed.wrapping_add(i as u64);
+        let episode = run_episode(config, seed, csv_for(i, seed)).await?;
+        on_episode(&episode);
+        episodes.push(episode);
+    }
+    let (model, model_version) = episodes
+        .first()
+        .map(|e| {
+            (
+                e.run.settings.model.clone(),
+                e.run.settings.model_version.clone(),
+            )
+        })
+        .unwrap_or_default();
+    Ok(EvalReport {
+        settings: EvalSettings {
+            server: config.server.clone(),
+            turntable_rps: config.turntable_rps,
+            seed: config.seed,
+            rate_hz: config.rate_hz,
+            timeout_s: config.timeout_s,
+            mode: config.mode.as_str().to_owned(),
+            merge: config.merge.as_str().to_owned(),
+            model,
+            model_version,
+        },
+        summary: EvalSummary::of(&episodes),
+        episodes,
+    })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn median_of_odd_even_and_empty() {
+        assert_eq!(median(&mut [3.0, 1.0, 2.0]), 2.0);
+        assert_eq!(median(&mut [4.0, 1.0, 3.0, 2.0]), 2.5);
+        assert!(median(&mut []).is_nan());
+    }
+
+    #[test]
+    fn per_dimension_means_count_only_present_dimensions() {
+        let a = BTreeMap::from([("j1".to_owned(), 1.0), ("j2".to_owned(), 4.0)]);
+        let b = BTreeMap::from([("j1".to_owned(), 3.0)]);
+        let m = mean_per_dimension([a, b].into_iter());
+        assert_eq!(
+            m,
+            BTreeMap::from([("j1".to_owned(), 2.0), ("j2".to_owned(), 4.0)])
+        );
+    }
+
+    #[test]
+    fn bad_settings_are_refused() {
+        let mut config = EvalConfig::new("http://127.0.0.1:1", 0, 0.1);
+        assert!(matches!(config.episode_config(), Err(EvalError::Config(_))));
+        config.episodes = 1;
+        assert!(config.episode_config().is_ok());
+        config.rate_hz = 0.0;
+        assert!(matches!(config.episode_config(), Err(EvalError::Config(_))));
+    }
+}

@@ -1,0 +1,62 @@
+//! The turntable simulator: the simulated Piper picking a block off a turntable, a scripted expert that
+//! solves the task, and recordings of its episodes for `train/`.
+//!
+//! The scene follows the paper's dynamic tasks: a 40 mm block on a turntable 27 cm in front of the arm,
+//! turning at one revolution per 10 s ([`scene::DYNAMIC_TURNTABLE_RPS`]), or standing still for the
+//! static tasks. Success is lifting the block 5 cm ([`scene::LIFT_SUCCESS_M`]) within 15 s
+//! ([`episode::EPISODE_TIMEOUT_S`]); the completion time is the scene time of the first tick at which
+//! it holds.
+//!
+//! Modules, one job each:
+//! - [`kinematics`]: Piper forward kinematics (modified DH) and damped-least-squares IK with the tool
+//!   pointing down;
+//! - [`scene`]: the block and turntable in closed form, grasp, release, collision and success, stepped
+//!   from the measured joints;
+//! - [`expert`]: the scripted expert (approach, descend, close, lift) within the joint, velocity and
+//!   acceleration limits of [`abp_robot::RobotProfile::piper`];
+//! - [`episode`]: one episode on the simulated arm ([`abp_robot::sim::SimArm`]) at a fixed rate,
+//!   and the summary over many;
+//! - [`recording`]: `meta.json` + `episode_*.csv` in the format `abp_train.data.load_sim_recordings`
+//!   reads; the `abp-sim` binary writes them;
+//! - [`robot`]: [`robot::TurntableRobot`], any arm driver with the scene stepped on each state read,
+//!   and its lock-free [`robot::SceneMonitor`], for running the task under the real control loop;
+//! - [`eval`]: a served policy on the task through the real client session, episode after episode,
+//!   with the task figures (success rate, completion time) and the run figures (round trip, boundary
+//!   jump, ZCR, acceleration p95); `abp-sim eval` and `make demo` run it;
+//! - [`plot`]: a PNG of a run's joint trajectories with the chunk switches marked.
+//!
+//! Observation and action: the state is the arm's measured 6 joints (rad) and gripper aperture [0, 1];
+//! the action is the commanded 6 joints and aperture; the block reaches the policy as the extra tensor
+//! `block` of shape `[6]` ([`scene::BLOCK_EXTRA_NAME`]): position x, y, z in metres then velocity in m/s,
+//! in the arm base frame. The velocity is there because a state history alone cannot tell the policy
+//! where a turning block is going (extras carry one time step, not a history).
+//!
+//! # Driving the scene from the control loop (policy evaluation)
+//! The scene needs nothing but the measured state and the loop's clock, so `abp-client` with a trained
+//! policy runs the same task by stepping a [`scene::TurntableScene`] once per tick, after reading the
+//! state and before building the observation:
+//! ```text
+//! let mut scene = episode::episode_scene(&EpisodeConfig::with_rps(0.1), seed)?;  // the expert's block
+//! each tick (now = time since the loop started):
+//!     robot.read_state(now, &mut state)?;
+//!     scene.step(now, &state)?;                           // block motion, grasp, success
+//!     extras["block"] = scene.block_extra();              // [f32; 6], shape [6]
+//!     ... policy / trajectory / safety -> robot.command(now, &target) ...
+//!     if scene.success() || now >= timeout { end the episode }
+//! afterwards: scene.success(), scene.completion_time_s(), scene.outcome()
+//! ```
+//! [`robot::TurntableRobot`] packages exactly that for the existing session: pass
+//! `Box::new(TurntableRobot::new(sim_arm, scene).0)` as the session's robot, start the session with
+//! `block` in its base extras (`monitor.latest().block`, the pose at t = 0), and each tick period call
+//! `session.set_extra("block", monitor.latest().block.to_vec())` and stop on
+//! `monitor.latest().outcome != Outcome::Running` or the timeout. [`episode::run_episode_with`] is the
+//! reference loop (the expert in place of the policy).
+
+pub mod episode;
+pub mod eval;
+pub mod expert;
+pub mod kinematics;
+pub mod plot;
+pub mod recording;
+pub mod robot;
+pub mod scene;

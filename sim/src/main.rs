@@ -1,0 +1,346 @@
+//! `abp-sim`: the turntable simulator's command line.
+//!
+//! - `abp-sim record --episodes N --out DIR [--turntable-rps 0.1] [--seed S] [--rate 30]` runs N
+//!   scripted-expert episodes and writes them in the recording format `train/` reads (`meta.json` plus
+//!   `episode_NNNNNN.csv`; see `abp_sim::recording`).
+//! - `abp-sim expert --episodes N [...]` only runs and scores the expert.
+//! - `abp-sim eval --server URL --episodes N [--turntable-rps 0.1] [--mode async|sync] [--merge ccr]
+//!   [--seed S] [--report FILE.json] [--plot FILE.png] [--record-dir DIR]` runs a served policy on the
+//!   task through the real client (see `abp_sim::eval`) and prints the success rate,
+//!   completion time, round trip, boundary jump, velocity ZCR and acceleration p95.
+//!
+//! All show a progress bar and end with the success rate and completion times.
+
+use std::path::PathBuf;
+use std::process::ExitCode;
+
+use abp_client::control::ExecutionMode;
+use abp_client::merge::MergeMode;
+use abp_robot::RobotProfile;
+use abp_sim::episode::{
+    DEFAULT_RATE_HZ, EPISODE_TIMEOUT_S, EpisodeConfig, EpisodeReport, Summary, run_expert_episode,
+};
+use abp_sim::eval::{EvalConfig, EvalEnd, run_eval};
+use abp_sim::plot::{TickSeries, plot_trajectories};
+use abp_sim::recording::{RecordingError, RecordingMeta, RecordingWriter};
+use abp_sim::scene::DYNAMIC_TURNTABLE_RPS;
+use anyhow::{Context, Result, anyhow, bail};
+use clap::{Args, Parser, Subcommand};
+use indicatif::{ProgressBar, ProgressStyle};
+
+/// Progress bar layout.
+const PROGRESS_TEMPLATE: &str =
+    "{bar:40} {pos}/{len} episodes  {msg}  [{elapsed_precise}, eta {eta}]";
+
+#[derive(Debug, Parser)]
+#[command(
+    name = "abp-sim",
+    version,
+    about = "Turntable simulator: record or evaluate scripted-expert episodes"
+)]
+struct Cli {
+    #[command(subcommand)]
+    command: Command,
+    /// Log line format on stderr: `text` (colour only on a terminal) or `json` (one object a line).
+    #[arg(long, value_enum, default_value_t, global = true)]
+    log_format: abp_logging::LogFormat,
+}
+
+#[derive(Debug, Subcommand)]
+enum Command {
+    /// Run expert episodes and write them for train/ (meta.json + episode_*.csv).
+    Record(RecordArgs),
+    /// Run expert episodes and print the success rate and completion times only.
+    Expert(TaskArgs),
+    /// Run a served policy on the task through the real client and report task and run figures.
+    Eval(EvalArgs),
+}
+
+#[derive(Debug, Args)]
+struct EvalArgs {
+    #[command(flatten)]
+    task: TaskArgs,
+    /// Policy server URL.
+    #[arg(long, default_value = "http://127.0.0.1:50051")]
+    server: String,
+    /// Execution mode.
+    #[arg(long, value_enum, default_value_t = ExecutionMode::Async)]
+    mode: ExecutionMode,
+    /// Merge mode.
+    #[arg(long, value_enum, default_value_t = MergeMode::Ccr)]
+    merge: MergeMode,
+    /// Sync mode: steps executed per chunk (default half the model's horizon).
+    #[arg(long)]
+    execute_horizon: Option<usize>,
+    /// Denoising steps per request (default the model's).
+    #[arg(long)]
+    steps: Option<u32>,
+    /// How long each episode waits for the server at start-up, seconds.
+    #[arg(long, default_value_t = 10.0)]
+    startup_timeout_s: f64,
+    /// Write the full report (settings, summary, every episode's run report) as JSON here.
+    #[arg(long)]
+    report: Option<PathBuf>,
+    /// Draw the first episode's joint trajectories with chunk switches marked to this PNG.
+    #[arg(long)]
+    plot: Option<PathBuf>,
+    /// Record every episode's ticks to DIR/episode_SEED.csv (with --plot alone, only the first episode
+    /// is recorded, next to the PNG).
+    #[arg(long)]
+    record_dir: Option<PathBuf>,
+}
+
+#[derive(Debug, Args)]
+struct TaskArgs {
+    /// Number of episodes.
+    #[arg(long, default_value_t = 100)]
+    episodes: usize,
+    /// Turntable speed in revolutions per second (0.1 = the dynamic task, 0 = static).
+    #[arg(long, default_value_t = DYNAMIC_TURNTABLE_RPS)]
+    turntable_rps: f64,
+    /// Seed of the first episode; episode i uses seed + i.
+    #[arg(long, default_value_t = 0)]
+    seed: u64,
+    /// Control rate, Hz.
+    #[arg(long, default_value_t = DEFAULT_RATE_HZ)]
+    rate: f64,
+    /// Episode timeout, seconds.
+    #[arg(long, default_value_t = EPISODE_TIMEOUT_S)]
+    timeout_s: f64,
+}
+
+#[derive(Debug, Args)]
+struct RecordArgs {
+    #[command(flatten)]
+    task: TaskArgs,
+    /// Output directory (created if missing).
+    #[arg(long)]
+    out: PathBuf,
+    /// Write failed episodes too (by default only successes are recorded).
+    #[arg(long)]
+    keep_failures: bool,
+    /// Replace episode files already in the output directory.
+    #[arg(long)]
+    overwrite: bool,
+}
+
+impl TaskArgs {
+    fn config(&self) -> Result<EpisodeConfig> {
+        let mut config = EpisodeConfig::with_rps(self.turntable_rps);
+        config.rate_hz = self.rate;
+        config.timeout_s = self.timeout_s;
+        config.validate().context("invalid task settings")?;
+        if self.episodes == 0 {
+            bail!("--episodes must be at least 1");
+        }
+        Ok(config)
+    }
+}
+
+fn progress_bar(len: usize) -> ProgressBar {
+    let bar = ProgressBar::new(len as u64);
+    if let Ok(style) = ProgressStyle::with_template(PROGRESS_TEMPLATE) {
+        bar.set_style(style.progress_chars("=> "));
+    }
+    bar
+}
+
+/// Runs the episodes of `task`, calling `sink` with each outcome; returns every episode's report.
+fn run(
+    task: &TaskArgs,
+    config: &EpisodeConfig,
+    mut sink: impl FnMut(&abp_sim::episode::EpisodeOutcome) -> Result<()>,
+) -> Result<Vec<EpisodeReport>> {
+    let bar = progress_bar(task.episodes);
+    let mut reports = Vec::with_capacity(task.episodes);
+    for i in 0..task.episodes {
+        let seed = task.seed.wrapping_add(i as u64);
+        let outcome =
+            run_expert_episode(config, seed).with_context(|| format!("episode seed {seed}"))?;
+        if !outcome.report.success() {
+            tracing::warn!(seed, end = ?outcome.report.end, "expert episode failed");
+        }
+        sink(&outcome)?;
+        reports.push(outcome.report);
+        let successes = reports.iter().filter(|r| r.success()).count();
+        bar.set_message(format!("success {successes}/{}", reports.len()));
+        bar.inc(1);
+    }
+    bar.finish_and_clear();
+    Ok(reports)
+}
+
+fn main() -> ExitCode {
+    let cli = Cli::parse();
+    abp_logging::init(cli.log_format, "warn");
+    match run_cli(cli) {
+        Ok(()) => ExitCode::SUCCESS,
+        Err(err) => {
+            // One line: the error and its causes.
+            eprintln!("abp-sim: {}", abp_logging::error_chain(err.as_ref()));
+            ExitCode::FAILURE
+        }
+    }
+}
+
+fn run_cli(cli: Cli) -> Result<()> {
+    match cli.command {
+        Command::Eval(args) => eval(&args)?,
+        Command::Expert(task) => {
+            let config = task.config()?;
+            let reports = run(&task, &config, |_| Ok(()))?;
+            println!(
+                "expert on the turntable at {} rev/s, {} Hz",
+                task.turntable_rps, task.rate
+            );
+            println!("{}", Summary::of(&reports));
+        }
+        Command::Record(args) => {
+            let config = args.task.config()?;
+            let names = RobotProfile::piper().joint_names;
+            let meta = RecordingMeta::new(&config, &names, args.task.seed, args.keep_failures);
+            let mut writer = RecordingWriter::create(&args.out, meta, args.overwrite).map_err(
+                |err| match err {
+                    RecordingError::NotEmpty(_) => {
+                        anyhow!("{err} (--overwrite replaces them)")
+                    }
+                    other => anyhow::Error::new(other).context("cannot start the recording"),
+                },
+            )?;
+            let keep_failures = args.keep_failures;
+            let reports = run(&args.task, &config, |outcome| {
+                if keep_failures || outcome.report.success() {
+                    writer.write_episode(outcome)?;
+                }
+                Ok(())
+            })?;
+            let written = writer.written();
+            let summary = Summary::of(&reports);
+            let dir = writer.finish(summary.clone())?;
+            println!(
+                "recorded {written} episodes to {} (turntable {} rev/s, {} Hz)",
+                dir.display(),
+                args.task.turntable_rps,
+                args.task.rate
+            );
+            println!("{summary}");
+            if written == 0 {
+                bail!("no episode was recorded: the expert failed every episode");
+            }
+        }
+    }
+    Ok(())
+}
+
+/// The tick CSV of episode `index` (seed `seed`), if the flags ask for one.
+fn eval_csv_path(args: &EvalArgs, index: usize, seed: u64) -> Option<PathBuf> {
+    match (&args.record_dir, &args.plot) {
+        (Some(dir), _) => Some(dir.join(format!("episode_{seed:06}.csv"))),
+        (None, Some(plot)) if index == 0 => Some(plot.with_extension("ticks.csv")),
+        _ => None,
+    }
+}
+
+fn eval(args: &EvalArgs) -> Result<()> {
+    // Checks the task flags (rate, timeout, episodes) the same way record does.
+    args.task.config()?;
+    if !(args.startup_timeout_s.is_finite() && args.startup_timeout_s > 0.0) {
+        bail!("--startup-timeout-s must be a positive number of seconds");
+    }
+    let config = EvalConfig {
+        server: args.server.clone(),
+        episodes: args.task.episodes,
+        turntable_rps: args.task.turntable_rps,
+        seed: args.task.seed,
+        rate_hz: args.task.rate,
+        timeout_s: args.task.timeout_s,
+        mode: args.mode,
+        merge: args.merge,
+        execute_horizon: args.execute_horizon,
+        steps: args.steps,
+        startup_timeout: std::time::Duration::from_secs_f64(args.startup_timeout_s),
+    };
+    if let Some(dir) = &args.record_dir {
+        std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
+    }
+    for path in [&args.report, &args.plot].into_iter().flatten() {
+        if let Some(parent) = path.parent().filter(|p| !p.as_os_str().is_empty()) {
+            std::fs::create_dir_all(parent)
+                .with_context(|| format!("creating {}", parent.display()))?;
+        }
+    }
+    // Two workers: the link and the gRPC transport; the control loop has its own thread.
+    let runtime = tokio::runtime::Builder::new_multi_thread()
+        .worker_threads(2)
+        .enable_all()
+        .thread_name("abp-eval")
+        .build()
+        .context("starting the tokio runtime")?;
+    let bar = progress_bar(args.task.episodes);
+    let mut successes = 0usize;
+    let mut done = 0usize;
+    let report = runtime
+        .block_on(run_eval(
+            &config,
+            |i, seed| eval_csv_path(args, i, seed),
+            |episode| {
+                done += 1;
+                successes += usize::from(episode.success());
+                if episode.end == EvalEnd::Error {
+                    tracing::warn!(seed = episode.seed, error = ?episode.run.error, "episode ended on a fault");
+                }
+                bar.set_message(format!("success {successes}/{done}"));
+                bar.inc(1);
+            },
+        ))
+        .context("evaluation")?;
+    bar.finish_and_clear();
+    println!(
+        "policy {} {} on the turntable at {} rev/s, {} {} at {} Hz, {} episodes from seed {}",
+        report.settings.model,
+        report.settings.model_version,
+        config.turntable_rps,
+        report.settings.mode,
+        report.settings.merge,
+        config.rate_hz,
+        config.episodes,
+        config.seed
+    );
+    println!("{}", report.summary);
+    if let Some(path) = &args.report {
+        let json = serde_json::to_string_pretty(&report).context("encoding the report")?;
+        std::fs::write(path, json).with_context(|| format!("writing {}", path.display()))?;
+        println!("report written to {}", path.display());
+    }
+    if let Some(path) = &args.plot {
+        let first = report
+            .episodes
+            .first()
+            .ok_or_else(|| anyhow!("no episode to plot"))?;
+        let csv = first
+            .ticks_csv
+            .as_ref()
+            .ok_or_else(|| anyhow!("the first episode was not recorded"))?;
+        let series = TickSeries::from_csv(csv)?;
+        let outcome = match first.completion_time_s {
+            Some(t) if first.success() => format!("success at {t:.2} s"),
+            _ => format!("{:?}", first.end).to_lowercase(),
+        };
+        let title = format!(
+            "{} {}, turntable {} rev/s, episode seed {}: {}, {} chunk switches",
+            report.settings.mode,
+            report.settings.merge,
+            config.turntable_rps,
+            first.seed,
+            outcome,
+            series.switch_indices.len()
+        );
+        plot_trajectories(path, &series, &title)?;
+        println!(
+            "plot written to {} (ticks in {})",
+            path.display(),
+            csv.display()
+        );
+    }
+    Ok(())
+}

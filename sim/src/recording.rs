@@ -1,0 +1,428 @@
+//! Writes expert episodes in the simulator recording format that `train/` reads
+//! (`abp_train.data.load_sim_recordings`): a directory with `meta.json` and one `episode_NNNNNN.csv` per
+//! episode.
+//!
+//! `meta.json`: `{"format": "abp-sim-episodes", "version": 1, "state_names", "action_names",
+//! "extras": [{"name": "block", "shape": [6]}], "rate_hz"}` plus descriptive keys the reader ignores
+//! (`columns`, `task`, `summary`).
+//!
+//! Each CSV has a header and one row per tick, every field numeric: `time_s`, `state.0..6` (measured
+//! joints in rad, gripper aperture), `action.0..6` (the expert's command, same units),
+//! `extra.block.0..5` (block position in m, velocity in m/s, base frame), then `phase` (the expert's
+//! [`super::expert::Phase::code`]), `held` (0/1) and `success` (0/1). The reader picks columns by name,
+//! so the extra columns cost it nothing.
+
+use std::fs;
+use std::io::Write;
+use std::path::{Path, PathBuf};
+
+use serde::Serialize;
+
+use super::episode::{EpisodeConfig, EpisodeOutcome, Summary};
+use super::expert::ACTION_DIM;
+use super::scene::{BLOCK_EXTRA_DIM, BLOCK_EXTRA_NAME};
+
+/// `meta.json` `format` value of the simulator's recordings.
+pub const SIM_FORMAT: &str = "abp-sim-episodes";
+/// Version of the recording format.
+pub const SIM_FORMAT_VERSION: u32 = 1;
+/// Name of the metadata file.
+pub const META_FILE: &str = "meta.json";
+/// Prefix of the episode files (`episode_000000.csv`, ...; zero-padded so name order is episode order).
+pub const EPISODE_FILE_PREFIX: &str = "episode_";
+
+/// Why a recording could not be written.
+#[derive(Debug, thiserror::Error)]
+pub enum RecordingError {
+    /// A file or directory operation failed.
+    #[error("{path}: {error}")]
+    Io {
+        /// The path involved.
+        path: PathBuf,
+        /// The error.
+        error: std::io::Error,
+    },
+    /// The CSV writer failed.
+    #[error("{path}: {error}")]
+    Csv {
+        /// The file.
+        path: PathBuf,
+        /// The error.
+        error: csv::Error,
+    },
+    /// The metadata could not be serialized.
+    #[error("meta.json: {0}")]
+    Json(#[from] serde_json::Error),
+    /// The directory already holds episodes and overwriting was not asked for.
+    #[error("{0} already holds episode files")]
+    NotEmpty(PathBuf),
+}
+
+/// One extra observation tensor in `meta.json`.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct ExtraSpec {
+    /// Tensor name.
+    pub name: String,
+    /// Per-step shape.
+    pub shape: Vec<usize>,
+}
+
+/// The task settings stored in `meta.json` for reference.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct TaskInfo {
+    /// Turntable speed, revolutions per second.
+    pub turntable_rps: f64,
+    /// Centre of the turntable surface, base frame, metres.
+    pub turntable_center_m: [f64; 3],
+    /// Block edge length, metres.
+    pub block_size_m: f64,
+    /// Lift height counted as success, metres.
+    pub lift_success_m: f64,
+    /// Episode timeout, seconds.
+    pub timeout_s: f64,
+    /// Recording time after success, seconds.
+    pub post_success_s: f64,
+    /// Seed of the first episode; episode i of the run used `seed + i`.
+    pub seed: u64,
+    /// Whether failed episodes were written too.
+    pub includes_failures: bool,
+}
+
+/// The contents of `meta.json`.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct RecordingMeta {
+    /// [`SIM_FORMAT`].
+    pub format: &'static str,
+    /// [`SIM_FORMAT_VERSION`].
+    pub version: u32,
+    /// Names of the state columns.
+    pub state_names: Vec<String>,
+    /// Names of the action columns.
+    pub action_names: Vec<String>,
+    /// Extra observation tensors.
+    pub extras: Vec<ExtraSpec>,
+    /// Control rate, Hz.
+    pub rate_hz: f64,
+    /// What each non-tensor column holds.
+    pub columns: serde_json::Value,
+    /// The task.
+    pub task: TaskInfo,
+    /// Statistics of the run (filled in when the recording is finished).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub summary: Option<Summary>,
+}
+
+impl RecordingMeta {
+    /// The metadata of a run with `config` starting at `seed`; state and action names are the robot
+    /// profile's joint names.
+    pub fn new(
+        config: &EpisodeConfig,
+        joint_names: &[String],
+        seed: u64,
+        includes_failures: bool,
+    ) -> Self {
+        Self {
+            format: SIM_FORMAT,
+            version: SIM_FORMAT_VERSION,
+            state_names: joint_names.to_vec(),
+            action_names: joint_names.to_vec(),
+            extras: vec![ExtraSpec {
+                name: BLOCK_EXTRA_NAME.to_owned(),
+                shape: vec![BLOCK_EXTRA_DIM],
+            }],
+            rate_hz: config.rate_hz,
+            columns: serde_json::json!({
+                "time_s": "scene time of the tick, seconds from the episode start",
+                "state": "measured joints j1..j6 (rad) and gripper aperture [0, 1]",
+                "action": "expert command, same units as state",
+                "extra.block": "block position x, y, z (m) then velocity (m/s), arm base frame",
+                "phase": "expert phase: 0 approach, 1 descend, 2 close, 3 lift, 4 hold, 5 reopen",
+                "held": "1 while the gripper holds the block",
+                "success": "1 from the tick the block counts as lifted",
+            }),
+            task: TaskInfo {
+                turntable_rps: config.scene.turntable_rps,
+                turntable_center_m: config.scene.turntable_center_m,
+                block_size_m: config.scene.block_size_m,
+                lift_success_m: config.scene.lift_success_m,
+                timeout_s: config.timeout_s,
+                post_success_s: config.post_success_s,
+                seed,
+                includes_failures,
+            },
+            summary: None,
+        }
+    }
+}
+
+/// The CSV header of an episode file.
+pub fn episode_header() -> Vec<String> {
+    let mut header = vec!["time_s".to_owned()];
+    header.extend((0..ACTION_DIM).map(|i| format!("state.{i}")));
+    header.extend((0..ACTION_DIM).map(|i| format!("action.{i}")));
+    header.extend((0..BLOCK_EXTRA_DIM).map(|i| format!("extra.{BLOCK_EXTRA_NAME}.{i}")));
+    header.extend(["phase", "held", "success"].map(str::to_owned));
+    header
+}
+
+/// Writes one episode as CSV to `writer` (`path` only names it in errors). Floats are written in their
+/// shortest form that reads back to the same value.
+///
+/// # Errors
+/// [`RecordingError::Csv`] if writing fails.
+pub fn write_episode_csv<W: Write>(
+    writer: W,
+    path: &Path,
+    outcome: &EpisodeOutcome,
+) -> Result<(), RecordingError> {
+    let csv_err = |error| RecordingError::Csv {
+        path: path.to_owned(),
+        error,
+    };
+    let mut out = csv::Writer::from_writer(writer);
+    out.write_record(episode_header()).map_err(csv_err)?;
+    let mut row: Vec<String> = Vec::with_capacity(1 + 2 * ACTION_DIM + BLOCK_EXTRA_DIM + 3);
+    for step in &outcome.steps {
+        row.clear();
+        row.push(step.time_s.to_string());
+        row.extend(step.state.iter().map(f64::to_string));
+        row.extend(step.action.iter().map(f64::to_string));
+        row.extend(step.block.iter().map(f32::to_string));
+        row.push(step.phase.code().to_string());
+        row.push(u8::from(step.held).to_string());
+        row.push(u8::from(step.success).to_string());
+        out.write_record(&row).map_err(csv_err)?;
+    }
+    out.flush().map_err(|error| RecordingError::Io {
+        path: path.to_owned(),
+        error,
+    })?;
+    Ok(())
+}
+
+/// A recording directory being written.
+#[derive(Debug)]
+pub struct RecordingWriter {
+    dir: PathBuf,
+    meta: RecordingMeta,
+    written: usize,
+}
+
+impl RecordingWriter {
+    /// Creates `dir` (and its parents) and writes `meta.json`. A directory that already holds episode
+    /// files is refused unless `overwrite`, which deletes them first, so two runs never mix.
+    ///
+    /// # Errors
+    /// [`RecordingError::NotEmpty`], or an I/O error.
+    pub fn create(
+        dir: &Path,
+        meta: RecordingMeta,
+        overwrite: bool,
+    ) -> Result<Self, RecordingError> {
+        let io = |path: &Path| {
+            let path = path.to_owned();
+            move |error| RecordingError::Io { path, error }
+        };
+        fs::create_dir_all(dir).map_err(io(dir))?;
+        let mut old = Vec::new();
+        for entry in fs::read_dir(dir).map_err(io(dir))? {
+            let path = entry.map_err(io(dir))?.path();
+            let is_episode = path
+                .file_name()
+                .and_then(|n| n.to_str())
+                .is_some_and(|n| n.starts_with(EPISODE_FILE_PREFIX));
+            if is_episode {
+                old.push(path);
+            }
+        }
+        if !old.is_empty() {
+            if !overwrite {
+                return Err(RecordingError::NotEmpty(dir.to_owned()));
+            }
+            for path in old {
+                fs::remove_file(&path).map_err(io(&path))?;
+            }
+        }
+        let writer = Self {
+            dir: dir.to_owned(),
+            meta,
+            written: 0,
+        };
+        writer.write_meta()?;
+        Ok(writer)
+    }
+
+    /// Episodes written so far.
+    pub fn written(&self) -> usize {
+        self.written
+    }
+
+    /// Writes the next episode file and returns its path.
+    ///
+    /// # Errors
+    /// An I/O or CSV error.
+    pub fn write_episode(&mut self, outcome: &EpisodeOutcome) -> Result<PathBuf, RecordingError> {
+        let path = self
+            .dir
+            .join(format!("{EPISODE_FILE_PREFIX}{:06}.csv", self.written));
+        let file = fs::File::create(&path).map_err(|error| RecordingError::Io {
+            path: path.clone(),
+            error,
+        })?;
+        write_episode_csv(std::io::BufWriter::new(file), &path, outcome)?;
+        self.written += 1;
+        Ok(path)
+    }
+
+    /// Stores the run's summary in `meta.json`.
+    ///
+    /// # Errors
+    /// An I/O or JSON error.
+    pub fn finish(mut self, summary: Summary) -> Result<PathBuf, RecordingError> {
+        self.meta.summary = Some(summary);
+        self.write_meta()?;
+        Ok(self.dir)
+    }
+
+    fn write_meta(&self) -> Result<(), RecordingError> {
+        let path = self.dir.join(META_FILE);
+        let mut text = serde_json::to_string_pretty(&self.meta)?;
+        text.push('\n');
+        fs::write(&path, text).map_err(|error| RecordingError::Io { path, error })
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::episode::{EpisodeConfig, run_expert_episode};
+    use abp_robot::RobotProfile;
+
+    fn tiny_recording(dir: &Path) -> (EpisodeConfig, Vec<EpisodeOutcome>) {
+        let mut config = EpisodeConfig::with_rps(0.1);
+        // Short episodes keep the test quick; the timeout cuts them before success.
+        config.timeout_s = 0.5;
+        let names = RobotProfile::piper().joint_names;
+        let meta = RecordingMeta::new(&config, &names, 40, false);
+        let mut writer = RecordingWriter::create(dir, meta, false).unwrap();
+        let outcomes: Vec<_> = (40..42)
+            .map(|s| run_expert_episode(&config, s).unwrap())
+            .collect();
+        for o in &outcomes {
+            writer.write_episode(o).unwrap();
+        }
+        let reports: Vec<_> = outcomes.iter().map(|o| o.report).collect();
+        writer.finish(Summary::of(&reports)).unwrap();
+        (config, outcomes)
+    }
+
+    #[test]
+    fn meta_matches_the_train_reader() {
+        let dir = tempfile::tempdir().unwrap();
+        tiny_recording(dir.path());
+        let meta: serde_json::Value =
+            serde_json::from_str(&fs::read_to_string(dir.path().join("meta.json")).unwrap())
+                .unwrap();
+        // The keys and values load_sim_recordings checks.
+        assert_eq!(meta["format"], "abp-sim-episodes");
+        assert_eq!(meta["version"], 1);
+        assert_eq!(
+            meta["state_names"],
+            serde_json::json!(["j1", "j2", "j3", "j4", "j5", "j6", "gripper"])
+        );
+        assert_eq!(meta["action_names"], meta["state_names"]);
+        assert_eq!(
+            meta["extras"],
+            serde_json::json!([{"name": "block", "shape": [6]}])
+        );
+        assert_eq!(meta["rate_hz"], 30.0);
+        assert_eq!(meta["summary"]["episodes"], 2);
+        assert_eq!(meta["task"]["turntable_rps"], 0.1);
+    }
+
+    #[test]
+    fn episode_files_have_the_reader_columns_and_round_trip() {
+        let dir = tempfile::tempdir().unwrap();
+        let (_, outcomes) = tiny_recording(dir.path());
+        let mut names: Vec<_> = fs::read_dir(dir.path())
+            .unwrap()
+            .map(|e| e.unwrap().file_name().into_string().unwrap())
+            .collect();
+        names.sort();
+        assert_eq!(
+            names,
+            ["episode_000000.csv", "episode_000001.csv", "meta.json"]
+        );
+        let mut reader = csv::Reader::from_path(dir.path().join("episode_000001.csv")).unwrap();
+        let header: Vec<String> = reader
+            .headers()
+            .unwrap()
+            .iter()
+            .map(str::to_owned)
+            .collect();
+        let expected: Vec<String> = ["time_s"]
+            .into_iter()
+            .map(str::to_owned)
+            .chain((0..7).map(|i| format!("state.{i}")))
+            .chain((0..7).map(|i| format!("action.{i}")))
+            .chain((0..6).map(|i| format!("extra.block.{i}")))
+            .chain(["phase", "held", "success"].map(str::to_owned))
+            .collect();
+        assert_eq!(header, expected);
+        let rows: Vec<Vec<f64>> = reader
+            .records()
+            .map(|r| {
+                r.unwrap()
+                    .iter()
+                    .map(|v| v.parse::<f64>().unwrap())
+                    .collect()
+            })
+            .collect();
+        let steps = &outcomes[1].steps;
+        // 0.5 s at 30 Hz: 15 ticks.
+        assert_eq!(rows.len(), 15);
+        assert_eq!(rows.len(), steps.len());
+        for (row, step) in rows.iter().zip(steps) {
+            assert_eq!(row.len(), header.len());
+            assert_eq!(row[0], step.time_s);
+            assert_eq!(&row[1..8], &step.state);
+            assert_eq!(&row[8..15], &step.action);
+            for i in 0..6 {
+                assert_eq!(row[15 + i] as f32, step.block[i]);
+            }
+            assert_eq!(row[21], f64::from(step.phase.code()));
+        }
+    }
+
+    #[test]
+    fn the_same_seeds_write_the_same_bytes() {
+        let (a, b) = (tempfile::tempdir().unwrap(), tempfile::tempdir().unwrap());
+        tiny_recording(a.path());
+        tiny_recording(b.path());
+        for name in ["meta.json", "episode_000000.csv", "episode_000001.csv"] {
+            let left = fs::read(a.path().join(name)).unwrap();
+            assert!(!left.is_empty());
+            assert_eq!(left, fs::read(b.path().join(name)).unwrap(), "{name}");
+        }
+    }
+
+    #[test]
+    fn refuses_to_mix_runs_unless_asked() {
+        let dir = tempfile::tempdir().unwrap();
+        tiny_recording(dir.path());
+        let config = EpisodeConfig::with_rps(0.0);
+        let names = RobotProfile::piper().joint_names;
+        let meta = RecordingMeta::new(&config, &names, 0, false);
+        assert!(matches!(
+            RecordingWriter::create(dir.path(), meta.clone(), false),
+            Err(RecordingError::NotEmpty(_))
+        ));
+        let writer = RecordingWriter::create(dir.path(), meta, true).unwrap();
+        assert_eq!(writer.written(), 0);
+        assert_eq!(
+            fs::read_dir(dir.path()).unwrap().count(),
+            1,
+            "only meta.json is left"
+        );
+    }
+}

@@ -1,0 +1,744 @@
+//! The scene: a block on a turntable in front of the arm, the grasp, the lift, and the episode's
+//! success, stepped once per control tick from the arm's measured joints.
+//!
+//! The turntable turns counter-clockwise seen from above (positive about base +z) at `turntable_rps`
+//! revolutions per second: a block resting on it at polar angle `a0` and radius `r` (about the
+//! turntable's centre) at time `t0` sits at angle `a0 + 2π·rps·(t - t0)` at time t. The block is grasped
+//! when the measured gripper aperture closes through the block's width while the tool centre point is
+//! within the grasp tolerance of the block's centre; it then moves with the tool. Opening the gripper
+//! past the block's width (plus hysteresis) drops it back onto the turntable, where it turns again.
+//! The episode succeeds when a held block is raised [`LIFT_SUCCESS_M`] above its resting height; the
+//! tool centre point going below the turntable surface is a collision and fails the episode.
+//! Contacts other than these (pushing the block with closed fingers, say) are not simulated.
+
+use std::time::Duration;
+
+use nalgebra::Vector3;
+use rand::{Rng, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+
+use super::kinematics::{NUM_JOINTS, PiperKinematics};
+
+/// Turntable speed of the dynamic tasks: one revolution per 10 s, as in the paper.
+pub const DYNAMIC_TURNTABLE_RPS: f64 = 0.1;
+/// Centre of the turntable's top surface in the arm base frame, metres: 27 cm in front of the arm, the
+/// surface 4 cm below the arm's mounting plane (the arm stands on a 4 cm plate).
+pub const TURNTABLE_CENTER_M: [f64; 3] = [0.27, 0.0, -0.04];
+/// Edge length of the cubic block, metres.
+pub const BLOCK_SIZE_M: f64 = 0.04;
+/// Smallest distance of the block's start position from the turntable's centre, metres.
+pub const BLOCK_RADIUS_MIN_M: f64 = 0.03;
+/// Largest distance of the block's start position from the turntable's centre, metres.
+pub const BLOCK_RADIUS_MAX_M: f64 = 0.08;
+/// Largest horizontal distance between the tool centre point and the block centre at which closing
+/// fingers catch the block, metres (the open gripper is 70 mm wide around a 40 mm block).
+pub const GRASP_TOLERANCE_XY_M: f64 = 0.012;
+/// Largest vertical distance between the tool centre point and the block centre at which closing
+/// fingers catch the block, metres.
+pub const GRASP_TOLERANCE_Z_M: f64 = 0.012;
+/// Height above its resting height at which a held block counts as lifted, metres.
+pub const LIFT_SUCCESS_M: f64 = 0.05;
+/// The gripper's opening at aperture 1, metres (0..70 mm on the wire).
+pub const GRIPPER_MAX_OPENING_M: f64 = 0.07;
+/// The aperture must rise this far above the block's width before the fingers count as open again
+/// (re-arming a grasp, or releasing a held block), so measurement noise at the contact width cannot
+/// grasp and drop on alternate ticks.
+pub const GRIPPER_HYSTERESIS: f64 = 0.05;
+/// Length of the block extra observation: position (m) then velocity (m/s), base frame.
+pub const BLOCK_EXTRA_DIM: usize = 6;
+/// Name of the block extra observation tensor (shape `[BLOCK_EXTRA_DIM]`).
+pub const BLOCK_EXTRA_NAME: &str = "block";
+
+/// Settings of the scene. [`SceneConfig::dynamic`] and [`SceneConfig::static_table`] are the two tasks.
+#[derive(Debug, Clone, PartialEq)]
+pub struct SceneConfig {
+    /// Turntable speed, revolutions per second (0 for the static task).
+    pub turntable_rps: f64,
+    /// Centre of the turntable's top surface, base frame, metres.
+    pub turntable_center_m: [f64; 3],
+    /// Edge length of the cubic block, metres.
+    pub block_size_m: f64,
+    /// Range of the block's start radius about the turntable centre, metres.
+    pub block_radius_range_m: (f64, f64),
+    /// Grasp tolerance, horizontal, metres.
+    pub grasp_tolerance_xy_m: f64,
+    /// Grasp tolerance, vertical, metres.
+    pub grasp_tolerance_z_m: f64,
+    /// Lift height that counts as success, metres.
+    pub lift_success_m: f64,
+    /// Gripper opening at aperture 1, metres.
+    pub gripper_max_opening_m: f64,
+}
+
+impl SceneConfig {
+    /// The dynamic task: the turntable at [`DYNAMIC_TURNTABLE_RPS`].
+    pub fn dynamic() -> Self {
+        Self::with_rps(DYNAMIC_TURNTABLE_RPS)
+    }
+
+    /// The static task: the turntable standing still.
+    pub fn static_table() -> Self {
+        Self::with_rps(0.0)
+    }
+
+    /// The task with the turntable at `turntable_rps` and every other setting at its default constant.
+    pub fn with_rps(turntable_rps: f64) -> Self {
+        Self {
+            turntable_rps,
+            turntable_center_m: TURNTABLE_CENTER_M,
+            block_size_m: BLOCK_SIZE_M,
+            block_radius_range_m: (BLOCK_RADIUS_MIN_M, BLOCK_RADIUS_MAX_M),
+            grasp_tolerance_xy_m: GRASP_TOLERANCE_XY_M,
+            grasp_tolerance_z_m: GRASP_TOLERANCE_Z_M,
+            lift_success_m: LIFT_SUCCESS_M,
+            gripper_max_opening_m: GRIPPER_MAX_OPENING_M,
+        }
+    }
+
+    /// Turntable angular speed, rad/s.
+    pub fn omega_rad_s(&self) -> f64 {
+        std::f64::consts::TAU * self.turntable_rps
+    }
+
+    /// Height of the block's centre when it rests on the turntable, metres.
+    pub fn resting_z_m(&self) -> f64 {
+        self.turntable_center_m[2] + 0.5 * self.block_size_m
+    }
+
+    /// The gripper aperture at which the fingers touch the block's sides.
+    pub fn contact_aperture(&self) -> f64 {
+        self.block_size_m / self.gripper_max_opening_m
+    }
+
+    /// Velocity of a point resting on the turntable at `position_m`: omega x (p - centre).
+    pub fn turntable_velocity(&self, position_m: &Vector3<f64>) -> Vector3<f64> {
+        let c = self.turntable_center_m;
+        let w = self.omega_rad_s();
+        Vector3::new(-w * (position_m.y - c[1]), w * (position_m.x - c[0]), 0.0)
+    }
+
+    /// Where a point resting on the turntable at `position_m` now will be `dt_s` later.
+    pub fn predict_on_table(&self, position_m: &Vector3<f64>, dt_s: f64) -> Vector3<f64> {
+        let c = self.turntable_center_m;
+        let (dx, dy) = (position_m.x - c[0], position_m.y - c[1]);
+        let (s, co) = (self.omega_rad_s() * dt_s).sin_cos();
+        Vector3::new(
+            c[0] + co * dx - s * dy,
+            c[1] + s * dx + co * dy,
+            position_m.z,
+        )
+    }
+
+    /// Checks that the settings describe a physical scene.
+    ///
+    /// # Errors
+    /// [`SceneError::Config`] naming the first bad setting.
+    pub fn validate(&self) -> Result<(), SceneError> {
+        let bad = |what: &str| Err(SceneError::Config(what.to_owned()));
+        let (r_min, r_max) = self.block_radius_range_m;
+        if !self.turntable_rps.is_finite() {
+            return bad("turntable_rps must be finite");
+        }
+        if !self.turntable_center_m.iter().all(|v| v.is_finite()) {
+            return bad("turntable_center_m must be finite");
+        }
+        if !(r_min.is_finite() && r_max.is_finite() && 0.0 <= r_min && r_min <= r_max) {
+            return bad("block_radius_range_m must satisfy 0 <= min <= max");
+        }
+        for (name, v) in [
+            ("block_size_m", self.block_size_m),
+            ("grasp_tolerance_xy_m", self.grasp_tolerance_xy_m),
+            ("grasp_tolerance_z_m", self.grasp_tolerance_z_m),
+            ("lift_success_m", self.lift_success_m),
+            ("gripper_max_opening_m", self.gripper_max_opening_m),
+        ] {
+            if !(v.is_finite() && v > 0.0) {
+                return Err(SceneError::Config(format!("{name} = {v} must be > 0")));
+            }
+        }
+        if self.block_size_m >= self.gripper_max_opening_m {
+            return bad("the block must be narrower than the open gripper");
+        }
+        Ok(())
+    }
+}
+
+/// Where the block starts: polar coordinates about the turntable's centre at t = 0.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct BlockStart {
+    /// Polar angle about the turntable centre, radians (0 = base +x).
+    pub angle_rad: f64,
+    /// Distance from the turntable centre, metres.
+    pub radius_m: f64,
+}
+
+impl BlockStart {
+    /// A start drawn from `seed`: angle uniform in [0, 2π), radius uniform in the configured range.
+    pub fn random(config: &SceneConfig, seed: u64) -> Self {
+        let mut rng = ChaCha8Rng::seed_from_u64(seed);
+        let angle_rad = rng.random_range(0.0..std::f64::consts::TAU);
+        let (r_min, r_max) = config.block_radius_range_m;
+        let radius_m = if r_max > r_min {
+            rng.random_range(r_min..r_max)
+        } else {
+            r_min
+        };
+        Self {
+            angle_rad,
+            radius_m,
+        }
+    }
+}
+
+/// Why the scene could not be built or stepped.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum SceneError {
+    /// A setting is out of range.
+    #[error("bad scene setting: {0}")]
+    Config(String),
+    /// The measured state does not have 6 joints plus the gripper.
+    #[error("expected {expected} measured values (6 joints + gripper), got {got}")]
+    Dimension {
+        /// 7.
+        expected: usize,
+        /// The length passed.
+        got: usize,
+    },
+    /// A measured value is NaN or infinite.
+    #[error("measured state is not finite")]
+    NotFinite,
+}
+
+/// The block's motion state.
+#[derive(Debug, Clone, Copy, PartialEq)]
+enum BlockMotion {
+    /// Resting on the turntable: polar angle `angle_rad` and `radius_m` about the centre at `since_s`.
+    OnTable {
+        angle_rad: f64,
+        radius_m: f64,
+        since_s: f64,
+    },
+    /// Held by the gripper, at `offset_m` from the tool centre point (base-frame axes).
+    Held { offset_m: Vector3<f64> },
+}
+
+/// How an episode stands after a step.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Outcome {
+    /// Neither success nor failure yet.
+    Running,
+    /// The block was lifted; the episode succeeded.
+    Success,
+    /// The tool went below the turntable surface.
+    Collision,
+}
+
+/// What the scene looks like after a step.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct SceneState {
+    /// Scene time, seconds.
+    pub time_s: f64,
+    /// Block centre, base frame, metres.
+    pub block_position_m: Vector3<f64>,
+    /// Block velocity, base frame, m/s.
+    pub block_velocity_m_s: Vector3<f64>,
+    /// Tool centre point from the measured joints, base frame, metres.
+    pub tcp_position_m: Vector3<f64>,
+    /// Measured gripper aperture.
+    pub gripper_aperture: f64,
+    /// Whether the gripper holds the block.
+    pub held: bool,
+    /// Grasps tried so far (the fingers closed through the block width).
+    pub grasp_attempts: u32,
+    /// Of those, the ones that missed the block.
+    pub missed_grasps: u32,
+    /// Success, collision, or still running (latched: the first terminal outcome stays).
+    pub outcome: Outcome,
+}
+
+/// A block on a turntable, stepped from the arm's measured joints.
+#[derive(Debug, Clone)]
+pub struct TurntableScene {
+    config: SceneConfig,
+    kinematics: PiperKinematics,
+    motion: BlockMotion,
+    /// Fingers open wide enough that closing through the contact width counts as a grasp.
+    armed: bool,
+    last: Option<SceneState>,
+    grasp_attempts: u32,
+    missed_grasps: u32,
+    outcome: Outcome,
+    completion_time_s: Option<f64>,
+}
+
+impl TurntableScene {
+    /// A scene with the block at `start` at t = 0.
+    ///
+    /// # Errors
+    /// [`SceneError::Config`] if `config` does not validate.
+    pub fn new(
+        config: SceneConfig,
+        kinematics: PiperKinematics,
+        start: BlockStart,
+    ) -> Result<Self, SceneError> {
+        config.validate()?;
+        if !(start.angle_rad.is_finite() && start.radius_m.is_finite() && start.radius_m >= 0.0) {
+            return Err(SceneError::Config(
+                "block start must be finite with radius >= 0".to_owned(),
+            ));
+        }
+        Ok(Self {
+            config,
+            kinematics,
+            motion: BlockMotion::OnTable {
+                angle_rad: start.angle_rad,
+                radius_m: start.radius_m,
+                since_s: 0.0,
+            },
+            armed: false,
+            last: None,
+            grasp_attempts: 0,
+            missed_grasps: 0,
+            outcome: Outcome::Running,
+            completion_time_s: None,
+        })
+    }
+
+    /// A scene with the block's start drawn from `seed` ([`BlockStart::random`]).
+    ///
+    /// # Errors
+    /// As [`TurntableScene::new`].
+    pub fn seeded(
+        config: SceneConfig,
+        kinematics: PiperKinematics,
+        seed: u64,
+    ) -> Result<Self, SceneError> {
+        let start = BlockStart::random(&config, seed);
+        Self::new(config, kinematics, start)
+    }
+
+    /// The scene's settings.
+    pub fn config(&self) -> &SceneConfig {
+        &self.config
+    }
+
+    /// Block centre at `time_s` if it rests on the turntable from the given polar state: the closed form
+    /// `center + r (cos a, sin a, 0)` with `a = angle + 2π·rps·(t - since)`.
+    pub fn on_table_position(
+        &self,
+        angle_rad: f64,
+        radius_m: f64,
+        since_s: f64,
+        time_s: f64,
+    ) -> Vector3<f64> {
+        let a = angle_rad + self.config.omega_rad_s() * (time_s - since_s);
+        let c = self.config.turntable_center_m;
+        Vector3::new(
+            c[0] + radius_m * a.cos(),
+            c[1] + radius_m * a.sin(),
+            self.config.resting_z_m(),
+        )
+    }
+
+    /// Advances the scene to `now` with the arm's measured state (6 joint angles in rad, then the gripper
+    /// aperture in [0, 1]): moves the block, detects grasps, releases, collisions and success.
+    ///
+    /// # Errors
+    /// [`SceneError::Dimension`] or [`SceneError::NotFinite`] for a bad measurement (the scene is left
+    /// as it was).
+    pub fn step(&mut self, now: Duration, measured: &[f64]) -> Result<SceneState, SceneError> {
+        if measured.len() != NUM_JOINTS + 1 {
+            return Err(SceneError::Dimension {
+                expected: NUM_JOINTS + 1,
+                got: measured.len(),
+            });
+        }
+        if !measured.iter().all(|v| v.is_finite()) {
+            return Err(SceneError::NotFinite);
+        }
+        let time_s = now.as_secs_f64();
+        let mut q = [0.0; NUM_JOINTS];
+        q.copy_from_slice(&measured[..NUM_JOINTS]);
+        let tcp = self.kinematics.tool_pose(&q).position_m;
+        let aperture = measured[NUM_JOINTS];
+        let contact = self.config.contact_aperture();
+
+        // Where the block is before this tick's gripper event.
+        let mut block = self.block_position_at(time_s, &tcp);
+        match self.motion {
+            BlockMotion::OnTable { .. } => {
+                if self.armed && aperture < contact {
+                    self.armed = false;
+                    self.grasp_attempts += 1;
+                    let offset = block - tcp;
+                    let caught = offset.xy().norm() <= self.config.grasp_tolerance_xy_m
+                        && offset.z.abs() <= self.config.grasp_tolerance_z_m;
+                    if caught {
+                        self.motion = BlockMotion::Held { offset_m: offset };
+                    } else {
+                        self.missed_grasps += 1;
+                    }
+                } else if aperture > contact + GRIPPER_HYSTERESIS {
+                    self.armed = true;
+                }
+            }
+            BlockMotion::Held { .. } => {
+                if aperture > contact + GRIPPER_HYSTERESIS {
+                    // Dropped: it falls straight down onto the turntable and turns with it again.
+                    let c = self.config.turntable_center_m;
+                    let (dx, dy) = (block.x - c[0], block.y - c[1]);
+                    self.motion = BlockMotion::OnTable {
+                        angle_rad: dy.atan2(dx),
+                        radius_m: dx.hypot(dy),
+                        since_s: time_s,
+                    };
+                    self.armed = true;
+                    block = self.block_position_at(time_s, &tcp);
+                }
+            }
+        }
+        let held = matches!(self.motion, BlockMotion::Held { .. });
+        let velocity = match (self.motion, &self.last) {
+            (BlockMotion::OnTable { .. }, _) => self.config.turntable_velocity(&block),
+            (BlockMotion::Held { .. }, Some(last)) if time_s > last.time_s => {
+                (block - last.block_position_m) / (time_s - last.time_s)
+            }
+            (BlockMotion::Held { .. }, _) => Vector3::zeros(),
+        };
+        if self.outcome == Outcome::Running {
+            if tcp.z < self.config.turntable_center_m[2] {
+                self.outcome = Outcome::Collision;
+            } else if held && block.z >= self.config.resting_z_m() + self.config.lift_success_m {
+                self.outcome = Outcome::Success;
+                self.completion_time_s = Some(time_s);
+            }
+        }
+        let state = SceneState {
+            time_s,
+            block_position_m: block,
+            block_velocity_m_s: velocity,
+            tcp_position_m: tcp,
+            gripper_aperture: aperture,
+            held,
+            grasp_attempts: self.grasp_attempts,
+            missed_grasps: self.missed_grasps,
+            outcome: self.outcome,
+        };
+        self.last = Some(state);
+        Ok(state)
+    }
+
+    /// Block centre at `time_s` given the tool centre point (used when held).
+    fn block_position_at(&self, time_s: f64, tcp: &Vector3<f64>) -> Vector3<f64> {
+        match self.motion {
+            BlockMotion::OnTable {
+                angle_rad,
+                radius_m,
+                since_s,
+            } => self.on_table_position(angle_rad, radius_m, since_s, time_s),
+            BlockMotion::Held { offset_m } => tcp + offset_m,
+        }
+    }
+
+    /// The state of the last step, `None` before the first.
+    pub fn last_state(&self) -> Option<&SceneState> {
+        self.last.as_ref()
+    }
+
+    /// The `block` extra observation after the last step: position (m) then velocity (m/s) in the base
+    /// frame, as f32 for the wire. Before the first step: the block's resting pose and velocity at
+    /// t = 0, so the first observation of a run already shows where the block is.
+    pub fn block_extra(&self) -> [f32; BLOCK_EXTRA_DIM] {
+        let (position, velocity) = match (&self.last, self.motion) {
+            (Some(s), _) => (s.block_position_m, s.block_velocity_m_s),
+            (
+                None,
+                BlockMotion::OnTable {
+                    angle_rad,
+                    radius_m,
+                    since_s,
+                },
+            ) => {
+                let p = self.on_table_position(angle_rad, radius_m, since_s, 0.0);
+                (p, self.config.turntable_velocity(&p))
+            }
+            (None, BlockMotion::Held { .. }) => (Vector3::zeros(), Vector3::zeros()),
+        };
+        let mut out = [0.0f32; BLOCK_EXTRA_DIM];
+        for i in 0..3 {
+            out[i] = position[i] as f32;
+            out[3 + i] = velocity[i] as f32;
+        }
+        out
+    }
+
+    /// Whether the block has been lifted (latched).
+    pub fn success(&self) -> bool {
+        self.outcome == Outcome::Success
+    }
+
+    /// The episode's outcome so far (latched).
+    pub fn outcome(&self) -> Outcome {
+        self.outcome
+    }
+
+    /// Scene time of the step at which success was reached, seconds.
+    pub fn completion_time_s(&self) -> Option<f64> {
+        self.completion_time_s
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::kinematics::IkConfig;
+
+    fn secs(t: f64) -> Duration {
+        Duration::from_secs_f64(t)
+    }
+
+    /// Joints that put the tool centre point at `p` pointing down, with gripper `aperture`.
+    fn joints_at(p: Vector3<f64>, aperture: f64) -> Vec<f64> {
+        let kin = PiperKinematics::piper();
+        let sol = kin
+            .solve_tool_down(&p, &[0.0, 1.5, -1.5, 0.0, 0.5, 0.0], &IkConfig::default())
+            .unwrap();
+        let mut q = sol.q_rad.to_vec();
+        q.push(aperture);
+        q
+    }
+
+    #[test]
+    fn block_follows_the_closed_form_turntable_motion() {
+        let config = SceneConfig::dynamic();
+        let start = BlockStart {
+            angle_rad: 0.4,
+            radius_m: 0.06,
+        };
+        let mut scene =
+            TurntableScene::new(config.clone(), PiperKinematics::piper(), start).unwrap();
+        let rest = joints_at(Vector3::new(0.25, 0.0, 0.1), 1.0);
+        for k in 0..=40 {
+            let t = 0.25 * k as f64;
+            let s = scene.step(secs(t), &rest).unwrap();
+            let a = 0.4 + std::f64::consts::TAU * 0.1 * t;
+            let expected = Vector3::new(0.27 + 0.06 * a.cos(), 0.06 * a.sin(), -0.04 + 0.02);
+            assert!((s.block_position_m - expected).norm() < 1e-12, "t = {t}");
+            // Speed = omega r, tangential.
+            let v = s.block_velocity_m_s;
+            assert!((v.norm() - std::f64::consts::TAU * 0.1 * 0.06).abs() < 1e-12);
+            assert!(
+                v.dot(&(expected - Vector3::new(0.27, 0.0, expected.z)))
+                    .abs()
+                    < 1e-12
+            );
+        }
+        // After 10 s (one revolution) the block is back where it started.
+        let s = scene.last_state().unwrap();
+        assert!((s.block_position_m - scene.on_table_position(0.4, 0.06, 0.0, 0.0)).norm() < 1e-12);
+        // Prediction agrees with the closed form.
+        let p0 = scene.on_table_position(0.4, 0.06, 0.0, 1.0);
+        let p1 = scene.on_table_position(0.4, 0.06, 0.0, 1.3);
+        assert!((scene.config().predict_on_table(&p0, 0.3) - p1).norm() < 1e-12);
+    }
+
+    #[test]
+    fn static_table_keeps_the_block_still() {
+        let mut scene =
+            TurntableScene::seeded(SceneConfig::static_table(), PiperKinematics::piper(), 3)
+                .unwrap();
+        let rest = joints_at(Vector3::new(0.25, 0.0, 0.1), 1.0);
+        let first = scene.step(secs(0.0), &rest).unwrap();
+        let later = scene.step(secs(7.0), &rest).unwrap();
+        assert_eq!(first.block_position_m, later.block_position_m);
+        assert_eq!(later.block_velocity_m_s, Vector3::zeros());
+        let (r_min, r_max) = (BLOCK_RADIUS_MIN_M, BLOCK_RADIUS_MAX_M);
+        let r = (first.block_position_m.xy() - Vector3::from(TURNTABLE_CENTER_M).xy()).norm();
+        assert!((r_min..=r_max).contains(&r), "radius {r}");
+    }
+
+    #[test]
+    fn seeded_starts_are_reproducible_and_cover_the_range() {
+        let config = SceneConfig::dynamic();
+        assert_eq!(
+            BlockStart::random(&config, 9),
+            BlockStart::random(&config, 9)
+        );
+        assert_ne!(
+            BlockStart::random(&config, 9),
+            BlockStart::random(&config, 10)
+        );
+        let starts: Vec<_> = (0..500).map(|s| BlockStart::random(&config, s)).collect();
+        assert!(
+            starts
+                .iter()
+                .all(|s| (0.0..std::f64::consts::TAU).contains(&s.angle_rad))
+        );
+        assert!(
+            starts
+                .iter()
+                .all(|s| (BLOCK_RADIUS_MIN_M..BLOCK_RADIUS_MAX_M).contains(&s.radius_m))
+        );
+        // All four quadrants appear.
+        for q in 0..4 {
+            let lo = q as f64 * std::f64::consts::FRAC_PI_2;
+            assert!(
+                starts
+                    .iter()
+                    .any(|s| (lo..lo + std::f64::consts::FRAC_PI_2).contains(&s.angle_rad))
+            );
+        }
+    }
+
+    #[test]
+    fn closing_at_the_block_grasps_and_lifting_succeeds() {
+        let start = BlockStart {
+            angle_rad: 0.0,
+            radius_m: 0.05,
+        };
+        let mut scene =
+            TurntableScene::new(SceneConfig::static_table(), PiperKinematics::piper(), start)
+                .unwrap();
+        let block = Vector3::new(0.32, 0.0, -0.02);
+        // Open above, open at the block (arms the grasp), then closed at the block 5 mm off centre.
+        scene
+            .step(
+                secs(0.0),
+                &joints_at(block + Vector3::new(0.0, 0.0, 0.06), 1.0),
+            )
+            .unwrap();
+        scene.step(secs(0.1), &joints_at(block, 1.0)).unwrap();
+        let s = scene
+            .step(
+                secs(0.2),
+                &joints_at(block + Vector3::new(0.005, 0.0, 0.0), 0.3),
+            )
+            .unwrap();
+        assert!(s.held);
+        assert_eq!((s.grasp_attempts, s.missed_grasps), (1, 0));
+        assert_eq!(s.outcome, Outcome::Running);
+        // 4.9 cm up is not yet a lift; 5.0 cm is.
+        let s = scene
+            .step(
+                secs(0.3),
+                &joints_at(block + Vector3::new(0.005, 0.0, 0.049), 0.3),
+            )
+            .unwrap();
+        assert!((s.block_position_m.z - (-0.02 + 0.049)).abs() < 1e-5);
+        assert_eq!(s.outcome, Outcome::Running);
+        let s = scene
+            .step(
+                secs(0.4),
+                &joints_at(block + Vector3::new(0.005, 0.0, 0.0505), 0.3),
+            )
+            .unwrap();
+        assert_eq!(s.outcome, Outcome::Success);
+        assert!(scene.success());
+        assert_eq!(scene.completion_time_s(), Some(0.4));
+        // The held block's velocity is the tool's: 0.0015 m in 0.1 s straight up.
+        assert!((s.block_velocity_m_s - Vector3::new(0.0, 0.0, 0.015)).norm() < 1e-3);
+        let extra = scene.block_extra();
+        assert!((f64::from(extra[2]) - s.block_position_m.z).abs() < 1e-6);
+        // Opening drops the block back onto the turntable.
+        let s = scene
+            .step(
+                secs(0.5),
+                &joints_at(block + Vector3::new(0.0, 0.0, 0.06), 1.0),
+            )
+            .unwrap();
+        assert!(!s.held);
+        assert!((s.block_position_m.z - (-0.02)).abs() < 1e-12);
+        assert_eq!(s.outcome, Outcome::Success, "success is latched");
+    }
+
+    #[test]
+    fn closing_off_the_block_misses_and_needs_reopening() {
+        let start = BlockStart {
+            angle_rad: 0.0,
+            radius_m: 0.05,
+        };
+        let mut scene =
+            TurntableScene::new(SceneConfig::static_table(), PiperKinematics::piper(), start)
+                .unwrap();
+        let block = Vector3::new(0.32, 0.0, -0.02);
+        scene.step(secs(0.0), &joints_at(block, 1.0)).unwrap();
+        // 13 mm to the side: outside the 12 mm tolerance.
+        let s = scene
+            .step(
+                secs(0.1),
+                &joints_at(block + Vector3::new(0.0, 0.013, 0.0), 0.0),
+            )
+            .unwrap();
+        assert!(!s.held);
+        assert_eq!((s.grasp_attempts, s.missed_grasps), (1, 1));
+        // Still closed, back on the block: no new attempt until the fingers reopen.
+        let s = scene.step(secs(0.2), &joints_at(block, 0.0)).unwrap();
+        assert!(!s.held);
+        assert_eq!(s.grasp_attempts, 1);
+        // Just above the contact width is not open enough to re-arm (hysteresis).
+        let barely = BLOCK_SIZE_M / GRIPPER_MAX_OPENING_M + 0.5 * GRIPPER_HYSTERESIS;
+        scene.step(secs(0.3), &joints_at(block, barely)).unwrap();
+        let s = scene.step(secs(0.4), &joints_at(block, 0.0)).unwrap();
+        assert_eq!(s.grasp_attempts, 1);
+        scene.step(secs(0.5), &joints_at(block, 1.0)).unwrap();
+        let s = scene.step(secs(0.6), &joints_at(block, 0.0)).unwrap();
+        assert!(s.held);
+        assert_eq!((s.grasp_attempts, s.missed_grasps), (2, 1));
+    }
+
+    #[test]
+    fn tool_below_the_surface_is_a_collision() {
+        let mut scene =
+            TurntableScene::seeded(SceneConfig::dynamic(), PiperKinematics::piper(), 1).unwrap();
+        let s = scene
+            .step(secs(0.0), &joints_at(Vector3::new(0.2, 0.1, -0.039), 1.0))
+            .unwrap();
+        assert_eq!(s.outcome, Outcome::Running);
+        let s = scene
+            .step(secs(0.1), &joints_at(Vector3::new(0.2, 0.1, -0.041), 1.0))
+            .unwrap();
+        assert_eq!(s.outcome, Outcome::Collision);
+        assert!(!scene.success());
+    }
+
+    #[test]
+    fn refuses_bad_measurements_and_settings() {
+        let mut scene =
+            TurntableScene::seeded(SceneConfig::dynamic(), PiperKinematics::piper(), 1).unwrap();
+        assert_eq!(
+            scene.step(secs(0.0), &[0.0; 6]),
+            Err(SceneError::Dimension {
+                expected: 7,
+                got: 6
+            })
+        );
+        let mut nan = vec![0.0; 7];
+        nan[2] = f64::NAN;
+        assert_eq!(scene.step(secs(0.0), &nan), Err(SceneError::NotFinite));
+        assert!(scene.last_state().is_none());
+        // Before any step the extra already shows the block at rest at t = 0.
+        let start = BlockStart::random(&SceneConfig::dynamic(), 1);
+        let a = start.angle_rad;
+        let extra = scene.block_extra();
+        let expected = [
+            0.27 + start.radius_m * a.cos(),
+            start.radius_m * a.sin(),
+            -0.02,
+            -std::f64::consts::TAU * 0.1 * start.radius_m * a.sin(),
+            std::f64::consts::TAU * 0.1 * start.radius_m * a.cos(),
+            0.0,
+        ];
+        for (got, want) in extra.iter().zip(expected) {
+            assert!(
+                (f64::from(*got) - want).abs() < 1e-6,
+                "{extra:?} vs {expected:?}"
+            );
+        }
+        let mut bad = SceneConfig::dynamic();
+        bad.block_size_m = 0.08;
+        assert!(matches!(
+            TurntableScene::seeded(bad, PiperKinematics::piper(), 0),
+            Err(SceneError::Config(_))
+        ));
+    }
+}
