@@ -154,7 +154,7 @@ def test_client_config_uses_only_keys_the_client_accepts() -> None:
     keys = contract.client_file_config_keys()
     assert {"server", "realtime_priority", "rate_hz"} <= keys  # the parser sees the real struct
     assert set(config) <= keys, set(config) - keys
-    assert config["mode"] == "async" and config["merge"] == "ccr" and config["rate_hz"] == 30.0
+    assert config["mode"] == "async" and config["merge"] == {"mode": "ccr"} and config["rate_hz"] == 30.0
 
 
 def test_env_file_values(env: dict[str, str]) -> None:
