@@ -8,8 +8,20 @@
 
 use std::io::IsTerminal as _;
 
-/// How log lines are written (`--log-format`).
-#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, clap::ValueEnum)]
+/// How log lines are written (`--log-format`, or `log_format = "json"` in a binary's config file:
+/// serde names are the flag's values).
+#[derive(
+    Debug,
+    Clone,
+    Copy,
+    Default,
+    PartialEq,
+    Eq,
+    clap::ValueEnum,
+    serde::Serialize,
+    serde::Deserialize,
+)]
+#[serde(rename_all = "lowercase")]
 pub enum LogFormat {
     /// Human-readable `time LEVEL target: message key=value` lines; colour only on a terminal.
     #[default]
