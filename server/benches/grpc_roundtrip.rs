@@ -18,7 +18,7 @@ use std::time::{Duration, Instant};
 use abp_proto::v1;
 use abp_proto::v1::policy_service_client::PolicyServiceClient;
 use abp_server::app;
-use abp_server::config::{Cli, FileConfig, ServerConfig};
+use abp_server::config::{ServerConfig, Settings};
 use rand::{Rng, SeedableRng};
 
 /// Untimed requests per robot before measuring.
@@ -66,14 +66,14 @@ async fn measure(
     max_wait_ms: f64,
     budget: Duration,
 ) -> (Vec<f64>, f64, f64) {
-    let cli = Cli {
+    let settings = Settings {
         model: Some(model.to_path_buf()),
-        max_wait_ms: Some(max_wait_ms),
-        max_batch: Some(64),
+        max_wait_ms,
+        max_batch: 64,
         plaintext: true,
-        ..Cli::default()
+        ..Settings::default()
     };
-    let config = ServerConfig::merge(cli, FileConfig::default()).expect("config");
+    let config = ServerConfig::from_settings(settings).expect("config");
     let prepared = tokio::task::spawn_blocking(move || app::prepare(config))
         .await
         .unwrap()

@@ -2,7 +2,8 @@
 //! ONNX model package, batching the requests of many robots together.
 //!
 //! Layout (request path top to bottom):
-//! - [`config`]: command-line flags over a TOML file over defaults.
+//! - [`config`]: one `Settings` struct from defaults < TOML file < `ABP_SERVER_*` < flags (`abp-config`),
+//!   checked into the `ServerConfig` the rest runs with.
 //! - [`app`]: wiring and the one shutdown path (`prepare`, then `serve`).
 //! - [`connections`]: the gRPC port's accept loop: connection caps, eviction, idle timeout.
 //! - [`security`]: TLS material, bearer tokens, per-client limits and audit lines (a tower layer).

@@ -1,18 +1,16 @@
 //! `abp-server`: the ABPolicy gRPC policy server. See `abp_server` for the parts.
 
 use anyhow::Context as _;
-use clap::Parser as _;
 
 use abp_server::app;
-use abp_server::config::{Cli, ServerConfig};
+use abp_server::config::{Cli, ServerConfig, Settings};
 
 /// Log filter when `RUST_LOG` is unset: our info, ONNX Runtime's warnings only.
 const DEFAULT_LOG_FILTER: &str = "info,ort=warn";
 
 fn main() -> std::process::ExitCode {
-    let cli = Cli::parse();
-    abp_logging::init(cli.log_format, DEFAULT_LOG_FILTER);
-    match run(cli) {
+    let cli: Cli = abp_config::parse_flags::<Cli, Settings>();
+    match run(&cli) {
         Ok(()) => std::process::ExitCode::SUCCESS,
         Err(e) => {
             eprintln!(
@@ -24,8 +22,20 @@ fn main() -> std::process::ExitCode {
     }
 }
 
-fn run(cli: Cli) -> anyhow::Result<()> {
-    let config = ServerConfig::from_cli(cli)?;
+fn run(cli: &Cli) -> anyhow::Result<()> {
+    let settings = Settings::load(cli)?;
+    if cli.print_config {
+        print!(
+            "# abp-server effective configuration: defaults < --config file < {}* environment < flags\n{}",
+            abp_server::config::ENV_PREFIX,
+            abp_config::to_toml(&settings)?
+        );
+        // Still checked, so that exit status 0 means the server would start with it.
+        ServerConfig::from_settings(settings)?;
+        return Ok(());
+    }
+    abp_logging::init(settings.log_format, DEFAULT_LOG_FILTER);
+    let config = ServerConfig::from_settings(settings)?;
     let prepared = app::prepare(config)?;
     let rt = tokio::runtime::Builder::new_multi_thread()
         .enable_all()

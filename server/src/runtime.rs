@@ -22,10 +22,21 @@ pub const ORT_VERSION: &str = "1.31.1";
 pub const ORT_REPO_CACHE: &str = ".cache/onnxruntime-1.31.1/libonnxruntime.so.1.31.1";
 
 /// Where inference runs.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Deserialize, clap::ValueEnum)]
+#[derive(
+    Debug,
+    Clone,
+    Copy,
+    Default,
+    PartialEq,
+    Eq,
+    serde::Serialize,
+    serde::Deserialize,
+    clap::ValueEnum,
+)]
 #[serde(rename_all = "lowercase")]
 pub enum Device {
-    /// ONNX Runtime's CPU execution provider.
+    /// ONNX Runtime's CPU execution provider (the default: every machine has one).
+    #[default]
     Cpu,
     /// NVIDIA GPU through the CUDA execution provider (TensorRT first when enabled).
     Cuda,

@@ -1,0 +1,308 @@
+//! The server's one settings struct, its flags and its defaults: what `--help`, the TOML file, the
+//! `ABP_SERVER_*` environment and `--print-config` all speak.
+
+use std::net::{IpAddr, Ipv4Addr, SocketAddr};
+use std::path::PathBuf;
+
+use clap::Parser;
+use serde::{Deserialize, Serialize};
+
+use crate::ranges::DEFAULT_RANGE_MARGIN;
+use crate::runtime::Device;
+
+/// Environment variables with this prefix set settings: `ABP_SERVER_MAX_BATCH=8` sets `max_batch`.
+pub const ENV_PREFIX: &str = "ABP_SERVER_";
+/// Default gRPC address: every interface, the robots connect over the network.
+pub const DEFAULT_LISTEN: SocketAddr = SocketAddr::new(IpAddr::V4(Ipv4Addr::UNSPECIFIED), 50051);
+/// Default metrics address.
+pub const DEFAULT_METRICS: SocketAddr = SocketAddr::new(IpAddr::V4(Ipv4Addr::UNSPECIFIED), 9464);
+/// Default largest batch.
+pub const DEFAULT_MAX_BATCH: usize = 16;
+/// Default wait for more requests after a batch's first, in milliseconds: none. Batches still form
+/// from the requests that queue up while the workers are busy (16 robots on the oracle average 15 per
+/// batch), and a window would only add its length to a lone robot's latency (`benches/grpc_roundtrip`).
+pub const DEFAULT_MAX_WAIT_MS: f64 = 0.0;
+/// Default number of worker threads (session pairs).
+pub const DEFAULT_WORKERS: usize = 2;
+/// Default queue capacity in batches: `max_batch * workers * this` requests may wait.
+pub const QUEUE_BATCHES_PER_WORKER: usize = 4;
+/// Default largest request, in bytes (room for a few camera frames).
+pub const DEFAULT_MAX_REQUEST_BYTES: usize = 16 * 1024 * 1024;
+/// Default time to finish in-flight requests after SIGTERM, in seconds.
+pub const DEFAULT_DRAIN_TIMEOUT_S: f64 = 30.0;
+/// Default cap on open gRPC connections from all sources: a 256-robot fleet with a few connections
+/// each stays far below it. Lowered at start-up to fit the file-descriptor limit.
+pub const DEFAULT_MAX_CONNECTIONS: usize = 4096;
+/// Default cap on open gRPC connections from one IP address: room for a whole fleet behind one NAT.
+pub const DEFAULT_MAX_CONNECTIONS_PER_IP: usize = 1024;
+/// Default time a connection with no open call stays open, in seconds (a robot's `StreamPredict`
+/// is always open, so a robot is never idle).
+pub const DEFAULT_IDLE_TIMEOUT_S: f64 = 60.0;
+/// Default time a TLS handshake may take, in seconds.
+pub const DEFAULT_TLS_HANDSHAKE_TIMEOUT_S: f64 = 10.0;
+/// Default time between HTTP/2 keep-alive pings on a quiet connection, in seconds.
+pub const DEFAULT_HTTP2_KEEPALIVE_INTERVAL_S: f64 = 30.0;
+/// Default time to wait for a keep-alive ping's acknowledgement before closing, in seconds.
+pub const DEFAULT_HTTP2_KEEPALIVE_TIMEOUT_S: f64 = 10.0;
+
+/// Every setting of the server, merged from defaults < `--config` file < `ABP_SERVER_*` < flags
+/// (see `abp_config`); [`crate::config::ServerConfig::from_settings`] checks it. The keys are the
+/// TOML keys and the flag names (`max_batch` is `--max-batch`); server/README.md has the table.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Settings {
+    /// Model package directory; required (no default).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub model: Option<PathBuf>,
+    /// gRPC listen address.
+    pub listen: SocketAddr,
+    /// Prometheus metrics listen address.
+    pub metrics: SocketAddr,
+    /// Execution provider.
+    pub device: Device,
+    /// With `device = "cuda"`: register TensorRT ahead of CUDA.
+    pub tensorrt: bool,
+    /// GPU ordinal.
+    pub device_id: i32,
+    /// Most requests in one batch.
+    pub max_batch: usize,
+    /// Longest wait for more requests after a batch's first, in milliseconds.
+    pub max_wait_ms: f64,
+    /// Default denoising steps; unset: policy.json's `sampler.steps`.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub steps: Option<u32>,
+    /// ONNX Runtime library; unset: `ORT_DYLIB_PATH`, else the repository's `.cache`.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub ort_lib: Option<PathBuf>,
+    /// Worker threads, each with its own session pair.
+    pub workers: usize,
+    /// Requests that may wait before RESOURCE_EXHAUSTED; unset: `max_batch * workers * 4`.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub queue_capacity: Option<usize>,
+    /// ONNX Runtime intra-op threads per session; unset: cores / workers.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub intra_threads: Option<usize>,
+    /// Largest request message in bytes (older key name: `max_request_bytes`).
+    pub max_message_bytes: usize,
+    /// Seconds to finish in-flight requests after SIGTERM.
+    pub drain_timeout_s: f64,
+    /// TLS certificate chain (PEM); goes with `tls_key`.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub tls_cert: Option<PathBuf>,
+    /// TLS private key (PEM) of `tls_cert`.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub tls_key: Option<PathBuf>,
+    /// CA certificate(s) for mutual TLS.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub tls_client_ca: Option<PathBuf>,
+    /// Bearer token file; unset: no token needed.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub auth_tokens: Option<PathBuf>,
+    /// Open calls per client; unset: unlimited.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub max_streams_per_client: Option<usize>,
+    /// Sustained requests per second per client; unset: unlimited.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub max_requests_per_second_per_client: Option<f64>,
+    /// Serve without TLS (only on a trusted network).
+    pub plaintext: bool,
+    /// Most open gRPC connections from all sources.
+    pub max_connections: usize,
+    /// Most open gRPC connections from one IP address.
+    pub max_connections_per_ip: usize,
+    /// Seconds a connection with no open call stays open.
+    pub idle_timeout_s: f64,
+    /// Seconds a TLS handshake may take.
+    pub tls_handshake_timeout_s: f64,
+    /// Seconds between HTTP/2 keep-alive pings on a quiet connection.
+    pub http2_keepalive_interval_s: f64,
+    /// Seconds to wait for a keep-alive acknowledgement before closing.
+    pub http2_keepalive_timeout_s: f64,
+    /// Range widths beyond policy.json's ranges that inputs and outputs may reach (0: off).
+    pub range_margin: f64,
+    /// Log line format on stderr.
+    pub log_format: abp_logging::LogFormat,
+}
+
+impl Default for Settings {
+    /// The `DEFAULT_*` constants: what the server runs with when nothing is configured.
+    fn default() -> Self {
+        Settings {
+            model: None,
+            listen: DEFAULT_LISTEN,
+            metrics: DEFAULT_METRICS,
+            device: Device::default(),
+            tensorrt: false,
+            device_id: 0,
+            max_batch: DEFAULT_MAX_BATCH,
+            max_wait_ms: DEFAULT_MAX_WAIT_MS,
+            steps: None,
+            ort_lib: None,
+            workers: DEFAULT_WORKERS,
+            queue_capacity: None,
+            intra_threads: None,
+            max_message_bytes: DEFAULT_MAX_REQUEST_BYTES,
+            drain_timeout_s: DEFAULT_DRAIN_TIMEOUT_S,
+            tls_cert: None,
+            tls_key: None,
+            tls_client_ca: None,
+            auth_tokens: None,
+            max_streams_per_client: None,
+            max_requests_per_second_per_client: None,
+            plaintext: false,
+            max_connections: DEFAULT_MAX_CONNECTIONS,
+            max_connections_per_ip: DEFAULT_MAX_CONNECTIONS_PER_IP,
+            idle_timeout_s: DEFAULT_IDLE_TIMEOUT_S,
+            tls_handshake_timeout_s: DEFAULT_TLS_HANDSHAKE_TIMEOUT_S,
+            http2_keepalive_interval_s: DEFAULT_HTTP2_KEEPALIVE_INTERVAL_S,
+            http2_keepalive_timeout_s: DEFAULT_HTTP2_KEEPALIVE_TIMEOUT_S,
+            range_margin: DEFAULT_RANGE_MARGIN,
+            log_format: abp_logging::LogFormat::default(),
+        }
+    }
+}
+
+impl Settings {
+    /// The layers for `cli`: its `--config` file, the process's `ABP_SERVER_*` variables, its flags;
+    /// `max_request_bytes` accepted as the older name of `max_message_bytes`.
+    pub fn loader(cli: &Cli) -> abp_config::Loader {
+        abp_config::Loader::new(ENV_PREFIX)
+            .file(cli.config.as_deref())
+            .alias("max_request_bytes", "max_message_bytes")
+            .flags(cli)
+    }
+
+    /// The merged settings for `cli` (layer errors name the file, variable or flag).
+    pub fn load(cli: &Cli) -> Result<Self, abp_config::ConfigError> {
+        Self::loader(cli).load()
+    }
+}
+
+/// Skips a switch that was not given, so that it does not override the layers below.
+fn is_false(b: &bool) -> bool {
+    !*b
+}
+
+/// `abp-server` command line: one flag per [`Settings`] key (the tuning keys `workers`,
+/// `queue_capacity`, `intra_threads`, `tensorrt`, `device_id`, `drain_timeout_s` are file or
+/// environment only), each `None` unless given, plus `--config` and `--print-config`. Defaults in
+/// `--help` come from `Settings::default()` (`abp_config::parse_flags`).
+#[derive(Debug, Clone, Default, Parser, Serialize)]
+#[command(
+    name = "abp-server",
+    version,
+    about = "ABPolicy gRPC policy server (ONNX Runtime, flow sampler, cross-robot batching)",
+    after_help = "Every key can also be set in the --config file (same name, snake_case) or as an \
+                  ABP_SERVER_<KEY> environment variable; flags win over the environment, which wins \
+                  over the file, which wins over the defaults."
+)]
+pub struct Cli {
+    /// TOML configuration file; the environment and flags win over it.
+    #[arg(long, value_name = "FILE")]
+    #[serde(skip)]
+    pub config: Option<PathBuf>,
+    /// Print the effective configuration (all layers merged) as TOML and exit.
+    #[arg(long)]
+    #[serde(skip)]
+    pub print_config: bool,
+    /// Model package directory (policy.json, encoder.onnx, velocity.onnx).
+    #[arg(long, value_name = "DIR")]
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub model: Option<PathBuf>,
+    /// gRPC listen address (port 0 picks a free port; the bound address is printed).
+    #[arg(long, value_name = "ADDR")]
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub listen: Option<SocketAddr>,
+    /// Prometheus metrics listen address (`/metrics`).
+    #[arg(long, value_name = "ADDR")]
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub metrics: Option<SocketAddr>,
+    /// Execution provider.
+    #[arg(long, value_enum)]
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub device: Option<Device>,
+    /// Most requests in one batch.
+    #[arg(long, value_name = "N")]
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub max_batch: Option<usize>,
+    /// Longest wait for more requests after a batch's first, in milliseconds.
+    #[arg(long, value_name = "X")]
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub max_wait_ms: Option<f64>,
+    /// Default denoising steps K (overrides policy.json's sampler.steps).
+    #[arg(long, value_name = "K")]
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub steps: Option<u32>,
+    /// ONNX Runtime shared library (else ORT_DYLIB_PATH, else the repository's .cache).
+    #[arg(long, value_name = "FILE")]
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub ort_lib: Option<PathBuf>,
+    /// TLS certificate chain (PEM) the server presents; needs --tls-key.
+    #[arg(long, value_name = "FILE")]
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub tls_cert: Option<PathBuf>,
+    /// TLS private key (PEM) of --tls-cert.
+    #[arg(long, value_name = "FILE")]
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub tls_key: Option<PathBuf>,
+    /// CA certificate(s) (PEM) for mutual TLS: every client must present a certificate they signed.
+    #[arg(long, value_name = "FILE")]
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub tls_client_ca: Option<PathBuf>,
+    /// Bearer tokens, one per line (`name:token` or a bare token; `#` starts a comment).
+    #[arg(long, value_name = "FILE")]
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub auth_tokens: Option<PathBuf>,
+    /// Most gRPC calls (streams) one client may have open at once; beyond it RESOURCE_EXHAUSTED.
+    #[arg(long, value_name = "N")]
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub max_streams_per_client: Option<usize>,
+    /// Sustained requests per second one client may send (token bucket, one second of burst).
+    #[arg(long, value_name = "R")]
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub max_requests_per_second_per_client: Option<f64>,
+    /// Largest request message in bytes (the gRPC decode limit and the spec's max_request_bytes).
+    #[arg(long, value_name = "B")]
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub max_message_bytes: Option<usize>,
+    /// Serve without TLS (only on a trusted network); required when no --tls-cert is given.
+    #[arg(long)]
+    #[serde(skip_serializing_if = "is_false")]
+    pub plaintext: bool,
+    /// Most open gRPC connections from all sources. At the cap a new connection evicts the
+    /// longest-idle one without an open call and is refused only when every one carries a call;
+    /// lowered at start-up to the file-descriptor limit less 256.
+    #[arg(long, value_name = "N")]
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub max_connections: Option<usize>,
+    /// Most open gRPC connections from one IP address (same eviction rule).
+    #[arg(long, value_name = "N")]
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub max_connections_per_ip: Option<usize>,
+    /// Seconds a connection with no open call stays open.
+    #[arg(long, value_name = "S")]
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub idle_timeout_s: Option<f64>,
+    /// Seconds a TLS handshake may take before the connection is closed.
+    #[arg(long, value_name = "S")]
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub tls_handshake_timeout_s: Option<f64>,
+    /// Seconds between HTTP/2 keep-alive pings on a quiet connection.
+    #[arg(long, value_name = "S")]
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub http2_keepalive_interval_s: Option<f64>,
+    /// Seconds to wait for a keep-alive ping's acknowledgement before closing.
+    #[arg(long, value_name = "S")]
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub http2_keepalive_timeout_s: Option<f64>,
+    /// Input and output range check: a state or extra value, or a served control point, farther
+    /// than this many range widths outside its policy.json [min, max] is refused (0 disables the
+    /// range checks; non-finite outputs are always refused).
+    #[arg(long, value_name = "RANGES")]
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub range_margin: Option<f64>,
+    /// Log line format on stderr: `text` (colour only on a terminal) or `json` (one object a line).
+    #[arg(long, value_enum)]
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub log_format: Option<abp_logging::LogFormat>,
+}

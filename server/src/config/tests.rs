@@ -1,0 +1,435 @@
+//! The server's settings through every layer, and the checks of the merged result.
+
+use std::path::PathBuf;
+
+use super::*;
+
+fn cli(args: &[&str]) -> Cli {
+    abp_config::try_parse_flags_from::<Cli, Settings, _, _>(
+        std::iter::once("abp-server").chain(args.iter().copied()),
+    )
+    .unwrap()
+}
+
+/// The settings of `cli` over the TOML `file` (none when empty) with `env` as the whole environment.
+fn load(mut cli: Cli, file: &str, env: &[(&str, &str)]) -> Result<Settings, ConfigError> {
+    let dir = tempfile::tempdir().unwrap();
+    if !file.is_empty() {
+        let path = dir.path().join("server.toml");
+        std::fs::write(&path, file).unwrap();
+        cli.config = Some(path);
+    }
+    Ok(Settings::loader(&cli)
+        .env_vars(env.iter().copied())
+        .load()?)
+}
+
+/// Flags `args` over the TOML `file` over the defaults, checked (no environment).
+fn merge(args: &[&str], file: &str) -> Result<ServerConfig, ConfigError> {
+    ServerConfig::from_settings(load(cli(args), file, &[])?)
+}
+
+fn merge_err(args: &[&str], file: &str) -> String {
+    merge(args, file).unwrap_err().to_string()
+}
+
+#[test]
+fn connection_settings_have_defaults_flags_win_and_bad_values_are_refused() {
+    let base = ["--model", "m", "--plaintext"];
+    let c = merge(&base, "").unwrap();
+    assert_eq!(
+        c.connections,
+        ConnectionSettings {
+            max_connections: DEFAULT_MAX_CONNECTIONS,
+            max_connections_per_ip: DEFAULT_MAX_CONNECTIONS_PER_IP,
+            idle_timeout: Duration::from_secs_f64(DEFAULT_IDLE_TIMEOUT_S),
+            tls_handshake_timeout: Duration::from_secs_f64(DEFAULT_TLS_HANDSHAKE_TIMEOUT_S),
+            http2_keepalive_interval: Duration::from_secs_f64(DEFAULT_HTTP2_KEEPALIVE_INTERVAL_S),
+            http2_keepalive_timeout: Duration::from_secs_f64(DEFAULT_HTTP2_KEEPALIVE_TIMEOUT_S),
+        }
+    );
+    let file = "max_connections = 100\nmax_connections_per_ip = 10\nidle_timeout_s = 5.0\n\
+         tls_handshake_timeout_s = 2.0\nhttp2_keepalive_interval_s = 7.0\nhttp2_keepalive_timeout_s = 3.0\n";
+    let flags = [
+        &base[..],
+        &["--max-connections-per-ip", "4", "--idle-timeout-s", "0.5"],
+    ]
+    .concat();
+    let c = merge(&flags, file).unwrap().connections;
+    assert_eq!((c.max_connections, c.max_connections_per_ip), (100, 4));
+    assert_eq!(
+        (
+            c.idle_timeout,
+            c.tls_handshake_timeout,
+            c.http2_keepalive_interval,
+            c.http2_keepalive_timeout
+        ),
+        (
+            Duration::from_millis(500),
+            Duration::from_secs(2),
+            Duration::from_secs(7),
+            Duration::from_secs(3)
+        )
+    );
+    for bad in [
+        &["--max-connections", "0"][..],
+        &["--max-connections-per-ip", "0"],
+        &["--idle-timeout-s", "0"],
+        &["--tls-handshake-timeout-s=-1"],
+        &["--http2-keepalive-interval-s", "NaN"],
+        &["--http2-keepalive-timeout-s", "1e30"],
+    ] {
+        let args = [&base[..], bad].concat();
+        assert!(merge(&args, "").is_err(), "{bad:?}");
+    }
+}
+
+#[test]
+fn flags_win_over_the_file_and_defaults_fill_the_rest() {
+    let file = "model = \"/m\"\nmax_batch = 8\nmax_wait_ms = 5.0\nworkers = 3\nlisten = \"127.0.0.1:7000\"\n";
+    let c = merge(&["--max-batch", "32", "--steps", "4", "--plaintext"], file).unwrap();
+    assert_eq!(c.model, PathBuf::from("/m"));
+    assert_eq!(
+        (c.max_batch, c.max_wait, c.workers, c.steps),
+        (32, Duration::from_millis(5), 3, Some(4))
+    );
+    assert_eq!(c.listen, "127.0.0.1:7000".parse::<SocketAddr>().unwrap());
+    assert_eq!(c.metrics, DEFAULT_METRICS);
+    assert_eq!(
+        (c.device, c.queue_capacity),
+        (Device::Cpu, 32 * 3 * QUEUE_BATCHES_PER_WORKER)
+    );
+}
+
+#[test]
+fn the_environment_wins_over_the_file_and_flags_win_over_the_environment() {
+    let file = "model = \"/m\"\nplaintext = true\nmax_batch = 8\nworkers = 3\nsteps = 5\n";
+    let env = [
+        ("ABP_SERVER_MAX_BATCH", "12"),
+        ("ABP_SERVER_WORKERS", "4"),
+        ("ABP_SERVER_LISTEN", "127.0.0.1:7001"),
+        ("ABP_SERVER_DEVICE", "cuda"),
+        ("ABP_SERVER_MAX_REQUEST_BYTES", "2048"),
+        ("ABP_SERVER_LOG_FORMAT", "json"),
+        // Not the server's prefix: ignored (the client's systemd unit sets ABP_SERVER).
+        ("ABP_SERVER", "https://x:50051"),
+    ];
+    let s = load(cli(&[]), file, &env).unwrap();
+    assert_eq!(
+        (
+            s.max_batch,
+            s.workers,
+            s.steps,
+            s.device,
+            s.max_message_bytes
+        ),
+        (12, 4, Some(5), Device::Cuda, 2048)
+    );
+    assert_eq!(s.listen, "127.0.0.1:7001".parse::<SocketAddr>().unwrap());
+    assert_eq!(s.log_format, abp_logging::LogFormat::Json);
+    let s = load(
+        cli(&[
+            "--max-batch",
+            "20",
+            "--device",
+            "cpu",
+            "--max-message-bytes",
+            "99",
+        ]),
+        file,
+        &env,
+    )
+    .unwrap();
+    assert_eq!(
+        (s.max_batch, s.workers, s.device, s.max_message_bytes),
+        (20, 4, Device::Cpu, 99)
+    );
+    // Nothing set anywhere: exactly the defaults.
+    assert_eq!(load(cli(&[]), "", &[]).unwrap(), Settings::default());
+}
+
+#[test]
+fn unknown_or_mistyped_keys_name_their_source_and_the_valid_keys() {
+    let err = load(cli(&[]), "", &[("ABP_SERVER_MAX_BACTH", "8")])
+        .unwrap_err()
+        .to_string();
+    assert!(err.contains("ABP_SERVER_MAX_BACTH"), "{err}");
+    assert!(err.contains("ABP_SERVER_MAX_BATCH"), "{err}");
+    let err = load(cli(&[]), "max_bacth = 8\n", &[])
+        .unwrap_err()
+        .to_string();
+    assert!(
+        err.contains("server.toml") && err.contains("`max_batch`"),
+        "{err}"
+    );
+    let err = load(cli(&[]), "", &[("ABP_SERVER_MAX_BATCH", "many")])
+        .unwrap_err()
+        .to_string();
+    assert!(
+        err.contains("ABP_SERVER_MAX_BATCH") && err.contains("environment"),
+        "{err}"
+    );
+    let err = load(cli(&[]), "listen = \"nowhere\"\n", &[])
+        .unwrap_err()
+        .to_string();
+    assert!(
+        err.contains("\"listen\"") && err.contains("server.toml"),
+        "{err}"
+    );
+}
+
+#[test]
+fn printed_config_reads_back_as_the_same_settings() {
+    let env = [("ABP_SERVER_WORKERS", "3"), ("ABP_SERVER_TENSORRT", "true")];
+    let args = [
+        "--model",
+        "models/oracle",
+        "--plaintext",
+        "--max-wait-ms",
+        "2.5",
+        "--steps",
+        "4",
+        "--device",
+        "cuda",
+        "--max-requests-per-second-per-client",
+        "120",
+    ];
+    let s = load(
+        cli(&args),
+        "queue_capacity = 7\nmax_request_bytes = 4096\n",
+        &env,
+    )
+    .unwrap();
+    let text = abp_config::to_toml(&s).unwrap();
+    assert!(text.contains("max_message_bytes = 4096"), "{text}");
+    let back = load(cli(&[]), &text, &[]).unwrap();
+    assert_eq!(back, s);
+    // The defaults print and read back too.
+    let text = abp_config::to_toml(&Settings::default()).unwrap();
+    assert_eq!(load(cli(&[]), &text, &[]).unwrap(), Settings::default());
+}
+
+#[test]
+fn help_shows_the_defaults_from_the_settings() {
+    let help = abp_config::try_parse_flags_from::<Cli, Settings, _, _>(["abp-server", "--help"])
+        .unwrap_err()
+        .to_string();
+    for want in [
+        "[default: 0.0.0.0:50051]",
+        "[default: 0.0.0.0:9464]",
+        "[default: cpu]",
+        "[default: 16]",
+        "[default: 16777216]",
+        "[default: 4096]",
+        "[default: 1024]",
+        "[default: 60]",
+        "[default: 10]",
+        "[default: 30]",
+        "[default: text]",
+    ] {
+        assert!(help.contains(want), "{want}: {help}");
+    }
+    assert!(help.contains("--print-config"), "{help}");
+    // Every flag but --config and --print-config is a settings key.
+    let keys = abp_config::keys::<Settings>();
+    use clap::CommandFactory as _;
+    for arg in Cli::command().get_arguments() {
+        let id = arg.get_id().as_str();
+        assert!(
+            keys.contains(&id) || ["config", "print_config"].contains(&id),
+            "{id}"
+        );
+    }
+}
+
+#[test]
+fn every_flag_parses() {
+    let c = cli(&[
+        "--model",
+        "m",
+        "--listen",
+        "127.0.0.1:0",
+        "--metrics",
+        "127.0.0.1:0",
+        "--device",
+        "cuda",
+        "--max-batch",
+        "4",
+        "--max-wait-ms",
+        "0.5",
+        "--steps",
+        "7",
+        "--config",
+        "c.toml",
+        "--ort-lib",
+        "/lib.so",
+        "--tls-cert",
+        "s.crt",
+        "--tls-key",
+        "s.key",
+        "--tls-client-ca",
+        "ca.crt",
+        "--auth-tokens",
+        "tokens",
+        "--max-streams-per-client",
+        "4",
+        "--max-requests-per-second-per-client",
+        "120",
+        "--max-message-bytes",
+        "1024",
+    ]);
+    assert_eq!(
+        (
+            c.max_streams_per_client,
+            c.max_requests_per_second_per_client,
+            c.max_message_bytes
+        ),
+        (Some(4), Some(120.0), Some(1024))
+    );
+    assert_eq!(c.config, Some(PathBuf::from("c.toml")));
+    let merged = ServerConfig::from_settings(
+        load(
+            Cli {
+                config: None,
+                ..c.clone()
+            },
+            "",
+            &[],
+        )
+        .unwrap(),
+    )
+    .unwrap();
+    assert_eq!(
+        merged.tls,
+        Some(TlsFiles {
+            cert: "s.crt".into(),
+            key: "s.key".into(),
+            client_ca: Some("ca.crt".into())
+        })
+    );
+    assert_eq!(merged.auth_tokens, Some(PathBuf::from("tokens")));
+    assert_eq!(merged.max_request_bytes, 1024);
+    assert_eq!(c.device, Some(Device::Cuda));
+    assert_eq!(
+        (c.max_batch, c.max_wait_ms, c.steps),
+        (Some(4), Some(0.5), Some(7))
+    );
+}
+
+#[test]
+fn bad_values_are_refused() {
+    assert!(merge_err(&[], "").contains("--model"));
+    assert!(merge(&["--model", "m", "--max-batch", "0"], "").is_err());
+    assert!(merge(&["--model", "m", "--max-wait-ms", "5000"], "").is_err());
+    assert!(merge(&["--model", "m"], "modle = \"x\"").is_err());
+}
+
+#[test]
+fn no_tls_without_plaintext_is_refused_with_one_line() {
+    assert_eq!(merge_err(&["--model", "m"], ""), NO_TLS_MESSAGE);
+    assert!(!NO_TLS_MESSAGE.contains('\n'));
+    assert!(merge_err(&["--model", "m", "--tls-cert", "c"], "").contains("--tls-key"));
+    assert!(
+        merge_err(
+            &["--model", "m", "--plaintext", "--tls-client-ca", "ca"],
+            ""
+        )
+        .contains("needs --tls-cert")
+    );
+    assert!(
+        merge_err(
+            &[
+                "--model",
+                "m",
+                "--plaintext",
+                "--tls-cert",
+                "c",
+                "--tls-key",
+                "k"
+            ],
+            ""
+        )
+        .contains("contradicts")
+    );
+    assert!(
+        merge_err(
+            &[
+                "--model",
+                "m",
+                "--plaintext",
+                "--max-streams-per-client",
+                "0"
+            ],
+            ""
+        )
+        .contains("at least 1")
+    );
+    assert!(
+        merge_err(
+            &[
+                "--model",
+                "m",
+                "--plaintext",
+                "--max-requests-per-second-per-client",
+                "0"
+            ],
+            ""
+        )
+        .contains("positive")
+    );
+}
+
+#[test]
+fn security_keys_come_from_the_file_and_flags_win() {
+    let file = "model = \"m\"\ntls_cert = \"f.crt\"\ntls_key = \"f.key\"\nauth_tokens = \"f.tokens\"\n\
+         max_streams_per_client = 2\nmax_requests_per_second_per_client = 10.0\nmax_message_bytes = 4096\n";
+    let c = merge(
+        &["--tls-cert", "c.crt", "--max-streams-per-client", "8"],
+        file,
+    )
+    .unwrap();
+    assert_eq!(
+        c.tls,
+        Some(TlsFiles {
+            cert: "c.crt".into(),
+            key: "f.key".into(),
+            client_ca: None
+        })
+    );
+    assert_eq!(
+        (
+            c.max_streams_per_client,
+            c.max_requests_per_second_per_client
+        ),
+        (Some(8), Some(10.0))
+    );
+    assert_eq!(
+        (c.auth_tokens, c.max_request_bytes),
+        (Some(PathBuf::from("f.tokens")), 4096)
+    );
+    // The flag wins over both file keys of the one message limit.
+    let c = merge(&["--max-message-bytes", "100"], file).unwrap();
+    assert_eq!(c.max_request_bytes, 100);
+    let c = merge(
+        &["--max-message-bytes", "100"],
+        "model = \"m\"\nplaintext = true\nmax_request_bytes = 777\n",
+    )
+    .unwrap();
+    assert_eq!(c.max_request_bytes, 100);
+    // The old key alone still sets it; both disagreeing is an error.
+    let c = merge(
+        &["--model", "m", "--plaintext"],
+        "max_request_bytes = 777\n",
+    )
+    .unwrap();
+    assert_eq!(c.max_request_bytes, 777);
+    assert!(
+        merge_err(
+            &["--model", "m", "--plaintext"],
+            "max_request_bytes = 1\nmax_message_bytes = 2\n"
+        )
+        .contains("disagree")
+    );
+    let c = merge(&["--model", "m"], "plaintext = true\n").unwrap();
+    assert_eq!(c.tls, None);
+}
