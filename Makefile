@@ -78,8 +78,9 @@ test-python: venv-torch
 ## Deployment manifests (deploy/): Helm is not installable here, so the chart is rendered by a small Go
 ## program on text/template (the engine Helm uses); pytest then checks every rendered manifest, the
 ## compose file, the Dockerfiles and the systemd unit, and validates the manifests against the Kubernetes
-## JSON schemas (kubernetes-validate, PyPI) and the systemd unit with systemd-analyze. Installs Go and
-## systemd-analyze (Debian golang-go, systemd) if they are missing.
+## JSON schemas (kubernetes-validate, PyPI) and the systemd unit with systemd-analyze. Flags, config keys
+## and metric names come from the debug binaries (--help, --print-config, a running server's /metrics),
+## built here. Installs Go and systemd-analyze (Debian golang-go, systemd) if they are missing.
 GO            ?= go
 GOENV_DEPLOY  := GOCACHE=$(CACHE)/go-build GOPATH=$(CACHE)/go
 HELM_RENDER   := $(CACHE)/bin/helm-render
@@ -87,7 +88,8 @@ DEPLOY_PY     := $(CACHE)/deploy-py
 $(DEPLOY_PY)/.ok: deploy/tests/requirements.txt | $(VENV)/.ok
 	rm -rf $(DEPLOY_PY) && $(PY) -m pip install --quiet --target $(DEPLOY_PY) -r $<
 	@touch $@
-deploy-check: venv $(DEPLOY_PY)/.ok
+deploy-check: ort venv $(DEPLOY_PY)/.ok
+	$(CARGO) build --workspace --bins --quiet
 	@missing=""; command -v $(GO) >/dev/null || missing="golang-go"; \
 	  command -v systemd-analyze >/dev/null || missing="$$missing systemd"; \
 	  if [ -n "$$missing" ]; then apt-get update -qq && DEBIAN_FRONTEND=noninteractive apt-get install -y -qq $$missing; fi

@@ -7,7 +7,7 @@
 //! the same names, every field an `Option` skipped when `None` so that only the flags given enter
 //! the merge. Then:
 //! - [`parse_flags`] parses the flags with [`document_defaults`] applied (`[default: X]` in
-//!   `--help` from `Settings::default()`).
+//!   `--help` from `Settings::default()`); [`parse_with`] when the settings belong to a subcommand.
 //! - [`Loader`] merges the layers ([`Loader::file`], the environment under the prefix,
 //!   [`Loader::flags`]) and deserializes the settings; [`ConfigError`] names the file, variable or
 //!   flag at fault and, for an unknown key, the valid ones.
@@ -23,10 +23,13 @@ mod layers;
 mod print;
 
 pub use error::ConfigError;
-pub use help::{default_values, document_defaults, parse_flags, try_parse_flags_from};
+pub use help::{
+    default_values, document_defaults, parse_flags, parse_with, try_parse_flags_from,
+    try_parse_with,
+};
 pub use keys::keys;
 pub use layers::Loader;
-pub use print::to_toml;
+pub use print::{UNSET_PREFIX, to_toml};
 
 #[cfg(test)]
 mod tests;

@@ -309,7 +309,9 @@ fn printed_settings_read_back_as_a_file_give_the_same_settings() {
         text.contains("rate_hz = 12.5") && text.contains("model = \"m\""),
         "{text}"
     );
-    assert!(!text.contains("limit"), "{text}");
+    // A key without a value is named, as a comment, and is not given a value.
+    assert!(text.starts_with("# unset: limit\n"), "{text}");
+    assert!(!text.contains("limit ="), "{text}");
     let file = write(dir.path(), &text);
     let back: Settings = loader(&[]).file(Some(&file)).load().unwrap();
     assert_eq!(back, s);

@@ -65,6 +65,8 @@ const LISTENER_CLIENT: &str = "listener";
 pub const EVICTED_IDLE: &str = "idle";
 /// Eviction reason: made room for a new connection at a cap or when descriptors ran out.
 pub const EVICTED_CAPACITY: &str = "capacity";
+/// Every eviction reason, so that `abp_connections_evicted_total` starts at 0 for each.
+pub const EVICT_REASONS: [&str; 2] = [EVICTED_IDLE, EVICTED_CAPACITY];
 /// What a read or write of a closed connection fails with.
 const CLOSED_MESSAGE: &str = "connection closed by the server (idle, or evicted for a new one)";
 

@@ -167,7 +167,7 @@ impl Metrics {
             "Requests admitted and not answered yet",
             requests_in_flight.clone(),
         );
-        Metrics {
+        let metrics = Metrics {
             registry,
             requests,
             errors,
@@ -180,6 +180,33 @@ impl Metrics {
             denoise_seconds,
             streams_in_flight,
             requests_in_flight,
+        };
+        metrics.create_known_series();
+        metrics
+    }
+
+    /// Creates every series whose labels are known in advance at 0: each method's requests and
+    /// errors by every gRPC code, every rejection and eviction reason. A scrape then shows the whole
+    /// set from the start, and a rate or an absent-series alert works before the first event.
+    fn create_known_series(&self) {
+        for method in [crate::service::PREDICT, crate::service::STREAM] {
+            // Each call returns a read guard on the family: dropped at once.
+            drop(self.requests.get_or_create(&MethodLabels { method }));
+            for code in (1..=16).map(tonic::Code::from_i32) {
+                drop(self.errors.get_or_create(&ErrorLabels {
+                    method,
+                    code: code_label(code),
+                }));
+            }
+        }
+        for reason in crate::security::REJECT_REASONS {
+            drop(self.rejected.get_or_create(&RejectLabels { reason }));
+        }
+        for reason in crate::connections::EVICT_REASONS {
+            drop(
+                self.connections_evicted
+                    .get_or_create(&EvictLabels { reason }),
+            );
         }
     }
 
@@ -284,6 +311,23 @@ mod tests {
             code_label(tonic::Code::ResourceExhausted),
             "resource_exhausted"
         );
+    }
+
+    #[test]
+    fn known_series_start_at_zero() {
+        let text = Metrics::new().encode();
+        for series in [
+            "abp_requests_total{method=\"stream_predict\"} 0",
+            "abp_errors_total{method=\"predict\",code=\"unauthenticated\"} 0",
+            "abp_errors_total{method=\"stream_predict\",code=\"cancelled\"} 0",
+            "abp_rejected_total{reason=\"fd_exhausted\"} 0",
+            "abp_connections_evicted_total{reason=\"idle\"} 0",
+        ] {
+            assert!(text.contains(series), "{series} missing from\n{text}");
+        }
+        // Sixteen non-OK codes for each of the two methods, nothing for OK.
+        assert_eq!(text.matches("abp_errors_total{").count(), 32, "{text}");
+        assert!(!text.contains("code=\"ok\""), "{text}");
     }
 
     #[test]

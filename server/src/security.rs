@@ -69,6 +69,19 @@ pub const REASON_CONNECTION_LIMIT: &str = "connection_limit";
 pub const REASON_PER_IP_CONNECTION_LIMIT: &str = "per_ip_connection_limit";
 /// Rejection reason: accept failed because the process ran out of file descriptors.
 pub const REASON_FD_EXHAUSTED: &str = "fd_exhausted";
+/// Every rejection reason, so that `abp_rejected_total` starts at 0 for each (an alert on a rate
+/// needs the series to exist before the first rejection).
+pub const REJECT_REASONS: [&str; 9] = [
+    REASON_MISSING_TOKEN,
+    REASON_BAD_TOKEN,
+    REASON_STREAM_LIMIT,
+    REASON_RATE_LIMIT,
+    REASON_MESSAGE_TOO_LARGE,
+    REASON_DECODE_ERROR,
+    REASON_CONNECTION_LIMIT,
+    REASON_PER_IP_CONNECTION_LIMIT,
+    REASON_FD_EXHAUSTED,
+];
 /// Start of the message of prost's decode errors (tonic maps them to INTERNAL).
 const PROTOBUF_DECODE_PREFIX: &str = "failed to decode Protobuf message";
 /// Start of the message of tonic's gRPC framing errors while reading a request (INTERNAL).

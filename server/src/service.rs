@@ -27,9 +27,9 @@ use crate::validate::validate;
 /// (gRPC flow control pushes back on the client).
 pub const MAX_IN_FLIGHT_PER_STREAM: usize = 4;
 /// Metrics label of `Predict`.
-const PREDICT: &str = "predict";
+pub(crate) const PREDICT: &str = "predict";
 /// Metrics label of `StreamPredict`.
-const STREAM: &str = "stream_predict";
+pub(crate) const STREAM: &str = "stream_predict";
 /// gRPC path of `StreamPredict`, as the audit lines name methods.
 const STREAM_PATH: &str = "/abpolicy.v1.PolicyService/StreamPredict";
 
