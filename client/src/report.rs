@@ -164,6 +164,10 @@ pub struct RunReport {
     pub final_commanded: Vec<f64>,
     /// Why the run ended early, if it did.
     pub error: Option<String>,
+    /// When the robot ended it: the kind of robot error (`bus_off`, `comms_loss`, `estop`, `limit`,
+    /// `fault`, ...; [`abp_robot::RobotError::kind`]), for dashboards that count stops by cause.
+    #[serde(default)]
+    pub robot_error_kind: Option<String>,
 }
 
 /// Inputs of [`build_report`].
@@ -184,6 +188,8 @@ pub struct ReportInputs<'a> {
     pub jump_dims: &'a [usize],
     /// Early-end reason.
     pub error: Option<String>,
+    /// The robot error's kind, when the robot ended the run.
+    pub robot_error_kind: Option<String>,
 }
 
 fn jumps(series: &[Vec<f64>], dims: &[usize], switches: &[usize]) -> JumpStats {
@@ -344,6 +350,7 @@ pub fn build_report(inputs: ReportInputs<'_>) -> RunReport {
         final_measured: last(&rec.measured),
         final_commanded: last(&rec.commanded),
         error: inputs.error,
+        robot_error_kind: inputs.robot_error_kind,
         settings: inputs.settings,
     }
 }

@@ -462,10 +462,19 @@ impl Session {
                 .map_err(|_| ClientError::Thread("the recorder thread panicked".to_owned()))??,
             None => return Err(ClientError::Thread("recorder already joined".to_owned())),
         };
-        let (realtime, error) = match outcome {
-            Some(o) => (o.realtime, o.result.err().map(|e| e.to_string())),
+        // The robot's error keeps its kind for the report and its causes in the one-line message.
+        let (realtime, robot_error_kind, error) = match outcome {
+            Some(o) => {
+                let e = o.result.err();
+                (
+                    o.realtime,
+                    e.as_ref().map(|e| e.kind().to_owned()),
+                    e.map(|e| abp_logging::error_chain(&e)),
+                )
+            }
             None => (
                 RealtimeStatus::NotRequested,
+                None,
                 Some("the control thread ended without an outcome".to_owned()),
             ),
         };
@@ -498,6 +507,7 @@ impl Session {
             realtime,
             jump_dims: &self.spec.refit_dims,
             error,
+            robot_error_kind,
         }))
     }
 }
