@@ -316,3 +316,76 @@ fn printed_settings_read_back_as_a_file_give_the_same_settings() {
     let back: Settings = loader(&[]).file(Some(&file)).load().unwrap();
     assert_eq!(back, s);
 }
+
+/// Settings with a table, for the dotted-key defaults.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+struct Nested {
+    rate_hz: f64,
+    arm: Arm,
+}
+
+/// The table.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+struct Arm {
+    speed_pct: u8,
+}
+
+impl Default for Nested {
+    fn default() -> Self {
+        Nested {
+            rate_hz: 30.0,
+            arm: Arm::default(),
+        }
+    }
+}
+
+impl Default for Arm {
+    fn default() -> Self {
+        Arm { speed_pct: 50 }
+    }
+}
+
+/// A binary whose settings belong to its `run` subcommand.
+#[derive(Debug, Parser)]
+#[command(name = "abp-nested")]
+struct NestedCli {
+    #[command(subcommand)]
+    command: NestedCommand,
+}
+
+#[derive(Debug, clap::Subcommand)]
+enum NestedCommand {
+    /// Run.
+    Run {
+        /// Control rate.
+        #[arg(long = "rate")]
+        rate_hz: Option<f64>,
+        /// Arm speed (a key of the `arm` table).
+        #[arg(long = "speed-pct", id = "arm.speed_pct")]
+        speed_pct: Option<u8>,
+    },
+}
+
+#[test]
+fn defaults_of_table_keys_are_dotted_and_subcommands_are_documented_through_parse_with() {
+    let defaults = crate::default_values::<Nested>();
+    assert_eq!(
+        defaults.get("arm.speed_pct").map(String::as_str),
+        Some("50")
+    );
+    assert_eq!(defaults.get("rate_hz").map(String::as_str), Some("30"));
+    assert!(!defaults.contains_key("arm"));
+    let edit = |c: clap::Command| c.mut_subcommand("run", crate::document_defaults::<Nested>);
+    let help = crate::try_parse_with::<NestedCli, _, _>(["abp-nested", "run", "--help"], edit)
+        .unwrap_err()
+        .to_string();
+    assert!(help.contains("Control rate [default: 30]"), "{help}");
+    assert!(help.contains("[default: 50]"), "{help}");
+    let cli =
+        crate::try_parse_with::<NestedCli, _, _>(["abp-nested", "run", "--speed-pct", "7"], edit)
+            .unwrap();
+    let NestedCommand::Run { rate_hz, speed_pct } = cli.command;
+    assert_eq!((rate_hz, speed_pct), (None, Some(7)));
+}
