@@ -4,24 +4,12 @@
 use std::io::{IsTerminal, Write};
 
 use abp_client::Session;
-use abp_client::config::{Command, PiperCommand, resolve};
+use abp_client::config::{Cli, Command, ENV_PREFIX, PiperCommand, RunArgs, resolve};
 use abp_piper::PiperConfig;
 use anyhow::Context;
-use clap::Parser;
-
-/// `abp-client`: the robot-side ABPolicy runtime.
-#[derive(Debug, Parser)]
-#[command(name = "abp-client", version, about)]
-struct MainCli {
-    #[command(subcommand)]
-    command: Command,
-    /// Log line format on stderr: `text` (colour only on a terminal) or `json` (one object a line).
-    #[arg(long, value_enum, default_value_t, global = true)]
-    log_format: abp_logging::LogFormat,
-}
 
 fn main() -> std::process::ExitCode {
-    let cli = MainCli::parse();
+    let cli = Cli::parse_documented();
     abp_logging::init(cli.log_format, "info");
     let result = match cli.command {
         Command::Run(args) => run(&args),
@@ -45,8 +33,18 @@ fn piper_check(can: &str) -> anyhow::Result<std::process::ExitCode> {
     Ok(std::process::ExitCode::SUCCESS)
 }
 
-fn run(args: &abp_client::config::RunArgs) -> anyhow::Result<std::process::ExitCode> {
-    let plan = resolve(args)?;
+fn run(args: &RunArgs) -> anyhow::Result<std::process::ExitCode> {
+    let settings = args.settings()?;
+    if args.print_config {
+        print!(
+            "# abp-client run effective configuration: defaults < --config file < {ENV_PREFIX}* environment < flags\n{}",
+            abp_config::to_toml(&settings)?
+        );
+        // Still checked, so that exit status 0 means the run would start with it.
+        resolve(&settings)?;
+        return Ok(std::process::ExitCode::SUCCESS);
+    }
+    let plan = resolve(&settings)?;
     // Two workers: the link and the gRPC transport; the control loop has its own thread.
     let runtime = tokio::runtime::Builder::new_multi_thread()
         .worker_threads(2)
@@ -56,7 +54,7 @@ fn run(args: &abp_client::config::RunArgs) -> anyhow::Result<std::process::ExitC
         .context("starting the tokio runtime")?;
     let report = runtime.block_on(async {
         // The robot opens on the session's clock (the control loop's) once the server has answered.
-        let servers = std::sync::Arc::new(args.transport.pool(&plan.session.server)?);
+        let servers = std::sync::Arc::new(plan.transport.pool(&plan.session.server)?);
         let session = Session::start_with_opening(plan.session.clone(), servers, |clock| {
             plan.robot.open(clock)
         })

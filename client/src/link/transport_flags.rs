@@ -4,24 +4,31 @@
 use std::path::PathBuf;
 
 use clap::Args;
+use serde::Serialize;
 
 use super::transport::{Security, ServerPool, TransportError};
 use crate::ClientError;
 
-/// TLS and bearer-token flags (`abp-client run`, `abp-loadtest`).
-#[derive(Debug, Clone, Default, Args)]
+/// TLS and bearer-token flags (`abp-client run`, `abp-loadtest`). Serialized, only the flags given
+/// appear, under the names of `abp-client run`'s settings keys (`tls_ca`, ...), so that `run` can
+/// put them in its flags layer.
+#[derive(Debug, Clone, Default, PartialEq, Eq, Args, Serialize)]
 pub struct TransportArgs {
     /// CA certificate (PEM) that signed the server's certificate; needed for https:// servers.
-    #[arg(long)]
+    #[arg(long, value_name = "FILE")]
+    #[serde(skip_serializing_if = "Option::is_none")]
     pub tls_ca: Option<PathBuf>,
     /// Client certificate chain (PEM) for mutual TLS (with --tls-key).
-    #[arg(long)]
+    #[arg(long, value_name = "FILE")]
+    #[serde(skip_serializing_if = "Option::is_none")]
     pub tls_cert: Option<PathBuf>,
     /// Client private key (PEM) for mutual TLS (with --tls-cert).
-    #[arg(long)]
+    #[arg(long, value_name = "FILE")]
+    #[serde(skip_serializing_if = "Option::is_none")]
     pub tls_key: Option<PathBuf>,
     /// File holding the bearer token sent with every call (first non-comment line; `name:token` too).
-    #[arg(long)]
+    #[arg(long, value_name = "FILE")]
+    #[serde(skip_serializing_if = "Option::is_none")]
     pub token_file: Option<PathBuf>,
 }
 

@@ -1,0 +1,150 @@
+//! From the effective [`RunSettings`] to the [`RunPlan`] a run uses: the checks (each message names
+//! the flag; the same key in the file or environment is meant too) and the derived values.
+
+use std::path::PathBuf;
+use std::sync::Arc;
+use std::time::Duration;
+
+use super::special::{base_extras, seconds};
+use super::{ConfigError, GOAL_EXTRA, RobotKind, RunSettings};
+use crate::link::extras::{ExtrasSchedule, ScheduledExtras};
+use crate::link::transport_flags::TransportArgs;
+use crate::session::SessionConfig;
+use abp_piper::sim::SimConfig as PiperSimConfig;
+use abp_piper::{PiperConfig, PiperRobot};
+use abp_robot::clock::Clock;
+use abp_robot::sim::{SimArm, SimConfig};
+use abp_robot::{Robot, RobotError};
+
+/// Interface name the simulated Piper (`--robot piper-sim`) reports.
+pub const PIPER_SIM_INTERFACE: &str = "sim-can0";
+
+/// Which robot to drive, with its settings.
+#[derive(Debug, Clone, PartialEq)]
+pub enum RobotChoice {
+    /// The simulated Piper.
+    Sim(SimConfig),
+    /// The AgileX Piper.
+    Piper(Box<PiperConfig>),
+    /// The Piper driver on a simulated Piper stepped in real time.
+    PiperSim(Box<PiperConfig>),
+}
+
+impl RobotChoice {
+    /// Opens the robot on `clock`, the control loop's: the Piper driver's watchdog and feedback ages
+    /// then count on the clock the ticks run on (the simulated arm of `Sim` keeps no time of its own).
+    ///
+    /// # Errors
+    /// As the driver's constructor.
+    pub fn open(&self, clock: Arc<dyn Clock>) -> Result<Box<dyn Robot>, RobotError> {
+        match self {
+            Self::Sim(cfg) => Ok(Box::new(SimArm::piper(cfg.clone())?)),
+            Self::Piper(cfg) => Ok(Box::new(PiperRobot::open_with_clock(cfg, clock)?)),
+            Self::PiperSim(cfg) => Ok(Box::new(PiperRobot::open_simulated(
+                cfg,
+                PiperSimConfig::default(),
+                clock,
+            )?)),
+        }
+    }
+}
+
+/// A fully resolved `run`.
+#[derive(Debug, Clone, PartialEq)]
+pub struct RunPlan {
+    /// The session settings.
+    pub session: SessionConfig,
+    /// The robot.
+    pub robot: RobotChoice,
+    /// Report file.
+    pub report: Option<PathBuf>,
+    /// Live status interval (`None` = off).
+    pub status_interval: Option<Duration>,
+    /// TLS and bearer-token files of the connection to the servers.
+    pub transport: TransportArgs,
+}
+
+/// Checks the effective settings and builds the plan (reads the extras file, opens nothing else).
+///
+/// # Errors
+/// [`ConfigError`] naming the bad setting.
+pub fn resolve(s: &RunSettings) -> Result<RunPlan, ConfigError> {
+    let server = s.server.clone().ok_or_else(|| {
+        ConfigError::Invalid(
+            "no server: give --server URL, `server` in the config file or ABP_CLIENT_SERVER"
+                .to_owned(),
+        )
+    })?;
+    let base = base_extras(s)?;
+    let mut changes = Vec::with_capacity(s.schedule.len());
+    for entry in &s.schedule {
+        let mut values = entry.extras.clone().unwrap_or_default();
+        if let Some(goal) = &entry.goal {
+            values.insert(GOAL_EXTRA.to_owned(), goal.clone());
+        }
+        changes.push(ScheduledExtras {
+            at: seconds("schedule at_s", entry.at_s)?,
+            values,
+        });
+    }
+    let duration = s.duration_s.map(|d| seconds("duration", d)).transpose()?;
+    let startup_timeout = seconds("startup timeout", s.startup_timeout_s)?;
+    let status_interval = if s.status_interval_s > 0.0 {
+        Some(seconds("status interval", s.status_interval_s)?)
+    } else {
+        None
+    };
+    let session = SessionConfig {
+        server,
+        rate_hz: s.rate_hz,
+        mode: s.mode,
+        merge: s.merge.clone(),
+        duration,
+        extras: ExtrasSchedule::new(base, changes),
+        record_csv: s.record.clone(),
+        execute_horizon: s.execute_horizon,
+        realtime_priority: (s.realtime_priority > 0).then_some(s.realtime_priority),
+        seed: s.seed,
+        steps: s.steps,
+        backoff_initial: Duration::from_millis(s.backoff_initial_ms),
+        backoff_max: Duration::from_millis(s.backoff_max_ms),
+        startup_timeout,
+        action_range_margin: s.action_range_margin,
+        max_link_down_share: s.max_link_down_share,
+    };
+    let robot = match s.robot {
+        RobotKind::Sim => RobotChoice::Sim(s.sim.clone()),
+        RobotKind::Piper => {
+            let can = s.can.as_deref().ok_or_else(|| {
+                ConfigError::Invalid("--robot piper needs --can IFACE (e.g. can0)".to_owned())
+            })?;
+            RobotChoice::Piper(Box::new(piper_config(can, s)?))
+        }
+        RobotKind::PiperSim => {
+            RobotChoice::PiperSim(Box::new(piper_config(PIPER_SIM_INTERFACE, s)?))
+        }
+    };
+    Ok(RunPlan {
+        session,
+        robot,
+        report: s.report.clone(),
+        status_interval,
+        transport: TransportArgs {
+            tls_ca: s.tls_ca.clone(),
+            tls_cert: s.tls_cert.clone(),
+            tls_key: s.tls_key.clone(),
+            token_file: s.token_file.clone(),
+        },
+    })
+}
+
+/// The Piper driver's settings on `interface`: its defaults with `[piper]` applied, checked.
+fn piper_config(interface: &str, s: &RunSettings) -> Result<PiperConfig, ConfigError> {
+    let mut cfg = PiperConfig::new(interface);
+    cfg.gripper = s.piper.gripper;
+    cfg.speed_rate_pct = s.piper.speed_rate_pct;
+    cfg.angle_factor = s.piper.angle_factor.into();
+    cfg.validate()
+        .map_err(|e| ConfigError::Invalid(e.to_string()))?;
+    Ok(cfg)
+}

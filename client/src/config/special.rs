@@ -1,0 +1,116 @@
+//! The flags of `run` that are not plain overrides of one key, folded into the merged settings so
+//! that `--print-config` shows their effect: `--merge` and `--merge-set`, `--goal` and `--extra`,
+//! `--goal-at`.
+
+use std::path::Path;
+use std::time::Duration;
+
+use super::{ConfigError, GOAL_EXTRA, RunArgs, RunSettings, ScheduleEntry};
+use crate::link::extras::{Extras, parse_named, parse_values};
+use crate::merge::{MergeMode, MergeSettings};
+
+/// `settings` (the merged layers) with the special flags of `args` applied.
+///
+/// - `--merge MODE`: the merged `[merge]` when it names `MODE`, else `MODE`'s defaults; then each
+///   `--merge-set KEY=VALUE` on top.
+/// - `--extra` and `--goal` beat `[extras]`, `goal` and the `extras_file`'s content: when either is
+///   given, all of them are folded into `[extras]` (`goal` and `extras_file` then unset), in order.
+/// - `--goal-at T=V,...`: one more `[[schedule]]` entry each, after the merged ones.
+///
+/// # Errors
+/// [`ConfigError`] naming the bad flag, or the extras file that could not be read.
+pub(super) fn fold(args: &RunArgs, mut settings: RunSettings) -> Result<RunSettings, ConfigError> {
+    settings.merge = merge_settings(settings.merge, args.merge, &args.merge_set)?;
+    if !args.extra.is_empty() || args.goal.is_some() {
+        let mut extras = base_extras(&settings)?;
+        for text in &args.extra {
+            let (name, values) =
+                parse_named(text).map_err(|e| ConfigError::Invalid(format!("--extra: {e}")))?;
+            extras.insert(name, values);
+        }
+        if let Some(goal) = &args.goal {
+            let values =
+                parse_values(goal).map_err(|e| ConfigError::Invalid(format!("--goal: {e}")))?;
+            extras.insert(GOAL_EXTRA.to_owned(), values);
+        }
+        settings.extras = extras;
+        settings.goal = None;
+        settings.extras_file = None;
+    }
+    for text in &args.goal_at {
+        let (at, values) = parse_named(text)
+            .map_err(|e| ConfigError::Invalid(format!("--goal-at: {e} (expected T=V,V,...)")))?;
+        let at_s: f64 = at.parse().map_err(|_| {
+            ConfigError::Invalid(format!("--goal-at: `{at}` is not a time in seconds"))
+        })?;
+        seconds("--goal-at time", at_s)?;
+        settings.schedule.push(ScheduleEntry {
+            at_s,
+            goal: Some(values),
+            extras: None,
+        });
+    }
+    Ok(settings)
+}
+
+/// The extras the settings give, lowest precedence first: `[extras]`, `goal`, the `extras_file`.
+///
+/// # Errors
+/// [`ConfigError::Read`] or [`ConfigError::ExtrasFile`] for the extras file.
+pub(super) fn base_extras(settings: &RunSettings) -> Result<Extras, ConfigError> {
+    let mut base = settings.extras.clone();
+    if let Some(goal) = &settings.goal {
+        base.insert(GOAL_EXTRA.to_owned(), goal.clone());
+    }
+    if let Some(path) = &settings.extras_file {
+        base.extend(load_extras_file(path)?);
+    }
+    Ok(base)
+}
+
+/// `s` seconds as a duration; `what` names the setting in the error.
+///
+/// # Errors
+/// [`ConfigError::Invalid`] for a negative or non-finite number.
+pub(super) fn seconds(what: &str, s: f64) -> Result<Duration, ConfigError> {
+    Duration::try_from_secs_f64(s).map_err(|_| {
+        ConfigError::Invalid(format!(
+            "{what} = {s} must be a non-negative number of seconds"
+        ))
+    })
+}
+
+/// The JSON object `{"name": [values...]}` in `path`.
+fn load_extras_file(path: &Path) -> Result<Extras, ConfigError> {
+    let text = std::fs::read_to_string(path).map_err(|source| ConfigError::Read {
+        path: path.to_owned(),
+        source,
+    })?;
+    serde_json::from_str::<Extras>(&text).map_err(|e| ConfigError::ExtrasFile {
+        path: path.to_owned(),
+        message: format!("expected {{\"name\": [numbers...]}}: {e}"),
+    })
+}
+
+/// The merge mode and its settings: `mode` (the merged `[merge]` applies when it names the same
+/// mode, else that mode's defaults), then each `KEY=VALUE` of `sets`.
+fn merge_settings(
+    merged: MergeSettings,
+    mode: Option<MergeMode>,
+    sets: &[String],
+) -> Result<MergeSettings, ConfigError> {
+    let mut merge = match mode {
+        Some(mode) if merged.mode() == mode => merged,
+        Some(mode) => MergeSettings::defaults_for(mode),
+        None => merged,
+    };
+    for pair in sets {
+        let (key, value) = pair.split_once('=').ok_or_else(|| {
+            ConfigError::Invalid(format!("--merge-set {pair}: expected KEY=VALUE"))
+        })?;
+        merge = merge
+            .with(key.trim(), value.trim())
+            .map_err(|e| ConfigError::Invalid(format!("--merge-set: {e}")))?;
+    }
+    Ok(merge)
+}
