@@ -74,21 +74,14 @@ def test_sections_and_start_order(unit: dict[str, dict[str, list[str]]]) -> None
     assert one(unit, "Install", "WantedBy") == "multi-user.target"
 
 
-def test_exec_start_runs_the_client_with_known_flags_and_defined_variables(
-    unit: dict[str, dict[str, list[str]]], env: dict[str, str]
-) -> None:
+def test_exec_start_runs_the_client_on_its_config_file_and_environment(unit: dict[str, dict[str, list[str]]]) -> None:
     assert one(unit, "Service", "EnvironmentFile") == "/etc/abp/abp-client.env"
-    cmd = shlex.split(one(unit, "Service", "ExecStart"))
-    assert cmd[:2] == ["/usr/local/bin/abp-client", "run"]
-    flags = [w for w in cmd if w.startswith("--")]
-    assert set(flags) <= contract.client_run_flags()
-    assert {"--config", "--server", "--robot", "--can"} <= set(flags)
-    assert cmd[cmd.index("--config") + 1] == "/etc/abp/client.toml"
-    used = set(re.findall(r"\$\{?(\w+)\}?", one(unit, "Service", "ExecStart")))
-    assert used == {"ABP_SERVER", "ABP_ROBOT", "ABP_CAN", "ABP_SECURITY_ARGS", "ABP_EXTRA_ARGS"}
-    assert used <= set(env), used - set(env)
-    # Optional flag groups are unbraced ($X: split on spaces, gone when empty); values are braced.
-    assert "$ABP_SECURITY_ARGS $ABP_EXTRA_ARGS" in one(unit, "Service", "ExecStart")
+    exec_start = one(unit, "Service", "ExecStart")
+    cmd = shlex.split(exec_start)
+    # Settings come from the file and the ABP_CLIENT_* variables: no flags or variables spliced in.
+    assert cmd == ["/usr/local/bin/abp-client", "run", "--config", "/etc/abp/client.toml"]
+    assert set(w for w in cmd if w.startswith("--")) <= contract.client_run_flags()
+    assert "$" not in exec_start
 
 
 def test_restart_policy(unit: dict[str, dict[str, list[str]]]) -> None:
@@ -158,20 +151,51 @@ def test_client_config_uses_only_keys_the_client_accepts() -> None:
 
 
 def test_env_file_values(env: dict[str, str]) -> None:
-    for url in env["ABP_SERVER"].split(","):
+    for url in env["ABP_CLIENT_SERVER"].split(","):
         u = urlparse(url)
         assert u.scheme == "https" and u.hostname and u.port, url
-    assert env["ABP_ROBOT"] in {"piper", "sim"}
-    assert env["ABP_CAN"] == "can0"
-    security = shlex.split(env["ABP_SECURITY_ARGS"])
-    assert [w for w in security if w.startswith("--")] == ["--tls-ca", "--tls-cert", "--tls-key", "--token-file"]
-    assert set(security[0::2]) <= contract.client_run_flags()
-    assert all(p.startswith("/etc/abp/") for p in security[1::2])
+    assert env["ABP_CLIENT_ROBOT"] in {"piper", "sim"}
+    assert env["ABP_CLIENT_CAN"] == "can0"
+    files = ["ABP_CLIENT_TLS_CA", "ABP_CLIENT_TLS_CERT", "ABP_CLIENT_TLS_KEY", "ABP_CLIENT_TOKEN_FILE"]
+    assert all(env[name].startswith("/etc/abp/") for name in files), {n: env.get(n) for n in files}
+    assert env["RUST_LOG"]
+    # Only the client's variables and its log filter; no flag strings to splice into ExecStart.
+    assert set(env) == {"ABP_CLIENT_SERVER", "ABP_CLIENT_ROBOT", "ABP_CLIENT_CAN", *files, "RUST_LOG"}
+
+
+def test_every_client_variable_of_the_env_file_is_a_key_the_client_accepts(env: dict[str, str]) -> None:
+    keys = contract.client_file_config_keys()  # from the built binary's --print-config
+    assert {"server", "robot", "can", "tls_ca", "tls_cert", "tls_key", "token_file"} <= keys
+    prefix = "ABP_CLIENT_"
+    named = {name[len(prefix) :].lower() for name in env if name.startswith(prefix)}
+    assert named <= keys, named - keys
+
+
+def test_the_client_starts_with_the_shipped_config_and_environment(env: dict[str, str], tmp_path: Path) -> None:
+    """`abp-client run --print-config` under the unit's environment and file: exit 0 means the settings pass
+    the start-up checks (the TLS files and the arm are not opened), and the variables win over the file."""
+    proc = subprocess.run(
+        [str(contract.binary("abp-client")), "run", "--config", str(SYSTEMD / "client.toml"), "--print-config"],
+        capture_output=True,
+        text=True,
+        timeout=60,
+        env={"PATH": "/usr/bin:/bin", **env},
+        cwd=tmp_path,
+    )
+    assert proc.returncode == 0, proc.stderr
+    effective = tomllib.loads(proc.stdout)
+    file = tomllib.loads((SYSTEMD / "client.toml").read_text())
+    prefix = "ABP_CLIENT_"
+    for name, value in env.items():
+        if name.startswith(prefix):
+            assert effective[name[len(prefix) :].lower()] == value, name
+    for key in ("rate_hz", "mode", "realtime_priority", "record", "report", "merge"):
+        assert effective[key] == file[key], key
 
 
 def test_can_network_matches_the_unit_and_the_piper_bitrate(env: dict[str, str]) -> None:
     net = parse_unit(SYSTEMD / "80-can0.network")
-    assert net["Match"]["Name"] == [env["ABP_CAN"]]
+    assert net["Match"]["Name"] == [env["ABP_CLIENT_CAN"]]
     assert net["CAN"]["BitRate"] == ["1M"]
     # The Piper driver's own hint names the same bitrate.
     assert "bitrate 1000000" in contract.read("piper/src/bus.rs")
