@@ -8,6 +8,8 @@
 //! executed history, a `watch` channel for the newest observation, and a wait-free ring for records.
 //!
 //! Modules, one job each:
+//! - [`camera`]: capture threads, each publishing its newest frame, cropped, resized and encoded for the
+//!   model, into a latest-value slot (not yet wired into the session: issue 12);
 //! - [`control`]: the fixed-rate loop thread and the tick ([`control::Controller`]);
 //! - [`trajectory`]: a chunk on the client clock (u of a tick, staleness) and the plan the tick evaluates;
 //! - [`merge`]: how a new chunk takes over: `ccr`, `raw`, `fusion`, `ensemble`;
@@ -24,6 +26,7 @@
 //! Elsewhere: the robot trait, the clock and the simulated arm are `abp-robot`; the Piper driver is
 //! `abp-piper`; the turntable simulator is `abp-sim`; the load tester is `abp-loadtest`.
 
+pub mod camera;
 pub mod config;
 pub mod control;
 pub mod history;

@@ -1,0 +1,290 @@
+//! From what a camera delivers to what the model reads: centre crop to the model's aspect ratio,
+//! resize to its `CameraSpec` size, encode. Done at the edge so the network carries only what the model
+//! needs. Buffers are kept between frames: steady-state preprocessing of RGB frames allocates nothing
+//! beyond the JPEG encoder's own tables (an MJPEG frame of another size is decoded, which allocates).
+
+use std::time::Instant;
+
+use abp_proto::domain::ImageEncoding;
+use fast_image_resize::images::{Image, ImageRef};
+use fast_image_resize::{FilterType, PixelType, ResizeAlg, ResizeOptions, Resizer};
+use image::ExtendedColorType;
+use image::codecs::jpeg::JpegEncoder;
+
+use super::EncodedFrame;
+use super::source::{CameraError, PixelFormat, RawFrame};
+
+/// Default JPEG quality: the server decodes it within the oracle's 0.02 tolerance.
+pub const DEFAULT_JPEG_QUALITY: u8 = 90;
+
+/// How frames go on the wire.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum OutputEncoding {
+    /// JPEG at this quality (1..=100).
+    Jpeg {
+        /// Quality, 1..=100.
+        quality: u8,
+    },
+    /// Raw RGB8: exact, and 3 bytes a pixel (for loopback).
+    Rgb8,
+}
+
+/// Crops, resizes and encodes frames for one camera of the model.
+pub struct Preprocessor {
+    width: u32,
+    height: u32,
+    encoding: OutputEncoding,
+    resizer: Resizer,
+    options: ResizeOptions,
+    resized: Image<'static>,
+    decoded: Vec<u8>,
+}
+
+impl std::fmt::Debug for Preprocessor {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("Preprocessor")
+            .field("width", &self.width)
+            .field("height", &self.height)
+            .field("encoding", &self.encoding)
+            .finish_non_exhaustive()
+    }
+}
+
+impl Preprocessor {
+    /// A preprocessor to `width x height` in `encoding`.
+    ///
+    /// # Errors
+    /// [`CameraError::Config`] for a zero size or a JPEG quality outside 1..=100.
+    pub fn new(width: u32, height: u32, encoding: OutputEncoding) -> Result<Self, CameraError> {
+        if width == 0 || height == 0 {
+            return Err(CameraError::Config(format!(
+                "camera size {width}x{height} must be at least 1x1"
+            )));
+        }
+        if let OutputEncoding::Jpeg { quality } = encoding
+            && !(1..=100).contains(&quality)
+        {
+            return Err(CameraError::Config(format!(
+                "JPEG quality {quality} must be in 1..=100"
+            )));
+        }
+        Ok(Self {
+            width,
+            height,
+            encoding,
+            resizer: Resizer::new(),
+            // Centre crop to the destination's aspect ratio, then a bilinear (area-aware) resize.
+            options: ResizeOptions::new()
+                .resize_alg(ResizeAlg::Convolution(FilterType::Bilinear))
+                .fit_into_destination(Some((0.5, 0.5))),
+            resized: Image::new(width, height, PixelType::U8x3),
+            decoded: Vec::new(),
+        })
+    }
+
+    /// Writes `raw`, cropped, resized and encoded, into `out` (reusing its buffer).
+    ///
+    /// # Errors
+    /// [`CameraError::Corrupt`] for a JPEG that does not decode or pixels that do not fill the frame;
+    /// [`CameraError::Preprocess`] if resizing or encoding fails.
+    pub fn apply(&mut self, raw: &RawFrame, out: &mut EncodedFrame) -> Result<(), CameraError> {
+        let start = Instant::now();
+        let passthrough = raw.format == PixelFormat::Jpeg
+            && (raw.width, raw.height) == (self.width, self.height)
+            && matches!(self.encoding, OutputEncoding::Jpeg { .. });
+        if passthrough {
+            out.data.clear();
+            out.data.extend_from_slice(&raw.data);
+        } else {
+            let (width, height) = (raw.width, raw.height);
+            let pixels: &[u8] = match raw.format {
+                PixelFormat::Rgb8 => &raw.data,
+                PixelFormat::Jpeg => {
+                    let img =
+                        image::load_from_memory_with_format(&raw.data, image::ImageFormat::Jpeg)
+                            .map_err(|e| CameraError::Corrupt(e.to_string()))?
+                            .into_rgb8();
+                    if img.dimensions() != (width, height) {
+                        return Err(CameraError::Corrupt(format!(
+                            "JPEG is {}x{}, the source said {width}x{height}",
+                            img.width(),
+                            img.height()
+                        )));
+                    }
+                    self.decoded.clear();
+                    self.decoded.extend_from_slice(img.as_raw());
+                    &self.decoded
+                }
+            };
+            if pixels.len() != width as usize * height as usize * 3 {
+                return Err(CameraError::Corrupt(format!(
+                    "{} bytes for a {width}x{height} RGB frame",
+                    pixels.len()
+                )));
+            }
+            let scaled: &[u8] = if (width, height) == (self.width, self.height) {
+                pixels
+            } else {
+                let src = ImageRef::new(width, height, pixels, PixelType::U8x3)
+                    .map_err(|e| CameraError::Preprocess(e.to_string()))?;
+                self.resizer
+                    .resize(&src, &mut self.resized, &self.options)
+                    .map_err(|e| CameraError::Preprocess(e.to_string()))?;
+                self.resized.buffer()
+            };
+            out.data.clear();
+            match self.encoding {
+                OutputEncoding::Rgb8 => out.data.extend_from_slice(scaled),
+                OutputEncoding::Jpeg { quality } => {
+                    JpegEncoder::new_with_quality(&mut out.data, quality)
+                        .encode(scaled, self.width, self.height, ExtendedColorType::Rgb8)
+                        .map_err(|e| CameraError::Preprocess(e.to_string()))?
+                }
+            }
+        }
+        out.width = self.width;
+        out.height = self.height;
+        out.encoding = match self.encoding {
+            OutputEncoding::Rgb8 => ImageEncoding::Rgb8,
+            OutputEncoding::Jpeg { .. } => ImageEncoding::Jpeg,
+        };
+        out.encode_us = u32::try_from(start.elapsed().as_micros()).unwrap_or(u32::MAX);
+        Ok(())
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn rgb(width: u32, height: u32, colour: impl Fn(u32, u32) -> [u8; 3]) -> RawFrame {
+        let mut data = Vec::with_capacity((width * height * 3) as usize);
+        for y in 0..height {
+            for x in 0..width {
+                data.extend_from_slice(&colour(x, y));
+            }
+        }
+        RawFrame {
+            width,
+            height,
+            format: PixelFormat::Rgb8,
+            data,
+        }
+    }
+
+    fn pixel(frame: &EncodedFrame, x: u32, y: u32) -> [u8; 3] {
+        let i = ((y * frame.width + x) * 3) as usize;
+        [frame.data[i], frame.data[i + 1], frame.data[i + 2]]
+    }
+
+    #[test]
+    fn a_uniform_frame_stays_exactly_uniform_at_the_model_size() {
+        let mut p = Preprocessor::new(112, 16, OutputEncoding::Rgb8).unwrap();
+        let mut out = EncodedFrame::empty();
+        p.apply(&rgb(640, 480, |_, _| [10, 200, 77]), &mut out)
+            .unwrap();
+        assert_eq!(
+            (out.width, out.height, out.encoding),
+            (112, 16, ImageEncoding::Rgb8)
+        );
+        assert_eq!(out.data.len(), 112 * 16 * 3);
+        assert!(out.data.chunks(3).all(|p| p == [10, 200, 77]));
+    }
+
+    #[test]
+    fn a_wider_frame_is_centre_cropped_to_the_model_aspect() {
+        // 200x100: red, then green over the middle 100 columns, then blue. A square model sees the
+        // centre 100x100, all green.
+        let source = rgb(200, 100, |x, _| match x {
+            0..50 => [255, 0, 0],
+            50..150 => [0, 255, 0],
+            _ => [0, 0, 255],
+        });
+        let mut p = Preprocessor::new(50, 50, OutputEncoding::Rgb8).unwrap();
+        let mut out = EncodedFrame::empty();
+        p.apply(&source, &mut out).unwrap();
+        for y in 0..50 {
+            // The resize filter of an edge column reaches one source pixel past the crop (observed:
+            // [32, 223, 0] at both edges); every other column is exactly the centre's green.
+            for x in 1..49 {
+                assert_eq!(pixel(&out, x, y), [0, 255, 0], "({x}, {y})");
+            }
+            for x in [0, 49] {
+                let [r, g, b] = pixel(&out, x, y);
+                assert!(
+                    g >= 216 && r <= 40 && b <= 40,
+                    "({x}, {y}): {:?}",
+                    [r, g, b]
+                );
+            }
+        }
+    }
+
+    #[test]
+    fn jpeg_output_decodes_to_the_model_size_and_colour() {
+        let mut p = Preprocessor::new(64, 48, OutputEncoding::Jpeg { quality: 90 }).unwrap();
+        let mut out = EncodedFrame::empty();
+        p.apply(&rgb(320, 240, |_, _| [120, 60, 200]), &mut out)
+            .unwrap();
+        assert_eq!(out.encoding, ImageEncoding::Jpeg);
+        let back = image::load_from_memory(&out.data).unwrap().into_rgb8();
+        assert_eq!(back.dimensions(), (64, 48));
+        // A flat colour survives quality 90 within a few levels (observed: at most 2).
+        for p in back.pixels() {
+            for (got, want) in p.0.iter().zip([120u8, 60, 200]) {
+                assert!(got.abs_diff(want) <= 3, "{:?}", p.0);
+            }
+        }
+    }
+
+    #[test]
+    fn mjpeg_at_the_model_size_passes_through_unchanged() {
+        let mut encoder_out = EncodedFrame::empty();
+        let mut p = Preprocessor::new(32, 16, OutputEncoding::Jpeg { quality: 80 }).unwrap();
+        p.apply(
+            &rgb(32, 16, |x, y| [x as u8 * 8, y as u8 * 16, 0]),
+            &mut encoder_out,
+        )
+        .unwrap();
+        let mjpeg = RawFrame {
+            width: 32,
+            height: 16,
+            format: PixelFormat::Jpeg,
+            data: encoder_out.data.clone(),
+        };
+        let mut out = EncodedFrame::empty();
+        p.apply(&mjpeg, &mut out).unwrap();
+        assert_eq!(out.data, mjpeg.data);
+        // At another size it is decoded and resized.
+        let mut q = Preprocessor::new(16, 8, OutputEncoding::Rgb8).unwrap();
+        q.apply(&mjpeg, &mut out).unwrap();
+        assert_eq!((out.width, out.height, out.data.len()), (16, 8, 16 * 8 * 3));
+    }
+
+    #[test]
+    fn corrupt_and_short_frames_are_refused_and_bad_settings_named() {
+        let mut p = Preprocessor::new(16, 16, OutputEncoding::Rgb8).unwrap();
+        let mut out = EncodedFrame::empty();
+        let corrupt = RawFrame {
+            width: 16,
+            height: 16,
+            format: PixelFormat::Jpeg,
+            data: vec![0xFF, 0xD8, 0x00, 0x01, 0x02],
+        };
+        assert!(matches!(
+            p.apply(&corrupt, &mut out),
+            Err(CameraError::Corrupt(_))
+        ));
+        let short = RawFrame {
+            data: vec![0; 10],
+            ..rgb(16, 16, |_, _| [0, 0, 0])
+        };
+        assert!(matches!(
+            p.apply(&short, &mut out),
+            Err(CameraError::Corrupt(_))
+        ));
+        assert!(Preprocessor::new(0, 16, OutputEncoding::Rgb8).is_err());
+        let e = Preprocessor::new(16, 16, OutputEncoding::Jpeg { quality: 0 }).unwrap_err();
+        assert_eq!(e.to_string(), "JPEG quality 0 must be in 1..=100");
+    }
+}

@@ -1,0 +1,234 @@
+//! `replay:DIR[@FPS]`: a directory of PNG or JPEG frames played in file-name order at a fixed rate and
+//! looped, for tests, offline checks and audits of recorded runs. Frames are decoded once, when the
+//! source opens; a file that does not decode stays in the sequence and is reported as corrupt each
+//! time its turn comes, as a broken camera frame would be.
+
+use std::path::{Path, PathBuf};
+use std::time::{Duration, Instant};
+
+use super::source::{CameraError, CameraSource, PixelFormat, RawFrame};
+
+/// Default replay rate, frames per second.
+pub const DEFAULT_REPLAY_FPS: f64 = 30.0;
+/// Most frames a replay directory may hold (they are kept decoded in memory).
+pub const MAX_REPLAY_FRAMES: usize = 100_000;
+
+/// One entry of the sequence.
+#[derive(Debug)]
+enum Entry {
+    Frame(RawFrame),
+    Corrupt(String),
+}
+
+/// A directory of frames played as a camera.
+#[derive(Debug)]
+pub struct ReplaySource {
+    dir: PathBuf,
+    fps: f64,
+    entries: Vec<Entry>,
+    next: usize,
+    next_due: Option<Instant>,
+}
+
+impl ReplaySource {
+    /// Parses `DIR[@FPS]` (what follows `replay:`) and opens it.
+    ///
+    /// # Errors
+    /// As [`ReplaySource::open`]; [`CameraError::Config`] for a rate that is not a positive number.
+    pub fn parse(spec: &str) -> Result<Self, CameraError> {
+        let (dir, fps) = match spec.rsplit_once('@') {
+            Some((dir, fps)) => {
+                let fps: f64 = fps.trim().parse().map_err(|_| {
+                    CameraError::Config(format!("replay:{spec}: `{fps}` is not a frame rate"))
+                })?;
+                (dir, fps)
+            }
+            None => (spec, DEFAULT_REPLAY_FPS),
+        };
+        Self::open(Path::new(dir), fps)
+    }
+
+    /// Opens `dir`, decoding its `.png`, `.jpg` and `.jpeg` files in name order.
+    ///
+    /// # Errors
+    /// [`CameraError::Open`] if the directory cannot be listed or holds no frame file;
+    /// [`CameraError::Config`] for a rate that is not in (0, 1000].
+    pub fn open(dir: &Path, fps: f64) -> Result<Self, CameraError> {
+        let source_name = format!("replay:{}", dir.display());
+        if !(fps.is_finite() && fps > 0.0 && fps <= 1000.0) {
+            return Err(CameraError::Config(format!(
+                "{source_name}: frame rate {fps} must be in (0, 1000]"
+            )));
+        }
+        let listing = std::fs::read_dir(dir).map_err(|e| CameraError::Open {
+            source_name: source_name.clone(),
+            reason: e.to_string(),
+        })?;
+        let mut files: Vec<PathBuf> = listing
+            .filter_map(Result::ok)
+            .map(|e| e.path())
+            .filter(|p| {
+                p.extension().and_then(|e| e.to_str()).is_some_and(|e| {
+                    ["png", "jpg", "jpeg"].contains(&e.to_ascii_lowercase().as_str())
+                })
+            })
+            .collect();
+        files.sort();
+        if files.is_empty() {
+            return Err(CameraError::Open {
+                source_name,
+                reason: "no .png, .jpg or .jpeg file in it".to_owned(),
+            });
+        }
+        if files.len() > MAX_REPLAY_FRAMES {
+            return Err(CameraError::Open {
+                source_name,
+                reason: format!("{} frames, more than {MAX_REPLAY_FRAMES}", files.len()),
+            });
+        }
+        let mut entries = Vec::with_capacity(files.len());
+        for path in files {
+            let bytes = std::fs::read(&path).map_err(|cause| CameraError::Read {
+                path: path.clone(),
+                cause,
+            })?;
+            entries.push(match image::load_from_memory(&bytes) {
+                Ok(img) => {
+                    let img = img.into_rgb8();
+                    Entry::Frame(RawFrame {
+                        width: img.width(),
+                        height: img.height(),
+                        format: PixelFormat::Rgb8,
+                        data: img.into_raw(),
+                    })
+                }
+                Err(e) => Entry::Corrupt(format!("{}: {e}", path.display())),
+            });
+        }
+        Ok(Self {
+            dir: dir.to_owned(),
+            fps,
+            entries,
+            next: 0,
+            next_due: None,
+        })
+    }
+
+    /// Frames in the sequence (corrupt ones included).
+    pub fn len(&self) -> usize {
+        self.entries.len()
+    }
+
+    /// Whether the sequence is empty (never, once opened).
+    pub fn is_empty(&self) -> bool {
+        self.entries.is_empty()
+    }
+}
+
+impl CameraSource for ReplaySource {
+    fn describe(&self) -> String {
+        format!("replay:{}@{}", self.dir.display(), self.fps)
+    }
+
+    fn next_frame(&mut self, frame: &mut RawFrame) -> Result<(), CameraError> {
+        let period = Duration::from_secs_f64(1.0 / self.fps);
+        let now = Instant::now();
+        let due = self.next_due.unwrap_or(now);
+        if due > now {
+            std::thread::sleep(due - now);
+        }
+        // A late call does not replay the missed frames at once: the next one is a period from now.
+        self.next_due = Some(due.max(now) + period);
+        let index = self.next;
+        self.next = (self.next + 1) % self.entries.len();
+        match &self.entries[index] {
+            Entry::Frame(f) => {
+                frame.width = f.width;
+                frame.height = f.height;
+                frame.format = f.format;
+                frame.data.clear();
+                frame.data.extend_from_slice(&f.data);
+                Ok(())
+            }
+            Entry::Corrupt(why) => Err(CameraError::Corrupt(why.clone())),
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn write_png(dir: &Path, name: &str, colour: [u8; 3]) {
+        let img = image::RgbImage::from_pixel(8, 4, image::Rgb(colour));
+        img.save(dir.join(name)).unwrap();
+    }
+
+    #[test]
+    fn frames_play_in_name_order_and_loop_with_corrupt_files_reported() {
+        let dir = tempfile::tempdir().unwrap();
+        write_png(dir.path(), "b.png", [2, 2, 2]);
+        write_png(dir.path(), "a.png", [1, 1, 1]);
+        std::fs::write(dir.path().join("c.jpg"), b"not a jpeg").unwrap();
+        std::fs::write(dir.path().join("notes.txt"), b"ignored").unwrap();
+        let mut source = ReplaySource::parse(&format!("{}@1000", dir.path().display())).unwrap();
+        assert_eq!(source.len(), 3);
+        let mut frame = RawFrame::empty();
+        let mut seen = Vec::new();
+        for _ in 0..6 {
+            match source.next_frame(&mut frame) {
+                Ok(()) => {
+                    assert_eq!(
+                        (frame.width, frame.height, frame.format),
+                        (8, 4, PixelFormat::Rgb8)
+                    );
+                    seen.push(frame.data[0]);
+                }
+                Err(CameraError::Corrupt(why)) => {
+                    assert!(why.contains("c.jpg"), "{why}");
+                    seen.push(0);
+                }
+                Err(e) => panic!("{e}"),
+            }
+        }
+        assert_eq!(seen, [1, 2, 0, 1, 2, 0]);
+        assert!(source.describe().ends_with("@1000"));
+    }
+
+    #[test]
+    fn frames_come_at_the_replay_rate() {
+        let dir = tempfile::tempdir().unwrap();
+        write_png(dir.path(), "a.png", [1, 1, 1]);
+        let mut source = ReplaySource::open(dir.path(), 100.0).unwrap();
+        let mut frame = RawFrame::empty();
+        let start = Instant::now();
+        for _ in 0..6 {
+            source.next_frame(&mut frame).unwrap();
+        }
+        // Five full periods of 10 ms after the first frame; only the lower bound is a property.
+        assert!(
+            start.elapsed() >= Duration::from_millis(50),
+            "{:?}",
+            start.elapsed()
+        );
+    }
+
+    #[test]
+    fn an_empty_or_missing_directory_and_a_bad_rate_are_one_clear_error() {
+        let dir = tempfile::tempdir().unwrap();
+        let e = ReplaySource::open(dir.path(), 30.0).unwrap_err();
+        assert!(
+            e.to_string().ends_with("no .png, .jpg or .jpeg file in it"),
+            "{e}"
+        );
+        let e = ReplaySource::parse("/nonexistent/abp-frames").unwrap_err();
+        assert!(
+            e.to_string()
+                .starts_with("camera source replay:/nonexistent/abp-frames cannot be opened"),
+            "{e}"
+        );
+        let e = ReplaySource::parse(&format!("{}@fast", dir.path().display())).unwrap_err();
+        assert!(e.to_string().ends_with("`fast` is not a frame rate"), "{e}");
+        assert!(ReplaySource::open(dir.path(), 0.0).is_err());
+    }
+}
