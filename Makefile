@@ -63,14 +63,20 @@ test-rust: ort
 	$(CARGO) test --workspace --quiet
 
 ## The oracle model package is generated (train/scripts/make_oracle.py, onnx only) and committed.
+## So is the camera oracle (train/scripts/make_oracle_vision.py -> models/oracle-vision).
 oracle: venv
 	$(PY) train/scripts/make_oracle.py --out models/oracle
+	$(PY) train/scripts/make_oracle_vision.py --out models/oracle-vision
 
 check-oracle: venv
 	@tmp=$$(mktemp -d) && trap 'rm -rf "$$tmp"' EXIT && \
 	  $(PY) train/scripts/make_oracle.py --out "$$tmp/oracle" >/dev/null && \
 	  diff -r "$$tmp/oracle" models/oracle && echo "models/oracle is up to date" || \
 	  { echo "models/oracle is stale: run \`make oracle\` and commit it"; exit 1; }
+	@tmp=$$(mktemp -d) && trap 'rm -rf "$$tmp"' EXIT && \
+	  $(PY) train/scripts/make_oracle_vision.py --out "$$tmp/oracle-vision" >/dev/null && \
+	  diff -r "$$tmp/oracle-vision" models/oracle-vision && echo "models/oracle-vision is up to date" || \
+	  { echo "models/oracle-vision is stale: run \`make oracle\` and commit it"; exit 1; }
 
 test-python: venv-torch
 	cd train && $(PY) -m pytest -q

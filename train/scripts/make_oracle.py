@@ -40,11 +40,12 @@ BATCH = "batch"
 REPO = Path(__file__).resolve().parents[2]
 
 
-def _model(graph: onnx.GraphProto, doc: str) -> onnx.ModelProto:
+def _model(graph: onnx.GraphProto, doc: str, producer: str = "abp_train.make_oracle") -> onnx.ModelProto:
+    """Wraps `graph` at the fixed opset and IR version (so the bytes are reproducible) and checks it."""
     model = helper.make_model(
         graph,
         opset_imports=[helper.make_opsetid("", OPSET)],
-        producer_name="abp_train.make_oracle",
+        producer_name=producer,
         producer_version="1",
         doc_string=doc,
     )
@@ -53,20 +54,33 @@ def _model(graph: onnx.GraphProto, doc: str) -> onnx.ModelProto:
     return model
 
 
-def encoder() -> onnx.ModelProto:
-    """state [B, 8, 7], goal [B, 7] -> target [B, 8, 7]."""
+def ramp_encoder(
+    name: str,
+    goal_inputs: list[onnx.ValueInfoProto],
+    goal_inits: list[TensorProto],
+    goal_nodes: list[onnx.NodeProto],
+    doc: str,
+    producer: str = "abp_train.make_oracle",
+) -> onnx.ModelProto:
+    """The oracle encoder around a goal read: state [B, 8, 7] and `goal_inputs` -> target [B, 8, 7].
+
+    `goal_nodes` (with `goal_inits`) must compute `g` [B, 7], the normalized goal, from `goal_inputs`;
+    this adds target_i = s + (g - s) * i / (N - 1) with s the newest normalized state. Shared by the
+    state oracle (goal from an extra) and the camera oracle (goal from an image), so both serve the
+    same closed form.
+    """
     weights = (np.arange(NUM_CONTROL_POINTS, dtype=np.float32) / np.float32(NUM_CONTROL_POINTS - 1)).reshape(
         1, NUM_CONTROL_POINTS, 1
     )
     inits = [
         numpy_helper.from_array(np.array(STATE_HISTORY - 1, dtype=np.int64), "newest_index"),
-        numpy_helper.from_array(np.array(0.5, dtype=np.float32), "half"),
+        *goal_inits,
         numpy_helper.from_array(np.array([1], dtype=np.int64), "axis1"),
         numpy_helper.from_array(weights, "fractions"),
     ]
     nodes = [
         helper.make_node("Gather", ["state", "newest_index"], ["s"], axis=1),  # [B, 7]
-        helper.make_node("Mul", ["goal", "half"], ["g"]),  # normalized goal, [B, 7]
+        *goal_nodes,  # normalized goal g, [B, 7]
         helper.make_node("Sub", ["g", "s"], ["delta"]),
         helper.make_node("Unsqueeze", ["s", "axis1"], ["s3"]),  # [B, 1, 7]
         helper.make_node("Unsqueeze", ["delta", "axis1"], ["delta3"]),
@@ -75,15 +89,23 @@ def encoder() -> onnx.ModelProto:
     ]
     graph = helper.make_graph(
         nodes,
-        "oracle_encoder",
-        [
-            helper.make_tensor_value_info("state", TensorProto.FLOAT, [BATCH, STATE_HISTORY, STATE_DIM]),
-            helper.make_tensor_value_info("goal", TensorProto.FLOAT, [BATCH, ACTION_DIM]),
-        ],
+        name,
+        [helper.make_tensor_value_info("state", TensorProto.FLOAT, [BATCH, STATE_HISTORY, STATE_DIM]), *goal_inputs],
         [helper.make_tensor_value_info("target", TensorProto.FLOAT, [BATCH, NUM_CONTROL_POINTS, ACTION_DIM])],
         initializer=inits,
     )
-    return _model(graph, "Oracle encoder: target_i = s + (goal / 2 - s) * i / (N - 1), s = newest state.")
+    return _model(graph, doc, producer)
+
+
+def encoder() -> onnx.ModelProto:
+    """state [B, 8, 7], goal [B, 7] -> target [B, 8, 7]; the goal extra arrives raw, g = goal / 2."""
+    return ramp_encoder(
+        "oracle_encoder",
+        [helper.make_tensor_value_info("goal", TensorProto.FLOAT, [BATCH, ACTION_DIM])],
+        [numpy_helper.from_array(np.array(0.5, dtype=np.float32), "half")],
+        [helper.make_node("Mul", ["goal", "half"], ["g"])],
+        "Oracle encoder: target_i = s + (goal / 2 - s) * i / (N - 1), s = newest state.",
+    )
 
 
 def velocity() -> onnx.ModelProto:
@@ -158,12 +180,18 @@ control points are c_i = s + (goal - s) * i / 7, where s is the newest state row
 """
 
 
-def write_package(out: Path) -> None:
+def write_files(out: Path, spec: dict, enc: onnx.ModelProto, vel: onnx.ModelProto, readme: str) -> None:
+    """Writes one package directory; the same inputs give the same bytes."""
     out.mkdir(parents=True, exist_ok=True)
-    (out / "policy.json").write_text(json.dumps(policy(), indent=2) + "\n")
-    (out / "encoder.onnx").write_bytes(encoder().SerializeToString(deterministic=True))
-    (out / "velocity.onnx").write_bytes(velocity().SerializeToString(deterministic=True))
-    (out / "README.md").write_text(README)
+    (out / "policy.json").write_text(json.dumps(spec, indent=2) + "\n")
+    (out / "encoder.onnx").write_bytes(enc.SerializeToString(deterministic=True))
+    (out / "velocity.onnx").write_bytes(vel.SerializeToString(deterministic=True))
+    (out / "README.md").write_text(readme)
+
+
+def write_package(out: Path) -> None:
+    """Writes the oracle package to `out`."""
+    write_files(out, policy(), encoder(), velocity(), README)
 
 
 def main() -> None:
