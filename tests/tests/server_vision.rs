@@ -190,12 +190,10 @@ async fn an_rgb8_goal_is_served_as_the_closed_form_to_float_rounding() {
     assert!(worst <= RGB8_TOLERANCE, "worst error {worst}");
 }
 
+/// Turns a good image into a bad one.
+type Spoil = Box<dyn Fn(&mut v1::CameraImage)>;
 /// A bad image made from a good one, and the start of the message it must be refused with.
-type BadImage = (
-    &'static str,
-    Box<dyn Fn(&mut v1::CameraImage)>,
-    &'static str,
-);
+type BadImage = (&'static str, Spoil, &'static str);
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn bad_images_are_invalid_argument_and_the_server_keeps_serving() {
