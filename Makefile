@@ -22,7 +22,7 @@ help:
 	@echo "make demo   - the trained turntable policy on loopback: 10 episodes async+ccr, out/demo.png"
 	@echo "make test   - run every check and test"
 	@echo "make bench  - run the benchmarks (abp-server: batch latency per batch size)"
-	@echo "make oracle - regenerate models/oracle (checked by make test)"
+	@echo "make oracle - regenerate models/oracle and models/oracle-vision (checked by make test)"
 	@echo "make repr   - the representation tables (paper Tables 2 and 3) on $(DATA)"
 
 ## ONNX Runtime shared library, unpacked from the official wheel (the build downloads nothing else).
