@@ -13,12 +13,8 @@
 //! - [`ensemble`]: ACT temporal ensembling, the weighted mean of every chunk that covers the tick.
 //!
 //! Adding a mode: a file `merge/<name>.rs` with its settings (serde, `Default`) and a type implementing
-//! [`MergeStrategy`] and [`RegisteredMode`], plus one line in [`merge_modes!`].
-
-pub mod ccr;
-pub mod ensemble;
-pub mod fusion;
-pub mod raw;
+//! [`MergeStrategy`] and [`RegisteredMode`], plus one line in the [`merge_modes!`] list, which also
+//! declares the module.
 
 use std::sync::Arc;
 
@@ -106,10 +102,13 @@ pub trait RegisteredMode: MergeStrategy + Sized + 'static {
     fn new(settings: &Self::Settings, model: &ModelMergeDefaults) -> Self;
 }
 
-/// Registers the merge modes: `Variant => module::Type, "name"` per mode. Generates [`MergeMode`] (the
-/// `--merge` values) and [`MergeSettings`] (a mode with its settings) and their dispatch.
+/// Registers the merge modes: `Variant => module::Type, "name"` per mode. Declares each `module`
+/// (`merge/<module>.rs`) and generates [`MergeMode`] (the `--merge` values) and [`MergeSettings`] (a mode
+/// with its settings) and their dispatch.
 macro_rules! merge_modes {
-    ($( $(#[$doc:meta])* $variant:ident => $ty:ty, $name:literal; )+) => {
+    ($( $(#[$doc:meta])* $variant:ident => $module:ident :: $ty:ident, $name:literal; )+) => {
+        $( pub mod $module; )+
+
         /// Merge mode, selected with `--merge` (or `[merge] mode` in the file).
         #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, clap::ValueEnum)]
         #[serde(rename_all = "lowercase")]
@@ -132,7 +131,7 @@ macro_rules! merge_modes {
         #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
         #[serde(tag = "mode", rename_all = "lowercase")]
         pub enum MergeSettings {
-            $( $(#[$doc])* $variant(<$ty as RegisteredMode>::Settings), )+
+            $( $(#[$doc])* $variant(<$module::$ty as RegisteredMode>::Settings), )+
         }
 
         impl MergeSettings {
@@ -148,7 +147,7 @@ macro_rules! merge_modes {
 
             /// Whether the mode can run in execution mode `mode`.
             pub fn supports(&self, mode: ExecutionMode) -> bool {
-                match self { $( Self::$variant(_) => <$ty as RegisteredMode>::supports(mode), )+ }
+                match self { $( Self::$variant(_) => <$module::$ty as RegisteredMode>::supports(mode), )+ }
             }
 
             /// Checks the mode's settings.
@@ -157,7 +156,7 @@ macro_rules! merge_modes {
             /// A one-line message naming the mode and the bad key.
             pub fn validate(&self) -> Result<(), String> {
                 match self {
-                    $( Self::$variant(s) => <$ty as RegisteredMode>::validate(s)
+                    $( Self::$variant(s) => <$module::$ty as RegisteredMode>::validate(s)
                         .map_err(|e| format!("merge mode {}: {e}", $name)), )+
                 }
             }
@@ -165,7 +164,7 @@ macro_rules! merge_modes {
             /// The strategy for a session on `model`.
             pub fn strategy(&self, model: &ModelMergeDefaults) -> Box<dyn MergeStrategy> {
                 match self {
-                    $( Self::$variant(s) => Box::new(<$ty as RegisteredMode>::new(s, model)), )+
+                    $( Self::$variant(s) => Box::new(<$module::$ty as RegisteredMode>::new(s, model)), )+
                 }
             }
         }
