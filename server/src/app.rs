@@ -363,6 +363,7 @@ pub async fn serve_on(
         batcher.clone(),
         metrics.clone(),
         stop.clone(),
+        config.decode_threads,
     ))
     .max_decoding_message_size(config.max_request_bytes);
     let conn = &config.connections;

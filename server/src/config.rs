@@ -70,6 +70,8 @@ pub struct ServerConfig {
     pub queue_capacity: usize,
     /// Intra-op threads per session.
     pub intra_threads: usize,
+    /// Requests whose JPEG images may decode at once.
+    pub decode_threads: usize,
     /// Largest request in bytes.
     pub max_request_bytes: usize,
     /// Drain time after SIGTERM.
@@ -251,6 +253,7 @@ impl ServerConfig {
                 .unwrap_or(s.max_batch * s.workers * QUEUE_BATCHES_PER_WORKER)
                 .max(1),
             intra_threads: s.intra_threads.unwrap_or((cores / s.workers).max(1)),
+            decode_threads: s.decode_threads.unwrap_or(cores).max(1),
             max_request_bytes: s.max_message_bytes,
             drain_timeout: Duration::from_secs_f64(drain_s),
             tls,

@@ -42,17 +42,21 @@ pub struct PolicyServiceImpl {
     batcher: Arc<Batcher>,
     metrics: Arc<Metrics>,
     shutdown: CancellationToken,
+    /// One permit per request whose JPEG images may decode at once: the decodes run on blocking
+    /// threads, and the rest wait here (asynchronously) instead of piling up threads.
+    decode_permits: Arc<tokio::sync::Semaphore>,
 }
 
 impl PolicyServiceImpl {
     /// A service answering for `spec` through `batcher`, refusing inputs outside `ranges`;
-    /// `shutdown` ends the streams.
+    /// `shutdown` ends the streams; at most `decode_threads` requests decode JPEG images at once.
     pub fn new(
         spec: PolicySpec,
         ranges: InputRanges,
         batcher: Arc<Batcher>,
         metrics: Arc<Metrics>,
         shutdown: CancellationToken,
+        decode_threads: usize,
     ) -> Self {
         let wire_spec = Arc::new(v1::PolicySpec::from(&spec));
         PolicyServiceImpl {
@@ -62,6 +66,7 @@ impl PolicyServiceImpl {
             batcher,
             metrics,
             shutdown,
+            decode_permits: Arc::new(tokio::sync::Semaphore::new(decode_threads.max(1))),
         }
     }
 
@@ -71,12 +76,20 @@ impl PolicyServiceImpl {
             return Err(ApiError::Unavailable("server is shutting down".into()));
         }
         let obs = Observation::try_from(req)?;
-        // JPEG decoding is real work: keep it off the async threads.
+        // JPEG decoding is real work: keep it off the async threads, on a bounded number of
+        // blocking threads.
         let valid = if obs.images.iter().any(|i| i.encoding == ImageEncoding::Jpeg) {
-            let spec = self.spec.clone();
-            tokio::task::spawn_blocking(move || validate(obs, &spec))
+            let permit = Arc::clone(&self.decode_permits)
+                .acquire_owned()
                 .await
-                .map_err(|e| ApiError::Internal(format!("validation task: {e}")))??
+                .map_err(|_| ApiError::Unavailable("server is shutting down".into()))?;
+            let spec = self.spec.clone();
+            tokio::task::spawn_blocking(move || {
+                let _permit = permit;
+                validate(obs, &spec)
+            })
+            .await
+            .map_err(|e| ApiError::Internal(format!("validation task: {e}")))??
         } else {
             validate(obs, &self.spec)?
         };

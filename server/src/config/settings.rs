@@ -82,6 +82,9 @@ pub struct Settings {
     /// ONNX Runtime intra-op threads per session; unset: cores / workers.
     #[serde(skip_serializing_if = "Option::is_none")]
     pub intra_threads: Option<usize>,
+    /// Requests whose JPEG images decode at once, each on a blocking thread; unset: the cores.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub decode_threads: Option<usize>,
     /// Largest request message in bytes (older key name: `max_request_bytes`).
     pub max_message_bytes: usize,
     /// Seconds to finish in-flight requests after SIGTERM.
@@ -141,6 +144,7 @@ impl Default for Settings {
             workers: DEFAULT_WORKERS,
             queue_capacity: None,
             intra_threads: None,
+            decode_threads: None,
             max_message_bytes: DEFAULT_MAX_REQUEST_BYTES,
             drain_timeout_s: DEFAULT_DRAIN_TIMEOUT_S,
             tls_cert: None,

@@ -99,6 +99,13 @@ fn flags_win_over_the_file_and_defaults_fill_the_rest() {
         (c.device, c.queue_capacity),
         (Device::Cpu, 32 * 3 * QUEUE_BATCHES_PER_WORKER)
     );
+    // Unset, as many requests decode JPEG at once as there are cores; a file value wins, 0 is 1.
+    let cores = std::thread::available_parallelism().map_or(1, |n| n.get());
+    assert_eq!(c.decode_threads, cores);
+    let c = merge(&["--plaintext"], "model = \"/m\"\ndecode_threads = 3\n").unwrap();
+    assert_eq!(c.decode_threads, 3);
+    let c = merge(&["--plaintext"], "model = \"/m\"\ndecode_threads = 0\n").unwrap();
+    assert_eq!(c.decode_threads, 1);
 }
 
 #[test]
