@@ -153,6 +153,14 @@ impl Plan {
         Ok(PlanSample::Active { u })
     }
 
+    /// The plan's blend as the concrete type `B` a merge mode attached, if it is one (a mode reads the
+    /// blend of the plan it builds on, e.g. an ensemble extends the previous ensemble's members).
+    pub fn blend_as<B: Blend>(&self) -> Option<&B> {
+        self.blend
+            .as_deref()
+            .and_then(|b| (b as &dyn std::any::Any).downcast_ref::<B>())
+    }
+
     /// Number of plans this plan evaluates one inside the other (1 without a nested blend); the
     /// tick's scratch holds `D` values per level.
     pub fn depth(&self) -> usize {

@@ -243,13 +243,18 @@ impl std::fmt::Debug for PiperRobot {
 /// is `CommsLoss`, any other socket error is `Io`-like `CommsLoss`.
 fn bus_error_to_robot(e: BusError) -> RobotError {
     let what = format!("the Piper on {}", e.interface());
+    let missing = matches!(
+        e,
+        BusError::NoSocketCan { .. } | BusError::NoInterface { .. }
+    );
+    let off = matches!(e, BusError::BusOff { .. } | BusError::Down { .. });
     let cause = Some(Arc::new(e) as abp_robot::error::Cause);
-    match cause.as_deref().and_then(|c| c.downcast_ref::<BusError>()) {
-        Some(BusError::NoSocketCan { .. } | BusError::NoInterface { .. }) => {
-            RobotError::NotAvailable { what, cause }
-        }
-        Some(BusError::BusOff { .. } | BusError::Down { .. }) => RobotError::BusOff { what, cause },
-        _ => RobotError::CommsLoss { what, cause },
+    if missing {
+        RobotError::NotAvailable { what, cause }
+    } else if off {
+        RobotError::BusOff { what, cause }
+    } else {
+        RobotError::CommsLoss { what, cause }
     }
 }
 
@@ -398,10 +403,10 @@ impl PiperRobot {
 
     /// Latches a bus failure; a bus-off or a downed interface needs a reconnect before the next start.
     fn bus_failure(&mut self, e: BusError) -> RobotError {
-        if matches!(e, BusError::BusOff { .. } | BusError::Down { .. }) {
+        let fault = bus_error_to_robot(e);
+        if matches!(fault, RobotError::BusOff { .. }) {
             self.bus_failed = true;
         }
-        let fault = bus_error_to_robot(e);
         if self.fault.is_none() {
             tracing::error!(fault = %abp_logging::error_chain(&fault), kind = fault.kind(), "piper bus failure");
             self.fault = Some(fault.clone());

@@ -91,20 +91,6 @@ impl RobotError {
             Self::Io(_) => "io",
         }
     }
-
-    /// Whether the robot itself stopped (fault, e-stop, limit) or was cut off from the loop (bus-off,
-    /// lost feedback), as opposed to a refusal or a bring-up problem: after one of these the arm needs
-    /// an operator before it moves again.
-    pub fn stopped_the_arm(&self) -> bool {
-        matches!(
-            self,
-            Self::BusOff { .. }
-                | Self::CommsLoss { .. }
-                | Self::EStop(_)
-                | Self::Limit(_)
-                | Self::Fault(_)
-        )
-    }
 }
 
 #[cfg(test)]
@@ -126,14 +112,12 @@ mod tests {
         let source = std::error::Error::source(&latched).map(ToString::to_string);
         assert_eq!(source.as_deref(), Some("CAN interface can0 is bus-off"));
         assert_eq!(latched.kind(), "bus_off");
-        assert!(latched.stopped_the_arm());
     }
 
     #[test]
     fn io_errors_convert_and_keep_their_message_as_the_source() {
         let e = RobotError::from(std::io::Error::other("socket closed"));
         assert_eq!(e.kind(), "io");
-        assert!(!e.stopped_the_arm());
         let source = std::error::Error::source(&e).map(ToString::to_string);
         assert_eq!(source.as_deref(), Some("socket closed"));
     }

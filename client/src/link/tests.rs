@@ -248,10 +248,7 @@ impl InFlight {
 }
 
 fn fusion_of(plan: &Plan) -> &FusionBlend {
-    plan.blend
-        .as_deref()
-        .and_then(|b| (b as &dyn std::any::Any).downcast_ref::<FusionBlend>())
-        .expect("a fusion blend")
+    plan.blend_as::<FusionBlend>().expect("a fusion blend")
 }
 
 #[test]

@@ -1,7 +1,6 @@
 //! `ensemble`: ACT temporal ensembling. The tick runs the weighted mean of every chunk that still
 //! covers it, the older chunks weighted higher (`exp(-k i)`, i = 0 the oldest).
 
-use std::any::Any;
 use std::sync::Arc;
 use std::time::Duration;
 
@@ -54,11 +53,7 @@ impl MergeStrategy for Ensemble {
             + Duration::from_secs_f64(((switch_u - newest.history_steps) * newest.step_s).max(0.0));
         let mut members: Vec<Arc<Trajectory>> = Vec::with_capacity(MAX_ENSEMBLE_CHUNKS);
         members.push(Arc::clone(&previous.trajectory));
-        if let Some(ensemble) = previous
-            .blend
-            .as_deref()
-            .and_then(|b| (b as &dyn Any).downcast_ref::<EnsembleBlend>())
-        {
+        if let Some(ensemble) = previous.blend_as::<EnsembleBlend>() {
             members.extend(ensemble.older.iter().map(|(t, _)| Arc::clone(t)));
         }
         members.retain(|t| t.covers(t.u_at(switch_time)));
@@ -161,10 +156,7 @@ mod tests {
     use nalgebra::DMatrix;
 
     fn ensemble_of(plan: &Plan) -> &EnsembleBlend {
-        plan.blend
-            .as_deref()
-            .and_then(|b| (b as &dyn Any).downcast_ref::<EnsembleBlend>())
-            .expect("an ensemble blend")
+        plan.blend_as::<EnsembleBlend>().expect("an ensemble blend")
     }
 
     #[test]

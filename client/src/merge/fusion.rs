@@ -2,7 +2,6 @@
 //! after the switch (SmolVLA / RTC-style). The previous plan keeps running inside the new one, so a
 //! chain of fusions nests; it is cut at [`MAX_BLEND_DEPTH`] so the tick's scratch stays bounded.
 
-use std::any::Any;
 use std::sync::Arc;
 use std::time::Duration;
 
@@ -128,17 +127,10 @@ pub fn fusion_weight(u: f64, switch_u: f64, window_steps: f64) -> f64 {
     ((u - switch_u) / window_steps).clamp(0.0, 1.0)
 }
 
-/// The fusion blend of `plan`, if it has one.
-fn fusion_of(plan: &Plan) -> Option<&FusionBlend> {
-    plan.blend
-        .as_deref()
-        .and_then(|b| (b as &dyn Any).downcast_ref::<FusionBlend>())
-}
-
 /// The previous plan with its fusion chain cut after `keep` levels: the deepest kept level becomes its
 /// plain trajectory (it no longer reads older plans), so the chain and the tick's scratch stay bounded.
 fn trim_fusion_chain(plan: &Arc<Plan>, keep: usize) -> Arc<Plan> {
-    let Some(fusion) = fusion_of(plan) else {
+    let Some(fusion) = plan.blend_as::<FusionBlend>() else {
         return Arc::clone(plan);
     };
     if keep <= 1 {
