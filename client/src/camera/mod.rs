@@ -10,9 +10,12 @@
 //! - [`capture`]: the capture thread, its latest-frame slot and its counters.
 
 pub mod capture;
+pub mod convert;
+pub mod open;
 pub mod preprocess;
 pub mod replay;
 pub mod source;
+pub mod v4l2;
 
 pub use capture::{CameraHandle, CameraStats, spawn_camera};
 pub use preprocess::{OutputEncoding, Preprocessor};

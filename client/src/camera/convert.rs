@@ -1,0 +1,1 @@
+//! Pixel-format conversion of camera frames to packed RGB8.
