@@ -28,7 +28,7 @@ mod tests;
 
 pub use plan::{PIPER_SIM_INTERFACE, RobotChoice, RunPlan, resolve};
 pub use settings::{
-    AngleFactorArg, DEFAULT_RATE_HZ, DEFAULT_REALTIME_PRIORITY, DEFAULT_STATUS_INTERVAL,
+    AngleFactorArg, CameraSettings, ImageEncodingArg, DEFAULT_RATE_HZ, DEFAULT_REALTIME_PRIORITY, DEFAULT_STATUS_INTERVAL,
     ENV_PREFIX, PiperSettings, RobotKind, RunSettings, ScheduleEntry,
 };
 
@@ -211,6 +211,28 @@ pub struct RunArgs {
     #[arg(long, value_name = "FILE")]
     #[serde(skip_serializing_if = "Option::is_none")]
     pub record: Option<PathBuf>,
+    /// A camera of the model and its source: `NAME=v4l2:/dev/videoN[:WxH@FPS]`, `NAME=replay:DIR[@FPS]`
+    /// or `NAME=sim`; repeatable (adds or replaces the `[[camera]]` table of that name).
+    #[arg(long = "camera", value_name = "NAME=SOURCE")]
+    #[serde(skip)]
+    pub camera: Vec<String>,
+    /// Wire encoding of camera images (rgb8: exact, for a server on this machine).
+    #[arg(long, value_enum)]
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub image_encoding: Option<ImageEncodingArg>,
+    /// JPEG quality of camera images, 1..=100.
+    #[arg(long, value_name = "Q")]
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub jpeg_quality: Option<u8>,
+    /// An observation whose image is older than this at its tick is not sent (the arm finishes its
+    /// plan and holds), ms.
+    #[arg(long = "max-image-age", value_name = "MS")]
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub max_image_age_ms: Option<u64>,
+    /// Write the frames sent to the policy, by tick, to this (new or empty) directory.
+    #[arg(long, value_name = "DIR")]
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub record_frames: Option<PathBuf>,
     /// Write the run report to this JSON file.
     #[arg(long, value_name = "FILE")]
     #[serde(skip_serializing_if = "Option::is_none")]

@@ -39,4 +39,4 @@ pub mod safety;
 pub mod session;
 pub mod trajectory;
 
-pub use session::{ClientError, Session, SessionConfig};
+pub use session::{CameraConfig, ClientError, OpenedCamera, Session, SessionConfig};

@@ -9,6 +9,7 @@ use serde::{Deserialize, Serialize};
 
 use crate::control::{LiveStats, RealtimeStatus};
 use crate::link::LinkShared;
+use crate::link::images::ImageTelemetry;
 use crate::recorder::Recording;
 use abp_robot::RobotProfile;
 
@@ -29,13 +30,18 @@ pub struct Percentiles {
 impl Percentiles {
     /// From a histogram in ns, scaled to µs.
     pub fn ns_to_us(h: &Histogram<u64>) -> Self {
+        Self::scaled(h, 1e-3)
+    }
+
+    /// From a histogram, each value multiplied by `scale` (all zero when it is empty).
+    pub fn scaled(h: &Histogram<u64>, scale: f64) -> Self {
         if h.is_empty() {
             return Self::default();
         }
         Self {
-            p50: h.value_at_quantile(0.5) as f64 / 1e3,
-            p99: h.value_at_quantile(0.99) as f64 / 1e3,
-            max: h.max() as f64 / 1e3,
+            p50: h.value_at_quantile(0.5) as f64 * scale,
+            p99: h.value_at_quantile(0.99) as f64 * scale,
+            max: h.max() as f64 * scale,
         }
     }
 }
@@ -49,6 +55,33 @@ pub struct JumpStats {
     pub mean: f64,
     /// Largest jump, units per tick².
     pub max: f64,
+}
+
+/// What one camera did over the run.
+#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
+pub struct CameraReport {
+    /// The model's camera name.
+    pub name: String,
+    /// Frames the capture thread published.
+    pub frames: u64,
+    /// Frames dropped because they did not decode.
+    pub corrupt_frames: u64,
+    /// Frames dropped because they could not be resized or encoded.
+    pub preprocess_errors: u64,
+    /// Times the source went away (each followed by reopen attempts with back-off).
+    pub disconnects: u64,
+    /// Times it came back.
+    pub reopens: u64,
+    /// Images sent to the policy.
+    pub sent: u64,
+    /// Observations held back because this camera's image was missing or too old.
+    pub stale: u64,
+    /// Age at its tick of the images sent, ms.
+    pub image_age_ms: Percentiles,
+    /// Crop, resize and encode time of the images sent, µs.
+    pub encode_us: Percentiles,
+    /// Mean bytes per image sent.
+    pub bytes_per_image: f64,
 }
 
 /// Run settings echoed in the report.
@@ -162,6 +195,21 @@ pub struct RunReport {
     pub final_measured: Vec<f64>,
     /// The last command.
     pub final_commanded: Vec<f64>,
+    /// Per camera of the model, in its order (empty without cameras).
+    #[serde(default)]
+    pub cameras: Vec<CameraReport>,
+    /// Ticks whose observation was held back for a missing or too old image (`max_image_age`).
+    #[serde(default)]
+    pub stale_image_ticks: u64,
+    /// Mean bytes of images per observation sent.
+    #[serde(default)]
+    pub image_bytes_per_observation: f64,
+    /// Frames written by `--record-frames`.
+    #[serde(default)]
+    pub recorded_frames: u64,
+    /// Frames `--record-frames` dropped because the disk was behind.
+    #[serde(default)]
+    pub dropped_frame_records: u64,
     /// Why the run ended early, if it did.
     pub error: Option<String>,
     /// When the robot ended it: the kind of robot error (`bus_off`, `comms_loss`, `estop`, `limit`,
@@ -190,6 +238,8 @@ pub struct ReportInputs<'a> {
     pub error: Option<String>,
     /// The robot error's kind, when the robot ended the run.
     pub robot_error_kind: Option<String>,
+    /// Camera figures.
+    pub images: &'a ImageTelemetry,
 }
 
 fn jumps(series: &[Vec<f64>], dims: &[usize], switches: &[usize]) -> JumpStats {
@@ -288,7 +338,19 @@ pub fn build_report(inputs: ReportInputs<'_>) -> RunReport {
         .round_trip_ms()
         .map(|(p50, p99, max)| Percentiles { p50, p99, max })
         .unwrap_or_default();
+    let images = inputs.images;
     RunReport {
+        cameras: images.cameras.iter().map(camera_report).collect(),
+        stale_image_ticks: load(&images.stale_image_ticks),
+        image_bytes_per_observation: images.bytes_per_observation(),
+        recorded_frames: images
+            .recording
+            .as_ref()
+            .map_or(0, |r| load(&r.written)),
+        dropped_frame_records: images
+            .recording
+            .as_ref()
+            .map_or(0, |r| load(&r.dropped)),
         duration_s: match (rec.time_s.first(), rec.time_s.last()) {
             (Some(a), Some(b)) => b - a + 1.0 / rate,
             _ => 0.0,
@@ -355,6 +417,34 @@ pub fn build_report(inputs: ReportInputs<'_>) -> RunReport {
     }
 }
 
+fn camera_report(c: &crate::link::images::CameraTelemetry) -> CameraReport {
+    let load = |a: &std::sync::atomic::AtomicU64| a.load(Ordering::Relaxed);
+    // Both histograms are in µs: ages are reported in ms, encode times in µs.
+    let us = |h: &std::sync::Mutex<Histogram<u64>>, scale: f64| {
+        h.lock()
+            .map(|h| Percentiles::scaled(&h, scale))
+            .unwrap_or_default()
+    };
+    let sent = load(&c.sent);
+    CameraReport {
+        name: c.name.clone(),
+        frames: load(&c.capture.frames),
+        corrupt_frames: load(&c.capture.corrupt),
+        preprocess_errors: load(&c.capture.preprocess_errors),
+        disconnects: load(&c.capture.disconnects),
+        reopens: load(&c.capture.reopens),
+        sent,
+        stale: load(&c.stale),
+        image_age_ms: us(&c.age_us, 1e-3),
+        encode_us: us(&c.encode_us, 1.0),
+        bytes_per_image: if sent == 0 {
+            0.0
+        } else {
+            load(&c.bytes) as f64 / sent as f64
+        },
+    }
+}
+
 impl RunReport {
     /// Commands outside any position, velocity or acceleration limit (must be 0).
     pub fn limit_violations(&self) -> u64 {
@@ -370,7 +460,7 @@ impl RunReport {
              tick period error p50/p99/max {:.1}/{:.1}/{:.1} us; tick work p99 {:.1} us\n\
              inferences {} of {} requests, round trip p50/p99/max {:.1}/{:.1}/{:.1} ms, CCR hand-off p99 {:.1} us\n\
              stale {}, refused {}, starved ticks {}, sync waits {}, reconnects {} ({} breaks)\n\
-             chunk switches {}, boundary jump mean/max {:.2e}/{:.2e} (planned {:.2e}/{:.2e}), limited ticks {}, limit violations {}",
+             chunk switches {}, boundary jump mean/max {:.2e}/{:.2e} (planned {:.2e}/{:.2e}), limited ticks {}, limit violations {}{}",
             self.ticks,
             self.duration_s,
             self.settings.mode,
@@ -402,6 +492,34 @@ impl RunReport {
             self.planned_boundary_jump.max,
             self.limited_ticks,
             self.limit_violations(),
+            self.camera_summary(),
         )
+    }
+
+    /// The cameras' lines of [`RunReport::summary`] (empty without cameras).
+    fn camera_summary(&self) -> String {
+        let mut out = String::new();
+        for c in &self.cameras {
+            out.push_str(&format!(
+                "\ncamera {}: {} frames, {} sent, image age p50/p99/max {:.1}/{:.1}/{:.1} ms, encode p50 {:.0} us, {:.0} B/image, {} corrupt, {} disconnects",
+                c.name,
+                c.frames,
+                c.sent,
+                c.image_age_ms.p50,
+                c.image_age_ms.p99,
+                c.image_age_ms.max,
+                c.encode_us.p50,
+                c.bytes_per_image,
+                c.corrupt_frames,
+                c.disconnects,
+            ));
+        }
+        if !self.cameras.is_empty() {
+            out.push_str(&format!(
+                "\nstale-image ticks {}, {:.0} B of images per observation",
+                self.stale_image_ticks, self.image_bytes_per_observation
+            ));
+        }
+        out
     }
 }

@@ -14,12 +14,17 @@ use arc_swap::ArcSwapOption;
 use tokio::sync::{oneshot, watch};
 use tokio_util::sync::CancellationToken;
 
+use crate::camera::record::FrameRecorder;
+use crate::camera::{
+    CameraError, CameraSource, OutputEncoding, Preprocessor, open::open_source, spawn_camera,
+};
 use crate::control::{
     Controller, ControllerConfig, ControllerLinks, ExecutionMode, LiveStats, LoopConfig,
     LoopOutcome, RealtimeStatus, spawn_control_thread,
 };
 use crate::history::ExecutedHistory;
 use crate::link::extras::{Extras, ExtrasSchedule};
+use crate::link::images::{DEFAULT_MAX_IMAGE_AGE, ImageFeed, ImageTelemetry};
 use crate::link::spec::{ModelSpec, SpecError};
 use crate::link::transport::ServerPool;
 use crate::link::{Connection, Link, LinkConfig, LinkError, LinkShared, fetch_spec_from};
@@ -65,6 +70,65 @@ pub enum ClientError {
     /// A thread could not be created or died.
     #[error("thread: {0}")]
     Thread(String),
+    /// A camera could not be opened or set up.
+    #[error("camera `{name}`: {cause}")]
+    Camera {
+        /// The camera's name.
+        name: String,
+        /// Why.
+        cause: CameraError,
+    },
+}
+
+/// One camera of a session: the model camera it feeds and where its frames come from.
+#[derive(Debug, Clone, PartialEq)]
+pub struct CameraConfig {
+    /// The model's camera name (its `CameraSpec`).
+    pub name: String,
+    /// The source as written (`v4l2:/dev/video0`, `replay:DIR@30`; see [`crate::camera::open`]).
+    pub source: String,
+    /// This camera's encoding on the wire (`None`: the session's `image_encoding`).
+    pub encoding: Option<OutputEncoding>,
+}
+
+/// A camera source opened for a session, with the model camera it feeds. A program that owns a
+/// source of its own (the simulator's renderer) hands it in through [`Session::start_with_cameras`].
+pub struct OpenedCamera {
+    /// The model's camera name.
+    pub name: String,
+    /// The opened source.
+    pub source: Box<dyn CameraSource>,
+}
+
+impl std::fmt::Debug for OpenedCamera {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("OpenedCamera")
+            .field("name", &self.name)
+            .field("source", &self.source.describe())
+            .finish()
+    }
+}
+
+/// Opens every camera of `cameras`, so that a device that is not there fails the start at once, before
+/// the server is contacted or the robot moves.
+///
+/// # Errors
+/// [`ClientError::Camera`] naming the first camera that cannot be opened.
+pub fn open_cameras(cameras: &[CameraConfig]) -> Result<Vec<OpenedCamera>, ClientError> {
+    cameras
+        .iter()
+        .map(|c| {
+            open_source(&c.source)
+                .map(|source| OpenedCamera {
+                    name: c.name.clone(),
+                    source,
+                })
+                .map_err(|cause| ClientError::Camera {
+                    name: c.name.clone(),
+                    cause,
+                })
+        })
+        .collect()
 }
 
 /// Everything a session needs, resolved from file and flags.
@@ -103,6 +167,14 @@ pub struct SessionConfig {
     /// A run whose share of ticks held without a plan from the link (waiting for the first plan, or
     /// starved) exceeds this fails (non-zero exit, `error` in the report); 1 never fails on it.
     pub max_link_down_share: f64,
+    /// The cameras, by the model's camera names.
+    pub cameras: Vec<CameraConfig>,
+    /// How images go on the wire unless a camera says otherwise.
+    pub image_encoding: OutputEncoding,
+    /// An observation whose image is older than this at its tick is not sent.
+    pub max_image_age: Duration,
+    /// Directory the frames sent are written to, by tick.
+    pub record_frames: Option<PathBuf>,
 }
 
 impl Default for SessionConfig {
@@ -127,6 +199,12 @@ impl Default for SessionConfig {
             startup_timeout: DEFAULT_STARTUP_TIMEOUT,
             action_range_margin: crate::link::DEFAULT_ACTION_RANGE_MARGIN,
             max_link_down_share: DEFAULT_MAX_LINK_DOWN_SHARE,
+            cameras: Vec::new(),
+            image_encoding: OutputEncoding::Jpeg {
+                quality: crate::camera::preprocess::DEFAULT_JPEG_QUALITY,
+            },
+            max_image_age: DEFAULT_MAX_IMAGE_AGE,
+            record_frames: None,
         }
     }
 }
@@ -187,6 +265,7 @@ pub struct Session {
     clock: Arc<dyn Clock>,
     live: Arc<LiveStats>,
     link_shared: Arc<LinkShared>,
+    images: Arc<ImageTelemetry>,
     overrides: watch::Sender<Extras>,
     stop_loop: Arc<AtomicBool>,
     stop_recorder: Arc<AtomicBool>,
@@ -238,20 +317,41 @@ impl Session {
     /// [`Session::start_with`] with the robot opened as in [`Session::start_opening`].
     ///
     /// # Errors
-    /// As [`Session::start_opening`].
+    /// As [`Session::start_opening`]; [`ClientError::Camera`] if a camera of `config.cameras`
+    /// cannot be opened.
     pub async fn start_with_opening(
         config: SessionConfig,
         servers: Arc<ServerPool>,
         open_robot: impl FnOnce(Arc<dyn Clock>) -> Result<Box<dyn Robot>, RobotError>,
     ) -> Result<Self, ClientError> {
         validate(&config)?;
+        let cameras = open_cameras(&config.cameras)?;
+        Self::start_with_cameras(config, servers, open_robot, cameras).await
+    }
+
+    /// [`Session::start_with_opening`] with the camera sources already open (`config.cameras` is then
+    /// only read for each camera's encoding): the way in for sources this crate does not open itself,
+    /// such as the simulator's renderer.
+    ///
+    /// # Errors
+    /// As [`Session::start_with_opening`]; [`ClientError::Spec`] if the cameras are not the model's.
+    pub async fn start_with_cameras(
+        config: SessionConfig,
+        servers: Arc<ServerPool>,
+        open_robot: impl FnOnce(Arc<dyn Clock>) -> Result<Box<dyn Robot>, RobotError>,
+        cameras: Vec<OpenedCamera>,
+    ) -> Result<Self, ClientError> {
+        validate(&config)?;
         let (spec, channel) = fetch_spec_with_retry(&servers, config.startup_timeout).await?;
+        spec.check_cameras(cameras.iter().map(|c| c.name.as_str()))?;
         let clock: Arc<dyn Clock> = Arc::new(MonotonicClock::new());
         let robot = open_robot(Arc::clone(&clock))?;
         let profile = robot.profile().clone();
         for state in config.extras.all_states() {
             spec.check_fits(&profile, &state)?;
         }
+        let image_feed = start_cameras(&config, &spec, cameras, &clock)?;
+        let images = image_feed.telemetry();
         let execute_horizon = config
             .execute_horizon
             .unwrap_or(spec.horizon_steps / 2)
@@ -331,6 +431,7 @@ impl Session {
                 observations: obs_rx,
                 extras: config.extras.clone(),
                 extras_overrides: overrides_rx,
+                images: image_feed,
                 clock: Arc::clone(&clock),
                 shared: Arc::clone(&link_shared),
                 servers,
@@ -373,6 +474,7 @@ impl Session {
             clock,
             live,
             link_shared,
+            images,
             overrides,
             stop_loop,
             stop_recorder,
@@ -479,13 +581,16 @@ impl Session {
             ),
         };
         // A run that did nothing useful must not look like a success.
-        let error = error.or_else(|| {
-            link_failure(
-                &self.live,
-                &self.link_shared,
-                self.config.max_link_down_share,
-            )
-        });
+        let error = error
+            .or_else(|| {
+                link_failure(
+                    &self.live,
+                    &self.link_shared,
+                    &self.images,
+                    self.config.max_link_down_share,
+                )
+            })
+            .or_else(|| frame_record_failure(&self.images));
         Ok(build_report(ReportInputs {
             settings: ReportSettings {
                 server: self.config.server.clone(),
@@ -504,6 +609,7 @@ impl Session {
             recording: &recording,
             live: &self.live,
             link: &self.link_shared,
+            images: &self.images,
             realtime,
             jump_dims: &self.spec.refit_dims,
             error,
@@ -523,13 +629,24 @@ impl Drop for Session {
 
 /// Why a run that ended on time still failed because of the link: no plan ever executed, or the arm
 /// held without a plan for more than `max_share` of its ticks.
-fn link_failure(live: &LiveStats, link: &LinkShared, max_share: f64) -> Option<String> {
+fn link_failure(
+    live: &LiveStats,
+    link: &LinkShared,
+    images: &ImageTelemetry,
+    max_share: f64,
+) -> Option<String> {
     let load = |a: &std::sync::atomic::AtomicU64| a.load(Ordering::Relaxed);
     let c = &link.counters;
     let cause = link
         .last_break()
         .map_or_else(String::new, |b| format!("; last link failure: {b}"));
     let ticks = load(&live.ticks);
+    let stale_images = load(&images.stale_image_ticks);
+    let cause = if stale_images > 0 {
+        format!("; {stale_images} ticks held back for a missing or too old camera image{cause}")
+    } else {
+        cause
+    };
     if load(&live.chunk_switches) == 0 {
         return Some(format!(
             "no plan was ever executed in {ticks} ticks: {} requests sent, {} chunks placed, {} refused by the server, \
@@ -582,12 +699,95 @@ fn validate(config: &SessionConfig) -> Result<(), ClientError> {
             config.max_link_down_share
         )));
     }
+    if config.max_image_age.is_zero() {
+        return Err(ClientError::Config(
+            "max_image_age must be > 0 (no image is ever that fresh)".to_owned(),
+        ));
+    }
+    for (k, camera) in config.cameras.iter().enumerate() {
+        if config.cameras[..k].iter().any(|c| c.name == camera.name) {
+            return Err(ClientError::Config(format!(
+                "camera `{}` is given twice",
+                camera.name
+            )));
+        }
+    }
     if config.backoff_initial.is_zero() || config.backoff_max < config.backoff_initial {
         return Err(ClientError::Config(
             "backoff_initial must be > 0 and backoff_max >= backoff_initial".to_owned(),
         ));
     }
     Ok(())
+}
+
+/// Why a run that asked for `--record-frames` did not get all of them on disk.
+fn frame_record_failure(images: &ImageTelemetry) -> Option<String> {
+    let stats = images.recording.as_ref()?;
+    let failed = stats.failed.load(Ordering::Relaxed);
+    (failed > 0).then(|| format!("{failed} frames could not be written to the record_frames directory"))
+}
+
+/// Starts a capture thread per camera of the model, preprocessing to its size, and the frame
+/// recording when asked; the feed the link reads them through.
+fn start_cameras(
+    config: &SessionConfig,
+    spec: &ModelSpec,
+    mut opened: Vec<OpenedCamera>,
+    clock: &Arc<dyn Clock>,
+) -> Result<ImageFeed, ClientError> {
+    let mut handles = Vec::with_capacity(spec.cameras.len());
+    for camera in &spec.cameras {
+        let failed = |cause| ClientError::Camera {
+            name: camera.name.clone(),
+            cause,
+        };
+        let Some(k) = opened.iter().position(|c| c.name == camera.name) else {
+            return Err(ClientError::Config(format!(
+                "camera `{}` has no source",
+                camera.name
+            )));
+        };
+        let source = opened.swap_remove(k).source;
+        let encoding = config
+            .cameras
+            .iter()
+            .find(|c| c.name == camera.name)
+            .and_then(|c| c.encoding)
+            .unwrap_or(config.image_encoding);
+        let pre = Preprocessor::new(camera.width, camera.height, encoding).map_err(failed)?;
+        tracing::info!(
+            "camera `{}`: {} -> {}x{} {:?}",
+            camera.name,
+            source.describe(),
+            camera.width,
+            camera.height,
+            encoding
+        );
+        handles.push(
+            spawn_camera(&camera.name, source, pre, Arc::clone(clock))
+                .map_err(|e| ClientError::Thread(format!("camera {}: {e}", camera.name)))?,
+        );
+    }
+    let recorder = match &config.record_frames {
+        Some(dir) => {
+            let names: Vec<String> = spec.cameras.iter().map(|c| c.name.clone()).collect();
+            if names.is_empty() {
+                tracing::warn!(
+                    "record_frames {}: model {} has no cameras, nothing to record",
+                    dir.display(),
+                    spec.name
+                );
+            }
+            Some(
+                FrameRecorder::create(dir, &names).map_err(|cause| ClientError::Camera {
+                    name: "record_frames".to_owned(),
+                    cause,
+                })?,
+            )
+        }
+        None => None,
+    };
+    Ok(ImageFeed::new(handles, config.max_image_age, recorder))
 }
 
 /// Fetches the spec from any replica of `servers`, retrying until `timeout`.

@@ -7,12 +7,15 @@
 //! - [`replay`]: `replay:DIR[@FPS]`, a directory of PNG/JPEG frames in name order, looped;
 //! - [`preprocess`]: centre crop to the model's aspect ratio, resize to its `CameraSpec` size, encode
 //!   (JPEG at a configurable quality, or RGB8 for loopback); MJPEG at the right size passes through;
-//! - [`capture`]: the capture thread, its latest-frame slot and its counters.
+//! - [`capture`]: the capture thread, its latest-frame slot and its counters;
+//! - [`open`]: from an operator's source spec (`v4l2:`, `replay:`, `sim`) to a source;
+//! - [`record`]: `--record-frames`, the frames the policy was sent, by tick.
 
 pub mod capture;
 pub mod convert;
 pub mod open;
 pub mod preprocess;
+pub mod record;
 pub mod replay;
 pub mod source;
 pub mod v4l2;

@@ -6,7 +6,9 @@ use std::sync::Arc;
 use std::time::Duration;
 
 use super::special::{base_extras, seconds};
-use super::{ConfigError, GOAL_EXTRA, RobotKind, RunSettings};
+use super::{ConfigError, GOAL_EXTRA, ImageEncodingArg, RobotKind, RunSettings};
+use crate::camera::OutputEncoding;
+use crate::session::CameraConfig;
 use crate::link::extras::{ExtrasSchedule, ScheduledExtras};
 use crate::link::transport_flags::TransportArgs;
 use crate::session::SessionConfig;
@@ -111,6 +113,10 @@ pub fn resolve(s: &RunSettings) -> Result<RunPlan, ConfigError> {
         startup_timeout,
         action_range_margin: s.action_range_margin,
         max_link_down_share: s.max_link_down_share,
+        cameras: cameras(s)?,
+        image_encoding: encoding("image_encoding", s.image_encoding, s.jpeg_quality)?,
+        max_image_age: Duration::from_millis(s.max_image_age_ms),
+        record_frames: s.record_frames.clone(),
     };
     let robot = match s.robot {
         RobotKind::Sim => RobotChoice::Sim(s.sim.clone()),
@@ -136,6 +142,57 @@ pub fn resolve(s: &RunSettings) -> Result<RunPlan, ConfigError> {
             token_file: s.token_file.clone(),
         },
     })
+}
+
+/// The `[[camera]]` tables, checked: each named once, with a source and a valid encoding.
+fn cameras(s: &RunSettings) -> Result<Vec<CameraConfig>, ConfigError> {
+    let mut out: Vec<CameraConfig> = Vec::with_capacity(s.camera.len());
+    for c in &s.camera {
+        if c.name.trim().is_empty() || c.source.trim().is_empty() {
+            return Err(ConfigError::Invalid(format!(
+                "[[camera]] name = {:?}, source = {:?}: both must be given (--camera NAME=SOURCE)",
+                c.name, c.source
+            )));
+        }
+        if out.iter().any(|o| o.name == c.name) {
+            return Err(ConfigError::Invalid(format!(
+                "camera `{}` is given twice",
+                c.name
+            )));
+        }
+        let encoding = match (c.encoding, c.jpeg_quality) {
+            (None, None) => None,
+            (e, q) => Some(encoding(
+                &format!("camera `{}`", c.name),
+                e.unwrap_or(s.image_encoding),
+                q.unwrap_or(s.jpeg_quality),
+            )?),
+        };
+        out.push(CameraConfig {
+            name: c.name.clone(),
+            source: c.source.clone(),
+            encoding,
+        });
+    }
+    if s.max_image_age_ms == 0 {
+        return Err(ConfigError::Invalid(
+            "--max-image-age 0: an image is never that fresh; give milliseconds > 0".to_owned(),
+        ));
+    }
+    Ok(out)
+}
+
+/// The wire encoding of `arg` at `quality`; `what` names the setting in the error.
+fn encoding(what: &str, arg: ImageEncodingArg, quality: u8) -> Result<OutputEncoding, ConfigError> {
+    match arg {
+        ImageEncodingArg::Rgb8 => Ok(OutputEncoding::Rgb8),
+        ImageEncodingArg::Jpeg if (1..=100).contains(&quality) => {
+            Ok(OutputEncoding::Jpeg { quality })
+        }
+        ImageEncodingArg::Jpeg => Err(ConfigError::Invalid(format!(
+            "{what}: JPEG quality {quality} must be in 1..=100 (--jpeg-quality)"
+        ))),
+    }
 }
 
 /// The Piper driver's settings on `interface`: its defaults with `[piper]` applied, checked.

@@ -8,7 +8,9 @@ use std::time::Duration;
 use clap::ValueEnum;
 use serde::{Deserialize, Serialize};
 
+use crate::camera::preprocess::DEFAULT_JPEG_QUALITY;
 use crate::control::ExecutionMode;
+use crate::link::images::DEFAULT_MAX_IMAGE_AGE;
 use crate::link::{BACKOFF_INITIAL, BACKOFF_MAX, DEFAULT_ACTION_RANGE_MARGIN};
 use crate::merge::MergeSettings;
 use crate::session::{DEFAULT_MAX_LINK_DOWN_SHARE, DEFAULT_STARTUP_TIMEOUT};
@@ -81,6 +83,33 @@ pub struct ScheduleEntry {
     /// Other extras.
     #[serde(skip_serializing_if = "Option::is_none")]
     pub extras: Option<BTreeMap<String, Vec<f32>>>,
+}
+
+/// How camera images go on the wire (`image_encoding`, and per `[[camera]]`).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum, Serialize, Deserialize, Default)]
+#[serde(rename_all = "lowercase")]
+pub enum ImageEncodingArg {
+    /// JPEG at `jpeg_quality` (MJPEG from a camera of the right size passes through unchanged).
+    #[default]
+    Jpeg,
+    /// Raw RGB8, exact and 3 bytes a pixel: for a server on the same machine.
+    Rgb8,
+}
+
+/// One `[[camera]]` table (`--camera NAME=SOURCE` adds or replaces one).
+#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct CameraSettings {
+    /// The model's camera name (its spec's `cameras[].name`).
+    pub name: String,
+    /// Where frames come from: `v4l2:/dev/videoN[:WxH@FPS]`, `replay:DIR[@FPS]` or `sim`.
+    pub source: String,
+    /// This camera's wire encoding; unset: `image_encoding`.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub encoding: Option<ImageEncodingArg>,
+    /// This camera's JPEG quality; unset: `jpeg_quality`.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub jpeg_quality: Option<u8>,
 }
 
 /// `[piper]`: the Piper driver's settings a robot PC may change (`robot = "piper"` and
@@ -177,6 +206,15 @@ pub struct RunSettings {
     /// Bearer token file sent with every call.
     #[serde(skip_serializing_if = "Option::is_none")]
     pub token_file: Option<PathBuf>,
+    /// Wire encoding of camera images.
+    pub image_encoding: ImageEncodingArg,
+    /// JPEG quality of camera images, 1..=100.
+    pub jpeg_quality: u8,
+    /// An observation whose image is older than this at its tick is not sent, ms.
+    pub max_image_age_ms: u64,
+    /// Directory the frames sent to the policy are written to, by tick.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub record_frames: Option<PathBuf>,
     /// `[merge]`: `mode = "<name>"` plus that mode's keys (see `--merge-set`).
     pub merge: MergeSettings,
     /// `[extras]`: extra tensors by name, flattened row-major (lowest precedence).
@@ -185,6 +223,9 @@ pub struct RunSettings {
     /// `[[schedule]]`: goal and extras changes during the run.
     #[serde(skip_serializing_if = "Vec::is_empty")]
     pub schedule: Vec<ScheduleEntry>,
+    /// `[[camera]]`: the cameras by the model's camera names.
+    #[serde(skip_serializing_if = "Vec::is_empty")]
+    pub camera: Vec<CameraSettings>,
     /// `[sim]`: the simulated arm.
     pub sim: SimConfig,
     /// `[piper]`: the Piper driver.
@@ -220,9 +261,14 @@ impl Default for RunSettings {
             tls_cert: None,
             tls_key: None,
             token_file: None,
+            image_encoding: ImageEncodingArg::default(),
+            jpeg_quality: DEFAULT_JPEG_QUALITY,
+            max_image_age_ms: millis(DEFAULT_MAX_IMAGE_AGE),
+            record_frames: None,
             merge: MergeSettings::default(),
             extras: BTreeMap::new(),
             schedule: Vec::new(),
+            camera: Vec::new(),
             sim: SimConfig::default(),
             piper: PiperSettings::default(),
         }

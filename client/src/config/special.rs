@@ -1,11 +1,11 @@
 //! The flags of `run` that are not plain overrides of one key, folded into the merged settings so
 //! that `--print-config` shows their effect: `--merge` and `--merge-set`, `--goal` and `--extra`,
-//! `--goal-at`.
+//! `--goal-at`, `--camera`.
 
 use std::path::Path;
 use std::time::Duration;
 
-use super::{ConfigError, GOAL_EXTRA, RunArgs, RunSettings, ScheduleEntry};
+use super::{CameraSettings, ConfigError, GOAL_EXTRA, RunArgs, RunSettings, ScheduleEntry};
 use crate::link::extras::{Extras, parse_named, parse_values};
 use crate::merge::{MergeMode, MergeSettings};
 
@@ -16,6 +16,8 @@ use crate::merge::{MergeMode, MergeSettings};
 /// - `--extra` and `--goal` beat `[extras]`, `goal` and the `extras_file`'s content: when either is
 ///   given, all of them are folded into `[extras]` (`goal` and `extras_file` then unset), in order.
 /// - `--goal-at T=V,...`: one more `[[schedule]]` entry each, after the merged ones.
+/// - `--camera NAME=SOURCE`: replaces the source of the `[[camera]]` of that name (keeping its
+///   encoding keys), or adds one.
 ///
 /// # Errors
 /// [`ConfigError`] naming the bad flag, or the extras file that could not be read.
@@ -49,6 +51,25 @@ pub(super) fn fold(args: &RunArgs, mut settings: RunSettings) -> Result<RunSetti
             goal: Some(values),
             extras: None,
         });
+    }
+    for text in &args.camera {
+        let (name, source) = text
+            .split_once('=')
+            .map(|(n, s)| (n.trim(), s.trim()))
+            .filter(|(n, s)| !n.is_empty() && !s.is_empty())
+            .ok_or_else(|| {
+                ConfigError::Invalid(format!(
+                    "--camera {text}: expected NAME=SOURCE, e.g. --camera front=v4l2:/dev/video0"
+                ))
+            })?;
+        match settings.camera.iter_mut().find(|c| c.name == name) {
+            Some(camera) => source.clone_into(&mut camera.source),
+            None => settings.camera.push(CameraSettings {
+                name: name.to_owned(),
+                source: source.to_owned(),
+                ..CameraSettings::default()
+            }),
+        }
     }
     Ok(settings)
 }

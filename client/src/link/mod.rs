@@ -6,11 +6,13 @@
 //!
 //! - [`spec`]: the model spec and the checks that it fits the robot;
 //! - [`extras`]: the extra tensors (goal) per observation, with schedules and run-time changes;
+//! - [`images`]: the camera images per observation, their age at the tick and the stale-image hold;
 //! - [`transport`]: TLS, the bearer token, and the pool of replicas sessions spread and fail over across;
 //! - [`transport_flags`]: the TLS and token flags that become a [`transport::ServerPool`];
 //! - this module: the session loop and its counters.
 
 pub mod extras;
+pub mod images;
 pub mod spec;
 pub mod transport;
 pub mod transport_flags;
@@ -36,7 +38,9 @@ use crate::merge::{
 use crate::observation::Observation;
 use crate::trajectory::{Plan, chunk_u, is_stale};
 use abp_robot::clock::Clock;
+use abp_proto::domain::CameraImage;
 use extras::{Extras, ExtrasSchedule};
+use images::ImageFeed;
 use spec::{ModelSpec, SpecError};
 use transport::{ServerPool, Target};
 
@@ -259,6 +263,8 @@ pub struct LinkContext {
     pub extras: ExtrasSchedule,
     /// Run-time extras overrides.
     pub extras_overrides: watch::Receiver<Extras>,
+    /// The cameras, in the model's order (none for a model without cameras).
+    pub images: ImageFeed,
     /// The client clock.
     pub clock: Arc<dyn Clock>,
     /// Counters.
@@ -438,6 +444,8 @@ pub struct Link {
     last_target: Option<String>,
     /// Allowed interval per action dimension (the spec's range widened by the margin).
     action_bounds: Vec<(f64, f64)>,
+    /// The images of the observation [`Link::next_observation`] returned last.
+    images: Vec<CameraImage>,
 }
 
 impl Link {
@@ -467,6 +475,7 @@ impl Link {
             last_sent_tick: None,
             last_sync_request: 0,
             last_target: None,
+            images: Vec::new(),
         })
     }
 
@@ -548,6 +557,9 @@ impl Link {
         self.ctx.plans.store(None);
         self.current = None;
         self.retired.clear();
+        if let Err(e) = self.ctx.images.finish() {
+            tracing::error!("recording the frames sent: {e}");
+        }
     }
 
     /// Connects again and checks that the model still has the same contract.
@@ -716,19 +728,29 @@ impl Link {
         }
     }
 
-    /// Waits for an observation worth sending: any newer tick (async), or a new chunk request (sync).
+    /// Waits for an observation worth sending: any newer tick (async), or a new chunk request (sync),
+    /// whose camera images are all fresh enough ([`ImageFeed::collect`] fills `self.images`); an
+    /// observation held back for its images is skipped for the next tick's.
     async fn next_observation(&mut self, shutdown: &CancellationToken) -> Option<Observation> {
         loop {
-            {
+            let candidate = {
                 let obs = self.ctx.observations.borrow_and_update();
                 let fresh = obs.is_valid()
                     && match self.config.mode {
                         ExecutionMode::Async => self.last_sent_tick != Some(obs.tick),
                         ExecutionMode::Sync => obs.sync_request > self.last_sync_request,
                     };
-                if fresh {
-                    let obs = obs.clone();
-                    self.last_sent_tick = Some(obs.tick);
+                fresh.then(|| obs.clone())
+            };
+            if let Some(obs) = candidate {
+                // Never look at the same tick twice.
+                self.last_sent_tick = Some(obs.tick);
+                if self
+                    .ctx
+                    .images
+                    .collect(obs.tick, obs.t_obs, &mut self.images)
+                    .is_ok()
+                {
                     self.last_sync_request = self.last_sync_request.max(obs.sync_request);
                     return Some(obs);
                 }
@@ -740,14 +762,15 @@ impl Link {
         }
     }
 
-    fn request(&self, obs: &Observation, id: u64) -> v1::PredictRequest {
+    /// The request for `obs` with the images [`Link::next_observation`] collected for it.
+    fn request(&mut self, obs: &Observation, id: u64) -> v1::PredictRequest {
         let overrides = self.ctx.extras_overrides.borrow().clone();
         let extras = self.ctx.extras.at(obs.t_obs, &overrides);
         let shapes = &self.spec.extras;
         abp_proto::domain::Observation {
             request_id: id,
             state: obs.state.iter().map(|&v| v as f32).collect(),
-            images: vec![],
+            images: std::mem::take(&mut self.images),
             extras: extras
                 .into_iter()
                 .map(|(name, data)| {

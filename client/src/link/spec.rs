@@ -3,7 +3,7 @@
 
 use std::collections::BTreeMap;
 
-use abp_proto::domain::PolicySpec;
+use abp_proto::domain::{CameraSpec, PolicySpec};
 use abp_proto::v1;
 use abp_spline::{BSplineBasis, CcrConfig};
 
@@ -96,8 +96,8 @@ pub struct ModelSpec {
     pub state_dim: usize,
     /// States per observation.
     pub state_history: usize,
-    /// Camera names (the client has none to offer).
-    pub cameras: Vec<String>,
+    /// The cameras the model sees, in the order it takes them, with the size each image must have.
+    pub cameras: Vec<CameraSpec>,
     /// Extra inputs.
     pub extras: Vec<ExtraSpec>,
     /// Dimensions CCR refits.
@@ -141,12 +141,7 @@ impl ModelSpec {
             control_rate_hz: spec.control_rate_hz,
             state_dim: spec.observation.state_dim,
             state_history: spec.observation.state_history,
-            cameras: spec
-                .observation
-                .cameras
-                .iter()
-                .map(|c| c.name.clone())
-                .collect(),
+            cameras: spec.observation.cameras.clone(),
             extras: spec
                 .observation
                 .extras
@@ -245,8 +240,8 @@ impl ModelSpec {
     }
 
     /// Checks that the model drives this robot with these extras: D and the state width equal the
-    /// robot's dimensions, no camera is required, and every extra is given with the right size (and no
-    /// unknown one is).
+    /// robot's dimensions, and every extra is given with the right size (and no unknown one is).
+    /// Cameras are checked by [`ModelSpec::check_cameras`].
     ///
     /// # Errors
     /// [`SpecError::Mismatch`] naming what differs.
@@ -268,13 +263,37 @@ impl ModelSpec {
                 self.name, self.state_dim, profile.name
             )));
         }
-        if !self.cameras.is_empty() {
+        self.check_extras(extras)
+    }
+
+    /// Checks the cameras given (by name) against the model's: each of the model's has a source, and
+    /// none is given that the model does not take.
+    ///
+    /// # Errors
+    /// [`SpecError::Mismatch`] naming the camera and how to give it.
+    pub fn check_cameras<'a>(
+        &self,
+        given: impl IntoIterator<Item = &'a str> + Clone,
+    ) -> Result<(), SpecError> {
+        let wanted: Vec<&str> = self.cameras.iter().map(|c| c.name.as_str()).collect();
+        if let Some(missing) = self
+            .cameras
+            .iter()
+            .find(|c| !given.clone().into_iter().any(|g| g == c.name))
+        {
             return Err(SpecError::Mismatch(format!(
-                "model {} needs cameras {:?}; this client has no camera source",
-                self.name, self.cameras
+                "model {} needs camera `{}` ({}x{}; it takes {wanted:?}); give it with --camera {}=SOURCE \
+                 (v4l2:/dev/videoN, replay:DIR) or a [[camera]] table",
+                self.name, missing.name, missing.width, missing.height, missing.name
             )));
         }
-        self.check_extras(extras)
+        if let Some(unknown) = given.into_iter().find(|g| !wanted.contains(g)) {
+            return Err(SpecError::Mismatch(format!(
+                "model {} takes no camera `{unknown}` (it takes {wanted:?})",
+                self.name
+            )));
+        }
+        Ok(())
     }
 
     /// Checks one set of extras: each model extra present with its size, nothing unknown.
@@ -523,12 +542,17 @@ pub(crate) mod tests {
                 height: 224,
             });
         let cam = ModelSpec::from_wire(wire.clone()).unwrap();
+        cam.check_fits(&piper, &goal(7)).unwrap();
+        let missing = cam.check_cameras([]).unwrap_err().to_string();
         assert!(
-            cam.check_fits(&piper, &goal(7))
-                .unwrap_err()
-                .to_string()
-                .contains("cameras")
+            missing.contains("needs camera `wrist` (224x224") && missing.contains("--camera wrist="),
+            "{missing}"
         );
+        cam.check_cameras(["wrist"]).unwrap();
+        let unknown = cam.check_cameras(["wrist", "top"]).unwrap_err().to_string();
+        assert!(unknown.contains("no camera `top`"), "{unknown}");
+        spec.check_cameras([]).unwrap();
+        assert!(spec.check_cameras(["wrist"]).is_err());
     }
 
     #[test]

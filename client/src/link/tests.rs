@@ -36,6 +36,7 @@ fn link_with_observations(
         observations: obs_rx,
         extras: ExtrasSchedule::default(),
         extras_overrides: ov_rx,
+        images: super::images::ImageFeed::none(),
         clock: Arc::new(ManualClock::new(Duration::ZERO)),
         shared: Arc::new(LinkShared::new()),
         servers: Arc::new(transport::ServerPool::plaintext("http://127.0.0.1:1").unwrap()),
