@@ -142,6 +142,8 @@ pub async fn connect(
     let (spec, _conn) = fetch_spec_with_retry(servers, config.startup_timeout).await?;
     let extras = extras_for(&spec, &config.extras);
     spec.check_fits(&RobotProfile::piper(), &extras)?;
+    // Mock robots send no images yet: a camera model is refused here, by name, not by the server.
+    spec.check_cameras([])?;
     Ok((spec, extras))
 }
 

@@ -187,6 +187,7 @@ impl MockRobot {
                 observations: obs_rx,
                 extras: ExtrasSchedule::new(settings.extras.clone(), vec![]),
                 extras_overrides: overrides_rx,
+                images: abp_client::link::images::ImageFeed::none(),
                 clock: Arc::clone(&settings.clock),
                 shared: Arc::clone(&link_shared),
                 servers: Arc::clone(&settings.servers),

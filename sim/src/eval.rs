@@ -429,6 +429,7 @@ fn session_config(
         startup_timeout: config.startup_timeout,
         action_range_margin: abp_client::link::DEFAULT_ACTION_RANGE_MARGIN,
         max_link_down_share: abp_client::session::DEFAULT_MAX_LINK_DOWN_SHARE,
+        ..SessionConfig::default()
     }
 }
 

@@ -49,6 +49,7 @@ pub fn session(
         startup_timeout: Duration::from_secs(10),
         action_range_margin: abp_client::link::DEFAULT_ACTION_RANGE_MARGIN,
         max_link_down_share: abp_client::session::DEFAULT_MAX_LINK_DOWN_SHARE,
+        ..SessionConfig::default()
     }
 }
 
