@@ -28,8 +28,9 @@ mod tests;
 
 pub use plan::{PIPER_SIM_INTERFACE, RobotChoice, RunPlan, resolve};
 pub use settings::{
-    AngleFactorArg, CameraSettings, ImageEncodingArg, DEFAULT_RATE_HZ, DEFAULT_REALTIME_PRIORITY, DEFAULT_STATUS_INTERVAL,
-    ENV_PREFIX, PiperSettings, RobotKind, RunSettings, ScheduleEntry,
+    AngleFactorArg, CameraSettings, DEFAULT_RATE_HZ, DEFAULT_REALTIME_PRIORITY,
+    DEFAULT_STATUS_INTERVAL, ENV_PREFIX, ImageEncodingArg, PiperSettings, RobotKind, RunSettings,
+    ScheduleEntry,
 };
 
 /// Name of the extra that `--goal` sets.

@@ -343,14 +343,8 @@ pub fn build_report(inputs: ReportInputs<'_>) -> RunReport {
         cameras: images.cameras.iter().map(camera_report).collect(),
         stale_image_ticks: load(&images.stale_image_ticks),
         image_bytes_per_observation: images.bytes_per_observation(),
-        recorded_frames: images
-            .recording
-            .as_ref()
-            .map_or(0, |r| load(&r.written)),
-        dropped_frame_records: images
-            .recording
-            .as_ref()
-            .map_or(0, |r| load(&r.dropped)),
+        recorded_frames: images.recording.as_ref().map_or(0, |r| load(&r.written)),
+        dropped_frame_records: images.recording.as_ref().map_or(0, |r| load(&r.dropped)),
         duration_s: match (rec.time_s.first(), rec.time_s.last()) {
             (Some(a), Some(b)) => b - a + 1.0 / rate,
             _ => 0.0,

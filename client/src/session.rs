@@ -724,7 +724,8 @@ fn validate(config: &SessionConfig) -> Result<(), ClientError> {
 fn frame_record_failure(images: &ImageTelemetry) -> Option<String> {
     let stats = images.recording.as_ref()?;
     let failed = stats.failed.load(Ordering::Relaxed);
-    (failed > 0).then(|| format!("{failed} frames could not be written to the record_frames directory"))
+    (failed > 0)
+        .then(|| format!("{failed} frames could not be written to the record_frames directory"))
 }
 
 /// Starts a capture thread per camera of the model, preprocessing to its size, and the frame

@@ -35,7 +35,10 @@ pub fn open_source(spec: &str) -> Result<Box<dyn CameraSource>, CameraError> {
         }),
         _ => Err(CameraError::Open {
             source_name: spec.to_owned(),
-            reason: format!("unknown camera source; sources are {}", SOURCE_SCHEMES.join(", ")),
+            reason: format!(
+                "unknown camera source; sources are {}",
+                SOURCE_SCHEMES.join(", ")
+            ),
         }),
     }
 }

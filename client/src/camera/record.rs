@@ -301,7 +301,10 @@ mod tests {
         let mut raw = RawFrame::empty();
         for p in &pixels {
             replay.next_frame(&mut raw).unwrap();
-            assert_eq!((raw.width, raw.height, raw.format), (4, 2, PixelFormat::Rgb8));
+            assert_eq!(
+                (raw.width, raw.height, raw.format),
+                (4, 2, PixelFormat::Rgb8)
+            );
             assert_eq!(&raw.data, p);
         }
     }
@@ -311,7 +314,12 @@ mod tests {
         let dir = tempfile::tempdir().unwrap();
         let rec = FrameRecorder::create(dir.path(), &["a".to_owned(), "b".to_owned()]).unwrap();
         let bytes = vec![0xFF, 0xD8, 1, 2, 3, 0xFF, 0xD9];
-        rec.record(7, Duration::ZERO, 1, &frame(0, 0, ImageEncoding::Jpeg, bytes.clone()));
+        rec.record(
+            7,
+            Duration::ZERO,
+            1,
+            &frame(0, 0, ImageEncoding::Jpeg, bytes.clone()),
+        );
         assert_eq!(rec.finish(), Ok(()));
         assert_eq!(
             std::fs::read(dir.path().join("b").join("0000000007.jpg")).unwrap(),
@@ -329,7 +337,10 @@ mod tests {
         let fresh = dir.path().join("new");
         for bad in ["../up", "", ".hidden", FRAMES_CSV] {
             let e = FrameRecorder::create(&fresh, &[bad.to_owned()]).unwrap_err();
-            assert!(e.to_string().contains("cannot name a directory"), "{bad}: {e}");
+            assert!(
+                e.to_string().contains("cannot name a directory"),
+                "{bad}: {e}"
+            );
         }
     }
 
@@ -338,8 +349,18 @@ mod tests {
         let dir = tempfile::tempdir().unwrap();
         let rec = FrameRecorder::create(dir.path(), &["goal".to_owned()]).unwrap();
         // 5 bytes are no 4x2 RGB8 image: refused, not a panic.
-        rec.record(1, Duration::ZERO, 0, &frame(0, 0, ImageEncoding::Rgb8, vec![1; 5]));
-        rec.record(2, Duration::ZERO, 3, &frame(0, 0, ImageEncoding::Jpeg, vec![1; 5]));
+        rec.record(
+            1,
+            Duration::ZERO,
+            0,
+            &frame(0, 0, ImageEncoding::Rgb8, vec![1; 5]),
+        );
+        rec.record(
+            2,
+            Duration::ZERO,
+            3,
+            &frame(0, 0, ImageEncoding::Jpeg, vec![1; 5]),
+        );
         let stats = Arc::clone(rec.stats());
         let e = rec.finish().unwrap_err();
         assert!(e.contains("not a 4x2 RGB8 image"), "{e}");

@@ -169,7 +169,9 @@ impl ImageFeed {
                 (age > self.max_age).then_some(Holdback::TooOld(k, age))
             };
             if let Some(reason) = reason {
-                self.telemetry.cameras[k].stale.fetch_add(1, Ordering::Relaxed);
+                self.telemetry.cameras[k]
+                    .stale
+                    .fetch_add(1, Ordering::Relaxed);
                 holdback.get_or_insert(reason);
             }
         }
@@ -328,7 +330,8 @@ mod tests {
         open.store(false, Ordering::Release);
         std::thread::sleep(Duration::from_millis(10)); // let a frame in flight land
         // 100 ms later: fresh, sent with its age.
-        feed.collect(3, Duration::from_millis(1100), &mut out).unwrap();
+        feed.collect(3, Duration::from_millis(1100), &mut out)
+            .unwrap();
         assert_eq!(out.len(), 1);
         assert_eq!(
             (out[0].name.as_str(), out[0].width, out[0].height),
@@ -336,7 +339,8 @@ mod tests {
         );
         assert_eq!(out[0].data, vec![200; 12]);
         // 150 ms is still fresh, 150.001 ms is not.
-        feed.collect(4, Duration::from_millis(1150), &mut out).unwrap();
+        feed.collect(4, Duration::from_millis(1150), &mut out)
+            .unwrap();
         assert_eq!(
             feed.collect(5, Duration::from_micros(1_150_001), &mut out),
             Err(Holdback::TooOld(0, Duration::from_micros(150_001)))

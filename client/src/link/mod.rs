@@ -37,8 +37,8 @@ use crate::merge::{
 };
 use crate::observation::Observation;
 use crate::trajectory::{Plan, chunk_u, is_stale};
-use abp_robot::clock::Clock;
 use abp_proto::domain::CameraImage;
+use abp_robot::clock::Clock;
 use extras::{Extras, ExtrasSchedule};
 use images::ImageFeed;
 use spec::{ModelSpec, SpecError};

@@ -545,7 +545,8 @@ pub(crate) mod tests {
         cam.check_fits(&piper, &goal(7)).unwrap();
         let missing = cam.check_cameras([]).unwrap_err().to_string();
         assert!(
-            missing.contains("needs camera `wrist` (224x224") && missing.contains("--camera wrist="),
+            missing.contains("needs camera `wrist` (224x224")
+                && missing.contains("--camera wrist="),
             "{missing}"
         );
         cam.check_cameras(["wrist"]).unwrap();
