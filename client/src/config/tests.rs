@@ -7,7 +7,8 @@ use std::time::Duration;
 use super::*;
 use crate::link::extras::Extras;
 use crate::merge::MergeSettings;
-use crate::session::SessionConfig;
+use crate::camera::OutputEncoding;
+use crate::session::{CameraConfig, SessionConfig};
 use abp_piper::{AngleFactor, PiperConfig};
 
 fn parse(args: &[&str]) -> RunArgs {
@@ -514,4 +515,124 @@ fn piper_check_parses() {
     assert!(
         matches!(cli.command, Command::Piper { command: PiperCommand::Check { can } } if can == "can0")
     );
+}
+
+#[test]
+fn cameras_come_from_tables_and_flags() {
+    let dir = tempfile::tempdir().unwrap();
+    let file = dir.path().join("c.toml");
+    std::fs::write(
+        &file,
+        r#"
+server = "http://x:1"
+jpeg_quality = 80
+max_image_age_ms = 120
+[[camera]]
+name = "front"
+source = "v4l2:/dev/video0:640x480@30"
+[[camera]]
+name = "wrist"
+source = "v4l2:/dev/video2"
+encoding = "rgb8"
+"#,
+    )
+    .unwrap();
+    let file_arg = file.to_str().unwrap();
+    let plan = resolve_args(&parse(&["--config", file_arg])).unwrap();
+    let s = &plan.session;
+    assert_eq!(s.image_encoding, OutputEncoding::Jpeg { quality: 80 });
+    assert_eq!(s.max_image_age, Duration::from_millis(120));
+    assert_eq!(
+        s.cameras,
+        vec![
+            CameraConfig {
+                name: "front".into(),
+                source: "v4l2:/dev/video0:640x480@30".into(),
+                encoding: None,
+            },
+            CameraConfig {
+                name: "wrist".into(),
+                source: "v4l2:/dev/video2".into(),
+                encoding: Some(OutputEncoding::Rgb8),
+            },
+        ]
+    );
+    // A flag replaces the source of its camera (keeping the table's encoding) or adds a camera.
+    let plan = resolve_args(&parse(&[
+        "--config",
+        file_arg,
+        "--camera",
+        "wrist=replay:/data/wrist@15",
+        "--camera=top = replay:/data/top",
+        "--image-encoding",
+        "rgb8",
+        "--max-image-age",
+        "90",
+        "--record-frames",
+        "/data/run1",
+    ]))
+    .unwrap();
+    let s = &plan.session;
+    let sources: Vec<(&str, &str, Option<OutputEncoding>)> = s
+        .cameras
+        .iter()
+        .map(|c| (c.name.as_str(), c.source.as_str(), c.encoding))
+        .collect();
+    assert_eq!(
+        sources,
+        [
+            ("front", "v4l2:/dev/video0:640x480@30", None),
+            ("wrist", "replay:/data/wrist@15", Some(OutputEncoding::Rgb8)),
+            ("top", "replay:/data/top", None),
+        ]
+    );
+    assert_eq!(s.image_encoding, OutputEncoding::Rgb8);
+    assert_eq!(s.max_image_age, Duration::from_millis(90));
+    assert_eq!(s.record_frames.as_deref(), Some(Path::new("/data/run1")));
+    // The printed settings hold the tables and read back to the same plan.
+    let printed = dir.path().join("printed.toml");
+    let args = parse(&["--config", file_arg, "--camera", "top=replay:/t"]);
+    std::fs::write(
+        &printed,
+        toml::to_string(&settings_with_env(&args, &[]).unwrap()).unwrap(),
+    )
+    .unwrap();
+    assert_eq!(
+        resolve_args(&parse(&["--config", printed.to_str().unwrap()]))
+            .unwrap()
+            .session,
+        resolve_args(&args).unwrap().session
+    );
+}
+
+#[test]
+fn refuses_bad_camera_settings_naming_them() {
+    let err = |args: &[&str]| {
+        let mut full = vec!["--server", "http://x:1"];
+        full.extend_from_slice(args);
+        match settings_with_env(&parse(&full), &[]).and_then(|s| resolve(&s)) {
+            Ok(plan) => panic!("{args:?} accepted: {:?}", plan.session.cameras),
+            Err(e) => e.to_string(),
+        }
+    };
+    let e = err(&["--camera", "front"]);
+    assert!(e.contains("--camera front: expected NAME=SOURCE"), "{e}");
+    let e = err(&["--camera", "=v4l2:/dev/video0"]);
+    assert!(e.contains("expected NAME=SOURCE"), "{e}");
+    let e = err(&["--jpeg-quality", "0", "--camera", "a=replay:/x"]);
+    assert!(e.contains("JPEG quality 0 must be in 1..=100"), "{e}");
+    let e = err(&["--max-image-age", "0"]);
+    assert!(e.contains("--max-image-age 0"), "{e}");
+    let dir = tempfile::tempdir().unwrap();
+    let file = dir.path().join("c.toml");
+    std::fs::write(
+        &file,
+        "[[camera]]\nname = \"a\"\nsource = \"replay:/x\"\n[[camera]]\nname = \"a\"\nsource = \"replay:/y\"\n",
+    )
+    .unwrap();
+    let e = err(&["--config", file.to_str().unwrap()]);
+    assert!(e.contains("camera `a` is given twice"), "{e}");
+    std::fs::write(&file, "[[camera]]\nname = \"a\"\nsourse = \"replay:/x\"\n").unwrap();
+    let e = err(&["--config", file.to_str().unwrap()]);
+    assert!(e.contains("sourse"), "{e}");
 }
