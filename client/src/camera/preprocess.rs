@@ -1,7 +1,8 @@
 //! From what a camera delivers to what the model reads: centre crop to the model's aspect ratio,
 //! resize to its `CameraSpec` size, encode. Done at the edge so the network carries only what the model
-//! needs. Buffers are kept between frames: steady-state preprocessing of RGB frames allocates nothing
-//! beyond the JPEG encoder's own tables (an MJPEG frame of another size is decoded, which allocates).
+//! needs. Buffers are kept between frames: steady-state preprocessing of RGB and YUYV frames (the
+//! latter converted into a scratch buffer first) allocates nothing beyond the JPEG encoder's own tables
+//! (an MJPEG frame of another size is decoded, which allocates).
 
 use std::time::Instant;
 
@@ -12,6 +13,7 @@ use image::ExtendedColorType;
 use image::codecs::jpeg::JpegEncoder;
 
 use super::EncodedFrame;
+use super::convert::yuyv_to_rgb8;
 use super::source::{CameraError, PixelFormat, RawFrame};
 
 /// Default JPEG quality: the server decodes it within the oracle's 0.02 tolerance.
@@ -37,6 +39,7 @@ pub struct Preprocessor {
     resizer: Resizer,
     options: ResizeOptions,
     resized: Image<'static>,
+    /// RGB8 pixels of a frame that did not arrive as RGB8 (a decoded MJPEG, a converted YUYV frame).
     decoded: Vec<u8>,
 }
 
@@ -85,7 +88,8 @@ impl Preprocessor {
     /// Writes `raw`, cropped, resized and encoded, into `out` (reusing its buffer).
     ///
     /// # Errors
-    /// [`CameraError::Corrupt`] for a JPEG that does not decode or pixels that do not fill the frame;
+    /// [`CameraError::Corrupt`] for a JPEG that does not decode, pixels that do not fill the frame or a
+    /// YUYV frame of odd width;
     /// [`CameraError::Preprocess`] if resizing or encoding fails.
     pub fn apply(&mut self, raw: &RawFrame, out: &mut EncodedFrame) -> Result<(), CameraError> {
         let start = Instant::now();
@@ -113,6 +117,10 @@ impl Preprocessor {
                     }
                     self.decoded.clear();
                     self.decoded.extend_from_slice(img.as_raw());
+                    &self.decoded
+                }
+                PixelFormat::Yuyv => {
+                    yuyv_to_rgb8(&raw.data, width, height, &mut self.decoded)?;
                     &self.decoded
                 }
             };
@@ -286,5 +294,89 @@ mod tests {
         assert!(Preprocessor::new(0, 16, OutputEncoding::Rgb8).is_err());
         let e = Preprocessor::new(16, 16, OutputEncoding::Jpeg { quality: 0 }).unwrap_err();
         assert_eq!(e.to_string(), "JPEG quality 0 must be in 1..=100");
+    }
+
+    /// A YUYV frame: the convert tests' fixture (bars, ramps, noise), 64x48.
+    fn yuyv_fixture() -> RawFrame {
+        RawFrame {
+            width: 64,
+            height: 48,
+            format: PixelFormat::Yuyv,
+            data: include_bytes!("testdata/yuyv_64x48.yuyv").to_vec(),
+        }
+    }
+
+    #[test]
+    fn a_yuyv_frame_gives_what_its_rgb_conversion_gives() {
+        let yuyv = yuyv_fixture();
+        let mut converted = Vec::new();
+        yuyv_to_rgb8(&yuyv.data, yuyv.width, yuyv.height, &mut converted).unwrap();
+        let rgb = RawFrame {
+            format: PixelFormat::Rgb8,
+            data: converted,
+            ..yuyv.clone()
+        };
+        // At the frame's size (no resize), resized and centre-cropped, and JPEG-encoded.
+        for (width, height, encoding) in [
+            (64, 48, OutputEncoding::Rgb8),
+            (32, 24, OutputEncoding::Rgb8),
+            (20, 20, OutputEncoding::Rgb8),
+            (32, 16, OutputEncoding::Jpeg { quality: 85 }),
+        ] {
+            let mut from_yuyv = EncodedFrame::empty();
+            let mut from_rgb = EncodedFrame::empty();
+            let mut p = Preprocessor::new(width, height, encoding).unwrap();
+            p.apply(&yuyv, &mut from_yuyv).unwrap();
+            let mut q = Preprocessor::new(width, height, encoding).unwrap();
+            q.apply(&rgb, &mut from_rgb).unwrap();
+            assert_eq!(
+                from_yuyv.data, from_rgb.data,
+                "{width}x{height} {encoding:?}"
+            );
+            assert_eq!(
+                (from_yuyv.width, from_yuyv.height, from_yuyv.encoding),
+                (from_rgb.width, from_rgb.height, from_rgb.encoding)
+            );
+        }
+    }
+
+    #[test]
+    fn yuyv_frames_reuse_the_scratch_and_output_buffers() {
+        let yuyv = yuyv_fixture();
+        let mut p = Preprocessor::new(32, 24, OutputEncoding::Rgb8).unwrap();
+        let mut out = EncodedFrame::empty();
+        p.apply(&yuyv, &mut out).unwrap();
+        let buffers = (p.decoded.as_ptr(), p.decoded.capacity(), out.data.as_ptr());
+        for _ in 0..3 {
+            p.apply(&yuyv, &mut out).unwrap();
+            assert_eq!(
+                (p.decoded.as_ptr(), p.decoded.capacity(), out.data.as_ptr()),
+                buffers
+            );
+        }
+    }
+
+    #[test]
+    fn odd_width_and_short_yuyv_frames_are_corrupt() {
+        let mut p = Preprocessor::new(16, 16, OutputEncoding::Rgb8).unwrap();
+        let mut out = EncodedFrame::empty();
+        let odd = RawFrame {
+            width: 63,
+            data: vec![128; 63 * 48 * 2],
+            ..yuyv_fixture()
+        };
+        let e = p.apply(&odd, &mut out).unwrap_err();
+        assert!(
+            matches!(&e, CameraError::Corrupt(why) if why.contains("odd width 63")),
+            "{e}"
+        );
+        let short = RawFrame {
+            data: vec![128; 100],
+            ..yuyv_fixture()
+        };
+        assert!(matches!(
+            p.apply(&short, &mut out),
+            Err(CameraError::Corrupt(_))
+        ));
     }
 }

@@ -11,6 +11,10 @@ pub enum PixelFormat {
     Rgb8,
     /// A JPEG (MJPEG) frame as the device delivered it; passed through when its size already fits.
     Jpeg,
+    /// Packed YUYV 4:2:2 (YUY2), `width x height x 2` bytes: `Y0 U Y1 V` for each pair of pixels,
+    /// rows top to bottom, BT.601 limited range. What UVC cameras send uncompressed; the preprocessor
+    /// converts it to RGB8 ([`super::convert::yuyv_to_rgb8`]), so the width must be even.
+    Yuyv,
 }
 
 /// A frame as a source delivers it, before cropping, resizing and encoding.
