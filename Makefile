@@ -21,7 +21,7 @@ export ORT_DYLIB_PATH := $(ORT_LIB)
 help:
 	@echo "make demo   - the trained turntable policy on loopback: 10 episodes async+ccr, out/demo.png"
 	@echo "make test   - run every check and test"
-	@echo "make bench  - run the benchmarks (abp-server: batch latency per batch size)"
+	@echo "make bench  - run the benchmarks (batch latency, image decode, camera preprocessing, camera round trip, tick)"
 	@echo "make oracle - regenerate models/oracle and models/oracle-vision (checked by make test)"
 	@echo "make repr   - the representation tables (paper Tables 2 and 3) on $(DATA)"
 
@@ -107,7 +107,8 @@ deploy-check: ort venv $(DEPLOY_PY)/.ok
 test: ort venv lint check-oracle deploy-check test-rust test-python
 	@echo "make test: all checks passed"
 
-bench: ort
+bench: ort venv
+	$(CARGO) build --workspace --release --bins
 	$(CARGO) bench --workspace
 
 repr:

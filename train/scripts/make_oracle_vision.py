@@ -17,6 +17,10 @@ Only the `onnx` package is needed (no PyTorch). The output is byte-for-byte dete
 `make test` regenerates it into a temporary directory and compares it with the committed package.
 
 Usage: make_oracle_vision.py [--out DIR]   (default: models/oracle-vision next to train/)
+
+`--cameras K --width W --height H` writes a variant for benchmarks (never committed): K cameras of W x H
+(at least 112 x 16), the goal read from the top-left 112 x 16 of the first, so that a bench can send
+the paper's two 224 x 224 cameras through the real image path and still check the served points.
 """
 
 from __future__ import annotations
@@ -42,10 +46,20 @@ PRODUCER = "abp_train.make_oracle_vision"
 assert STRIPE_WIDTH * ACTION_DIM == IMAGE_WIDTH
 
 
-def encoder() -> onnx.ModelProto:
-    """state [B, 8, 7], images [B, 1, 3, 16, 112] -> target [B, 8, 7], goal read from the stripes."""
+def encoder(cameras: int = 1, width: int = IMAGE_WIDTH, height: int = IMAGE_HEIGHT) -> onnx.ModelProto:
+    """state [B, 8, 7], images [B, K, 3, H, W] -> target [B, 8, 7], goal read from the stripes of the
+    first camera's top-left 112 x 16."""
+    assert cameras >= 1 and width >= IMAGE_WIDTH and height >= IMAGE_HEIGHT
     lo, hi = STRIPE_CENTRE
-    inits = [
+    variant = (cameras, width, height) != (1, IMAGE_WIDTH, IMAGE_HEIGHT)
+    crop_inits = [
+        numpy_helper.from_array(np.array([0, 0, 0], dtype=np.int64), "crop_start"),
+        numpy_helper.from_array(np.array([1, IMAGE_HEIGHT, IMAGE_WIDTH], dtype=np.int64), "crop_end"),
+        numpy_helper.from_array(np.array([1, 3, 4], dtype=np.int64), "crop_axes"),
+    ]
+    crop = [helper.make_node("Slice", ["images", "crop_start", "crop_end", "crop_axes"], ["goal_image"])]
+    source = "goal_image" if variant else "images"
+    inits = (crop_inits if variant else []) + [
         # [B, 1, 3, H, W] -> [B, 3, H, 7, 16]: the width axis split into (stripe d, column in stripe).
         numpy_helper.from_array(
             np.array([-1, CHANNELS, IMAGE_HEIGHT, ACTION_DIM, STRIPE_WIDTH], dtype=np.int64), "stripe_shape"
@@ -57,7 +71,7 @@ def encoder() -> onnx.ModelProto:
         numpy_helper.from_array(np.array(1.0, dtype=np.float32), "one_level"),
     ]
     nodes = [
-        helper.make_node("Reshape", ["images", "stripe_shape"], ["stripes"]),
+        helper.make_node("Reshape", [source, "stripe_shape"], ["stripes"]),
         helper.make_node("Slice", ["stripes", "centre_start", "centre_end", "column_axis"], ["centres"]),
         # m_d in [0, 1], [B, 7]: the mean over the 8 centre columns, then the 16 rows, then the 3
         # channels. The same mean as one ReduceMean over axes (1, 2, 4), but that one sums the 384
@@ -68,9 +82,9 @@ def encoder() -> onnx.ModelProto:
         helper.make_node("Mul", ["level", "two"], ["level2"]),
         helper.make_node("Sub", ["level2", "one_level"], ["g"]),  # g = 2 m - 1 = goal / 2
     ]
-    images = helper.make_tensor_value_info(
-        "images", TensorProto.FLOAT, [BATCH, 1, CHANNELS, IMAGE_HEIGHT, IMAGE_WIDTH]
-    )
+    if variant:
+        nodes = crop + nodes
+    images = helper.make_tensor_value_info("images", TensorProto.FLOAT, [BATCH, cameras, CHANNELS, height, width])
     return oracle.ramp_encoder(
         "oracle_vision_encoder",
         [images],
@@ -82,11 +96,12 @@ def encoder() -> onnx.ModelProto:
     )
 
 
-def policy() -> dict:
-    """policy.json of DESIGN.md "Model package": the oracle's, with the camera in place of the extra."""
+def policy(cameras: int = 1, width: int = IMAGE_WIDTH, height: int = IMAGE_HEIGHT) -> dict:
+    """policy.json of DESIGN.md "Model package": the oracle's, with the camera(s) in place of the extra."""
     spec = oracle.policy()
     spec["name"] = "oracle-vision"
-    spec["observation"]["cameras"] = [{"name": CAMERA, "width": IMAGE_WIDTH, "height": IMAGE_HEIGHT}]
+    names = [CAMERA] + [f"cam{k}" for k in range(1, cameras)]
+    spec["observation"]["cameras"] = [{"name": n, "width": width, "height": height} for n in names]
     spec["observation"]["extras"] = []
     return spec
 
@@ -110,8 +125,12 @@ def main() -> None:
     parser.add_argument(
         "--out", type=Path, default=REPO / "models" / "oracle-vision", help="package directory to write"
     )
+    parser.add_argument("--cameras", type=int, default=1, help="cameras (a benchmark variant when not 1)")
+    parser.add_argument("--width", type=int, default=IMAGE_WIDTH, help="camera width, >= 112")
+    parser.add_argument("--height", type=int, default=IMAGE_HEIGHT, help="camera height, >= 16")
     args = parser.parse_args()
-    oracle.write_files(args.out, policy(), encoder(), oracle.velocity(), README)
+    shape = (args.cameras, args.width, args.height)
+    oracle.write_files(args.out, policy(*shape), encoder(*shape), oracle.velocity(), README)
     print(f"oracle-vision package written to {args.out}")
 
 
