@@ -230,6 +230,8 @@ pub struct Status {
     pub starved: u64,
     /// Reconnects.
     pub reconnects: u64,
+    /// Ticks held back for a missing or too old camera image.
+    pub stale_image_ticks: u64,
     /// Whether the link is up.
     pub connected: bool,
 }
@@ -238,7 +240,7 @@ impl std::fmt::Display for Status {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
         write!(
             f,
-            "t {:6.1} s  ticks {:6}  u {:5.1}  traj {:5}  inferences {:5}  rtt p50 {:6.1} ms  stale {:3}  starved {:4}  reconnects {:2}  {}",
+            "t {:6.1} s  ticks {:6}  u {:5.1}  traj {:5}  inferences {:5}  rtt p50 {:6.1} ms  stale {:3}  starved {:4}  reconnects {:2}  {}{}",
             self.elapsed_s,
             self.ticks,
             self.u,
@@ -248,6 +250,11 @@ impl std::fmt::Display for Status {
             self.stale,
             self.starved,
             self.reconnects,
+            if self.stale_image_ticks > 0 {
+                format!("stale images {:4}  ", self.stale_image_ticks)
+            } else {
+                String::new()
+            },
             if self.connected {
                 "link up"
             } else {
@@ -509,6 +516,7 @@ impl Session {
             stale: c.stale_responses.load(Ordering::Relaxed),
             starved: self.live.starved_ticks.load(Ordering::Relaxed),
             reconnects: c.reconnects.load(Ordering::Relaxed),
+            stale_image_ticks: self.images.stale_image_ticks.load(Ordering::Relaxed),
             connected: c.connected.load(Ordering::Relaxed),
         }
     }
