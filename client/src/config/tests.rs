@@ -5,9 +5,9 @@ use std::path::Path;
 use std::time::Duration;
 
 use super::*;
+use crate::camera::OutputEncoding;
 use crate::link::extras::Extras;
 use crate::merge::MergeSettings;
-use crate::camera::OutputEncoding;
 use crate::session::{CameraConfig, SessionConfig};
 use abp_piper::{AngleFactor, PiperConfig};
 
