@@ -1,7 +1,9 @@
 //! `replay:DIR[@FPS]`: a directory of PNG or JPEG frames played in file-name order at a fixed rate and
-//! looped, for tests, offline checks and audits of recorded runs. Frames are decoded once, when the
-//! source opens; a file that does not decode stays in the sequence and is reported as corrupt each
-//! time its turn comes, as a broken camera frame would be.
+//! looped, for tests, offline checks and audits of recorded runs. PNG frames are decoded once, when
+//! the source opens; JPEG frames are kept as files and delivered as MJPEG (decoded by the preprocessor,
+//! or passed through when they already have the model's size, as a camera's MJPEG would be). A file
+//! that does not decode stays in the sequence and is reported as corrupt each time its turn comes, as
+//! a broken camera frame would be. What the source holds in memory is bounded.
 
 use std::path::{Path, PathBuf};
 use std::time::{Duration, Instant};
@@ -10,8 +12,10 @@ use super::source::{CameraError, CameraSource, PixelFormat, RawFrame};
 
 /// Default replay rate, frames per second.
 pub const DEFAULT_REPLAY_FPS: f64 = 30.0;
-/// Most frames a replay directory may hold (they are kept decoded in memory).
+/// Most frames a replay directory may hold.
 pub const MAX_REPLAY_FRAMES: usize = 100_000;
+/// Most bytes a replay source keeps in memory (decoded PNGs plus JPEG files): 1 GiB.
+pub const MAX_REPLAY_BYTES: usize = 1 << 30;
 
 /// One entry of the sequence.
 #[derive(Debug)]
@@ -28,6 +32,39 @@ pub struct ReplaySource {
     entries: Vec<Entry>,
     next: usize,
     next_due: Option<Instant>,
+}
+
+/// One file as a frame: a JPEG as MJPEG (its size read from its header), anything else decoded to RGB8.
+fn load(path: &Path, bytes: Vec<u8>) -> Entry {
+    let corrupt = |e: &dyn std::fmt::Display| Entry::Corrupt(format!("{}: {e}", path.display()));
+    let format = match image::guess_format(&bytes) {
+        Ok(f) => f,
+        Err(e) => return corrupt(&e),
+    };
+    if format == image::ImageFormat::Jpeg {
+        let reader = image::ImageReader::with_format(std::io::Cursor::new(&bytes), format);
+        return match reader.into_dimensions() {
+            Ok((width, height)) => Entry::Frame(RawFrame {
+                width,
+                height,
+                format: PixelFormat::Jpeg,
+                data: bytes,
+            }),
+            Err(e) => corrupt(&e),
+        };
+    }
+    match image::load_from_memory_with_format(&bytes, format) {
+        Ok(img) => {
+            let img = img.into_rgb8();
+            Entry::Frame(RawFrame {
+                width: img.width(),
+                height: img.height(),
+                format: PixelFormat::Rgb8,
+                data: img.into_raw(),
+            })
+        }
+        Err(e) => corrupt(&e),
+    }
 }
 
 impl ReplaySource {
@@ -87,23 +124,26 @@ impl ReplaySource {
             });
         }
         let mut entries = Vec::with_capacity(files.len());
+        let mut held = 0usize;
         for path in files {
             let bytes = std::fs::read(&path).map_err(|cause| CameraError::Read {
                 path: path.clone(),
                 cause,
             })?;
-            entries.push(match image::load_from_memory(&bytes) {
-                Ok(img) => {
-                    let img = img.into_rgb8();
-                    Entry::Frame(RawFrame {
-                        width: img.width(),
-                        height: img.height(),
-                        format: PixelFormat::Rgb8,
-                        data: img.into_raw(),
-                    })
+            let entry = load(&path, bytes);
+            if let Entry::Frame(f) = &entry {
+                held = held.saturating_add(f.data.len());
+                if held > MAX_REPLAY_BYTES {
+                    return Err(CameraError::Open {
+                        source_name,
+                        reason: format!(
+                            "its frames take more than {} MiB in memory; replay a shorter or smaller sequence",
+                            MAX_REPLAY_BYTES >> 20
+                        ),
+                    });
                 }
-                Err(e) => Entry::Corrupt(format!("{}: {e}", path.display())),
-            });
+            }
+            entries.push(entry);
         }
         Ok(Self {
             dir: dir.to_owned(),
@@ -193,6 +233,28 @@ mod tests {
         }
         assert_eq!(seen, [1, 2, 0, 1, 2, 0]);
         assert!(source.describe().ends_with("@1000"));
+    }
+
+    #[test]
+    fn jpeg_files_are_delivered_as_mjpeg_byte_for_byte() {
+        let dir = tempfile::tempdir().unwrap();
+        let img = image::RgbImage::from_pixel(16, 8, image::Rgb([90, 120, 150]));
+        img.save(dir.path().join("f.jpg")).unwrap();
+        let bytes = std::fs::read(dir.path().join("f.jpg")).unwrap();
+        // A JPEG cut off inside its header is reported as corrupt in its turn.
+        std::fs::write(dir.path().join("g.jpg"), &bytes[..bytes.len() / 2]).unwrap();
+        let mut source = ReplaySource::open(dir.path(), 1000.0).unwrap();
+        let mut frame = RawFrame::empty();
+        source.next_frame(&mut frame).unwrap();
+        assert_eq!(
+            (frame.width, frame.height, frame.format),
+            (16, 8, PixelFormat::Jpeg)
+        );
+        assert_eq!(frame.data, bytes);
+        match source.next_frame(&mut frame) {
+            Err(CameraError::Corrupt(why)) => assert!(why.contains("g.jpg"), "{why}"),
+            other => panic!("{other:?}"),
+        }
     }
 
     #[test]
