@@ -16,20 +16,27 @@
 
 use std::collections::BTreeMap;
 use std::path::PathBuf;
+use std::sync::Arc;
 use std::time::Duration;
 
 use serde::Serialize;
 
+use super::camera::{DEFAULT_SIM_CAMERA_FPS, SimCamera};
 use super::episode::{
     DEFAULT_RATE_HZ, EPISODE_TIMEOUT_S, EpisodeConfig, EpisodeEnd, EpisodeReport, Summary,
     derive_seed, episode_scene,
 };
-use super::robot::TurntableRobot;
-use super::scene::{BLOCK_EXTRA_NAME, Outcome, SceneError};
+use super::render::CameraView;
+use super::robot::{SceneMonitor, TurntableRobot};
+use super::scene::{BLOCK_EXTRA_NAME, Outcome, SceneConfig, SceneError};
+use abp_client::OpenedCamera;
 use abp_client::control::ExecutionMode;
 use abp_client::link::extras::{Extras, ExtrasSchedule};
+use abp_client::link::spec::ModelSpec;
+use abp_client::link::transport::ServerPool;
 use abp_client::merge::{MergeMode, MergeSettings};
 use abp_client::report::RunReport;
+use abp_client::session::fetch_spec_with_retry;
 use abp_client::session::{ClientError, DEFAULT_STARTUP_TIMEOUT, Session, SessionConfig};
 use abp_robot::RobotError;
 use abp_robot::sim::SimArm;
@@ -64,6 +71,38 @@ pub enum EvalError {
     Client(#[from] ClientError),
 }
 
+/// The simulator's cameras for the model's: each camera of the spec named like a camera of the scene
+/// (`front`, `side`) renders that view at the spec's size.
+///
+/// # Errors
+/// [`EvalError::Config`] for a model camera the scene has no view for.
+fn sim_cameras(
+    spec: &ModelSpec,
+    monitor: &SceneMonitor,
+    scene: &SceneConfig,
+    fps: f64,
+) -> Result<Vec<OpenedCamera>, EvalError> {
+    spec.cameras
+        .iter()
+        .map(|c| {
+            let mut view = match c.name.as_str() {
+                "front" => CameraView::front(c.width, c.height),
+                "side" => CameraView::side(c.width, c.height),
+                other => {
+                    return Err(EvalError::Config(format!(
+                        "model {} sees camera `{other}`; the simulator renders `front` and `side`",
+                        spec.name
+                    )));
+                }
+            };
+            view.name.clone_from(&c.name);
+            let camera = SimCamera::new(monitor.clone(), scene, view, fps)
+                .map_err(|e| EvalError::Config(e.to_string()))?;
+            Ok(camera.opened(&c.name))
+        })
+        .collect()
+}
+
 /// Settings of an evaluation.
 #[derive(Debug, Clone, PartialEq)]
 pub struct EvalConfig {
@@ -89,6 +128,8 @@ pub struct EvalConfig {
     pub steps: Option<u32>,
     /// How long each session waits for the server at start-up.
     pub startup_timeout: Duration,
+    /// Rate of the rendered cameras of a vision model, frames per second.
+    pub camera_fps: f64,
 }
 
 impl EvalConfig {
@@ -107,6 +148,7 @@ impl EvalConfig {
             execute_horizon: None,
             steps: None,
             startup_timeout: DEFAULT_STARTUP_TIMEOUT,
+            camera_fps: DEFAULT_SIM_CAMERA_FPS,
         }
     }
 
@@ -404,7 +446,7 @@ pub struct EvalReport {
 fn session_config(
     config: &EvalConfig,
     seed: u64,
-    block: &[f32],
+    block: Option<&[f32]>,
     csv: Option<PathBuf>,
 ) -> SessionConfig {
     SessionConfig {
@@ -415,7 +457,9 @@ fn session_config(
         // The loop ends by itself at the task timeout; success or a collision stops it earlier.
         duration: Some(Duration::from_secs_f64(config.timeout_s)),
         extras: ExtrasSchedule::new(
-            Extras::from([(BLOCK_EXTRA_NAME.to_owned(), block.to_vec())]),
+            block
+                .map(|b| Extras::from([(BLOCK_EXTRA_NAME.to_owned(), b.to_vec())]))
+                .unwrap_or_default(),
             vec![],
         ),
         record_csv: csv,
@@ -450,9 +494,22 @@ pub async fn run_episode(
     let arm = SimArm::piper(arm_config)?;
     let (robot, monitor) = TurntableRobot::new(arm, episode_scene(&task, seed)?);
     let start_block = monitor.latest().block;
-    let session = Session::start(
-        session_config(config, seed, &start_block, csv.clone()),
-        Box::new(robot),
+    // What the model sees decides what the episode gives it: the privileged `block` extra, the
+    // rendered cameras, or both.
+    let servers = Arc::new(ServerPool::plaintext(&config.server).map_err(ClientError::from)?);
+    let (spec, _) = fetch_spec_with_retry(&servers, config.startup_timeout).await?;
+    let takes_block = spec.extras.iter().any(|e| e.name == BLOCK_EXTRA_NAME);
+    let cameras = sim_cameras(&spec, &monitor, &task.scene, config.camera_fps)?;
+    let session = Session::start_with_cameras(
+        session_config(
+            config,
+            seed,
+            takes_block.then_some(&start_block[..]),
+            csv.clone(),
+        ),
+        servers,
+        move |_clock| Ok(Box::new(robot)),
+        cameras,
     )
     .await?;
     let mut ticker = tokio::time::interval(Duration::from_secs_f64(task.dt_s()));
@@ -464,7 +521,9 @@ pub async fn run_episode(
             session.stop();
             break;
         }
-        session.set_extra(BLOCK_EXTRA_NAME, scene.block.to_vec())?;
+        if takes_block {
+            session.set_extra(BLOCK_EXTRA_NAME, scene.block.to_vec())?;
+        }
     }
     let run = session.finish().await?;
     let scene = monitor.latest();
@@ -532,6 +591,58 @@ pub async fn run_eval(
 #[cfg(test)]
 mod tests {
     use super::*;
+    use abp_client::camera::source::{PixelFormat, RawFrame};
+
+    fn spec_with_cameras(cameras: &[(&str, u32, u32)]) -> ModelSpec {
+        let mut wire = abp_client::link::spec::oracle_wire_spec();
+        let observation = wire.observation.as_mut().unwrap();
+        observation.cameras = cameras
+            .iter()
+            .map(|&(name, width, height)| abp_proto::v1::CameraSpec {
+                name: name.to_owned(),
+                width,
+                height,
+            })
+            .collect();
+        ModelSpec::from_wire(wire).unwrap()
+    }
+
+    #[test]
+    fn a_vision_model_gets_the_rendered_views_at_its_size() {
+        let task = EpisodeConfig::with_rps(0.1);
+        let arm = SimArm::piper(task.arm.clone()).unwrap();
+        let (_robot, monitor) = TurntableRobot::new(arm, episode_scene(&task, 1).unwrap());
+        let spec = spec_with_cameras(&[("side", 64, 48), ("front", 96, 96)]);
+        let mut cameras = sim_cameras(&spec, &monitor, &task.scene, 500.0).unwrap();
+        let names: Vec<&str> = cameras.iter().map(|c| c.name.as_str()).collect();
+        assert_eq!(names, ["side", "front"]);
+        let mut frame = RawFrame::empty();
+        cameras[0].source.next_frame(&mut frame).unwrap();
+        assert_eq!(
+            (frame.width, frame.height, frame.format),
+            (64, 48, PixelFormat::Rgb8)
+        );
+        assert!(cameras[1].source.describe().contains("front 96x96"));
+        // No cameras for a model without them; a camera the scene has no view for is refused by name.
+        assert!(
+            sim_cameras(&spec_with_cameras(&[]), &monitor, &task.scene, 30.0)
+                .unwrap()
+                .is_empty()
+        );
+        let e = sim_cameras(
+            &spec_with_cameras(&[("wrist", 96, 96)]),
+            &monitor,
+            &task.scene,
+            30.0,
+        )
+        .err()
+        .unwrap()
+        .to_string();
+        assert!(
+            e.contains("camera `wrist`") && e.contains("`front` and `side`"),
+            "{e}"
+        );
+    }
 
     #[test]
     fn median_of_odd_even_and_empty() {

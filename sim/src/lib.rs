@@ -23,7 +23,13 @@
 //! - [`eval`]: a served policy on the task through the real client session, episode after episode,
 //!   with the task figures (success rate, completion time) and the run figures (round trip, boundary
 //!   jump, ZCR, acceleration p95); `abp-sim eval` and `make demo` run it;
-//! - [`plot`]: a PNG of a run's joint trajectories with the chunk switches marked.
+//! - [`plot`]: a PNG of a run's joint trajectories with the chunk switches marked;
+//! - [`render`]: a deterministic software renderer of the scene (table, turntable, block, arm and
+//!   gripper) as the task's two fixed third-person cameras see it, RGB8 on the CPU; `abp-sim render`
+//!   writes PNGs of an expert episode.
+//! - [`camera`]: the rendered cameras as the client's `sim` camera source ([`camera::SimCamera`]), so a
+//!   vision policy sees the task through the client's camera path; `abp-sim eval` gives a model with
+//!   cameras named `front` and `side` these views at the model's size.
 //!
 //! Observation and action: the state is the arm's measured 6 joints (rad) and gripper aperture [0, 1];
 //! the action is the commanded 6 joints and aperture; the block reaches the policy as the extra tensor
@@ -52,11 +58,13 @@
 //! `monitor.latest().outcome != Outcome::Running` or the timeout. [`episode::run_episode_with`] is the
 //! reference loop (the expert in place of the policy).
 
+pub mod camera;
 pub mod episode;
 pub mod eval;
 pub mod expert;
 pub mod kinematics;
 pub mod plot;
 pub mod recording;
+pub mod render;
 pub mod robot;
 pub mod scene;

@@ -8,8 +8,11 @@
 //!   [--seed S] [--report FILE.json] [--plot FILE.png] [--record-dir DIR]` runs a served policy on the
 //!   task through the real client (see `abp_sim::eval`) and prints the success rate,
 //!   completion time, round trip, boundary jump, velocity ZCR and acceleration p95.
+//! - `abp-sim render --out DIR [--size N] [--seed S]` runs one scripted-expert episode on the dynamic
+//!   turntable and writes what the two fixed cameras see at its start, approach and lift as PNGs
+//!   (`DIR/{front,side}_{start,approach,lift}.png`) and all six in one grid, `DIR/views.png`.
 //!
-//! All show a progress bar and end with the success rate and completion times.
+//! The episode commands show a progress bar and end with the success rate and completion times.
 
 use std::path::PathBuf;
 use std::process::ExitCode;
@@ -21,12 +24,23 @@ use abp_sim::episode::{
     DEFAULT_RATE_HZ, EPISODE_TIMEOUT_S, EpisodeConfig, EpisodeReport, Summary, run_expert_episode,
 };
 use abp_sim::eval::{EvalConfig, EvalEnd, run_eval};
+use abp_sim::expert::Phase;
+use abp_sim::kinematics::PiperKinematics;
 use abp_sim::plot::{TickSeries, plot_trajectories};
 use abp_sim::recording::{RecordingError, RecordingMeta, RecordingWriter};
+use abp_sim::render::strip::tile_rgb;
+use abp_sim::render::{CameraView, Renderer, episode_views};
 use abp_sim::scene::DYNAMIC_TURNTABLE_RPS;
 use anyhow::{Context, Result, anyhow, bail};
 use clap::{Args, Parser, Subcommand};
 use indicatif::{ProgressBar, ProgressStyle};
+
+/// Side of each view `abp-sim render` draws by default, pixels (the paper's camera input size).
+const RENDER_DEFAULT_SIDE_PX: u32 = 224;
+/// Gap between the frames of `views.png`, pixels.
+const STRIP_GAP_PX: u32 = 4;
+/// Colour of that gap.
+const STRIP_GAP_RGB: [u8; 3] = [255, 255, 255];
 
 /// Progress bar layout.
 const PROGRESS_TEMPLATE: &str =
@@ -54,6 +68,24 @@ enum Command {
     Expert(TaskArgs),
     /// Run a served policy on the task through the real client and report task and run figures.
     Eval(EvalArgs),
+    /// Render both cameras at three moments of one expert episode (start, approach, lift) to PNGs.
+    Render(RenderArgs),
+}
+
+#[derive(Debug, Args)]
+struct RenderArgs {
+    /// Output directory (created if missing).
+    #[arg(long)]
+    out: PathBuf,
+    /// Side of each (square) view, pixels.
+    #[arg(long, default_value_t = RENDER_DEFAULT_SIDE_PX)]
+    size: u32,
+    /// Seed of the episode (block start and arm noise).
+    #[arg(long, default_value_t = 0)]
+    seed: u64,
+    /// Turntable speed in revolutions per second.
+    #[arg(long, default_value_t = DYNAMIC_TURNTABLE_RPS)]
+    turntable_rps: f64,
 }
 
 #[derive(Debug, Args)]
@@ -78,6 +110,9 @@ struct EvalArgs {
     /// How long each episode waits for the server at start-up, seconds.
     #[arg(long, default_value_t = 10.0)]
     startup_timeout_s: f64,
+    /// Rate of the rendered cameras of a vision model (cameras `front`, `side`), frames per second.
+    #[arg(long, default_value_t = abp_sim::camera::DEFAULT_SIM_CAMERA_FPS)]
+    camera_fps: f64,
     /// Write the full report (settings, summary, every episode's run report) as JSON here.
     #[arg(long)]
     report: Option<PathBuf>,
@@ -186,6 +221,7 @@ fn main() -> ExitCode {
 fn run_cli(cli: Cli) -> Result<()> {
     match cli.command {
         Command::Eval(args) => eval(&args)?,
+        Command::Render(args) => render(&args)?,
         Command::Expert(task) => {
             let config = task.config()?;
             let reports = run(&task, &config, |_| Ok(()))?;
@@ -259,6 +295,7 @@ fn eval(args: &EvalArgs) -> Result<()> {
         execute_horizon: args.execute_horizon,
         steps: args.steps,
         startup_timeout: std::time::Duration::from_secs_f64(args.startup_timeout_s),
+        camera_fps: args.camera_fps,
     };
     if let Some(dir) = &args.record_dir {
         std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
@@ -343,4 +380,93 @@ fn eval(args: &EvalArgs) -> Result<()> {
         );
     }
     Ok(())
+}
+
+/// The ticks `abp-sim render` draws: the first, the last tick of the descent (the open gripper
+/// around the block, just before it closes) and the last (the block lifted). An episode that never
+/// descends shows its middle tick as the approach.
+fn render_moments(phases: &[Phase]) -> [(&'static str, usize); 3] {
+    let last = phases.len().saturating_sub(1);
+    let approach = phases
+        .iter()
+        .position(|p| *p == Phase::Close)
+        .map(|k| k.saturating_sub(1))
+        .unwrap_or(last / 2);
+    [("start", 0), ("approach", approach), ("lift", last)]
+}
+
+fn render(args: &RenderArgs) -> Result<()> {
+    let config = EpisodeConfig::with_rps(args.turntable_rps);
+    config.validate().context("invalid task settings")?;
+    let views = [
+        CameraView::front(args.size, args.size),
+        CameraView::side(args.size, args.size),
+    ];
+    for view in &views {
+        view.validate().context("--size")?;
+    }
+    let outcome = run_expert_episode(&config, args.seed)
+        .with_context(|| format!("episode seed {}", args.seed))?;
+    if !outcome.report.success() {
+        tracing::warn!(seed = args.seed, end = ?outcome.report.end, "expert episode failed");
+    }
+    let scene_views = episode_views(&config.scene, &outcome.steps);
+    let phases: Vec<Phase> = outcome.steps.iter().map(|s| s.phase).collect();
+    let moments = render_moments(&phases);
+    std::fs::create_dir_all(&args.out)
+        .with_context(|| format!("creating {}", args.out.display()))?;
+    let mut renderer = Renderer::new(&config.scene, PiperKinematics::piper());
+    let mut frames = Vec::with_capacity(views.len() * moments.len());
+    for view in &views {
+        for (moment, tick) in moments {
+            let scene = scene_views
+                .get(tick)
+                .ok_or_else(|| anyhow!("the episode has no tick {tick}"))?;
+            let mut rgb = Vec::new();
+            renderer
+                .render(view, scene, &mut rgb)
+                .with_context(|| format!("rendering {} at {moment}", view.name))?;
+            let path = args.out.join(format!("{}_{moment}.png", view.name));
+            save_png(&path, &rgb, args.size, args.size)?;
+            frames.push(rgb);
+        }
+    }
+    let refs: Vec<&[u8]> = frames.iter().map(Vec::as_slice).collect();
+    let (w, h, grid) = tile_rgb(
+        &refs,
+        args.size,
+        args.size,
+        moments.len(),
+        STRIP_GAP_PX,
+        STRIP_GAP_RGB,
+    )
+    .ok_or_else(|| anyhow!("cannot tile the frames"))?;
+    let strip = args.out.join("views.png");
+    save_png(&strip, &grid, w, h)?;
+    let times: Vec<String> = moments
+        .iter()
+        .map(|(m, k)| format!("{m} t = {:.2} s", outcome.steps[*k].time_s))
+        .collect();
+    println!(
+        "episode seed {} ({:?}, {} ticks): {}",
+        args.seed,
+        outcome.report.end,
+        outcome.steps.len(),
+        times.join(", ")
+    );
+    println!(
+        "wrote {} views of {}x{} px to {} (rows: front, side; columns: start, approach, lift in {})",
+        frames.len(),
+        args.size,
+        args.size,
+        args.out.display(),
+        strip.display()
+    );
+    Ok(())
+}
+
+/// Writes packed RGB8 as a PNG.
+fn save_png(path: &std::path::Path, rgb: &[u8], width: u32, height: u32) -> Result<()> {
+    image::save_buffer(path, rgb, width, height, image::ExtendedColorType::Rgb8)
+        .with_context(|| format!("writing {}", path.display()))
 }

@@ -12,6 +12,7 @@ use std::time::Duration;
 
 use arc_swap::ArcSwap;
 
+use super::kinematics::NUM_JOINTS;
 use super::scene::{BLOCK_EXTRA_DIM, Outcome, TurntableScene};
 use abp_robot::{Robot, RobotError, RobotProfile};
 
@@ -30,6 +31,14 @@ pub struct SceneSnapshot {
     pub completion_time_s: Option<f64>,
     /// Grasps tried so far.
     pub grasp_attempts: u32,
+    /// The measured joints (rad) and gripper aperture of the tick, what the cameras draw the arm from
+    /// (the rest pose before the first tick).
+    pub measured: [f64; NUM_JOINTS + 1],
+    /// Turntable angle at the tick, rad (`2π·rps·t`).
+    pub turntable_angle_rad: f64,
+    /// Block yaw, rad: on the turntable it turns with it (its polar angle about the centre); held, it
+    /// keeps the yaw it had when it was picked up.
+    pub block_yaw_rad: f64,
 }
 
 /// A cheap, cloneable, lock-free view of the newest [`SceneSnapshot`].
@@ -55,7 +64,9 @@ pub struct TurntableRobot<R: Robot> {
 impl<R: Robot> TurntableRobot<R> {
     /// Wraps `inner` with `scene`; the monitor starts with the block's pose at t = 0.
     pub fn new(inner: R, scene: TurntableScene) -> (Self, SceneMonitor) {
-        let latest = Arc::new(ArcSwap::from_pointee(snapshot(&scene, None)));
+        // Until the first tick the arm is drawn at the Piper's rest pose (all zeros).
+        let rest = [0.0; NUM_JOINTS + 1];
+        let latest = Arc::new(ArcSwap::from_pointee(snapshot(&scene, None, rest, None)));
         let monitor = SceneMonitor {
             latest: Arc::clone(&latest),
         };
@@ -80,12 +91,28 @@ impl<R: Robot> TurntableRobot<R> {
     }
 }
 
-fn snapshot(scene: &TurntableScene, time_s: Option<f64>) -> SceneSnapshot {
+fn snapshot(
+    scene: &TurntableScene,
+    time_s: Option<f64>,
+    measured: [f64; NUM_JOINTS + 1],
+    previous: Option<&SceneSnapshot>,
+) -> SceneSnapshot {
     let last = scene.last_state();
+    let held = last.is_some_and(|s| s.held);
+    let c = scene.config().turntable_center_m;
+    let block = scene.block_extra();
+    let polar = (f64::from(block[1]) - c[1]).atan2(f64::from(block[0]) - c[0]);
+    let block_yaw_rad = match previous {
+        Some(p) if held => p.block_yaw_rad,
+        _ => polar,
+    };
     SceneSnapshot {
+        measured,
+        turntable_angle_rad: scene.config().omega_rad_s() * time_s.unwrap_or(0.0),
+        block_yaw_rad,
         time_s,
-        block: scene.block_extra(),
-        held: last.is_some_and(|s| s.held),
+        block,
+        held,
         outcome: scene.outcome(),
         completion_time_s: scene.completion_time_s(),
         grasp_attempts: last.map_or(0, |s| s.grasp_attempts),
@@ -109,8 +136,13 @@ impl<R: Robot> Robot for TurntableRobot<R> {
             .scene
             .step(now, state)
             .map_err(|e| RobotError::Fault(format!("turntable scene: {e}")))?;
-        self.latest
-            .store(Arc::new(snapshot(&self.scene, Some(stepped.time_s))));
+        let mut measured = [0.0; NUM_JOINTS + 1];
+        for (m, v) in measured.iter_mut().zip(state.iter()) {
+            *m = *v;
+        }
+        let previous = self.latest.load();
+        let next = snapshot(&self.scene, Some(stepped.time_s), measured, Some(&previous));
+        self.latest.store(Arc::new(next));
         Ok(())
     }
 

@@ -1,0 +1,179 @@
+//! The simulator's cameras as the client's `sim` camera source: each camera renders the newest scene
+//! snapshot (the arm as measured at the last control tick, the block, the turntable) at a fixed rate,
+//! on the capture thread the client gives it, so a vision policy sees the simulated task through the
+//! same path as a USB camera (crop, resize, JPEG, send, server decode).
+//!
+//! The frame shows the scene as of the last control tick before the render; the client stamps it with
+//! its capture time, so the image age it reports includes up to one tick of scene staleness, as a real
+//! camera's exposure and readout would add.
+
+use std::time::{Duration, Instant};
+
+use abp_client::OpenedCamera;
+use abp_client::camera::source::{CameraError, CameraSource, PixelFormat, RawFrame};
+
+use super::kinematics::{NUM_JOINTS, PiperKinematics};
+use super::render::{CameraView, Renderer, SceneView};
+use super::robot::SceneMonitor;
+use super::scene::SceneConfig;
+
+/// Default camera rate, frames per second (the paper's RealSense colour streams run at 30).
+pub const DEFAULT_SIM_CAMERA_FPS: f64 = 30.0;
+
+/// One simulated camera.
+pub struct SimCamera {
+    monitor: SceneMonitor,
+    renderer: Renderer,
+    view: CameraView,
+    period: Duration,
+    start: Option<Instant>,
+    frames: u32,
+}
+
+impl std::fmt::Debug for SimCamera {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("SimCamera")
+            .field("view", &self.view)
+            .field("period", &self.period)
+            .finish_non_exhaustive()
+    }
+}
+
+impl SimCamera {
+    /// A camera seeing `view` of the scene `monitor` publishes, at `fps` frames per second.
+    ///
+    /// # Errors
+    /// [`CameraError::Config`] for a view that does not validate or a rate outside (0, 1000].
+    pub fn new(
+        monitor: SceneMonitor,
+        scene: &SceneConfig,
+        view: CameraView,
+        fps: f64,
+    ) -> Result<Self, CameraError> {
+        view.validate()
+            .map_err(|e| CameraError::Config(format!("sim camera `{}`: {e}", view.name)))?;
+        if !(fps.is_finite() && fps > 0.0 && fps <= 1000.0) {
+            return Err(CameraError::Config(format!(
+                "sim camera `{}`: rate {fps} must be in (0, 1000] frames per second",
+                view.name
+            )));
+        }
+        Ok(Self {
+            monitor,
+            renderer: Renderer::new(scene, PiperKinematics::piper()),
+            view,
+            period: Duration::from_secs_f64(1.0 / fps),
+            start: None,
+            frames: 0,
+        })
+    }
+
+    /// The camera as a source the client session opens, named `name` (the model's camera name).
+    pub fn opened(self, name: &str) -> OpenedCamera {
+        OpenedCamera {
+            name: name.to_owned(),
+            source: Box::new(self),
+        }
+    }
+}
+
+/// The renderer's view of a scene snapshot.
+fn scene_view(s: &super::robot::SceneSnapshot) -> SceneView {
+    let mut joints_rad = [0.0; NUM_JOINTS];
+    joints_rad.copy_from_slice(&s.measured[..NUM_JOINTS]);
+    SceneView {
+        joints_rad,
+        gripper_aperture: s.measured[NUM_JOINTS],
+        block_position_m: [
+            f64::from(s.block[0]),
+            f64::from(s.block[1]),
+            f64::from(s.block[2]),
+        ],
+        block_yaw_rad: s.block_yaw_rad,
+        turntable_angle_rad: s.turntable_angle_rad,
+    }
+}
+
+impl CameraSource for SimCamera {
+    fn describe(&self) -> String {
+        format!(
+            "sim:{} {}x{} @ {:.0} fps",
+            self.view.name,
+            self.view.width,
+            self.view.height,
+            1.0 / self.period.as_secs_f64()
+        )
+    }
+
+    /// Waits for the next frame time (a fixed rate from the first call), then renders the newest
+    /// scene snapshot.
+    fn next_frame(&mut self, frame: &mut RawFrame) -> Result<(), CameraError> {
+        let start = *self.start.get_or_insert_with(Instant::now);
+        let due = start + self.period * self.frames;
+        std::thread::sleep(due.saturating_duration_since(Instant::now()));
+        self.frames = self.frames.saturating_add(1);
+        let scene = scene_view(&self.monitor.latest());
+        self.renderer
+            .render(&self.view, &scene, &mut frame.data)
+            .map_err(|e| CameraError::Corrupt(format!("rendering: {e}")))?;
+        frame.width = self.view.width;
+        frame.height = self.view.height;
+        frame.format = PixelFormat::Rgb8;
+        Ok(())
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::episode::{EpisodeConfig, episode_scene};
+    use crate::robot::TurntableRobot;
+    use abp_robot::Robot;
+    use abp_robot::sim::SimArm;
+
+    #[test]
+    fn renders_the_newest_scene_at_its_rate() {
+        let task = EpisodeConfig::with_rps(crate::scene::DYNAMIC_TURNTABLE_RPS);
+        let arm = SimArm::piper(task.arm.clone()).unwrap();
+        let (mut robot, monitor) = TurntableRobot::new(arm, episode_scene(&task, 3).unwrap());
+        let mut cam =
+            SimCamera::new(monitor, &task.scene, CameraView::front(96, 96), 200.0).unwrap();
+        assert!(cam.describe().starts_with("sim:"), "{}", cam.describe());
+        let mut frame = RawFrame::empty();
+        let t0 = Instant::now();
+        cam.next_frame(&mut frame).unwrap();
+        assert_eq!(
+            (frame.width, frame.height, frame.format),
+            (96, 96, PixelFormat::Rgb8)
+        );
+        assert_eq!(frame.data.len(), 96 * 96 * 3);
+        let before = frame.data.clone();
+        // The turntable turns: two seconds later the block has moved, and so has the picture.
+        let mut state = [0.0; 7];
+        robot
+            .read_state(Duration::from_secs(2), &mut state)
+            .unwrap();
+        for _ in 0..4 {
+            cam.next_frame(&mut frame).unwrap();
+        }
+        assert_ne!(frame.data, before, "the picture did not follow the scene");
+        // Five frames at 200 fps take at least four periods.
+        assert!(
+            t0.elapsed() >= Duration::from_millis(20),
+            "{:?}",
+            t0.elapsed()
+        );
+    }
+
+    #[test]
+    fn refuses_bad_rates() {
+        let task = EpisodeConfig::with_rps(crate::scene::DYNAMIC_TURNTABLE_RPS);
+        let arm = SimArm::piper(task.arm.clone()).unwrap();
+        let (_robot, monitor) = TurntableRobot::new(arm, episode_scene(&task, 3).unwrap());
+        for fps in [0.0, -1.0, f64::NAN, 5000.0] {
+            let e = SimCamera::new(monitor.clone(), &task.scene, CameraView::side(96, 96), fps)
+                .unwrap_err();
+            assert!(e.to_string().contains("rate"), "{e}");
+        }
+    }
+}
