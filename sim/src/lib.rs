@@ -27,6 +27,8 @@
 //! - [`render`]: a deterministic software renderer of the scene (table, turntable, block, arm and
 //!   gripper) as the task's two fixed third-person cameras see it, RGB8 on the CPU; `abp-sim render`
 //!   writes PNGs of an expert episode.
+//! - [`frames`]: the rendered frames of recorded episodes (`abp-sim record --cameras front,side`), JPEG
+//!   per tick and camera, read by `train/` as the episode's images;
 //! - [`camera`]: the rendered cameras as the client's `sim` camera source ([`camera::SimCamera`]), so a
 //!   vision policy sees the task through the client's camera path; `abp-sim eval` gives a model with
 //!   cameras named `front` and `side` these views at the model's size.
@@ -62,6 +64,7 @@ pub mod camera;
 pub mod episode;
 pub mod eval;
 pub mod expert;
+pub mod frames;
 pub mod kinematics;
 pub mod plot;
 pub mod recording;

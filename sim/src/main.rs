@@ -157,6 +157,25 @@ struct RecordArgs {
     /// Replace episode files already in the output directory.
     #[arg(long)]
     overwrite: bool,
+    /// Cameras whose frames to record with each episode, comma-separated (`front`, `side`); none by
+    /// default (state and the block extra only).
+    #[arg(long, value_delimiter = ',', value_name = "NAME,...")]
+    cameras: Vec<String>,
+    /// Side of the recorded square frames, pixels.
+    #[arg(long, default_value_t = 96)]
+    camera_size: u32,
+    /// JPEG quality of the recorded frames.
+    #[arg(long, default_value_t = abp_sim::frames::DEFAULT_FRAME_QUALITY)]
+    frame_quality: u8,
+}
+
+/// The scene's camera `name` at `side` x `side` pixels.
+fn recording_view(name: &str, side: u32) -> Result<abp_sim::render::CameraView> {
+    match name {
+        "front" => Ok(abp_sim::render::CameraView::front(side, side)),
+        "side" => Ok(abp_sim::render::CameraView::side(side, side)),
+        other => bail!("--cameras: the scene has cameras `front` and `side`, not `{other}`"),
+    }
 }
 
 impl TaskArgs {
@@ -243,6 +262,17 @@ fn run_cli(cli: Cli) -> Result<()> {
                     other => anyhow::Error::new(other).context("cannot start the recording"),
                 },
             )?;
+            if !args.cameras.is_empty() {
+                let views = args
+                    .cameras
+                    .iter()
+                    .map(|name| recording_view(name, args.camera_size))
+                    .collect::<Result<Vec<_>>>()?;
+                let frames =
+                    abp_sim::frames::FrameRecorder::new(&config.scene, views, args.frame_quality)
+                        .context("--cameras")?;
+                writer = writer.with_frames(frames)?;
+            }
             let keep_failures = args.keep_failures;
             let reports = run(&args.task, &config, |outcome| {
                 if keep_failures || outcome.report.success() {

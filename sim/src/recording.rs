@@ -20,6 +20,7 @@ use serde::Serialize;
 
 use super::episode::{EpisodeConfig, EpisodeOutcome, Summary};
 use super::expert::ACTION_DIM;
+use super::frames::{CameraMeta, FrameError, FrameRecorder, FrameSlot};
 use super::scene::{BLOCK_EXTRA_DIM, BLOCK_EXTRA_NAME};
 
 /// `meta.json` `format` value of the simulator's recordings.
@@ -56,6 +57,9 @@ pub enum RecordingError {
     /// The directory already holds episodes and overwriting was not asked for.
     #[error("{0} already holds episode files")]
     NotEmpty(PathBuf),
+    /// Camera frames could not be rendered or written.
+    #[error(transparent)]
+    Frames(#[from] FrameError),
 }
 
 /// One extra observation tensor in `meta.json`.
@@ -107,6 +111,9 @@ pub struct RecordingMeta {
     pub columns: serde_json::Value,
     /// The task.
     pub task: TaskInfo,
+    /// Cameras whose frames the recording holds (none: state and extras only).
+    #[serde(skip_serializing_if = "Vec::is_empty")]
+    pub cameras: Vec<CameraMeta>,
     /// Statistics of the run (filled in when the recording is finished).
     #[serde(skip_serializing_if = "Option::is_none")]
     pub summary: Option<Summary>,
@@ -150,18 +157,23 @@ impl RecordingMeta {
                 seed,
                 includes_failures,
             },
+            cameras: Vec::new(),
             summary: None,
         }
     }
 }
 
-/// The CSV header of an episode file.
-pub fn episode_header() -> Vec<String> {
+/// The CSV header of an episode file with frames of `cameras`.
+pub fn episode_header(cameras: &[String]) -> Vec<String> {
     let mut header = vec!["time_s".to_owned()];
     header.extend((0..ACTION_DIM).map(|i| format!("state.{i}")));
     header.extend((0..ACTION_DIM).map(|i| format!("action.{i}")));
     header.extend((0..BLOCK_EXTRA_DIM).map(|i| format!("extra.{BLOCK_EXTRA_NAME}.{i}")));
     header.extend(["phase", "held", "success"].map(str::to_owned));
+    for camera in cameras {
+        header.push(format!("frame.{camera}.offset"));
+        header.push(format!("frame.{camera}.bytes"));
+    }
     header
 }
 
@@ -174,15 +186,17 @@ pub fn write_episode_csv<W: Write>(
     writer: W,
     path: &Path,
     outcome: &EpisodeOutcome,
+    cameras: &[String],
+    frames: &[Vec<FrameSlot>],
 ) -> Result<(), RecordingError> {
     let csv_err = |error| RecordingError::Csv {
         path: path.to_owned(),
         error,
     };
     let mut out = csv::Writer::from_writer(writer);
-    out.write_record(episode_header()).map_err(csv_err)?;
+    out.write_record(episode_header(cameras)).map_err(csv_err)?;
     let mut row: Vec<String> = Vec::with_capacity(1 + 2 * ACTION_DIM + BLOCK_EXTRA_DIM + 3);
-    for step in &outcome.steps {
+    for (tick, step) in outcome.steps.iter().enumerate() {
         row.clear();
         row.push(step.time_s.to_string());
         row.extend(step.state.iter().map(f64::to_string));
@@ -191,6 +205,14 @@ pub fn write_episode_csv<W: Write>(
         row.push(step.phase.code().to_string());
         row.push(u8::from(step.held).to_string());
         row.push(u8::from(step.success).to_string());
+        for slots in frames {
+            let slot = slots.get(tick).copied().unwrap_or(FrameSlot {
+                offset: 0,
+                bytes: 0,
+            });
+            row.push(slot.offset.to_string());
+            row.push(slot.bytes.to_string());
+        }
         out.write_record(&row).map_err(csv_err)?;
     }
     out.flush().map_err(|error| RecordingError::Io {
@@ -206,6 +228,7 @@ pub struct RecordingWriter {
     dir: PathBuf,
     meta: RecordingMeta,
     written: usize,
+    frames: Option<FrameRecorder>,
 }
 
 impl RecordingWriter {
@@ -247,9 +270,21 @@ impl RecordingWriter {
             dir: dir.to_owned(),
             meta,
             written: 0,
+            frames: None,
         };
         writer.write_meta()?;
         Ok(writer)
+    }
+
+    /// Records the frames of `frames`' cameras with every episode from now on (call before the first).
+    ///
+    /// # Errors
+    /// An I/O or JSON error rewriting `meta.json`.
+    pub fn with_frames(mut self, frames: FrameRecorder) -> Result<Self, RecordingError> {
+        self.meta.cameras = frames.meta();
+        self.frames = Some(frames);
+        self.write_meta()?;
+        Ok(self)
     }
 
     /// Episodes written so far.
@@ -262,14 +297,26 @@ impl RecordingWriter {
     /// # Errors
     /// An I/O or CSV error.
     pub fn write_episode(&mut self, outcome: &EpisodeOutcome) -> Result<PathBuf, RecordingError> {
-        let path = self
-            .dir
-            .join(format!("{EPISODE_FILE_PREFIX}{:06}.csv", self.written));
+        let stem = format!("{EPISODE_FILE_PREFIX}{:06}", self.written);
+        let path = self.dir.join(format!("{stem}.csv"));
+        let (names, slots) = match &mut self.frames {
+            Some(frames) => (
+                frames.cameras().iter().map(|c| c.name.clone()).collect(),
+                frames.write(&self.dir, &stem, outcome)?,
+            ),
+            None => (Vec::new(), Vec::new()),
+        };
         let file = fs::File::create(&path).map_err(|error| RecordingError::Io {
             path: path.clone(),
             error,
         })?;
-        write_episode_csv(std::io::BufWriter::new(file), &path, outcome)?;
+        write_episode_csv(
+            std::io::BufWriter::new(file),
+            &path,
+            outcome,
+            &names,
+            &slots,
+        )?;
         self.written += 1;
         Ok(path)
     }
@@ -314,6 +361,89 @@ mod tests {
         let reports: Vec<_> = outcomes.iter().map(|o| o.report).collect();
         writer.finish(Summary::of(&reports)).unwrap();
         (config, outcomes)
+    }
+
+    #[test]
+    fn frames_are_written_per_tick_and_camera_and_decode_to_the_render() {
+        use crate::frames::FrameRecorder;
+        use crate::kinematics::PiperKinematics;
+        use crate::render::{CameraView, Renderer, episode_views};
+        let dir = tempfile::tempdir().unwrap();
+        let mut config = EpisodeConfig::with_rps(0.1);
+        config.timeout_s = 0.5;
+        let names = RobotProfile::piper().joint_names;
+        let meta = RecordingMeta::new(&config, &names, 7, true);
+        let views = vec![CameraView::front(32, 24), CameraView::side(16, 16)];
+        let frames = FrameRecorder::new(&config.scene, views.clone(), 95).unwrap();
+        let mut writer = RecordingWriter::create(dir.path(), meta, false)
+            .unwrap()
+            .with_frames(frames)
+            .unwrap();
+        let outcome = run_expert_episode(&config, 7).unwrap();
+        writer.write_episode(&outcome).unwrap();
+        let meta: serde_json::Value =
+            serde_json::from_str(&fs::read_to_string(dir.path().join("meta.json")).unwrap())
+                .unwrap();
+        assert_eq!(meta["cameras"][0]["name"], "front");
+        assert_eq!(meta["cameras"][1]["width"], 16);
+        assert_eq!(meta["cameras"][0]["file"], "{episode}.front.jpgs");
+        let mut csv = csv::Reader::from_path(dir.path().join("episode_000000.csv")).unwrap();
+        let header: Vec<String> = csv.headers().unwrap().iter().map(str::to_owned).collect();
+        assert_eq!(
+            header[header.len() - 4..],
+            [
+                "frame.front.offset",
+                "frame.front.bytes",
+                "frame.side.offset",
+                "frame.side.bytes"
+            ]
+        );
+        let rows: Vec<Vec<u64>> = csv
+            .records()
+            .map(|r| {
+                let r = r.unwrap();
+                (r.len() - 4..r.len())
+                    .map(|i| r[i].parse().unwrap())
+                    .collect()
+            })
+            .collect();
+        assert_eq!(rows.len(), outcome.steps.len());
+        let scenes = episode_views(&config.scene, &outcome.steps);
+        let mut renderer = Renderer::new(&config.scene, PiperKinematics::piper());
+        for (k, view) in views.iter().enumerate() {
+            let blob = fs::read(
+                dir.path()
+                    .join(format!("episode_000000.{}.jpgs", view.name)),
+            )
+            .unwrap();
+            let mut next = 0;
+            for (step, row) in rows.iter().enumerate() {
+                let (offset, bytes) = (row[2 * k] as usize, row[2 * k + 1] as usize);
+                assert_eq!(offset, next, "frames are back to back");
+                next = offset + bytes;
+                let decoded = image::load_from_memory(&blob[offset..next])
+                    .unwrap()
+                    .into_rgb8();
+                assert_eq!(decoded.dimensions(), (view.width, view.height));
+                let mut rendered = Vec::new();
+                renderer.render(view, &scenes[step], &mut rendered).unwrap();
+                let mean = decoded
+                    .as_raw()
+                    .iter()
+                    .zip(&rendered)
+                    .map(|(a, b)| f64::from(a.abs_diff(*b)))
+                    .sum::<f64>()
+                    / rendered.len() as f64;
+                eprintln!("MEAN {mean}");
+                // JPEG q95 of flat-shaded faces: a few levels on average (edges carry the rest).
+                assert!(
+                    mean < 4.0,
+                    "{} step {step}: mean |decoded - rendered| {mean}",
+                    view.name
+                );
+            }
+            assert_eq!(next, blob.len(), "nothing after the last frame");
+        }
     }
 
     #[test]
