@@ -300,7 +300,12 @@ def load_lerobot(root: Path) -> EpisodeSet:
 
 
 def load_sim_recordings(directory: Path) -> EpisodeSet:
-    """The simulator's recordings: ``meta.json`` plus ``episode_*.csv`` or ``episode_*.npz``."""
+    """The simulator's recordings: ``meta.json`` plus ``episode_*.csv`` or ``episode_*.npz``.
+
+    When ``meta.json`` lists ``cameras`` (``abp-sim record --cameras front,side``), each CSV episode's
+    images are read too: camera ``c``'s frame of a step is the JPEG at byte ``frame.c.offset``, length
+    ``frame.c.bytes``, of ``<episode>.c.jpgs`` beside the CSV.
+    """
     directory = Path(directory)
     meta_path = directory / "meta.json"
     try:
@@ -315,13 +320,50 @@ def load_sim_recordings(directory: Path) -> EpisodeSet:
     state_names = list(meta["state_names"])
     action_names = list(meta["action_names"])
     extra_shapes = {e["name"]: tuple(int(s) for s in e["shape"]) for e in meta.get("extras", [])}
+    cameras = [str(c["name"]) for c in meta.get("cameras", [])]
     files = sorted([*directory.glob("episode_*.csv"), *directory.glob("episode_*.npz")], key=lambda p: p.name)
     episodes = []
     for path in files:
         reader: Callable = _read_sim_csv if path.suffix == ".csv" else _read_sim_npz
         state, action, extras = reader(path, len(state_names), len(action_names), extra_shapes)
-        episodes.append(Episode(state, action, extras=extras, name=path.stem))
+        if cameras and path.suffix != ".csv":
+            raise DatasetError(f"{path}: frames are recorded beside CSV episodes only")
+        images = _read_sim_frames(path, cameras) if cameras else {}
+        episodes.append(Episode(state, action, images=images, extras=extras, name=path.stem))
     return EpisodeSet(episodes, state_names, action_names, float(meta.get("rate_hz", 0)) or None)
+
+
+def _read_sim_frames(path: Path, cameras: list[str]) -> dict[str, list[bytes]]:
+    """Each camera's JPEG bytes per step of the CSV episode ``path`` (see :func:`load_sim_recordings`)."""
+    with open(path, newline="") as f:
+        rows = list(csv.reader(f))
+    header, body = rows[0], rows[1:]
+    index = {name: i for i, name in enumerate(header)}
+    images: dict[str, list[bytes]] = {}
+    for cam in cameras:
+        cols = [f"frame.{cam}.offset", f"frame.{cam}.bytes"]
+        missing = [c for c in cols if c not in index]
+        if missing:
+            raise DatasetError(f"{path}: missing columns {', '.join(missing)}")
+        frames_path = path.with_name(f"{path.stem}.{cam}.jpgs")
+        try:
+            blob = frames_path.read_bytes()
+        except OSError as err:
+            raise DatasetError(f"{frames_path}: cannot read the frames of camera {cam!r}: {err}") from err
+        frames = []
+        for step, row in enumerate(body):
+            try:
+                offset, length = int(row[index[cols[0]]]), int(row[index[cols[1]]])
+            except ValueError as err:
+                raise DatasetError(f"{path}: step {step}: frame position is not an integer: {err}") from err
+            if offset < 0 or length <= 0 or offset + length > len(blob):
+                raise DatasetError(
+                    f"{path}: step {step}: camera {cam!r} frame at {offset}+{length} lies outside"
+                    f" {frames_path.name} ({len(blob)} bytes)"
+                )
+            frames.append(blob[offset : offset + length])
+        images[cam] = frames
+    return images
 
 
 def _read_sim_csv(path: Path, state_dim: int, action_dim: int, extra_shapes: dict):

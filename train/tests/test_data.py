@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import io
 import json
 import shutil
 from pathlib import Path
@@ -172,3 +173,63 @@ def test_unknown_layout_and_column_specs(tmp_path: Path) -> None:
     assert parse_columns("") is None
     with pytest.raises(ValueError, match="START:END"):
         parse_columns("7")
+
+
+def _sim_recording_with_frames(root: Path) -> list[list[tuple[int, int, int]]]:
+    """A copy of the sim fixture's CSV episode with two cameras' frames, as `abp-sim record --cameras`
+    writes them (JPEGs appended per camera, offsets and lengths in the CSV); returns each camera's
+    colour per step."""
+    shutil.copytree(FIXTURES / "sim", root)
+    for npz in root.glob("episode_*.npz"):
+        npz.unlink()
+    meta = json.loads((root / "meta.json").read_text())
+    cams = ["front", "side"]
+    meta["cameras"] = [{"name": c, "width": 16, "height": 8, "encoding": "jpeg"} for c in cams]
+    (root / "meta.json").write_text(json.dumps(meta))
+    from PIL import Image
+
+    colours = []
+    for csv_path in sorted(root.glob("episode_*.csv")):
+        lines = csv_path.read_text().splitlines()
+        steps = len(lines) - 1
+        header = lines[0] + "".join(f",frame.{c}.offset,frame.{c}.bytes" for c in cams)
+        cols = [[] for _ in range(steps)]
+        for k, cam in enumerate(cams):
+            blob = b""
+            for step in range(steps):
+                colour = (10 * step % 256, 40 * k + 30, 200)
+                if k == 0:
+                    colours.append(colour)
+                buf = io.BytesIO()
+                Image.new("RGB", (16, 8), colour).save(buf, format="JPEG", quality=95)
+                cols[step] += [str(len(blob)), str(len(buf.getvalue()))]
+                blob += buf.getvalue()
+            csv_path.with_name(f"{csv_path.stem}.{cam}.jpgs").write_bytes(blob)
+        csv_path.write_text("\n".join([header] + [f"{l},{','.join(c)}" for l, c in zip(lines[1:], cols)]) + "\n")
+    return colours
+
+
+def test_sim_reader_reads_recorded_frames(tmp_path: Path) -> None:
+    root = tmp_path / "sim"
+    colours = _sim_recording_with_frames(root)
+    eps = load_episodes(root)
+    assert eps.cameras == ["front", "side"]
+    frames = [f for ep in eps.episodes for f in ep.images["front"]]
+    assert len(frames) == len(colours)
+    for frame, colour in zip(frames, colours):
+        pixels = decode_image(frame)
+        assert pixels.shape == (8, 16, 3)
+        # A flat JPEG block decodes to its colour within the codec's rounding.
+        assert np.abs(pixels.astype(int) - np.array(colour)).max() <= 2
+
+
+def test_sim_reader_refuses_frames_outside_their_file(tmp_path: Path) -> None:
+    root = tmp_path / "sim"
+    _sim_recording_with_frames(root)
+    frames = sorted(root.glob("episode_*.front.jpgs"))[0]
+    frames.write_bytes(frames.read_bytes()[:100])
+    with pytest.raises(DatasetError, match="lies outside"):
+        load_episodes(root)
+    frames.unlink()
+    with pytest.raises(DatasetError, match="cannot read the frames of camera 'front'"):
+        load_episodes(root)
