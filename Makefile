@@ -56,6 +56,7 @@ build: ort
 lint:
 	$(CARGO) fmt --all --check
 	$(CARGO) clippy --workspace --all-targets --quiet -- -D warnings
+	RUSTDOCFLAGS="-D warnings" $(CARGO) doc --workspace --no-deps --quiet
 
 # The end-to-end tests run the real binaries from target/debug: build them first.
 test-rust: ort

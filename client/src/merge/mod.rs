@@ -2,7 +2,7 @@
 //! link, never on the control thread.
 //!
 //! A merge mode is one file holding a [`MergeStrategy`] (what the new plan is made of) and, when it
-//! blends, the [`Blend`](crate::trajectory::Blend) the control tick evaluates; the [`merge_modes!`]
+//! blends, the `trajectory::Blend` the control tick evaluates; the `merge_modes!`
 //! list below registers it with one line. Nothing else in the client names a mode: the link, the
 //! session and the configuration ask the strategy.
 //!
@@ -13,7 +13,7 @@
 //! - [`ensemble`]: ACT temporal ensembling, the weighted mean of every chunk that covers the tick.
 //!
 //! Adding a mode: a file `merge/<name>.rs` with its settings (serde, `Default`) and a type implementing
-//! [`MergeStrategy`] and [`RegisteredMode`], plus one line in the [`merge_modes!`] list, which also
+//! [`MergeStrategy`] and [`RegisteredMode`], plus one line in the `merge_modes!` list, which also
 //! declares the module.
 
 use std::sync::Arc;

@@ -1,5 +1,5 @@
 //! A pinhole camera: where it stands and looks ([`CameraView`], the serializable description a scene
-//! config or a camera source holds) and the projection the rasterizer uses ([`Projector`]).
+//! config or a camera source holds) and the projection the rasterizer uses (`Projector`).
 //!
 //! Camera frame: x right, y down (image rows), z forward along the viewing direction. A point at
 //! camera coordinates (x, y, z), z > 0, lands at the continuous pixel position

@@ -9,7 +9,7 @@
 //! Modules, one job each:
 //! - [`camera`]: [`CameraView`], a pinhole camera's pose and intrinsics, the two fixed cameras, and
 //!   its projection;
-//! - [`view`]: [`SceneView`], the moving parts at one instant, and [`episode_views`] of a recorded
+//! - `view`: [`SceneView`], the moving parts at one instant, and [`episode_views`] of a recorded
 //!   episode;
 //! - `mesh`: the unit shapes and the per-frame buffer of lit triangles;
 //! - `geometry`: the scene as placed shapes;
