@@ -26,7 +26,6 @@ use super::episode::{
     DEFAULT_RATE_HZ, EPISODE_TIMEOUT_S, EpisodeConfig, EpisodeEnd, EpisodeReport, Summary,
     derive_seed, episode_scene,
 };
-use super::render::CameraView;
 use super::robot::{SceneMonitor, TurntableRobot};
 use super::scene::{BLOCK_EXTRA_NAME, Outcome, SceneConfig, SceneError};
 use abp_client::OpenedCamera;
@@ -72,7 +71,7 @@ pub enum EvalError {
 }
 
 /// The simulator's cameras for the model's: each camera of the spec named like a camera of the scene
-/// (`front`, `side`) renders that view at the spec's size.
+/// (`front`, `side` by default) renders that view at the spec's size.
 ///
 /// # Errors
 /// [`EvalError::Config`] for a model camera the scene has no view for.
@@ -85,17 +84,14 @@ fn sim_cameras(
     spec.cameras
         .iter()
         .map(|c| {
-            let mut view = match c.name.as_str() {
-                "front" => CameraView::front(c.width, c.height),
-                "side" => CameraView::side(c.width, c.height),
-                other => {
-                    return Err(EvalError::Config(format!(
-                        "model {} sees camera `{other}`; the simulator renders `front` and `side`",
-                        spec.name
-                    )));
-                }
-            };
-            view.name.clone_from(&c.name);
+            let view = scene.camera(&c.name, c.width, c.height).ok_or_else(|| {
+                EvalError::Config(format!(
+                    "model {} sees camera `{}`; the scene's cameras are {:?}",
+                    spec.name,
+                    c.name,
+                    scene.camera_names()
+                ))
+            })?;
             let camera = SimCamera::new(monitor.clone(), scene, view, fps)
                 .map_err(|e| EvalError::Config(e.to_string()))?;
             Ok(camera.opened(&c.name))
@@ -639,7 +635,7 @@ mod tests {
         .unwrap()
         .to_string();
         assert!(
-            e.contains("camera `wrist`") && e.contains("`front` and `side`"),
+            e.contains("camera `wrist`") && e.contains(r#"["front", "side"]"#),
             "{e}"
         );
     }

@@ -30,7 +30,7 @@ use abp_sim::plot::{TickSeries, plot_trajectories};
 use abp_sim::recording::{RecordingError, RecordingMeta, RecordingWriter};
 use abp_sim::render::strip::tile_rgb;
 use abp_sim::render::{CameraView, Renderer, episode_views};
-use abp_sim::scene::DYNAMIC_TURNTABLE_RPS;
+use abp_sim::scene::{DYNAMIC_TURNTABLE_RPS, SceneConfig};
 use anyhow::{Context, Result, anyhow, bail};
 use clap::{Args, Parser, Subcommand};
 use indicatif::{ProgressBar, ProgressStyle};
@@ -170,12 +170,17 @@ struct RecordArgs {
 }
 
 /// The scene's camera `name` at `side` x `side` pixels.
-fn recording_view(name: &str, side: u32) -> Result<abp_sim::render::CameraView> {
-    match name {
-        "front" => Ok(abp_sim::render::CameraView::front(side, side)),
-        "side" => Ok(abp_sim::render::CameraView::side(side, side)),
-        other => bail!("--cameras: the scene has cameras `front` and `side`, not `{other}`"),
-    }
+fn recording_view(
+    scene: &SceneConfig,
+    name: &str,
+    side: u32,
+) -> Result<abp_sim::render::CameraView> {
+    scene.camera(name, side, side).ok_or_else(|| {
+        anyhow!(
+            "--cameras: the scene's cameras are {:?}, not `{name}`",
+            scene.camera_names()
+        )
+    })
 }
 
 impl TaskArgs {
@@ -266,7 +271,7 @@ fn run_cli(cli: Cli) -> Result<()> {
                 let views = args
                     .cameras
                     .iter()
-                    .map(|name| recording_view(name, args.camera_size))
+                    .map(|name| recording_view(&config.scene, name, args.camera_size))
                     .collect::<Result<Vec<_>>>()?;
                 let frames =
                     abp_sim::frames::FrameRecorder::new(&config.scene, views, args.frame_quality)

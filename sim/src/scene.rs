@@ -18,6 +18,7 @@ use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 
 use super::kinematics::{NUM_JOINTS, PiperKinematics};
+use super::render::CameraView;
 
 /// Turntable speed of the dynamic tasks: one revolution per 10 s, as in the paper.
 pub const DYNAMIC_TURNTABLE_RPS: f64 = 0.1;
@@ -46,6 +47,8 @@ pub const GRIPPER_MAX_OPENING_M: f64 = 0.07;
 pub const GRIPPER_HYSTERESIS: f64 = 0.05;
 /// Length of the block extra observation: position (m) then velocity (m/s), base frame.
 pub const BLOCK_EXTRA_DIM: usize = 6;
+/// Default side of the scene's square camera images, pixels (the vision policy's input size).
+pub const DEFAULT_CAMERA_SIDE_PX: u32 = 96;
 /// Name of the block extra observation tensor (shape `[BLOCK_EXTRA_DIM]`).
 pub const BLOCK_EXTRA_NAME: &str = "block";
 
@@ -68,6 +71,9 @@ pub struct SceneConfig {
     pub lift_success_m: f64,
     /// Gripper opening at aperture 1, metres.
     pub gripper_max_opening_m: f64,
+    /// The task's fixed cameras with their poses and intrinsics (`front` and `side`, third-person as
+    /// the paper's, 96 x 96 by default); a model or a recording asks for them by name and size.
+    pub cameras: Vec<CameraView>,
 }
 
 impl SceneConfig {
@@ -92,7 +98,29 @@ impl SceneConfig {
             grasp_tolerance_z_m: GRASP_TOLERANCE_Z_M,
             lift_success_m: LIFT_SUCCESS_M,
             gripper_max_opening_m: GRIPPER_MAX_OPENING_M,
+            cameras: vec![
+                CameraView::front(DEFAULT_CAMERA_SIDE_PX, DEFAULT_CAMERA_SIDE_PX),
+                CameraView::side(DEFAULT_CAMERA_SIDE_PX, DEFAULT_CAMERA_SIDE_PX),
+            ],
         }
+    }
+
+    /// The camera `name` rendering `width x height` pixels (same pose and vertical field of view),
+    /// `None` if the scene has no such camera.
+    pub fn camera(&self, name: &str, width: u32, height: u32) -> Option<CameraView> {
+        self.cameras
+            .iter()
+            .find(|c| c.name == name)
+            .map(|c| CameraView {
+                width,
+                height,
+                ..c.clone()
+            })
+    }
+
+    /// The names of the scene's cameras, for messages.
+    pub fn camera_names(&self) -> Vec<&str> {
+        self.cameras.iter().map(|c| c.name.as_str()).collect()
     }
 
     /// Turntable angular speed, rad/s.
@@ -158,6 +186,17 @@ impl SceneConfig {
         }
         if self.block_size_m >= self.gripper_max_opening_m {
             return bad("the block must be narrower than the open gripper");
+        }
+        for (k, camera) in self.cameras.iter().enumerate() {
+            camera
+                .validate()
+                .map_err(|e| SceneError::Config(format!("camera `{}`: {e}", camera.name)))?;
+            if self.cameras[..k].iter().any(|c| c.name == camera.name) {
+                return Err(SceneError::Config(format!(
+                    "camera `{}` is given twice",
+                    camera.name
+                )));
+            }
         }
         Ok(())
     }
@@ -491,6 +530,24 @@ impl TurntableScene {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn the_scene_names_its_cameras_and_validates_them() {
+        let mut config = SceneConfig::dynamic();
+        assert_eq!(config.camera_names(), ["front", "side"]);
+        let front = config.camera("front", 224, 160).unwrap();
+        assert_eq!((front.width, front.height), (224, 160));
+        assert_eq!(front.eye_m, config.cameras[0].eye_m);
+        assert_eq!(config.cameras[0].width, DEFAULT_CAMERA_SIDE_PX);
+        assert!(config.camera("wrist", 96, 96).is_none());
+        config.cameras.push(config.cameras[1].clone());
+        let e = config.validate().unwrap_err().to_string();
+        assert!(e.contains("camera `side` is given twice"), "{e}");
+        config.cameras.pop();
+        config.cameras[0].target_m = config.cameras[0].eye_m;
+        let e = config.validate().unwrap_err().to_string();
+        assert!(e.contains("camera `front`"), "{e}");
+    }
     use crate::kinematics::IkConfig;
 
     fn secs(t: f64) -> Duration {
