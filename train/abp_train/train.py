@@ -183,6 +183,14 @@ def build(cfg: TrainConfig, episodes: EpisodeSet) -> tuple[ABPolicyModel, Policy
         width = cfg.image_width or first.shape[1]
         height = cfg.image_height or first.shape[0]
         cameras = [{"name": c, "width": width, "height": height} for c in episodes.cameras]
+        vit = dict(cfg.vit)
+        if vit.get("frozen", True) and not vit.get("weights"):
+            # A frozen, randomly initialised backbone would train a policy on random features.
+            raise ValueError(
+                f"the dataset has cameras {episodes.cameras} and the camera backbone is frozen"
+                " (vit.frozen = true, the default) without pretrained weights: set vit.weights to a local"
+                " DINOv2 file (.pth or .safetensors, e.g. ViT-S/14), or vit.frozen = false to train the ViT"
+            )
     extras = {k: list(v) for k, v in episodes.extras.items()}
     mcfg = ModelConfig(
         action_dim=episodes.episodes[0].action_dim,

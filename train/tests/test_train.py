@@ -108,7 +108,7 @@ def test_cli_with_config_file_flags_win_and_cameras_train(tmp_path: Path) -> Non
         'name = "cam-policy"\nsteps = 50\nhidden = 32\ndepth = 1\nheads = 2\nhistory_steps = 2\n'
         "horizon_steps = 6\nnum_control_points = 5\nstate_history = 2\nbatch_size = 4\nval_every = 2\n"
         "image_width = 16\nimage_height = 16\nthreads = 1\n"
-        "[vit]\npatch_size = 8\nembed_dim = 16\ndepth = 1\nnum_heads = 2\n"
+        "[vit]\npatch_size = 8\nembed_dim = 16\ndepth = 1\nnum_heads = 2\nfrozen = false\n"
     )
     out = tmp_path / "run"
     assert main(["--config", str(config), "--data", str(FIXTURES / "hdf5"), "--out", str(out), "--steps", "3", "--no-progress", "--refit-dims", "0"]) == 0
@@ -117,6 +117,19 @@ def test_cli_with_config_file_flags_win_and_cameras_train(tmp_path: Path) -> Non
     assert spec.name == "cam-policy" and spec.refit_dims == [0]
     assert spec.cameras == [{"name": "top", "width": 16, "height": 16}]
     assert model.encoder.num_tokens == 2 + (4 + 1)  # 2 state tokens + 2 x 2 patches + class token
+
+
+def test_a_frozen_camera_backbone_without_weights_is_refused(tmp_path: Path) -> None:
+    config = tmp_path / "run.toml"
+    config.write_text(
+        "steps = 1\nhidden = 32\ndepth = 1\nheads = 2\nhistory_steps = 2\nhorizon_steps = 6\n"
+        "num_control_points = 5\nstate_history = 2\nbatch_size = 4\nimage_width = 16\nimage_height = 16\n"
+        "[vit]\npatch_size = 8\nembed_dim = 16\ndepth = 1\nnum_heads = 2\n"
+    )
+    args = ["--config", str(config), "--data", str(FIXTURES / "hdf5"), "--out", str(tmp_path / "run"), "--no-progress"]
+    with pytest.raises(ValueError, match="frozen .* without pretrained weights: set vit.weights"):
+        main(args)
+    assert not (tmp_path / "run" / "checkpoints").exists()
 
 
 def test_unknown_config_key_is_named(tmp_path: Path) -> None:
