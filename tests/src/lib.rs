@@ -16,6 +16,7 @@
 //! The tests themselves live in `tests/tests/*.rs`.
 
 pub mod fake_policy;
+pub mod oracle_vision;
 pub mod proxy;
 
 use std::io::{BufRead, BufReader, Read, Write};

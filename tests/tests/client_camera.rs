@@ -29,15 +29,10 @@ use abp_client::link::transport::ServerPool;
 use abp_client::merge::MergeMode;
 use abp_client::report::RunReport;
 use abp_client::{OpenedCamera, Session};
-use abp_tests::{ServerProcess, repo_root};
+use abp_tests::ServerProcess;
+use abp_tests::oracle_vision::{CAMERA, HEIGHT, WIDTH, goal_image, package_dir};
 use client_common::*;
 
-/// The oracle's camera and its size.
-const CAMERA: &str = "goal";
-const WIDTH: u32 = 112;
-const HEIGHT: u32 = 16;
-/// Columns per goal stripe.
-const STRIPE: usize = 16;
 /// Replay rate, frames per second.
 const FPS: f64 = 30.0;
 /// The bound on the mean joint error over the last 0.5 s before a goal changes.
@@ -47,22 +42,11 @@ const REACHED_RAD: f64 = 0.02;
 const LEVELS_A: [u8; 7] = [153, 179, 89, 147, 140, 108, 128];
 const LEVELS_B: [u8; 7] = [108, 210, 64, 115, 108, 153, 128];
 
-fn package() -> std::path::PathBuf {
-    repo_root().join("models").join("oracle-vision")
-}
-
-/// The goal the oracle reads from `levels` (DESIGN.md): goal_d = -2 + 4 v_d / 255.
+/// The goal the oracle reads from `levels`, as the other client tests' goals.
 fn goal_of(levels: &[u8; 7]) -> [f32; 7] {
-    levels.map(|v| -2.0 + 4.0 * f32::from(v) / 255.0)
-}
-
-/// The 112 x 16 RGB8 image of `levels`: stripe d (columns [16d, 16d + 16)) is grey level `levels[d]`.
-fn goal_image(levels: &[u8; 7]) -> Vec<u8> {
-    let row: Vec<u8> = levels
-        .iter()
-        .flat_map(|&v| std::iter::repeat_n([v; 3], STRIPE).flatten())
-        .collect();
-    row.repeat(HEIGHT as usize)
+    abp_tests::oracle_vision::goal_of(levels)
+        .try_into()
+        .unwrap()
 }
 
 /// Writes `count` PNG frames of each `(levels, count)` segment into `dir`, named in play order.
@@ -70,7 +54,7 @@ fn write_frames(dir: &Path, segments: &[(&[u8; 7], usize)]) {
     std::fs::create_dir_all(dir).unwrap();
     let mut k = 0;
     for (levels, count) in segments {
-        let img = image::RgbImage::from_raw(WIDTH, HEIGHT, goal_image(levels)).unwrap();
+        let img = image::RgbImage::from_raw(WIDTH, HEIGHT, goal_image(&levels[..])).unwrap();
         for _ in 0..*count {
             img.save(dir.join(format!("{k:05}.png"))).unwrap();
             k += 1;
@@ -149,7 +133,7 @@ const RUN_S: f64 = 8.0;
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn the_arm_reaches_each_goal_the_camera_shows() {
-    let server = ServerProcess::start(&package(), &[]).await.unwrap();
+    let server = ServerProcess::start(&package_dir(), &[]).await.unwrap();
     let dir = tempfile::tempdir().unwrap();
     let replay = dir.path().join("replay");
     write_frames(&replay, &[(&LEVELS_A, FRAMES_A), (&LEVELS_B, FRAMES_B)]);
@@ -274,7 +258,7 @@ impl CameraSource for FaultyCamera {
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn a_silent_camera_holds_the_arm_and_the_policy_resumes_with_its_frames() {
-    let server = ServerProcess::start(&package(), &[]).await.unwrap();
+    let server = ServerProcess::start(&package_dir(), &[]).await.unwrap();
     let dir = tempfile::tempdir().unwrap();
     let csv = csv_in(dir.path(), "fault");
     let mut config = session(
@@ -368,7 +352,7 @@ async fn a_silent_camera_holds_the_arm_and_the_policy_resumes_with_its_frames() 
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn a_missing_or_unopenable_camera_is_one_line_and_a_failed_start() {
-    let server = ServerProcess::start(&package(), &[]).await.unwrap();
+    let server = ServerProcess::start(&package_dir(), &[]).await.unwrap();
     let dir = tempfile::tempdir().unwrap();
     let run = |camera: Option<String>| {
         let mut cmd = Command::new(client_binary());

@@ -8,21 +8,14 @@
 #![allow(clippy::unwrap_used, clippy::expect_used)] // a failed test should fail loudly
 
 use abp_proto::v1;
-use abp_tests::{
-    ORACLE_DIM, ORACLE_HISTORY, ORACLE_POINTS, ServerProcess, oracle_control_points, repo_root,
-};
+use abp_tests::oracle_vision::{CAMERA, HEIGHT, STRIPE, WIDTH, goal_image, package_dir};
+use abp_tests::{ORACLE_DIM, ORACLE_HISTORY, ORACLE_POINTS, ServerProcess, oracle_control_points};
 use image::ImageEncoder;
 use image::codecs::jpeg::JpegEncoder;
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use tonic::Code;
 
-/// The camera the oracle reads its goal from, and its size.
-const CAMERA: &str = "goal";
-const WIDTH: u32 = 112;
-const HEIGHT: u32 = 16;
-/// Columns per goal stripe.
-const STRIPE: usize = 16;
 /// JPEG quality the issue asks for (what a client would send over a real network).
 const JPEG_QUALITY: u8 = 90;
 /// Random requests per encoding.
@@ -42,20 +35,6 @@ const JPEG_TOLERANCE: f32 = RGB8_TOLERANCE;
 /// coefficients reaches the centre columns the encoder reads.
 /// Measured 0.0078 (half a grey level) over these requests.
 const ROUGH_JPEG_TOLERANCE: f32 = 0.02;
-
-fn package() -> std::path::PathBuf {
-    repo_root().join("models").join("oracle-vision")
-}
-
-/// The goal image of `levels`: stripe d (columns [16d, 16d + 16)) is grey level `levels[d]`; RGB8
-/// rows top to bottom.
-fn goal_image(levels: &[u8]) -> Vec<u8> {
-    let row: Vec<u8> = levels
-        .iter()
-        .flat_map(|&v| std::iter::repeat_n([v; 3], STRIPE).flatten())
-        .collect();
-    row.repeat(HEIGHT as usize)
-}
 
 fn jpeg(rgb: &[u8], width: u32, height: u32) -> Vec<u8> {
     let mut out = Vec::new();
@@ -159,7 +138,7 @@ fn error_of(resp: &v1::PredictResponse, request_id: u64, want: &[f32]) -> f32 {
 
 /// Sends `REQUESTS` random goal images as `sent` and returns the worst error.
 async fn worst_error(sent: Sent, seed: u64) -> f32 {
-    let server = ServerProcess::start(&package(), &[]).await.unwrap();
+    let server = ServerProcess::start(&package_dir(), &[]).await.unwrap();
     let mut client = server.client().await.unwrap();
     let mut rng = ChaCha8Rng::seed_from_u64(seed);
     let mut worst = 0.0f32;
@@ -197,7 +176,7 @@ type BadImage = (&'static str, Spoil, &'static str);
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn bad_images_are_invalid_argument_and_the_server_keeps_serving() {
-    let server = ServerProcess::start(&package(), &[]).await.unwrap();
+    let server = ServerProcess::start(&package_dir(), &[]).await.unwrap();
     let mut client = server.client().await.unwrap();
     let mut rng = ChaCha8Rng::seed_from_u64(23);
     let cases: Vec<BadImage> = vec![
