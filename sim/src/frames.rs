@@ -84,7 +84,7 @@ pub struct FrameSlot {
 }
 
 /// Renders and writes the frames of episodes.
-pub struct FrameRecorder {
+pub struct EpisodeFrameWriter {
     scene: SceneConfig,
     cameras: Vec<CameraView>,
     quality: u8,
@@ -93,16 +93,16 @@ pub struct FrameRecorder {
     jpeg: Vec<u8>,
 }
 
-impl std::fmt::Debug for FrameRecorder {
+impl std::fmt::Debug for EpisodeFrameWriter {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
-        f.debug_struct("FrameRecorder")
+        f.debug_struct("EpisodeFrameWriter")
             .field("cameras", &self.cameras)
             .field("quality", &self.quality)
             .finish_non_exhaustive()
     }
 }
 
-impl FrameRecorder {
+impl EpisodeFrameWriter {
     /// A recorder of `cameras` (names unique, plain file-name characters) at JPEG `quality`.
     ///
     /// # Errors

@@ -273,9 +273,12 @@ fn run_cli(cli: Cli) -> Result<()> {
                     .iter()
                     .map(|name| recording_view(&config.scene, name, args.camera_size))
                     .collect::<Result<Vec<_>>>()?;
-                let frames =
-                    abp_sim::frames::FrameRecorder::new(&config.scene, views, args.frame_quality)
-                        .context("--cameras")?;
+                let frames = abp_sim::frames::EpisodeFrameWriter::new(
+                    &config.scene,
+                    views,
+                    args.frame_quality,
+                )
+                .context("--cameras")?;
                 writer = writer.with_frames(frames)?;
             }
             let keep_failures = args.keep_failures;

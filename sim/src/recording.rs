@@ -20,7 +20,7 @@ use serde::Serialize;
 
 use super::episode::{EpisodeConfig, EpisodeOutcome, Summary};
 use super::expert::ACTION_DIM;
-use super::frames::{CameraMeta, FrameError, FrameRecorder, FrameSlot};
+use super::frames::{CameraMeta, EpisodeFrameWriter, FrameError, FrameSlot};
 use super::scene::{BLOCK_EXTRA_DIM, BLOCK_EXTRA_NAME};
 
 /// `meta.json` `format` value of the simulator's recordings.
@@ -228,7 +228,7 @@ pub struct RecordingWriter {
     dir: PathBuf,
     meta: RecordingMeta,
     written: usize,
-    frames: Option<FrameRecorder>,
+    frames: Option<EpisodeFrameWriter>,
 }
 
 impl RecordingWriter {
@@ -280,7 +280,7 @@ impl RecordingWriter {
     ///
     /// # Errors
     /// An I/O or JSON error rewriting `meta.json`.
-    pub fn with_frames(mut self, frames: FrameRecorder) -> Result<Self, RecordingError> {
+    pub fn with_frames(mut self, frames: EpisodeFrameWriter) -> Result<Self, RecordingError> {
         self.meta.cameras = frames.meta();
         self.frames = Some(frames);
         self.write_meta()?;
@@ -365,7 +365,7 @@ mod tests {
 
     #[test]
     fn frames_are_written_per_tick_and_camera_and_decode_to_the_render() {
-        use crate::frames::FrameRecorder;
+        use crate::frames::EpisodeFrameWriter;
         use crate::kinematics::PiperKinematics;
         use crate::render::{CameraView, Renderer, episode_views};
         let dir = tempfile::tempdir().unwrap();
@@ -374,7 +374,7 @@ mod tests {
         let names = RobotProfile::piper().joint_names;
         let meta = RecordingMeta::new(&config, &names, 7, true);
         let views = vec![CameraView::front(32, 24), CameraView::side(16, 16)];
-        let frames = FrameRecorder::new(&config.scene, views.clone(), 95).unwrap();
+        let frames = EpisodeFrameWriter::new(&config.scene, views.clone(), 95).unwrap();
         let mut writer = RecordingWriter::create(dir.path(), meta, false)
             .unwrap()
             .with_frames(frames)
