@@ -27,6 +27,8 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
+from .vision import ResNetConfig, ResNetKeypoints
+
 #: ImageNet mean and std (RGB), the input normalization of DINOv2.
 IMAGENET_MEAN = (0.485, 0.456, 0.406)
 IMAGENET_STD = (0.229, 0.224, 0.225)
@@ -78,13 +80,21 @@ class ModelConfig:
     mlp_ratio: float = 4.0
     encoder_layers: int = 1
     num_learned_tokens: int = 0
+    #: Camera backbone: ``"vit"`` (DINOv2-style, patch tokens) or ``"resnet"`` (keypoints, one token per
+    #: camera; :mod:`abp_train.vision`).
+    camera_encoder: str = "vit"
     vit: VitConfig = field(default_factory=VitConfig)
+    resnet: ResNetConfig = field(default_factory=ResNetConfig)
 
     def __post_init__(self) -> None:
         self.cameras = [c if isinstance(c, CameraSpec) else CameraSpec(**c) for c in self.cameras]
         self.extras = {k: [int(s) for s in v] for k, v in sorted(self.extras.items())}
         if isinstance(self.vit, dict):
             self.vit = VitConfig(**self.vit)
+        if isinstance(self.resnet, dict):
+            self.resnet = ResNetConfig(**self.resnet)
+        if self.camera_encoder not in ("vit", "resnet"):
+            raise ValueError(f"camera_encoder {self.camera_encoder!r} must be 'vit' or 'resnet'")
         for name in self.extras:
             if name in RESERVED_INPUT_NAMES or not name.isidentifier():
                 raise ValueError(
@@ -275,12 +285,16 @@ class ObservationEncoder(nn.Module):
             self.register_buffer(f"extra_low_{name}", -torch.ones(math.prod(shape)))
             self.register_buffer(f"extra_high_{name}", torch.ones(math.prod(shape)))
         self.vit: nn.Module | None = None
+        self.resnet: ResNetKeypoints | None = None
         if cfg.cameras:
             cam = cfg.cameras[0]
-            self.vit = build_vit(cfg.vit, (cam.width, cam.height))
-            if cfg.vit.frozen:
-                self.vit.requires_grad_(False)
-            self.camera_proj = nn.Linear(cfg.vit.embed_dim, c)
+            if cfg.camera_encoder == "resnet":
+                self.resnet = ResNetKeypoints(cfg.resnet, (cam.width, cam.height), c)
+            else:
+                self.vit = build_vit(cfg.vit, (cam.width, cam.height))
+                if cfg.vit.frozen:
+                    self.vit.requires_grad_(False)
+                self.camera_proj = nn.Linear(cfg.vit.embed_dim, c)
             self.camera_type = nn.Parameter(torch.zeros(len(cfg.cameras), c))
             self.register_buffer("image_mean", torch.tensor(IMAGENET_MEAN).view(1, 3, 1, 1))
             self.register_buffer("image_std", torch.tensor(IMAGENET_STD).view(1, 3, 1, 1))
@@ -315,6 +329,8 @@ class ObservationEncoder(nn.Module):
         m = self.cfg.state_history + len(self.cfg.extras) + self.cfg.num_learned_tokens
         if self.vit is not None:
             m += len(self.cfg.cameras) * (self.vit.patch_embed.num_patches + self.vit.num_prefix_tokens)
+        if self.resnet is not None:
+            m += len(self.cfg.cameras)
         return m
 
     def forward(
@@ -335,14 +351,17 @@ class ObservationEncoder(nn.Module):
             flat = extras[name].reshape(b, -1)
             normed = 2.0 * (flat - low) / (high - low) - 1.0
             tokens.append((self.extra_mlps[name](normed) + self.extra_type[i])[:, None, :])
-        if self.vit is not None:
+        if self.cfg.cameras:
             if images is None:
                 raise ValueError("this encoder has cameras: images [B, cams, 3, H, W] are required")
             cams = images.shape[1]
             frames = images.reshape(b * cams, *images.shape[2:])
             frames = (frames - self.image_mean) / self.image_std
-            feats = self.vit.forward_features(frames)  # [B*cams, prefix + patches, E]
-            feats = self.camera_proj(feats).reshape(b, cams, feats.shape[1], -1)
+            if self.resnet is not None:
+                feats = self.resnet(frames)  # [B*cams, 1, hidden]
+            else:
+                feats = self.camera_proj(self.vit.forward_features(frames))  # [B*cams, prefix + patches, hidden]
+            feats = feats.reshape(b, cams, feats.shape[1], -1)
             feats = feats + self.camera_type[None, :, None, :]
             tokens.append(feats.reshape(b, -1, feats.shape[-1]))
         if self.learned_tokens is not None:

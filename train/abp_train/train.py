@@ -67,7 +67,9 @@ class TrainConfig:
     mlp_ratio: float = 4.0
     encoder_layers: int = 1
     num_learned_tokens: int = 0
+    camera_encoder: str = "vit"
     vit: dict = field(default_factory=dict)
+    resnet: dict = field(default_factory=dict)
     image_width: int = 0
     image_height: int = 0
     # Optimization.
@@ -184,12 +186,13 @@ def build(cfg: TrainConfig, episodes: EpisodeSet) -> tuple[ABPolicyModel, Policy
         height = cfg.image_height or first.shape[0]
         cameras = [{"name": c, "width": width, "height": height} for c in episodes.cameras]
         vit = dict(cfg.vit)
-        if vit.get("frozen", True) and not vit.get("weights"):
+        if cfg.camera_encoder == "vit" and vit.get("frozen", True) and not vit.get("weights"):
             # A frozen, randomly initialised backbone would train a policy on random features.
             raise ValueError(
                 f"the dataset has cameras {episodes.cameras} and the camera backbone is frozen"
                 " (vit.frozen = true, the default) without pretrained weights: set vit.weights to a local"
-                " DINOv2 file (.pth or .safetensors, e.g. ViT-S/14), or vit.frozen = false to train the ViT"
+                " DINOv2 file (.pth or .safetensors, e.g. ViT-S/14), vit.frozen = false to train the ViT, or"
+                " camera_encoder = \"resnet\" (trains from scratch)"
             )
     extras = {k: list(v) for k, v in episodes.extras.items()}
     mcfg = ModelConfig(
@@ -205,7 +208,9 @@ def build(cfg: TrainConfig, episodes: EpisodeSet) -> tuple[ABPolicyModel, Policy
         mlp_ratio=cfg.mlp_ratio,
         encoder_layers=cfg.encoder_layers,
         num_learned_tokens=cfg.num_learned_tokens,
+        camera_encoder=cfg.camera_encoder,
         vit=dict(cfg.vit),
+        resnet=dict(cfg.resnet),
     )
     model = ABPolicyModel(mcfg)
     extra_ranges = {}
@@ -386,7 +391,7 @@ def _parse_args(argv: list[str] | None) -> tuple[TrainConfig, bool]:
     parser = argparse.ArgumentParser(prog="python -m abp_train.train", description=__doc__.split("\n\n")[0])
     parser.add_argument("--config", type=Path, help="TOML file with TrainConfig keys (flags win)")
     for f in dataclasses.fields(TrainConfig):
-        if f.name in ("vit", "refit_dims"):
+        if f.name in ("vit", "resnet", "refit_dims"):
             continue
         kind = {"int": int, "float": float, "str": str}.get(str(f.type), str)
         parser.add_argument(f"--{f.name.replace('_', '-')}", dest=f.name, type=kind, default=None)
@@ -397,7 +402,7 @@ def _parse_args(argv: list[str] | None) -> tuple[TrainConfig, bool]:
     cfg = TrainConfig.from_toml(args.config) if args.config else TrainConfig()
     for f in dataclasses.fields(TrainConfig):
         value = getattr(args, f.name, None)
-        if value is None or f.name == "vit":
+        if value is None or f.name in ("vit", "resnet"):
             continue
         if f.name == "refit_dims":
             value = [int(x) for x in value.split(",") if x]
