@@ -23,7 +23,7 @@ use abp_client::link::transport::ServerPool;
 use abp_client::report::RunReport;
 use abp_client::{OpenedCamera, Session, SessionConfig};
 use abp_robot::sim::{SimArm, SimConfig};
-use abp_tests::{ServerProcess, oracle_model_dir, repo_root};
+use abp_tests::{ServerProcess, oracle_model_dir};
 
 const CAM_W: u32 = 640;
 const CAM_H: u32 = 480;
@@ -143,38 +143,9 @@ fn main() {
         .and_then(|s| s.parse::<f64>().ok())
         .unwrap_or(10.0)
         .max(2.0);
-    let python = repo_root()
-        .join("train")
-        .join(".venv")
-        .join("bin")
-        .join("python");
-    assert!(
-        python.is_file(),
-        "{} missing: run `make venv`",
-        python.display()
-    );
     let dir = tempfile::tempdir().unwrap();
     let two = dir.path().join("oracle-vision-2x224");
-    let status = std::process::Command::new(&python)
-        .arg(
-            repo_root()
-                .join("train")
-                .join("scripts")
-                .join("make_oracle_vision.py"),
-        )
-        .args([
-            "--cameras",
-            "2",
-            "--width",
-            "224",
-            "--height",
-            "224",
-            "--out",
-        ])
-        .arg(&two)
-        .status()
-        .unwrap();
-    assert!(status.success(), "generating the two-camera oracle failed");
+    abp_tests::oracle_vision::generate_variant(&two, &["goal", "cam1"], 224, 224).unwrap();
     let rt = tokio::runtime::Builder::new_multi_thread()
         .worker_threads(2)
         .enable_all()

@@ -35,3 +35,48 @@ pub fn goal_of(levels: &[u8]) -> Vec<f32> {
         .map(|&v| -2.0 + 4.0 * f32::from(v) / 255.0)
         .collect()
 }
+
+/// Writes a variant of the camera oracle into `out` with `names.len()` cameras of `width x height`
+/// (the goal read from the first camera's top-left 112 x 16), with the generator script and the train
+/// venv's Python (`make venv`).
+///
+/// # Errors
+/// A line saying what is missing or what the generator printed.
+pub fn generate_variant(
+    out: &std::path::Path,
+    names: &[&str],
+    width: u32,
+    height: u32,
+) -> Result<(), String> {
+    let root = super::repo_root();
+    let python = root.join("train").join(".venv").join("bin").join("python");
+    if !python.is_file() {
+        return Err(format!("{} missing: run `make venv`", python.display()));
+    }
+    let output = std::process::Command::new(&python)
+        .arg(
+            root.join("train")
+                .join("scripts")
+                .join("make_oracle_vision.py"),
+        )
+        .arg("--cameras")
+        .arg(names.len().to_string())
+        .arg("--width")
+        .arg(width.to_string())
+        .arg("--height")
+        .arg(height.to_string())
+        .arg("--names")
+        .arg(names.join(","))
+        .arg("--out")
+        .arg(out)
+        .output()
+        .map_err(|e| format!("running {}: {e}", python.display()))?;
+    if output.status.success() {
+        Ok(())
+    } else {
+        Err(format!(
+            "make_oracle_vision.py failed: {}",
+            String::from_utf8_lossy(&output.stderr)
+        ))
+    }
+}

@@ -18,7 +18,7 @@ Only the `onnx` package is needed (no PyTorch). The output is byte-for-byte dete
 
 Usage: make_oracle_vision.py [--out DIR]   (default: models/oracle-vision next to train/)
 
-`--cameras K --width W --height H` writes a variant for benchmarks (never committed): K cameras of W x H
+`--cameras K --width W --height H [--names A,B]` writes a variant for benchmarks and tests (never committed): K cameras of W x H
 (at least 112 x 16), the goal read from the top-left 112 x 16 of the first, so that a bench can send
 the paper's two 224 x 224 cameras through the real image path and still check the served points.
 """
@@ -96,11 +96,14 @@ def encoder(cameras: int = 1, width: int = IMAGE_WIDTH, height: int = IMAGE_HEIG
     )
 
 
-def policy(cameras: int = 1, width: int = IMAGE_WIDTH, height: int = IMAGE_HEIGHT) -> dict:
+def policy(
+    cameras: int = 1, width: int = IMAGE_WIDTH, height: int = IMAGE_HEIGHT, names: list[str] | None = None
+) -> dict:
     """policy.json of DESIGN.md "Model package": the oracle's, with the camera(s) in place of the extra."""
     spec = oracle.policy()
     spec["name"] = "oracle-vision"
-    names = [CAMERA] + [f"cam{k}" for k in range(1, cameras)]
+    names = names or [CAMERA] + [f"cam{k}" for k in range(1, cameras)]
+    assert len(names) == cameras, f"{len(names)} names for {cameras} cameras"
     spec["observation"]["cameras"] = [{"name": n, "width": width, "height": height} for n in names]
     spec["observation"]["extras"] = []
     return spec
@@ -128,9 +131,11 @@ def main() -> None:
     parser.add_argument("--cameras", type=int, default=1, help="cameras (a benchmark variant when not 1)")
     parser.add_argument("--width", type=int, default=IMAGE_WIDTH, help="camera width, >= 112")
     parser.add_argument("--height", type=int, default=IMAGE_HEIGHT, help="camera height, >= 16")
+    parser.add_argument("--names", help="comma-separated camera names (default goal, cam1, ...)")
     args = parser.parse_args()
     shape = (args.cameras, args.width, args.height)
-    oracle.write_files(args.out, policy(*shape), encoder(*shape), oracle.velocity(), README)
+    names = args.names.split(",") if args.names else None
+    oracle.write_files(args.out, policy(*shape, names=names), encoder(*shape), oracle.velocity(), README)
     print(f"oracle-vision package written to {args.out}")
 
 
