@@ -253,6 +253,14 @@ pub struct EvalSummary {
     pub missed_deadlines: u64,
     /// Commands outside the position or velocity limits, all episodes (must be 0).
     pub limit_violations: u64,
+    /// Vision models: the largest image-age p99 over episodes and cameras, ms.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub image_age_p99_ms: Option<f64>,
+    /// Vision models: mean over episodes of the image bytes per observation.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub image_bytes_per_observation: Option<f64>,
+    /// Ticks held back for a missing or too old image, all episodes.
+    pub stale_image_ticks: u64,
 }
 
 fn median(values: &mut [f64]) -> f64 {
@@ -345,6 +353,19 @@ impl EvalSummary {
             sync_wait_ticks: total(|r| r.sync_wait_ticks),
             missed_deadlines: total(|r| r.missed_deadlines),
             limit_violations: total(RunReport::limit_violations),
+            image_age_p99_ms: episodes
+                .iter()
+                .flat_map(|e| e.run.cameras.iter().map(|c| c.image_age_ms.p99))
+                .reduce(f64::max),
+            image_bytes_per_observation: {
+                let seen: Vec<f64> = episodes
+                    .iter()
+                    .filter(|e| !e.run.cameras.is_empty())
+                    .map(|e| e.run.image_bytes_per_observation)
+                    .collect();
+                (!seen.is_empty()).then(|| seen.iter().sum::<f64>() / seen.len() as f64)
+            },
+            stale_image_ticks: total(|r| r.stale_image_ticks),
         }
     }
 }
@@ -395,6 +416,14 @@ impl std::fmt::Display for EvalSummary {
             self.boundary_jump_count,
             self.limit_violations
         )?;
+        if let (Some(age), Some(bytes)) = (self.image_age_p99_ms, self.image_bytes_per_observation)
+        {
+            writeln!(
+                f,
+                "cameras: image age p99 {age:.1} ms, {bytes:.0} B of images per observation, stale-image ticks {}",
+                self.stale_image_ticks
+            )?;
+        }
         writeln!(f, "velocity ZCR: {}", per_dim(&self.velocity_zcr, 3))?;
         write!(
             f,

@@ -7,7 +7,7 @@
 
 #![allow(clippy::unwrap_used, clippy::expect_used)] // a failed test should fail loudly
 
-use abp_sim::eval::{EvalConfig, EvalEnd, run_episode};
+use abp_sim::eval::{EvalConfig, EvalEnd, EvalSummary, run_episode};
 use abp_tests::ServerProcess;
 use abp_tests::oracle_vision::generate_variant;
 
@@ -91,4 +91,20 @@ async fn rendered_cameras_reach_a_vision_model_through_the_client() {
         r.stale_image_ticks
     );
     assert_eq!(r.limit_violations(), 0);
+    // The evaluation summary shows the camera figures.
+    let summary = EvalSummary::of(std::slice::from_ref(&episode));
+    assert_eq!(
+        summary.image_bytes_per_observation,
+        Some(r.image_bytes_per_observation)
+    );
+    let age = r
+        .cameras
+        .iter()
+        .map(|c| c.image_age_ms.p99)
+        .fold(0.0, f64::max);
+    assert_eq!(summary.image_age_p99_ms, Some(age));
+    assert!(
+        summary.to_string().contains("cameras: image age p99"),
+        "{summary}"
+    );
 }
