@@ -137,6 +137,31 @@ class EpisodeSet:
         first = self.episodes[0]
         return {k: tuple(first.extras[k].shape[1:]) for k in sorted(first.extras)}
 
+    def select_observations(self, cameras: list[str] | None, extras: list[str] | None) -> "EpisodeSet":
+        """A copy that keeps only the named cameras and extras (``None`` keeps all of them).
+
+        A policy must not see what the robot will not have at run time: the simulator records the block's
+        true pose as an extra, and a vision policy is trained with ``extras = []`` so pixels and joint state
+        are all it gets. A name the recording lacks is an error, not an empty selection.
+        """
+        for what, wanted, have in [("camera", cameras, self.cameras), ("extra", extras, list(self.extras))]:
+            missing = sorted(set(wanted or []) - set(have))
+            if missing:
+                raise DatasetError(f"{what}s {missing} are not in the recording (it has {sorted(have)})")
+        keep_cams = set(self.cameras if cameras is None else cameras)
+        keep_extras = set(self.extras if extras is None else extras)
+        episodes = [
+            Episode(
+                ep.state,
+                ep.action,
+                {k: v for k, v in ep.images.items() if k in keep_cams},
+                {k: v for k, v in ep.extras.items() if k in keep_extras},
+                ep.name,
+            )
+            for ep in self.episodes
+        ]
+        return EpisodeSet(episodes, self.state_names, self.action_names, self.rate_hz)
+
     def select_columns(self, state_cols: slice | None, action_cols: slice | None) -> "EpisodeSet":
         """A copy restricted to the given state and action column ranges (names follow)."""
         st = state_cols or slice(None)

@@ -42,7 +42,7 @@ def evaluate(checkpoint: Path, data: Path | None = None, stride: int = 4, seed: 
     cfg = TrainConfig(**ckpt["train_config"])
     episodes = load_episodes(Path(data or cfg.data), cfg.format).select_columns(
         parse_columns(cfg.state_cols), parse_columns(cfg.action_cols)
-    )
+    ).select_observations(cfg.cameras, cfg.extras)
     _, val = split_episodes(episodes, cfg.val_fraction, cfg.seed)
     if val is None:
         raise ValueError("the run has no validation episodes (val_fraction = 0)")

@@ -51,6 +51,9 @@ class TrainConfig:
     format: str = "auto"
     state_cols: str = ""
     action_cols: str = ""
+    #: Recorded cameras and extras the policy observes (None: all the recording has; [] none).
+    cameras: list[str] | None = None
+    extras: list[str] | None = None
     name: str = "abpolicy"
     version: str = "0.1.0"
     # Chunk and spline.
@@ -311,7 +314,7 @@ def train(cfg: TrainConfig, progress: bool = True) -> dict:
     out.mkdir(parents=True, exist_ok=True)
     episodes = load_episodes(Path(cfg.data), cfg.format).select_columns(
         parse_columns(cfg.state_cols), parse_columns(cfg.action_cols)
-    )
+    ).select_observations(cfg.cameras, cfg.extras)
     train_eps, val_eps = split_episodes(episodes, cfg.val_fraction, cfg.seed)
     model, spec, state_norm, action_norm = build(cfg, train_eps)
     image_size = (spec.cameras[0]["width"], spec.cameras[0]["height"]) if spec.cameras else None
@@ -406,6 +409,8 @@ def _parse_args(argv: list[str] | None) -> tuple[TrainConfig, bool]:
             continue
         if f.name == "refit_dims":
             value = [int(x) for x in value.split(",") if x]
+        elif f.name in ("cameras", "extras"):
+            value = [x for x in value.split(",") if x]  # --extras "" observes none
         setattr(cfg, f.name, value)
     if args.vit_weights:
         cfg.vit = {**cfg.vit, "weights": args.vit_weights}

@@ -233,3 +233,21 @@ def test_sim_reader_refuses_frames_outside_their_file(tmp_path: Path) -> None:
     frames.unlink()
     with pytest.raises(DatasetError, match="cannot read the frames of camera 'front'"):
         load_episodes(root)
+
+
+def test_select_observations_keeps_only_the_named_cameras_and_extras(tmp_path: Path) -> None:
+    root = tmp_path / "sim"
+    _sim_recording_with_frames(root)
+    eps = load_episodes(root)
+    assert eps.cameras == ["front", "side"] and list(eps.extras) == ["block"]
+    pixels_only = eps.select_observations(None, [])
+    assert pixels_only.cameras == ["front", "side"] and pixels_only.extras == {}
+    front = eps.select_observations(["front"], None)
+    assert front.cameras == ["front"] and list(front.extras) == ["block"]
+    for ep, orig in zip(pixels_only.episodes, eps.episodes):
+        np.testing.assert_array_equal(ep.state, orig.state)
+        np.testing.assert_array_equal(ep.action, orig.action)
+    with pytest.raises(DatasetError, match=r"extras \['velocity'\] are not in the recording"):
+        eps.select_observations(None, ["velocity"])
+    with pytest.raises(DatasetError, match=r"cameras \['wrist'\] are not in the recording"):
+        eps.select_observations(["wrist"], None)

@@ -119,6 +119,20 @@ def test_cli_with_config_file_flags_win_and_cameras_train(tmp_path: Path) -> Non
     assert model.encoder.num_tokens == 2 + (4 + 1)  # 2 state tokens + 2 x 2 patches + class token
 
 
+def test_extras_flag_drops_a_recorded_extra_from_the_policy(tmp_path: Path) -> None:
+    # The simulator records privileged extras (the block's pose); a policy trained with `--extras ""`
+    # must not take them: the package then asks the robot for none.
+    write_sine_task(tmp_path / "data", episodes=4, steps=20)
+    small = [f"--{k.replace('_', '-')}={v}" for k, v in SMALL.items()]
+    args = ["--data", str(tmp_path / "data"), "--out", str(tmp_path / "run"), "--steps", "2", "--batch-size", "4",
+            "--val-every", "1", "--no-progress", *small]
+    assert main([*args, "--extras", ""]) == 0
+    _, spec, ckpt = load_checkpoint(tmp_path / "run" / "checkpoints" / "last.pt")
+    assert spec.extras == [] and ckpt["train_config"]["extras"] == []
+    with pytest.raises(Exception, match=r"extras \['blok'\] are not in the recording"):
+        main([*args, "--extras", "blok"])
+
+
 def test_a_frozen_camera_backbone_without_weights_is_refused(tmp_path: Path) -> None:
     config = tmp_path / "run.toml"
     config.write_text(
