@@ -11,7 +11,9 @@ package's ONNX graphs in ONNX Runtime.
 
 REQ.json is ``{"requests": [{"state": [[...]] (state_history x state_dim, raw, oldest first),
 "extras": {"name": [...]} (raw, shaped as policy.json says), "images": [...] (cams x 3 x H x W floats in
-[0, 1], only with cameras), "seed": u64, "steps": K (optional, default policy.json)}, ...]}``.
+[0, 1], only with cameras) or "image_files": ["a.png", ...] (one RGB8 PNG per camera in policy.json's
+order, relative to REQ.json; pixels reach the model as value / 255, as the server scales them),
+"seed": u64, "steps": K (optional, default policy.json)}, ...]}``.
 The output is ``{"results": [{"seed", "steps", "control_points": [[...]] (N x D), "noise": [[...]]}]}``.
 """
 
@@ -56,6 +58,28 @@ def _observation(spec: PolicySpec, request: dict, index: int) -> list[np.ndarray
             )
         inputs.append(value[None])
     return inputs
+
+
+def load_requests(path: Path) -> list[dict]:
+    """The requests of REQ.json, with every ``image_files`` list read into ``images`` ([cams, 3, H, W])."""
+    from PIL import Image
+
+    requests = json.loads(Path(path).read_text())["requests"]
+    for i, req in enumerate(requests):
+        files = req.get("image_files")
+        if files is None:
+            continue
+        frames = []
+        for name in files:
+            try:
+                with Image.open(Path(path).parent / name) as img:
+                    if img.mode != "RGB":
+                        raise RequestError(f"requests[{i}].image_files: {name} is {img.mode}, expected RGB8")
+                    frames.append(np.asarray(img, dtype=np.uint8).transpose(2, 0, 1))
+            except OSError as err:
+                raise RequestError(f"requests[{i}].image_files: {name}: {err}") from err
+        req["images"] = (np.stack(frames).astype(np.float32) / np.float32(255.0)).tolist()
+    return requests
 
 
 def _seed_and_steps(spec: PolicySpec, request: dict, index: int) -> tuple[int, int]:
@@ -115,7 +139,10 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--out", type=Path, help="write the results here instead of stdout")
     args = parser.parse_args(argv)
     try:
-        requests = json.loads(args.requests.read_text())["requests"]
+        requests = load_requests(args.requests)
+    except RequestError as err:
+        print(f"error: {args.requests}: {err}", file=sys.stderr)
+        return 2
     except (OSError, json.JSONDecodeError, KeyError, TypeError) as err:
         print(f"error: {args.requests}: cannot read a {{\"requests\": [...]}} file: {err}", file=sys.stderr)
         return 2

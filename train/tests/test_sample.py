@@ -79,3 +79,23 @@ def test_bad_requests_name_the_field(trained, tmp_path: Path, capsys) -> None:
     assert "requests[0].seed: required" in capsys.readouterr().err
     req.write_text("[]")
     assert sample_main(["--package", str(pkg), "--requests", str(req)]) == 2
+
+
+def test_image_files_load_as_pixels_over_255_and_bad_files_are_named(tmp_path: Path) -> None:
+    from PIL import Image
+
+    from abp_train.sample import RequestError, load_requests
+
+    pixels = np.arange(4 * 5 * 3, dtype=np.uint8).reshape(4, 5, 3) * 4
+    Image.fromarray(pixels, "RGB").save(tmp_path / "a.png")
+    Image.fromarray(pixels[..., 0], "L").save(tmp_path / "grey.png")
+    req = tmp_path / "req.json"
+    req.write_text(json.dumps({"requests": [{"seed": 1, "image_files": ["a.png", "a.png"]}]}))
+    images = np.asarray(load_requests(req)[0]["images"], dtype=np.float32)
+    assert images.shape == (2, 3, 4, 5)
+    # Channel-first, and exactly what the server computes: f32(byte) / 255.
+    np.testing.assert_array_equal(images[1], pixels.transpose(2, 0, 1).astype(np.float32) / np.float32(255))
+    for files, want in [(["missing.png"], "missing.png"), (["grey.png"], "grey.png is L, expected RGB8")]:
+        req.write_text(json.dumps({"requests": [{"seed": 1, "image_files": files}]}))
+        with pytest.raises(RequestError, match=want):
+            load_requests(req)
