@@ -12,7 +12,7 @@ use std::time::{Duration, Instant};
 use abp_client::OpenedCamera;
 use abp_client::camera::source::{CameraError, CameraSource, PixelFormat, RawFrame};
 
-use super::kinematics::{NUM_JOINTS, PiperKinematics};
+use super::kinematics::PiperKinematics;
 use super::render::{CameraView, Renderer, SceneView};
 use super::robot::SceneMonitor;
 use super::scene::SceneConfig;
@@ -79,19 +79,12 @@ impl SimCamera {
 
 /// The renderer's view of a scene snapshot.
 fn scene_view(s: &super::robot::SceneSnapshot) -> SceneView {
-    let mut joints_rad = [0.0; NUM_JOINTS];
-    joints_rad.copy_from_slice(&s.measured[..NUM_JOINTS]);
-    SceneView {
-        joints_rad,
-        gripper_aperture: s.measured[NUM_JOINTS],
-        block_position_m: [
-            f64::from(s.block[0]),
-            f64::from(s.block[1]),
-            f64::from(s.block[2]),
-        ],
-        block_yaw_rad: s.block_yaw_rad,
-        turntable_angle_rad: s.turntable_angle_rad,
-    }
+    SceneView::of_measured(
+        &s.measured,
+        [0, 1, 2].map(|i| f64::from(s.block[i])),
+        s.block_yaw_rad,
+        s.turntable_angle_rad,
+    )
 }
 
 impl CameraSource for SimCamera {

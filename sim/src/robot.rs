@@ -99,13 +99,13 @@ fn snapshot(
 ) -> SceneSnapshot {
     let last = scene.last_state();
     let held = last.is_some_and(|s| s.held);
-    let c = scene.config().turntable_center_m;
     let block = scene.block_extra();
-    let polar = (f64::from(block[1]) - c[1]).atan2(f64::from(block[0]) - c[0]);
-    let block_yaw_rad = match previous {
-        Some(p) if held => p.block_yaw_rad,
-        _ => polar,
-    };
+    let block_yaw_rad = crate::render::block_yaw_rad(
+        scene.config(),
+        [f64::from(block[0]), f64::from(block[1])],
+        held,
+        previous.map(|p| p.block_yaw_rad),
+    );
     SceneSnapshot {
         measured,
         turntable_angle_rad: scene.config().omega_rad_s() * time_s.unwrap_or(0.0),

@@ -33,7 +33,7 @@ mod tests;
 
 pub use camera::CameraView;
 pub use geometry::{MARKING_WIDTH_M, TURNTABLE_RADIUS_M, TURNTABLE_THICKNESS_M};
-pub use view::{SceneView, episode_views};
+pub use view::{SceneView, block_yaw_rad, episode_views};
 
 use camera::Projector;
 use geometry::SceneShapes;

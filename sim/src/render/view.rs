@@ -23,6 +23,27 @@ pub struct SceneView {
 }
 
 impl SceneView {
+    /// The view of the arm at `measured` (`[j1..j6 rad, gripper aperture]`, what the arm reports), the
+    /// block centred at `block_position_m` with `block_yaw_rad` ([`block_yaw_rad`]'s convention), and
+    /// the turntable at `turntable_angle_rad`; the one constructor of the recorder's frames and the
+    /// live `sim` camera, so a policy trained on the one sees the same pictures from the other.
+    pub fn of_measured(
+        measured: &[f64; NUM_JOINTS + 1],
+        block_position_m: [f64; 3],
+        block_yaw_rad: f64,
+        turntable_angle_rad: f64,
+    ) -> Self {
+        let mut joints_rad = [0.0; NUM_JOINTS];
+        joints_rad.copy_from_slice(&measured[..NUM_JOINTS]);
+        Self {
+            joints_rad,
+            gripper_aperture: measured[NUM_JOINTS],
+            block_position_m,
+            block_yaw_rad,
+            turntable_angle_rad,
+        }
+    }
+
     /// Whether every value is finite (the renderer refuses the rest).
     pub fn is_finite(&self) -> bool {
         self.joints_rad
@@ -37,33 +58,38 @@ impl SceneView {
     }
 }
 
-/// The view of every step of an expert episode run in `config`'s scene: the measured joints and
-/// aperture, the block's position, the turntable at `2π·rps·t`, and the block's yaw following the
-/// convention of [`crate::robot::SceneSnapshot`]: on the turntable, its polar angle about the centre
-/// (it turns with the table); held, the yaw it had when it was picked up.
-pub fn episode_views(config: &SceneConfig, steps: &[EpisodeStep]) -> Vec<SceneView> {
+/// The block's yaw about base +z, radians, by the scene's one convention: on the turntable, its polar
+/// angle about the turntable's centre (it turns with the table); held, the yaw of the previous instant
+/// (`previous_yaw_rad`), so it keeps the yaw it was picked up with.
+pub fn block_yaw_rad(
+    config: &SceneConfig,
+    block_xy_m: [f64; 2],
+    held: bool,
+    previous_yaw_rad: Option<f64>,
+) -> f64 {
     let centre = config.turntable_center_m;
-    let mut held_yaw: Option<f64> = None;
+    match previous_yaw_rad {
+        Some(yaw) if held => yaw,
+        _ => (block_xy_m[1] - centre[1]).atan2(block_xy_m[0] - centre[0]),
+    }
+}
+
+/// The view of every step of an expert episode run in `config`'s scene: the measured joints and
+/// aperture, the block's position and yaw ([`block_yaw_rad`]), and the turntable at `2π·rps·t`.
+pub fn episode_views(config: &SceneConfig, steps: &[EpisodeStep]) -> Vec<SceneView> {
+    let mut previous_yaw = None;
     steps
         .iter()
         .map(|step| {
             let block = step.block.map(f64::from);
-            let polar = (block[1] - centre[1]).atan2(block[0] - centre[0]);
-            let block_yaw_rad = if step.held {
-                *held_yaw.get_or_insert(polar)
-            } else {
-                held_yaw = None;
-                polar
-            };
-            let mut joints_rad = [0.0; NUM_JOINTS];
-            joints_rad.copy_from_slice(&step.state[..NUM_JOINTS]);
-            SceneView {
-                joints_rad,
-                gripper_aperture: step.state[NUM_JOINTS],
-                block_position_m: [block[0], block[1], block[2]],
-                block_yaw_rad,
-                turntable_angle_rad: config.omega_rad_s() * step.time_s,
-            }
+            let yaw = block_yaw_rad(config, [block[0], block[1]], step.held, previous_yaw);
+            previous_yaw = Some(yaw);
+            SceneView::of_measured(
+                &step.state,
+                [block[0], block[1], block[2]],
+                yaw,
+                config.omega_rad_s() * step.time_s,
+            )
         })
         .collect()
 }
