@@ -126,6 +126,9 @@ pub struct EvalConfig {
     pub startup_timeout: Duration,
     /// Rate of the rendered cameras of a vision model, frames per second.
     pub camera_fps: f64,
+    /// Vision models: record the frames the first episode sent to the policy here (the client's
+    /// `record_frames` layout), so a run's eyes can be audited and drawn.
+    pub record_frames: Option<PathBuf>,
 }
 
 impl EvalConfig {
@@ -145,6 +148,7 @@ impl EvalConfig {
             steps: None,
             startup_timeout: DEFAULT_STARTUP_TIMEOUT,
             camera_fps: DEFAULT_SIM_CAMERA_FPS,
+            record_frames: None,
         }
     }
 
@@ -473,6 +477,7 @@ fn session_config(
     seed: u64,
     block: Option<&[f32]>,
     csv: Option<PathBuf>,
+    frames: Option<PathBuf>,
 ) -> SessionConfig {
     SessionConfig {
         server: config.server.clone(),
@@ -488,6 +493,7 @@ fn session_config(
             vec![],
         ),
         record_csv: csv,
+        record_frames: frames,
         execute_horizon: config.execute_horizon,
         // An evaluation shares the machine with the server: no real-time priority asked for.
         realtime_priority: None,
@@ -502,8 +508,8 @@ fn session_config(
     }
 }
 
-/// Runs one episode with `seed`, recording its ticks to `csv` when given. Must be called inside a
-/// tokio runtime.
+/// Runs one episode with `seed`, recording its ticks to `csv` and the frames sent to a vision policy
+/// to `frames` when given. Must be called inside a tokio runtime.
 ///
 /// # Errors
 /// [`EvalError`] if the settings are bad or the session cannot start or finish (a fault during the
@@ -512,6 +518,7 @@ pub async fn run_episode(
     config: &EvalConfig,
     seed: u64,
     csv: Option<PathBuf>,
+    frames: Option<PathBuf>,
 ) -> Result<EvalEpisode, EvalError> {
     let task = config.episode_config()?;
     let mut arm_config = task.arm.clone();
@@ -531,6 +538,7 @@ pub async fn run_episode(
             seed,
             takes_block.then_some(&start_block[..]),
             csv.clone(),
+            frames,
         ),
         servers,
         move |_clock| Ok(Box::new(robot)),
@@ -583,7 +591,8 @@ pub async fn run_eval(
     let mut episodes = Vec::with_capacity(config.episodes);
     for i in 0..config.episodes {
         let seed = config.seed.wrapping_add(i as u64);
-        let episode = run_episode(config, seed, csv_for(i, seed)).await?;
+        let frames = config.record_frames.clone().filter(|_| i == 0);
+        let episode = run_episode(config, seed, csv_for(i, seed), frames).await?;
         on_episode(&episode);
         episodes.push(episode);
     }

@@ -64,6 +64,7 @@ pub mod camera;
 pub mod episode;
 pub mod eval;
 pub mod expert;
+pub mod frame_strip;
 pub mod frames;
 pub mod kinematics;
 pub mod plot;

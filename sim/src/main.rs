@@ -25,6 +25,7 @@ use abp_sim::episode::{
 };
 use abp_sim::eval::{EvalConfig, EvalEnd, run_eval};
 use abp_sim::expert::Phase;
+use abp_sim::frame_strip::strip_of_sent_frames;
 use abp_sim::kinematics::PiperKinematics;
 use abp_sim::plot::{TickSeries, plot_trajectories};
 use abp_sim::recording::{RecordingError, RecordingMeta, RecordingWriter};
@@ -37,6 +38,8 @@ use indicatif::{ProgressBar, ProgressStyle};
 
 /// Side of each view `abp-sim render` draws by default, pixels (the paper's camera input size).
 const RENDER_DEFAULT_SIDE_PX: u32 = 224;
+/// Moments of the first episode `--frame-strip` shows (first and last sent frames, two between).
+const FRAME_STRIP_MOMENTS: usize = 4;
 /// Gap between the frames of `views.png`, pixels.
 const STRIP_GAP_PX: u32 = 4;
 /// Colour of that gap.
@@ -119,6 +122,14 @@ struct EvalArgs {
     /// Draw the first episode's joint trajectories with chunk switches marked to this PNG.
     #[arg(long)]
     plot: Option<PathBuf>,
+    /// Vision models: record the frames the first episode sent to the policy to DIR (new or empty;
+    /// DIR/<camera>/<tick>.jpg and DIR/frames.csv, the client's --record-frames layout).
+    #[arg(long)]
+    record_frames: Option<PathBuf>,
+    /// Vision models: draw the frames the first episode sent, both cameras at four moments, to this
+    /// PNG (the frames go to --record-frames, or next to the PNG when that is not given).
+    #[arg(long)]
+    frame_strip: Option<PathBuf>,
     /// Record every episode's ticks to DIR/episode_SEED.csv (with --plot alone, only the first episode
     /// is recorded, next to the PNG).
     #[arg(long)]
@@ -334,11 +345,19 @@ fn eval(args: &EvalArgs) -> Result<()> {
         steps: args.steps,
         startup_timeout: std::time::Duration::from_secs_f64(args.startup_timeout_s),
         camera_fps: args.camera_fps,
+        record_frames: args.record_frames.clone().or_else(|| {
+            args.frame_strip
+                .as_ref()
+                .map(|png| png.with_extension("frames"))
+        }),
     };
     if let Some(dir) = &args.record_dir {
         std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
     }
-    for path in [&args.report, &args.plot].into_iter().flatten() {
+    for path in [&args.report, &args.plot, &args.frame_strip]
+        .into_iter()
+        .flatten()
+    {
         if let Some(parent) = path.parent().filter(|p| !p.as_os_str().is_empty()) {
             std::fs::create_dir_all(parent)
                 .with_context(|| format!("creating {}", parent.display()))?;
@@ -415,6 +434,18 @@ fn eval(args: &EvalArgs) -> Result<()> {
             "plot written to {} (ticks in {})",
             path.display(),
             csv.display()
+        );
+    }
+    if let (Some(png), Some(frames)) = (&args.frame_strip, &config.record_frames) {
+        let strip = strip_of_sent_frames(frames, FRAME_STRIP_MOMENTS)
+            .with_context(|| format!("drawing the frames of {}", frames.display()))?;
+        save_png(png, &strip.rgb, strip.width, strip.height)?;
+        println!(
+            "frames sent to the policy written to {} (cameras {} top to bottom, ticks {:?}; all frames in {})",
+            png.display(),
+            strip.cameras.join(", "),
+            strip.ticks,
+            frames.display()
         );
     }
     Ok(())

@@ -8,6 +8,7 @@
 #![allow(clippy::unwrap_used, clippy::expect_used)] // a failed test should fail loudly
 
 use abp_sim::eval::{EvalConfig, EvalEnd, EvalSummary, run_episode};
+use abp_sim::frame_strip::strip_of_sent_frames;
 use abp_tests::ServerProcess;
 use abp_tests::oracle_vision::generate_variant;
 
@@ -21,7 +22,10 @@ async fn rendered_cameras_reach_a_vision_model_through_the_client() {
     let server = ServerProcess::start(&package, &[]).await.unwrap();
     let mut config = EvalConfig::new(&server.url(), 1, 0.1);
     config.timeout_s = EPISODE_S;
-    let episode = run_episode(&config, 0, None).await.unwrap();
+    let frames = dir.path().join("frames");
+    let episode = run_episode(&config, 0, None, Some(frames.clone()))
+        .await
+        .unwrap();
     let r = &episode.run;
     for c in &r.cameras {
         println!(
@@ -106,5 +110,14 @@ async fn rendered_cameras_reach_a_vision_model_through_the_client() {
     assert!(
         summary.to_string().contains("cameras: image age p99"),
         "{summary}"
+    );
+    // The frames the server was sent are on disk, one per camera per request, and draw as a sheet.
+    assert_eq!(r.recorded_frames, 2 * r.requests);
+    let strip = strip_of_sent_frames(&frames, 4).unwrap();
+    assert_eq!(strip.cameras, ["front", "side"]);
+    assert_eq!(strip.ticks.len(), 4);
+    assert_eq!(
+        (strip.width, strip.height),
+        (4 * 112 + 5 * 4, 2 * 112 + 3 * 4)
     );
 }
