@@ -90,7 +90,14 @@ pub struct ImageFeed {
     /// Whether the last observation was held back (to log once per stale spell, not per tick).
     holding: bool,
     held_in_spell: u64,
+    /// Whether an observation with images has been sent (before it, waiting for the cameras' first
+    /// frames is start-up, not a fault).
+    started: bool,
 }
+
+/// Ticks the start-up may wait for the cameras' first frames before the wait is a warning (1 s at
+/// 30 Hz: a USB camera's first frame after opening, or a renderer's first, comes well within it).
+pub const FIRST_FRAME_PATIENCE_TICKS: u64 = 30;
 
 impl ImageFeed {
     /// No cameras: every observation is sent without images.
@@ -129,6 +136,7 @@ impl ImageFeed {
             recorder,
             holding: false,
             held_in_spell: 0,
+            started: false,
         }
     }
 
@@ -180,14 +188,25 @@ impl ImageFeed {
                 .stale_image_ticks
                 .fetch_add(1, Ordering::Relaxed);
             self.held_in_spell += 1;
-            if !std::mem::replace(&mut self.holding, true) {
-                tracing::warn!(
-                    "holding observations back: {}; the arm finishes its plan and then holds",
+            let first_frames = !self.started && matches!(reason, Holdback::NoFrame(_));
+            let spell_starts = !std::mem::replace(&mut self.holding, true);
+            if spell_starts && first_frames {
+                tracing::info!(
+                    "waiting for the cameras' first frames: {}",
                     self.describe(reason)
+                );
+            } else if spell_starts
+                || (first_frames && self.held_in_spell == FIRST_FRAME_PATIENCE_TICKS)
+            {
+                tracing::warn!(
+                    "holding observations back: {} ({} ticks so far); the arm finishes its plan and then holds",
+                    self.describe(reason),
+                    self.held_in_spell
                 );
             }
             return Err(reason);
         }
+        self.started = true;
         if std::mem::replace(&mut self.holding, false) {
             tracing::info!(
                 "images fresh again after {} stale-image ticks; sending observations",
