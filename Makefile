@@ -19,7 +19,7 @@ export ORT_DYLIB_PATH := $(ORT_LIB)
 .PHONY: help demo test ort venv venv-torch build lint test-rust test-python bench repr fixtures clean oracle check-oracle deploy-check
 
 help:
-	@echo "make demo   - the trained turntable policy on loopback: 10 episodes async+ccr, out/demo.png"
+	@echo "make demo   - the vision turntable policy on loopback: 20 episodes async+ccr, out/demo.png"
 	@echo "make test   - run every check and test"
 	@echo "make bench  - run the benchmarks (batch latency, image decode, camera preprocessing, camera round trip, tick)"
 	@echo "make oracle - regenerate models/oracle and models/oracle-vision (checked by make test)"
@@ -116,8 +116,9 @@ repr:
 	$(CARGO) run --release --quiet -p abp-spline --bin abp-repr -- --data $(DATA) --cols 7:14 --chunk 40 --ctrl 8 --stride 40
 	$(CARGO) run --release --quiet -p abp-spline --bin abp-repr -- --data $(DATA) --cols 0:14 --chunk 40 --ctrl 8 --stride 40
 
-## The trained turntable policy (models/turntable) on loopback: abp-server + abp-sim eval, 10 dynamic
-## episodes in async + CCR; prints the figures, writes out/demo_report.json and out/demo.png.
+## The trained vision turntable policy (models/turntable-vision: two rendered cameras + joint state) on
+## loopback: abp-server + abp-sim eval, 20 dynamic episodes in async + CCR with the cameras through the
+## client's camera path; prints the figures, writes out/demo_report.json, out/demo.png, out/demo_frames.png.
 demo: ort
 	scripts/demo.sh
 

@@ -1,6 +1,7 @@
-//! The demo pipeline end to end: the committed turntable policy (`models/turntable`) served by the
-//! real `abp-server`, the real client session driving the simulated Piper on the dynamic turntable
-//! (`abp_sim::eval`), in async + CCR and in sync + CCR. The checks are about the
+//! The demo pipeline end to end: the committed turntable policies (`models/turntable`, privileged
+//! state; `models/turntable-vision`, the two rendered cameras through the client's camera path) served
+//! by the real `abp-server`, the real client session driving the simulated Piper on the dynamic
+//! turntable (`abp_sim::eval`), in async + CCR and in sync + CCR. The checks are about the
 //! pipeline, not the policy's skill (a success rate would flake): the episode runs to an outcome,
 //! chunks keep switching, no tick starves at loopback latency, the boundary jump stays bounded, the
 //! commands respect the limits, and the tick CSV and the plot are written.
@@ -27,8 +28,8 @@ const MAX_PLANNED_JUMP_MEAN_LIMITS: f64 = 2.0;
 const MIN_SWITCHES_PER_S: f64 = 1.0;
 
 /// The largest acceleration limit per tick² over the served model's refit dimensions.
-fn jump_limit() -> f64 {
-    let path = repo_root().join("models/turntable/policy.json");
+fn jump_limit(model: &str) -> f64 {
+    let path = repo_root().join("models").join(model).join("policy.json");
     let policy: serde_json::Value =
         serde_json::from_str(&std::fs::read_to_string(path).unwrap()).unwrap();
     let profile = RobotProfile::piper();
@@ -41,7 +42,12 @@ fn jump_limit() -> f64 {
         / RATE_HZ.powi(2)
 }
 
-async fn one_episode(server: &ServerProcess, mode: ExecutionMode, dir: &std::path::Path) {
+async fn one_episode(
+    server: &ServerProcess,
+    model: &str,
+    mode: ExecutionMode,
+    dir: &std::path::Path,
+) -> abp_client::report::RunReport {
     let mut config = EvalConfig::new(&server.url(), 1, 0.1);
     config.mode = mode;
     config.seed = 5000;
@@ -52,7 +58,7 @@ async fn one_episode(server: &ServerProcess, mode: ExecutionMode, dir: &std::pat
         .await
         .unwrap();
     assert_eq!(report.episodes.len(), 1);
-    assert_eq!(report.settings.model, "turntable");
+    assert_eq!(report.settings.model, model);
     assert_eq!(report.settings.mode, mode.as_str());
     let ep = &report.episodes[0];
     let run = &ep.run;
@@ -95,7 +101,7 @@ async fn one_episode(server: &ServerProcess, mode: ExecutionMode, dir: &std::pat
     );
     // The jump figures cover the model's CCR refit dimensions; the commanded jump is a second
     // difference, which the safety layer caps at the acceleration limit.
-    let limit = jump_limit();
+    let limit = jump_limit(model);
     assert!(run.boundary_jump.count > 0);
     assert!(
         run.boundary_jump.max <= limit * (1.0 + 1e-9),
@@ -121,6 +127,7 @@ async fn one_episode(server: &ServerProcess, mode: ExecutionMode, dir: &std::pat
     let png = dir.join(format!("{}.png", mode.as_str()));
     plot_trajectories(&png, &series, "turntable e2e").unwrap();
     assert!(std::fs::metadata(&png).unwrap().len() > 1000);
+    run.clone()
 }
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
@@ -129,6 +136,42 @@ async fn turntable_policy_runs_through_server_and_client() {
         .await
         .unwrap();
     let dir = tempfile::tempdir().unwrap();
-    one_episode(&server, ExecutionMode::Async, dir.path()).await;
-    one_episode(&server, ExecutionMode::Sync, dir.path()).await;
+    for mode in [ExecutionMode::Async, ExecutionMode::Sync] {
+        let run = one_episode(&server, "turntable", mode, dir.path()).await;
+        assert!(run.cameras.is_empty());
+    }
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn vision_policy_runs_through_server_client_and_rendered_cameras() {
+    let server = ServerProcess::start(&repo_root().join("models/turntable-vision"), &[])
+        .await
+        .unwrap();
+    let dir = tempfile::tempdir().unwrap();
+    let run = one_episode(
+        &server,
+        "turntable-vision",
+        ExecutionMode::Async,
+        dir.path(),
+    )
+    .await;
+    let names: Vec<&str> = run.cameras.iter().map(|c| c.name.as_str()).collect();
+    assert_eq!(names, ["front", "side"]);
+    for c in &run.cameras {
+        // Every request carried this camera's frame; none was corrupt or failed to preprocess.
+        assert_eq!(c.sent, run.requests, "{}", c.name);
+        assert_eq!(
+            (c.corrupt_frames, c.preprocess_errors),
+            (0, 0),
+            "{}",
+            c.name
+        );
+    }
+    // Only ticks before the cameras' first frames hold observations back (a few at start-up).
+    assert!(
+        run.stale_image_ticks <= 3,
+        "{} stale-image ticks",
+        run.stale_image_ticks
+    );
+    assert!(run.image_bytes_per_observation > 1000.0);
 }

@@ -1,11 +1,16 @@
-//! Export parity through the real server: `models/turntable` served by `abp-server` answers the
-//! recorded observations of `parity_requests.json` with the control points the PyTorch sampler gave
-//! for the same seeds (the server's ChaCha8 noise, reproduced by `abp_train.noise`), to 1e-4 in
-//! normalized action units. `parity_expected.json` is written at export time by
-//! `python -m abp_train.sample --checkpoint CKPT --requests parity_requests.json` (see
-//! `models/turntable/README.md`), so this checks the committed package against its PyTorch model.
+//! Export parity through the real server: each committed turntable package (`models/turntable`, the
+//! privileged-state policy, and `models/turntable-vision`, the two-camera policy) served by
+//! `abp-server` answers the recorded observations of its `parity_requests.json` with the control
+//! points the PyTorch sampler gave for the same seeds (the server's ChaCha8 noise, reproduced by
+//! `abp_train.noise`), to 1e-4 in normalized action units. `parity_expected.json` is written at export
+//! time by `python -m abp_train.sample --checkpoint CKPT --requests parity_requests.json` (see each
+//! package's README), so this checks the committed package against its PyTorch model. The vision
+//! requests carry their frames as PNGs (`image_files`), sent here as raw RGB8: the server's pixel
+//! scaling (value / 255) is part of what is checked.
 
 #![allow(clippy::unwrap_used, clippy::expect_used)] // a failed test should fail loudly
+
+use std::path::Path;
 
 use abp_proto::v1;
 use abp_tests::{ServerProcess, repo_root};
@@ -13,8 +18,8 @@ use abp_tests::{ServerProcess, repo_root};
 /// Largest allowed difference, normalized action units (DESIGN.md / issue 5: 1e-4).
 const PARITY_TOLERANCE: f64 = 1e-4;
 
-fn read_json(name: &str) -> serde_json::Value {
-    let path = repo_root().join("models/turntable").join(name);
+fn read_json(dir: &Path, name: &str) -> serde_json::Value {
+    let path = dir.join(name);
     let text = std::fs::read_to_string(&path).unwrap_or_else(|e| panic!("{}: {e}", path.display()));
     serde_json::from_str(&text).unwrap()
 }
@@ -26,15 +31,56 @@ fn floats(v: &serde_json::Value) -> Vec<f64> {
     }
 }
 
-#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
-async fn served_package_matches_the_pytorch_sampler() {
-    let dir = repo_root().join("models/turntable");
-    let policy = read_json("policy.json");
-    let requests = read_json("parity_requests.json")["requests"]
+/// The request's frames (`image_files`, in the policy's camera order) as raw RGB8 camera images.
+fn images(dir: &Path, policy: &serde_json::Value, req: &serde_json::Value) -> Vec<v1::CameraImage> {
+    let cameras = policy["observation"]["cameras"]
+        .as_array()
+        .cloned()
+        .unwrap_or_default();
+    let files = req["image_files"].as_array().cloned().unwrap_or_default();
+    assert_eq!(
+        files.len(),
+        cameras.len(),
+        "{}: one frame per camera",
+        req["source"]
+    );
+    cameras
+        .iter()
+        .zip(&files)
+        .map(|(camera, file)| {
+            let path = dir.join(file.as_str().unwrap());
+            let rgb = image::open(&path)
+                .unwrap_or_else(|e| panic!("{}: {e}", path.display()))
+                .to_rgb8();
+            assert_eq!(
+                (u64::from(rgb.width()), u64::from(rgb.height())),
+                (
+                    camera["width"].as_u64().unwrap(),
+                    camera["height"].as_u64().unwrap()
+                ),
+                "{}",
+                path.display()
+            );
+            v1::CameraImage {
+                name: camera["name"].as_str().unwrap().to_owned(),
+                width: rgb.width(),
+                height: rgb.height(),
+                encoding: v1::ImageEncoding::Rgb8 as i32,
+                data: rgb.into_raw(),
+            }
+        })
+        .collect()
+}
+
+/// Every parity request of the package in `models/<name>` through a fresh server, checked to 1e-4.
+async fn served_package_matches_its_pytorch_sampler(name: &str) {
+    let dir = repo_root().join("models").join(name);
+    let policy = read_json(&dir, "policy.json");
+    let requests = read_json(&dir, "parity_requests.json")["requests"]
         .as_array()
         .unwrap()
         .clone();
-    let expected = read_json("parity_expected.json")["results"]
+    let expected = read_json(&dir, "parity_expected.json")["results"]
         .as_array()
         .unwrap()
         .clone();
@@ -46,25 +92,41 @@ async fn served_package_matches_the_pytorch_sampler() {
     let lo = floats(&policy["normalization"]["action_min"]);
     let hi = floats(&policy["normalization"]["action_max"]);
     let dim = lo.len();
+    let extras: Vec<(String, Vec<u32>)> = policy["observation"]["extras"]
+        .as_array()
+        .cloned()
+        .unwrap_or_default()
+        .iter()
+        .map(|e| {
+            let shape = e["shape"]
+                .as_array()
+                .unwrap()
+                .iter()
+                .map(|s| s.as_u64().unwrap() as u32);
+            (e["name"].as_str().unwrap().to_owned(), shape.collect())
+        })
+        .collect();
 
     let server = ServerProcess::start(&dir, &[]).await.unwrap();
     let mut client = server.client().await.unwrap();
     for (i, (req, want)) in requests.iter().zip(&expected).enumerate() {
         let seed = req["seed"].as_u64().unwrap();
         assert_eq!(want["seed"].as_u64(), Some(seed));
-        let block: Vec<f32> = floats(&req["extras"]["block"])
-            .iter()
-            .map(|v| *v as f32)
-            .collect();
         let request = v1::PredictRequest {
             request_id: i as u64,
             state: floats(&req["state"]).iter().map(|v| *v as f32).collect(),
-            images: vec![],
-            extras: vec![v1::NamedTensor {
-                name: "block".into(),
-                shape: vec![block.len() as u32],
-                data: block,
-            }],
+            images: images(&dir, &policy, req),
+            extras: extras
+                .iter()
+                .map(|(name, shape)| v1::NamedTensor {
+                    name: name.clone(),
+                    shape: shape.clone(),
+                    data: floats(&req["extras"][name])
+                        .iter()
+                        .map(|v| *v as f32)
+                        .collect(),
+                })
+                .collect(),
             seed: Some(seed),
             steps: req["steps"].as_u64().map(|s| s as u32),
         };
@@ -85,4 +147,14 @@ async fn served_package_matches_the_pytorch_sampler() {
             );
         }
     }
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn served_state_package_matches_the_pytorch_sampler() {
+    served_package_matches_its_pytorch_sampler("turntable").await;
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn served_vision_package_matches_the_pytorch_sampler() {
+    served_package_matches_its_pytorch_sampler("turntable-vision").await;
 }

@@ -1,6 +1,7 @@
-"""The committed demo package (models/turntable) against its PyTorch sampler's recorded answers.
+"""The committed turntable packages (models/turntable, models/turntable-vision) against their PyTorch
+sampler's recorded answers.
 
-``models/turntable/parity_expected.json`` holds what ``python -m abp_train.sample --checkpoint CKPT`` gave
+``parity_expected.json`` holds what ``python -m abp_train.sample --checkpoint CKPT`` gave
 for ``parity_requests.json`` when the package was exported (the checkpoint itself is not committed); the
 package's ONNX graphs in ONNX Runtime, with the same server noise per seed, must agree to the export
 tolerance. The Rust twin (tests/tests/turntable_parity.rs) checks the same numbers through abp-server.
@@ -16,20 +17,22 @@ import pytest
 from abp_train.export import PARITY_TOLERANCE
 from abp_train.noise import server_noise
 from abp_train.package import PolicySpec
-from abp_train.sample import reference_with_package
+from abp_train.sample import load_requests, reference_with_package
 
 from conftest import REPO
 
-PACKAGE = REPO / "models" / "turntable"
+PACKAGES = ["turntable", "turntable-vision"]
 
 
-def test_package_matches_recorded_pytorch_samples():
-    requests = json.loads((PACKAGE / "parity_requests.json").read_text())["requests"]
-    expected = json.loads((PACKAGE / "parity_expected.json").read_text())["results"]
+@pytest.mark.parametrize("name", PACKAGES)
+def test_package_matches_recorded_pytorch_samples(name: str):
+    package = REPO / "models" / name
+    requests = load_requests(package / "parity_requests.json")
+    expected = json.loads((package / "parity_expected.json").read_text())["results"]
     assert len(requests) == len(expected) >= 4
-    spec = PolicySpec.read(PACKAGE)
+    spec = PolicySpec.read(package)
     span = np.asarray(spec.action_max) - np.asarray(spec.action_min)
-    got = reference_with_package(PACKAGE, requests)
+    got = reference_with_package(package, requests)
     for req, want, have in zip(requests, expected, got):
         assert have["seed"] == want["seed"] == req["seed"]
         # The recorded noise is the server's for that seed (the fixture was not made with other noise).
