@@ -223,6 +223,8 @@ pub struct EvalSummary {
     pub errors: usize,
     /// successes / episodes.
     pub success_rate: f64,
+    /// 95 % Wilson interval of the success rate, (low, high) in [0, 1].
+    pub success_ci95: (f64, f64),
     /// Mean completion time of the successes, s.
     pub completion_time_mean_s: Option<f64>,
     /// Median completion time of the successes, s.
@@ -328,6 +330,12 @@ impl EvalSummary {
             timeouts: count(EvalEnd::Timeout),
             errors: count(EvalEnd::Error),
             success_rate: task.success_rate,
+            success_ci95: crate::confidence::wilson_interval(
+                task.successes,
+                episodes.len(),
+                crate::confidence::Z_95,
+            )
+            .unwrap_or((0.0, 1.0)),
             completion_time_mean_s: task.completion_time_mean_s,
             completion_time_p50_s: task.completion_time_p50_s,
             completion_time_p95_s: task.completion_time_p95_s,
@@ -385,10 +393,12 @@ impl std::fmt::Display for EvalSummary {
         };
         writeln!(
             f,
-            "success {}/{} ({:.1}%)  collisions {}  timeouts {}  faults {}",
+            "success {}/{} ({:.1}%, 95% CI {:.0}-{:.0}%)  collisions {}  timeouts {}  faults {}",
             self.successes,
             self.episodes,
             100.0 * self.success_rate,
+            100.0 * self.success_ci95.0,
+            100.0 * self.success_ci95.1,
             self.collisions,
             self.timeouts,
             self.errors

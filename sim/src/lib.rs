@@ -61,6 +61,7 @@
 //! reference loop (the expert in place of the policy).
 
 pub mod camera;
+pub mod confidence;
 pub mod episode;
 pub mod eval;
 pub mod expert;
