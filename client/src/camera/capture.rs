@@ -103,19 +103,14 @@ pub fn spawn_camera(
     preprocessor: Preprocessor,
     clock: Arc<dyn Clock>,
 ) -> std::io::Result<CameraHandle> {
-    let (input, output) = TripleBuffer::new(&EncodedFrame::empty()).split();
-    let stats = Arc::new(CameraStats::default());
+    let (publisher, output, stats) = Publisher::new(name, preprocessor);
     let stop = Arc::new(AtomicBool::new(false));
     let mut capture = Capture {
-        name: name.to_owned(),
+        publisher,
         source,
-        preprocessor,
         clock,
-        input,
-        stats: Arc::clone(&stats),
         stop: Arc::clone(&stop),
         raw: RawFrame::empty(),
-        seq: 0,
     };
     let thread = std::thread::Builder::new()
         .name(format!("abp-cam-{name}"))
@@ -129,44 +124,98 @@ pub fn spawn_camera(
     })
 }
 
-/// The state the capture thread owns.
-struct Capture {
-    name: String,
+/// A camera without a thread, for a caller that owns time (virtual-time evaluation): each
+/// [`ManualCamera::capture`] reads one frame from the source and publishes it through the same
+/// preprocessing, slot and counters as a capture thread, stamped with the time the caller gives.
+pub struct ManualCamera {
+    publisher: Publisher,
     source: Box<dyn CameraSource>,
-    preprocessor: Preprocessor,
-    clock: Arc<dyn Clock>,
-    input: Input<EncodedFrame>,
-    stats: Arc<CameraStats>,
-    stop: Arc<AtomicBool>,
     raw: RawFrame,
-    seq: u64,
 }
 
-impl Capture {
-    fn run(&mut self) {
-        while !self.stop.load(Ordering::Acquire) {
-            match self.source.next_frame(&mut self.raw) {
-                Ok(()) => self.publish(),
-                Err(CameraError::Timeout(_)) => {
-                    self.stats.timeouts.fetch_add(1, Ordering::Relaxed);
-                }
-                Err(CameraError::Corrupt(why)) => {
-                    self.stats.corrupt.fetch_add(1, Ordering::Relaxed);
-                    tracing::warn!(camera = %self.name, "dropped a corrupt frame: {why}");
-                }
-                Err(e) => {
-                    self.stats.disconnects.fetch_add(1, Ordering::Relaxed);
-                    tracing::warn!(camera = %self.name, source = %self.source.describe(), "{e}; reopening");
-                    self.reopen();
+impl std::fmt::Debug for ManualCamera {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("ManualCamera")
+            .field("name", &self.publisher.name)
+            .field("source", &self.source.describe())
+            .finish_non_exhaustive()
+    }
+}
+
+impl ManualCamera {
+    /// The camera's name.
+    pub fn name(&self) -> &str {
+        &self.publisher.name
+    }
+
+    /// Reads one frame and publishes it captured at `capture_time`; a frame the source or the
+    /// preprocessing refuses is counted as a capture thread counts it, and the slot keeps its last one.
+    /// Must not be called on the control thread (it renders or decodes a frame).
+    pub fn capture(&mut self, capture_time: Duration) {
+        match self.source.next_frame(&mut self.raw) {
+            Ok(()) => self.publisher.publish(&self.raw, capture_time),
+            Err(e) => {
+                // A lost source gets one reopen per capture: the caller's time is what passes.
+                if self.publisher.count_failure(&e) && self.source.reopen().is_ok() {
+                    self.publisher.stats.reopens.fetch_add(1, Ordering::Relaxed);
                 }
             }
         }
     }
+}
 
-    fn publish(&mut self) {
-        let capture_time = self.clock.now();
+/// The reader half of a camera the caller steps ([`CameraHandle`], for the session's image feed) and
+/// its writer half ([`ManualCamera`]).
+pub fn manual_camera(
+    name: &str,
+    source: Box<dyn CameraSource>,
+    preprocessor: Preprocessor,
+) -> (CameraHandle, ManualCamera) {
+    let (publisher, output, stats) = Publisher::new(name, preprocessor);
+    let handle = CameraHandle {
+        name: name.to_owned(),
+        output,
+        stats,
+        stop: Arc::new(AtomicBool::new(false)),
+        thread: None,
+    };
+    let camera = ManualCamera {
+        publisher,
+        source,
+        raw: RawFrame::empty(),
+    };
+    (handle, camera)
+}
+
+/// The write side of a camera's slot: preprocess a raw frame into it, stamp and publish it, count.
+struct Publisher {
+    name: String,
+    preprocessor: Preprocessor,
+    input: Input<EncodedFrame>,
+    stats: Arc<CameraStats>,
+    seq: u64,
+}
+
+impl Publisher {
+    fn new(
+        name: &str,
+        preprocessor: Preprocessor,
+    ) -> (Self, Output<EncodedFrame>, Arc<CameraStats>) {
+        let (input, output) = TripleBuffer::new(&EncodedFrame::empty()).split();
+        let stats = Arc::new(CameraStats::default());
+        let publisher = Self {
+            name: name.to_owned(),
+            preprocessor,
+            input,
+            stats: Arc::clone(&stats),
+            seq: 0,
+        };
+        (publisher, output, stats)
+    }
+
+    fn publish(&mut self, raw: &RawFrame, capture_time: Duration) {
         let slot = self.input.input_buffer_mut();
-        match self.preprocessor.apply(&self.raw, slot) {
+        match self.preprocessor.apply(raw, slot) {
             Ok(()) => {
                 slot.seq = self.seq;
                 slot.capture_time = capture_time;
@@ -185,6 +234,55 @@ impl Capture {
         }
     }
 
+    /// Counts a frame the source did not deliver; `true` when the source must be reopened.
+    fn count_failure(&self, e: &CameraError) -> bool {
+        match e {
+            CameraError::Timeout(_) => {
+                self.stats.timeouts.fetch_add(1, Ordering::Relaxed);
+                false
+            }
+            CameraError::Corrupt(why) => {
+                self.stats.corrupt.fetch_add(1, Ordering::Relaxed);
+                tracing::warn!(camera = %self.name, "dropped a corrupt frame: {why}");
+                false
+            }
+            e => {
+                self.stats.disconnects.fetch_add(1, Ordering::Relaxed);
+                tracing::warn!(camera = %self.name, "{e}");
+                true
+            }
+        }
+    }
+}
+
+/// The state the capture thread owns.
+struct Capture {
+    publisher: Publisher,
+    source: Box<dyn CameraSource>,
+    clock: Arc<dyn Clock>,
+    stop: Arc<AtomicBool>,
+    raw: RawFrame,
+}
+
+impl Capture {
+    fn run(&mut self) {
+        while !self.stop.load(Ordering::Acquire) {
+            match self.source.next_frame(&mut self.raw) {
+                Ok(()) => self.publisher.publish(&self.raw, self.clock.now()),
+                Err(e) => {
+                    if self.publisher.count_failure(&e) {
+                        tracing::info!(
+                            camera = %self.publisher.name,
+                            source = %self.source.describe(),
+                            "reopening"
+                        );
+                        self.reopen();
+                    }
+                }
+            }
+        }
+    }
+
     /// Reopens the source with capped exponential back-off until it works or the thread is stopped.
     fn reopen(&mut self) {
         let mut wait = REOPEN_BACKOFF_INITIAL;
@@ -196,12 +294,12 @@ impl Capture {
             }
             match self.source.reopen() {
                 Ok(()) => {
-                    self.stats.reopens.fetch_add(1, Ordering::Relaxed);
-                    tracing::info!(camera = %self.name, "camera back");
+                    self.publisher.stats.reopens.fetch_add(1, Ordering::Relaxed);
+                    tracing::info!(camera = %self.publisher.name, "camera back");
                     return;
                 }
                 Err(e) => {
-                    tracing::debug!(camera = %self.name, "still away: {e}");
+                    tracing::debug!(camera = %self.publisher.name, "still away: {e}");
                     wait = (wait * 2).min(REOPEN_BACKOFF_MAX);
                 }
             }
@@ -338,5 +436,51 @@ mod tests {
         });
         assert!(!cam.latest().is_present());
         cam.stop(); // in the middle of the back-off: returns within a poll step
+    }
+
+    #[test]
+    fn a_manual_camera_publishes_at_the_callers_time_and_counts_what_fails() {
+        let source = Scripted {
+            steps: Arc::new(Mutex::new(vec![
+                Step::Frame(7),
+                Step::Corrupt,
+                Step::Gone,
+                Step::Frame(9),
+            ])),
+            reopen_failures: 0,
+        };
+        let pre = Preprocessor::new(4, 2, OutputEncoding::Rgb8).unwrap();
+        let (mut handle, mut camera) = manual_camera("front", Box::new(source), pre);
+        assert_eq!(camera.name(), "front");
+        assert!(!handle.latest().is_present());
+        camera.capture(Duration::from_millis(33));
+        let frame = handle.latest().clone();
+        assert_eq!(
+            (frame.seq, frame.capture_time),
+            (0, Duration::from_millis(33))
+        );
+        assert!(frame.data.iter().all(|&b| b == 7));
+        camera.capture(Duration::from_millis(66)); // corrupt: the slot keeps frame 0
+        camera.capture(Duration::from_millis(99)); // gone: reopened once
+        assert_eq!(handle.latest().seq, 0);
+        camera.capture(Duration::from_millis(132));
+        let frame = handle.latest().clone();
+        assert_eq!(
+            (frame.seq, frame.capture_time),
+            (1, Duration::from_millis(132))
+        );
+        assert!(frame.data.iter().all(|&b| b == 9));
+        let stats = handle.stats();
+        let load = |a: &AtomicU64| a.load(Ordering::Relaxed);
+        assert_eq!(
+            (
+                load(&stats.frames),
+                load(&stats.corrupt),
+                load(&stats.disconnects),
+                load(&stats.reopens)
+            ),
+            (2, 1, 1, 1)
+        );
+        handle.stop(); // no thread to join
     }
 }

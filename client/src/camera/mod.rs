@@ -20,7 +20,7 @@ pub mod replay;
 pub mod source;
 pub mod v4l2;
 
-pub use capture::{CameraHandle, CameraStats, spawn_camera};
+pub use capture::{CameraHandle, CameraStats, ManualCamera, manual_camera, spawn_camera};
 pub use preprocess::{OutputEncoding, Preprocessor};
 pub use source::{CameraError, CameraSource, PixelFormat, RawFrame};
 
