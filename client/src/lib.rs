@@ -9,7 +9,7 @@
 //!
 //! Modules, one job each:
 //! - [`camera`]: capture threads, each publishing its newest frame, cropped, resized and encoded for the
-//!   model, into a latest-value slot (not yet wired into the session: issue 12);
+//!   model, into a latest-value slot the link reads at the tick;
 //! - [`control`]: the fixed-rate loop thread and the tick ([`control::Controller`]);
 //! - [`trajectory`]: a chunk on the client clock (u of a tick, staleness) and the plan the tick evaluates;
 //! - [`merge`]: how a new chunk takes over: `ccr`, `raw`, `fusion`, `ensemble`;
@@ -21,6 +21,8 @@
 //! - [`recorder`]: per-tick CSV and the series the report needs;
 //! - [`report`]: the JSON run report;
 //! - [`session`]: the library entry point that runs all of the above;
+//! - [`virtual_session`]: the same parts stepped by the caller on a simulated clock (evaluation in
+//!   virtual time: deterministic, faster than real time);
 //! - [`config`]: TOML file plus command-line flags (flags win);
 //!
 //! Elsewhere: the robot trait, the clock and the simulated arm are `abp-robot`; the Piper driver is
@@ -38,5 +40,6 @@ pub mod report;
 pub mod safety;
 pub mod session;
 pub mod trajectory;
+pub mod virtual_session;
 
 pub use session::{CameraConfig, ClientError, OpenedCamera, Session, SessionConfig};

@@ -16,7 +16,8 @@ use tokio_util::sync::CancellationToken;
 
 use crate::camera::record::FrameRecorder;
 use crate::camera::{
-    CameraError, CameraSource, OutputEncoding, Preprocessor, open::open_source, spawn_camera,
+    CameraError, CameraHandle, CameraSource, OutputEncoding, Preprocessor, open::open_source,
+    spawn_camera,
 };
 use crate::control::{
     Controller, ControllerConfig, ControllerLinks, ExecutionMode, LiveStats, LoopConfig,
@@ -353,97 +354,20 @@ impl Session {
         spec.check_cameras(cameras.iter().map(|c| c.name.as_str()))?;
         let clock: Arc<dyn Clock> = Arc::new(MonotonicClock::new());
         let robot = open_robot(Arc::clone(&clock))?;
-        let profile = robot.profile().clone();
-        for state in config.extras.all_states() {
-            spec.check_fits(&profile, &state)?;
-        }
+        check_robot_fits(&config, &spec, robot.profile())?;
         let image_feed = start_cameras(&config, &spec, cameras, &clock)?;
-        let images = image_feed.telemetry();
-        let execute_horizon = config
-            .execute_horizon
-            .unwrap_or(spec.horizon_steps / 2)
-            .max(1);
-        if execute_horizon > spec.horizon_steps {
-            return Err(ClientError::Config(format!(
-                "execute_horizon {execute_horizon} exceeds the model's horizon of {} steps",
-                spec.horizon_steps
-            )));
-        }
-        if (spec.control_rate_hz - config.rate_hz).abs() > 1e-9 {
-            tracing::warn!(
-                "loop rate {} Hz differs from the model's {} Hz: chunks are sampled at fractional u",
-                config.rate_hz,
-                spec.control_rate_hz
-            );
-        }
-        let period_s = 1.0 / config.rate_hz;
-        let dof = profile.dof();
-        let chunk_span_s = spec.chunk_len() as f64 * spec.step_s();
-        let history_capacity =
-            MIN_HISTORY_CAPACITY.max((4.0 * chunk_span_s / period_s).ceil() as usize);
-        let plans = Arc::new(ArcSwapOption::empty());
-        let history = Arc::new(ExecutedHistory::new(history_capacity, dof));
-        let (obs_tx, obs_rx) =
-            watch::channel(Observation::empty(spec.state_history, spec.state_dim));
-        let (overrides, overrides_rx) = watch::channel(Extras::new());
-        let (producer, consumer) = rtrb::RingBuffer::new(RECORD_RING_CAPACITY);
-        let live = Arc::new(LiveStats::default());
-        let link_shared = Arc::new(LinkShared::new());
-
-        let controller = Controller::new(
-            robot,
-            ControllerConfig {
-                period_s,
-                mode: config.mode,
-                state_history: spec.state_history,
-                history_steps: spec.history_steps as f64,
-                execute_horizon,
-            },
-            ControllerLinks {
-                plans: Arc::clone(&plans),
-                history: Arc::clone(&history),
-                observations: obs_tx,
-                records: Some(producer),
-                live: Arc::clone(&live),
-            },
-        )?;
-        let stop_recorder = Arc::new(AtomicBool::new(false));
-        let recorder = spawn_recorder(
-            consumer,
-            RecorderConfig {
-                csv: config.record_csv.clone(),
-                names: profile.joint_names.clone(),
-                period_s,
-            },
-            Arc::clone(&stop_recorder),
-        )
-        .map_err(|e| ClientError::Thread(format!("recorder: {e}")))?;
-
-        let link = Link::new(
-            LinkConfig {
-                server: config.server.clone(),
-                mode: config.mode,
-                merge: config.merge.clone(),
-                period_s,
-                seed: config.seed,
-                steps: config.steps,
-                backoff_initial: config.backoff_initial,
-                backoff_max: config.backoff_max,
-                action_range_margin: config.action_range_margin,
-            },
-            spec.clone(),
-            crate::link::LinkContext {
-                plans,
-                history,
-                observations: obs_rx,
-                extras: config.extras.clone(),
-                extras_overrides: overrides_rx,
-                images: image_feed,
-                clock: Arc::clone(&clock),
-                shared: Arc::clone(&link_shared),
-                servers,
-            },
-        )?;
+        let parts = assemble(&config, &spec, robot, image_feed, &clock, servers)?;
+        let Assembled {
+            controller,
+            link,
+            recorder,
+            stop_recorder,
+            live,
+            link_shared,
+            overrides,
+            profile,
+            images,
+        } = parts;
         let link_shutdown = CancellationToken::new();
         let link_task = tokio::spawn(link.run(Some(channel), link_shutdown.clone()));
 
@@ -572,57 +496,17 @@ impl Session {
                 .map_err(|_| ClientError::Thread("the recorder thread panicked".to_owned()))??,
             None => return Err(ClientError::Thread("recorder already joined".to_owned())),
         };
-        // The robot's error keeps its kind for the report and its causes in the one-line message.
-        let (realtime, robot_error_kind, error) = match outcome {
-            Some(o) => {
-                let e = o.result.err();
-                (
-                    o.realtime,
-                    e.as_ref().map(|e| e.kind().to_owned()),
-                    e.map(|e| abp_logging::error_chain(&e)),
-                )
-            }
-            None => (
-                RealtimeStatus::NotRequested,
-                None,
-                Some("the control thread ended without an outcome".to_owned()),
-            ),
-        };
-        // A run that did nothing useful must not look like a success.
-        let error = error
-            .or_else(|| {
-                link_failure(
-                    &self.live,
-                    &self.link_shared,
-                    &self.images,
-                    self.config.max_link_down_share,
-                )
-            })
-            .or_else(|| frame_record_failure(&self.images));
-        Ok(build_report(ReportInputs {
-            settings: ReportSettings {
-                server: self.config.server.clone(),
-                rate_hz: self.config.rate_hz,
-                merge: self.config.merge.mode().as_str().to_owned(),
-                mode: self.config.mode.as_str().to_owned(),
-                execute_horizon: self
-                    .config
-                    .execute_horizon
-                    .unwrap_or(self.spec.horizon_steps / 2)
-                    .max(1),
-                model: self.spec.name.clone(),
-                model_version: self.spec.version.clone(),
-            },
-            profile: &self.profile,
-            recording: &recording,
-            live: &self.live,
-            link: &self.link_shared,
-            images: &self.images,
-            realtime,
-            jump_dims: &self.spec.refit_dims,
-            error,
-            robot_error_kind,
-        }))
+        let outcome = outcome.map(|o| (o.realtime, o.result));
+        Ok(session_report(
+            &self.config,
+            &self.spec,
+            &self.profile,
+            &recording,
+            &self.live,
+            &self.link_shared,
+            &self.images,
+            outcome,
+        ))
     }
 }
 
@@ -681,7 +565,7 @@ fn link_failure(
     })
 }
 
-fn validate(config: &SessionConfig) -> Result<(), ClientError> {
+pub(crate) fn validate(config: &SessionConfig) -> Result<(), ClientError> {
     if !(config.rate_hz.is_finite() && config.rate_hz > 0.0 && config.rate_hz <= 1000.0) {
         return Err(ClientError::Config(format!(
             "rate_hz = {} must be in (0, 1000]",
@@ -741,8 +625,26 @@ fn frame_record_failure(images: &ImageTelemetry) -> Option<String> {
 fn start_cameras(
     config: &SessionConfig,
     spec: &ModelSpec,
-    mut opened: Vec<OpenedCamera>,
+    opened: Vec<OpenedCamera>,
     clock: &Arc<dyn Clock>,
+) -> Result<ImageFeed, ClientError> {
+    camera_feed(config, spec, opened, |name, source, pre| {
+        spawn_camera(name, source, pre, Arc::clone(clock))
+            .map_err(|e| ClientError::Thread(format!("camera {name}: {e}")))
+    })
+}
+
+/// The image feed of the model's cameras, each preprocessed to its size and started by `start`
+/// (a capture thread, or a camera the caller steps), with the frame recording when asked.
+pub(crate) fn camera_feed(
+    config: &SessionConfig,
+    spec: &ModelSpec,
+    mut opened: Vec<OpenedCamera>,
+    mut start: impl FnMut(
+        &str,
+        Box<dyn CameraSource>,
+        Preprocessor,
+    ) -> Result<CameraHandle, ClientError>,
 ) -> Result<ImageFeed, ClientError> {
     let mut handles = Vec::with_capacity(spec.cameras.len());
     for camera in &spec.cameras {
@@ -772,10 +674,7 @@ fn start_cameras(
             camera.height,
             encoding
         );
-        handles.push(
-            spawn_camera(&camera.name, source, pre, Arc::clone(clock))
-                .map_err(|e| ClientError::Thread(format!("camera {}: {e}", camera.name)))?,
-        );
+        handles.push(start(&camera.name, source, pre)?);
     }
     let recorder = match &config.record_frames {
         Some(dir) => {
@@ -817,4 +716,203 @@ pub async fn fetch_spec_with_retry(
             Err(e) => return Err(e.into()),
         }
     }
+}
+
+/// Checks that `spec` fits the robot and every extras state of the schedule.
+pub(crate) fn check_robot_fits(
+    config: &SessionConfig,
+    spec: &ModelSpec,
+    profile: &abp_robot::RobotProfile,
+) -> Result<(), ClientError> {
+    for state in config.extras.all_states() {
+        spec.check_fits(profile, &state)?;
+    }
+    Ok(())
+}
+
+/// What a session runs, wired together but not started: the tick, the policy link, the recorder and
+/// the counters they share. [`Session`] runs the tick on its control thread and the link as a task;
+/// [`crate::virtual_session::VirtualSession`] steps both itself on a simulated clock.
+pub(crate) struct Assembled {
+    pub(crate) controller: Controller,
+    pub(crate) link: Link,
+    pub(crate) recorder: RecorderThread,
+    pub(crate) stop_recorder: Arc<AtomicBool>,
+    pub(crate) live: Arc<LiveStats>,
+    pub(crate) link_shared: Arc<LinkShared>,
+    pub(crate) overrides: watch::Sender<Extras>,
+    pub(crate) profile: abp_robot::RobotProfile,
+    pub(crate) images: Arc<ImageTelemetry>,
+}
+
+/// The recorder thread, which returns what it wrote.
+pub(crate) type RecorderThread =
+    std::thread::JoinHandle<Result<crate::recorder::Recording, RecorderError>>;
+
+/// Wires the tick, the link and the recorder for `spec` (the recorder thread is started; nothing
+/// else runs yet).
+pub(crate) fn assemble(
+    config: &SessionConfig,
+    spec: &ModelSpec,
+    robot: Box<dyn Robot>,
+    image_feed: ImageFeed,
+    clock: &Arc<dyn Clock>,
+    servers: Arc<ServerPool>,
+) -> Result<Assembled, ClientError> {
+    let images = image_feed.telemetry();
+    let profile = robot.profile().clone();
+    let execute_horizon = config
+        .execute_horizon
+        .unwrap_or(spec.horizon_steps / 2)
+        .max(1);
+    if execute_horizon > spec.horizon_steps {
+        return Err(ClientError::Config(format!(
+            "execute_horizon {execute_horizon} exceeds the model's horizon of {} steps",
+            spec.horizon_steps
+        )));
+    }
+    if (spec.control_rate_hz - config.rate_hz).abs() > 1e-9 {
+        tracing::warn!(
+            "loop rate {} Hz differs from the model's {} Hz: chunks are sampled at fractional u",
+            config.rate_hz,
+            spec.control_rate_hz
+        );
+    }
+    let period_s = 1.0 / config.rate_hz;
+    let dof = profile.dof();
+    let chunk_span_s = spec.chunk_len() as f64 * spec.step_s();
+    let history_capacity =
+        MIN_HISTORY_CAPACITY.max((4.0 * chunk_span_s / period_s).ceil() as usize);
+    let plans = Arc::new(ArcSwapOption::empty());
+    let history = Arc::new(ExecutedHistory::new(history_capacity, dof));
+    let (obs_tx, obs_rx) = watch::channel(Observation::empty(spec.state_history, spec.state_dim));
+    let (overrides, overrides_rx) = watch::channel(Extras::new());
+    let (producer, consumer) = rtrb::RingBuffer::new(RECORD_RING_CAPACITY);
+    let live = Arc::new(LiveStats::default());
+    let link_shared = Arc::new(LinkShared::new());
+
+    let controller = Controller::new(
+        robot,
+        ControllerConfig {
+            period_s,
+            mode: config.mode,
+            state_history: spec.state_history,
+            history_steps: spec.history_steps as f64,
+            execute_horizon,
+        },
+        ControllerLinks {
+            plans: Arc::clone(&plans),
+            history: Arc::clone(&history),
+            observations: obs_tx,
+            records: Some(producer),
+            live: Arc::clone(&live),
+        },
+    )?;
+    let stop_recorder = Arc::new(AtomicBool::new(false));
+    let recorder = spawn_recorder(
+        consumer,
+        RecorderConfig {
+            csv: config.record_csv.clone(),
+            names: profile.joint_names.clone(),
+            period_s,
+        },
+        Arc::clone(&stop_recorder),
+    )
+    .map_err(|e| ClientError::Thread(format!("recorder: {e}")))?;
+
+    let link = Link::new(
+        LinkConfig {
+            server: config.server.clone(),
+            mode: config.mode,
+            merge: config.merge.clone(),
+            period_s,
+            seed: config.seed,
+            steps: config.steps,
+            backoff_initial: config.backoff_initial,
+            backoff_max: config.backoff_max,
+            action_range_margin: config.action_range_margin,
+        },
+        spec.clone(),
+        crate::link::LinkContext {
+            plans,
+            history,
+            observations: obs_rx,
+            extras: config.extras.clone(),
+            extras_overrides: overrides_rx,
+            images: image_feed,
+            clock: Arc::clone(clock),
+            shared: Arc::clone(&link_shared),
+            servers,
+        },
+    )?;
+    Ok(Assembled {
+        controller,
+        link,
+        recorder,
+        stop_recorder,
+        live,
+        link_shared,
+        overrides,
+        profile,
+        images,
+    })
+}
+
+/// The run report of a finished session: `outcome` is the loop's real-time status and the robot's
+/// result (`None` when the loop ended without one). A robot failure is reported in `error`, and so is
+/// a run that did nothing useful (no plan executed, the link down too long, frames not written).
+#[allow(clippy::too_many_arguments)] // the parts of one session, passed by reference
+pub(crate) fn session_report(
+    config: &SessionConfig,
+    spec: &ModelSpec,
+    profile: &abp_robot::RobotProfile,
+    recording: &crate::recorder::Recording,
+    live: &LiveStats,
+    link_shared: &LinkShared,
+    images: &ImageTelemetry,
+    outcome: Option<(RealtimeStatus, Result<(), RobotError>)>,
+) -> RunReport {
+    // The robot's error keeps its kind for the report and its causes in the one-line message.
+    let (realtime, robot_error_kind, error) = match outcome {
+        Some((realtime, result)) => {
+            let e = result.err();
+            (
+                realtime,
+                e.as_ref().map(|e| e.kind().to_owned()),
+                e.map(|e| abp_logging::error_chain(&e)),
+            )
+        }
+        None => (
+            RealtimeStatus::NotRequested,
+            None,
+            Some("the control thread ended without an outcome".to_owned()),
+        ),
+    };
+    // A run that did nothing useful must not look like a success.
+    let error = error
+        .or_else(|| link_failure(live, link_shared, images, config.max_link_down_share))
+        .or_else(|| frame_record_failure(images));
+    build_report(ReportInputs {
+        settings: ReportSettings {
+            server: config.server.clone(),
+            rate_hz: config.rate_hz,
+            merge: config.merge.mode().as_str().to_owned(),
+            mode: config.mode.as_str().to_owned(),
+            execute_horizon: config
+                .execute_horizon
+                .unwrap_or(spec.horizon_steps / 2)
+                .max(1),
+            model: spec.name.clone(),
+            model_version: spec.version.clone(),
+        },
+        profile,
+        recording,
+        live,
+        link: link_shared,
+        images,
+        realtime,
+        jump_dims: &spec.refit_dims,
+        error,
+        robot_error_kind,
+    })
 }

@@ -420,6 +420,17 @@ struct InFlight {
     sync_request: u64,
 }
 
+/// A request handed out by [`Link::poll_request`], to give back with its response or its loss.
+#[derive(Debug, Clone, Copy)]
+pub struct SentRequest(InFlight);
+
+impl SentRequest {
+    /// When the request was sent, on the session clock.
+    pub fn sent_at(&self) -> Duration {
+        self.0.t_sent
+    }
+}
+
 /// How a session ended.
 enum SessionEnd {
     Shutdown,
@@ -554,6 +565,16 @@ impl Link {
                 break; // the control loop is gone
             }
         }
+        self.wind_down();
+    }
+
+    /// Virtual time: ends the link as [`Link::run`] ends it (no plan left published, the frame
+    /// recording flushed).
+    pub fn finish(mut self) {
+        self.wind_down();
+    }
+
+    fn wind_down(&mut self) {
         self.ctx.plans.store(None);
         self.current = None;
         self.retired.clear();
@@ -728,38 +749,84 @@ impl Link {
         }
     }
 
-    /// Waits for an observation worth sending: any newer tick (async), or a new chunk request (sync),
-    /// whose camera images are all fresh enough ([`ImageFeed::collect`] fills `self.images`); an
-    /// observation held back for its images is skipped for the next tick's.
+    /// Waits for an observation worth sending ([`Link::poll_observation`]).
     async fn next_observation(&mut self, shutdown: &CancellationToken) -> Option<Observation> {
         loop {
-            let candidate = {
-                let obs = self.ctx.observations.borrow_and_update();
-                let fresh = obs.is_valid()
-                    && match self.config.mode {
-                        ExecutionMode::Async => self.last_sent_tick != Some(obs.tick),
-                        ExecutionMode::Sync => obs.sync_request > self.last_sync_request,
-                    };
-                fresh.then(|| obs.clone())
-            };
-            if let Some(obs) = candidate {
-                // Never look at the same tick twice.
-                self.last_sent_tick = Some(obs.tick);
-                if self
-                    .ctx
-                    .images
-                    .collect(obs.tick, obs.t_obs, &mut self.images)
-                    .is_ok()
-                {
-                    self.last_sync_request = self.last_sync_request.max(obs.sync_request);
-                    return Some(obs);
-                }
+            if let Some(obs) = self.poll_observation() {
+                return Some(obs);
             }
             tokio::select! {
                 () = shutdown.cancelled() => return None,
                 r = self.ctx.observations.changed() => if r.is_err() { return None },
             }
         }
+    }
+
+    /// The newest observation if it is worth sending: any newer tick (async), or a new chunk request
+    /// (sync), whose camera images are all fresh enough ([`ImageFeed::collect`] fills `self.images`);
+    /// an observation held back for its images is skipped for the next tick's.
+    fn poll_observation(&mut self) -> Option<Observation> {
+        let candidate = {
+            let obs = self.ctx.observations.borrow_and_update();
+            let fresh = obs.is_valid()
+                && match self.config.mode {
+                    ExecutionMode::Async => self.last_sent_tick != Some(obs.tick),
+                    ExecutionMode::Sync => obs.sync_request > self.last_sync_request,
+                };
+            fresh.then(|| obs.clone())
+        }?;
+        // Never look at the same tick twice.
+        self.last_sent_tick = Some(candidate.tick);
+        self.ctx
+            .images
+            .collect(candidate.tick, candidate.t_obs, &mut self.images)
+            .ok()?;
+        self.last_sync_request = self.last_sync_request.max(candidate.sync_request);
+        Some(candidate)
+    }
+
+    /// Virtual time: the request for the newest observation worth sending, if there is one now, and
+    /// the ticket [`Link::deliver`] or [`Link::lose`] takes back. The caller carries it to the server
+    /// itself, one at a time as the streaming session does.
+    pub fn poll_request(&mut self) -> Option<(v1::PredictRequest, SentRequest)> {
+        let obs = self.poll_observation()?;
+        let sent = self.in_flight(&obs);
+        let request = self.request(&obs, sent.id);
+        self.ctx
+            .shared
+            .counters
+            .requests
+            .fetch_add(1, Ordering::Relaxed);
+        Some((request, SentRequest(sent)))
+    }
+
+    /// Virtual time: the server's `response` to `sent` arrives now (the clock's time). Returns whether
+    /// a plan was published.
+    ///
+    /// # Errors
+    /// The cause, for a response that breaks the protocol (the streaming session would end).
+    pub fn deliver(
+        &mut self,
+        response: v1::PredictResponse,
+        sent: SentRequest,
+    ) -> Result<bool, String> {
+        match self.handle_response(response, sent.0) {
+            Ok(Served::Plan) => Ok(true),
+            Ok(_) => {
+                self.forget_sync_request(sent.0);
+                Ok(false)
+            }
+            Err(ProtocolViolation(cause)) => Err(cause),
+        }
+    }
+
+    /// Virtual time: `sent` got no answer (an outage): counted as a response timeout and a stream
+    /// break, as the streaming session counts it, and a sync request is asked again.
+    pub fn lose(&mut self, sent: SentRequest) {
+        let counters = &self.ctx.shared.counters;
+        counters.response_timeouts.fetch_add(1, Ordering::Relaxed);
+        counters.stream_breaks.fetch_add(1, Ordering::Relaxed);
+        self.forget_sync_request(sent.0);
     }
 
     /// The request for `obs` with the images [`Link::next_observation`] collected for it.

@@ -1,0 +1,257 @@
+//! A session on a simulated clock, for evaluation: the same tick, policy link, merge, safety limits,
+//! camera preprocessing, recorder and report as [`crate::session::Session`], but nothing runs by
+//! itself. The caller advances time one control tick at a time, captures camera frames at the times it
+//! chooses, carries each request to the server and says when its answer arrives (a latency model), so
+//! simulated time stands still while the server infers. No thread races the tick, so the same inputs
+//! give the same report, bit for bit, and an episode runs as fast as the model allows.
+//!
+//! The order within one tick period is the caller's: typically deliver the answers due by the tick's
+//! time ([`VirtualSession::advance_to`] then [`VirtualSession::deliver`]), capture the frames due,
+//! [`VirtualSession::tick`], then send the next request if none is in flight
+//! ([`VirtualSession::poll_request`]), as the streaming link sends one request at a time.
+
+use std::sync::Arc;
+use std::sync::atomic::Ordering;
+use std::time::Duration;
+
+use abp_proto::v1;
+use abp_robot::clock::{Clock, ManualClock};
+use abp_robot::{Robot, RobotError};
+use tokio::sync::watch;
+
+use crate::camera::{ManualCamera, manual_camera};
+use crate::control::{Controller, LiveStats, RealtimeStatus, TickTiming};
+use crate::link::extras::Extras;
+use crate::link::images::ImageTelemetry;
+use crate::link::spec::ModelSpec;
+use crate::link::transport::ServerPool;
+use crate::link::{Link, LinkShared, SentRequest};
+use crate::report::RunReport;
+use crate::session::{
+    Assembled, ClientError, OpenedCamera, RecorderThread, SessionConfig, assemble, camera_feed,
+    check_robot_fits, fetch_spec_with_retry, session_report, validate,
+};
+
+/// A session the caller steps on a simulated clock.
+pub struct VirtualSession {
+    config: SessionConfig,
+    spec: ModelSpec,
+    profile: abp_robot::RobotProfile,
+    clock: Arc<ManualClock>,
+    controller: Controller,
+    link: Link,
+    cameras: Vec<ManualCamera>,
+    recorder: RecorderThread,
+    stop_recorder: Arc<std::sync::atomic::AtomicBool>,
+    live: Arc<LiveStats>,
+    link_shared: Arc<LinkShared>,
+    images: Arc<ImageTelemetry>,
+    overrides: watch::Sender<Extras>,
+    rate_hz: f64,
+    next_tick: u64,
+    robot_result: Result<(), RobotError>,
+}
+
+impl std::fmt::Debug for VirtualSession {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("VirtualSession")
+            .field("model", &self.spec.name)
+            .field("now", &self.clock.now())
+            .field("next_tick", &self.next_tick)
+            .finish_non_exhaustive()
+    }
+}
+
+impl VirtualSession {
+    /// Fetches and checks the served model's spec, opens the robot on the simulated clock (at 0),
+    /// wires the cameras `cameras` (one per camera of the model, stepped by
+    /// [`VirtualSession::capture`]) and starts the robot. `config.duration` is not used: the caller
+    /// decides when the run ends.
+    ///
+    /// # Errors
+    /// As [`crate::session::Session::start_with_cameras`].
+    pub async fn start(
+        config: SessionConfig,
+        servers: Arc<ServerPool>,
+        open_robot: impl FnOnce(Arc<dyn Clock>) -> Result<Box<dyn Robot>, RobotError>,
+        cameras: Vec<OpenedCamera>,
+    ) -> Result<Self, ClientError> {
+        validate(&config)?;
+        let (spec, _channel) = fetch_spec_with_retry(&servers, config.startup_timeout).await?;
+        spec.check_cameras(cameras.iter().map(|c| c.name.as_str()))?;
+        let clock = Arc::new(ManualClock::new(Duration::ZERO));
+        let session_clock: Arc<dyn Clock> = clock.clone();
+        let mut robot = open_robot(Arc::clone(&session_clock))?;
+        check_robot_fits(&config, &spec, robot.profile())?;
+        let mut manual = Vec::with_capacity(spec.cameras.len());
+        let image_feed = camera_feed(&config, &spec, cameras, |name, source, pre| {
+            let (handle, camera) = manual_camera(name, source, pre);
+            manual.push(camera);
+            Ok(handle)
+        })?;
+        robot.start(Duration::ZERO)?;
+        let Assembled {
+            controller,
+            link,
+            recorder,
+            stop_recorder,
+            live,
+            link_shared,
+            overrides,
+            profile,
+            images,
+        } = assemble(&config, &spec, robot, image_feed, &session_clock, servers)?;
+        Ok(Self {
+            rate_hz: config.rate_hz,
+            config,
+            spec,
+            profile,
+            clock,
+            controller,
+            link,
+            cameras: manual,
+            recorder,
+            stop_recorder,
+            live,
+            link_shared,
+            images,
+            overrides,
+            next_tick: 0,
+            robot_result: Ok(()),
+        })
+    }
+
+    /// The served model's spec.
+    pub fn spec(&self) -> &ModelSpec {
+        &self.spec
+    }
+
+    /// The simulated time.
+    pub fn now(&self) -> Duration {
+        self.clock.now()
+    }
+
+    /// When the next tick runs: tick k at k / rate, rounded to the nanosecond, as the real loop's
+    /// deadlines.
+    pub fn next_tick_time(&self) -> Duration {
+        Duration::from_nanos((self.next_tick as f64 * 1e9 / self.rate_hz).round() as u64)
+    }
+
+    /// Ticks run so far.
+    pub fn ticks(&self) -> u64 {
+        self.next_tick
+    }
+
+    /// Moves the simulated clock to `t` (never backwards).
+    pub fn advance_to(&self, t: Duration) {
+        self.clock.set(t);
+    }
+
+    /// The cameras' names, in the model's order (the index [`VirtualSession::capture`] takes).
+    pub fn camera_names(&self) -> Vec<&str> {
+        self.cameras.iter().map(ManualCamera::name).collect()
+    }
+
+    /// Camera `index` captures a frame now (a missing index is ignored).
+    pub fn capture(&mut self, index: usize) {
+        let now = self.clock.now();
+        if let Some(camera) = self.cameras.get_mut(index) {
+            camera.capture(now);
+        }
+    }
+
+    /// Runs the next control tick at [`VirtualSession::next_tick_time`] (the clock moves there).
+    ///
+    /// # Errors
+    /// The robot's error; the run then ends (it is also kept for the report).
+    pub fn tick(&mut self) -> Result<(), RobotError> {
+        let now = self.next_tick_time();
+        self.clock.set(now);
+        let period = Duration::from_secs_f64(1.0 / self.rate_hz);
+        // Simulated time has no wake-up lateness and no compute time.
+        let timing = TickTiming {
+            wake_late: Duration::ZERO,
+            period: (self.next_tick > 0).then_some(period),
+            prev_compute: (self.next_tick > 0).then_some(Duration::ZERO),
+        };
+        let result = self.controller.tick(self.next_tick, now, timing);
+        self.next_tick += 1;
+        if let Err(e) = &result {
+            self.robot_result = Err(e.clone());
+        }
+        result
+    }
+
+    /// The request for the newest observation worth sending now, if any (the caller sends it).
+    pub fn poll_request(&mut self) -> Option<(v1::PredictRequest, SentRequest)> {
+        self.link.poll_request()
+    }
+
+    /// The answer to `sent` arrives now; whether a plan was published.
+    ///
+    /// # Errors
+    /// The cause, for a response that breaks the protocol.
+    pub fn deliver(
+        &mut self,
+        response: v1::PredictResponse,
+        sent: SentRequest,
+    ) -> Result<bool, String> {
+        self.link.deliver(response, sent)
+    }
+
+    /// `sent` got no answer (an outage).
+    pub fn lose(&mut self, sent: SentRequest) {
+        self.link.lose(sent);
+    }
+
+    /// Sets an extra for every observation from now on, as [`crate::session::Session::set_extra`].
+    ///
+    /// # Errors
+    /// [`ClientError::Spec`] if the model takes no such extra or the size is wrong.
+    pub fn set_extra(&self, name: &str, values: Vec<f32>) -> Result<(), ClientError> {
+        let mut next = self.overrides.borrow().clone();
+        next.insert(name.to_owned(), values);
+        let merged = self.config.extras.at(self.clock.now(), &next);
+        self.spec.check_extras(&merged)?;
+        self.overrides.send_replace(next);
+        Ok(())
+    }
+
+    /// Plans executed so far.
+    pub fn chunk_switches(&self) -> u64 {
+        self.live.chunk_switches.load(Ordering::Relaxed)
+    }
+
+    /// Stops the robot, the link and the recorder and returns the report, as
+    /// [`crate::session::Session::finish`].
+    ///
+    /// # Errors
+    /// [`ClientError::Recorder`] if the CSV could not be written; [`ClientError::Thread`] if the
+    /// recorder thread died.
+    pub fn finish(mut self) -> Result<RunReport, ClientError> {
+        let now = self.clock.now();
+        if let Err(e) = self.controller.robot_mut().stop(now) {
+            tracing::error!("robot stop failed: {e}");
+            if self.robot_result.is_ok() {
+                self.robot_result = Err(e);
+            }
+        }
+        self.link.finish();
+        self.stop_recorder
+            .store(true, std::sync::atomic::Ordering::Release);
+        let recording = self
+            .recorder
+            .join()
+            .map_err(|_| ClientError::Thread("the recorder thread panicked".to_owned()))??;
+        Ok(session_report(
+            &self.config,
+            &self.spec,
+            &self.profile,
+            &recording,
+            &self.live,
+            &self.link_shared,
+            &self.images,
+            Some((RealtimeStatus::NotRequested, self.robot_result)),
+        ))
+    }
+}
