@@ -28,6 +28,8 @@ pub struct SimCamera {
     period: Duration,
     start: Option<Instant>,
     frames: u32,
+    /// Whether `next_frame` keeps the rate on the wall clock (false: the caller keeps time).
+    paced: bool,
 }
 
 impl std::fmt::Debug for SimCamera {
@@ -65,7 +67,24 @@ impl SimCamera {
             period: Duration::from_secs_f64(1.0 / fps),
             start: None,
             frames: 0,
+            paced: true,
         })
+    }
+
+    /// The camera for a caller that keeps time itself (virtual-time evaluation): `next_frame`
+    /// renders the newest snapshot at once, and `fps` only names the rate the caller captures at.
+    ///
+    /// # Errors
+    /// As [`SimCamera::new`].
+    pub fn on_demand(
+        monitor: SceneMonitor,
+        scene: &SceneConfig,
+        view: CameraView,
+        fps: f64,
+    ) -> Result<Self, CameraError> {
+        let mut camera = Self::new(monitor, scene, view, fps)?;
+        camera.paced = false;
+        Ok(camera)
     }
 
     /// The camera as a source the client session opens, named `name` (the model's camera name).
@@ -101,9 +120,11 @@ impl CameraSource for SimCamera {
     /// Waits for the next frame time (a fixed rate from the first call), then renders the newest
     /// scene snapshot.
     fn next_frame(&mut self, frame: &mut RawFrame) -> Result<(), CameraError> {
-        let start = *self.start.get_or_insert_with(Instant::now);
-        let due = start + self.period * self.frames;
-        std::thread::sleep(due.saturating_duration_since(Instant::now()));
+        if self.paced {
+            let start = *self.start.get_or_insert_with(Instant::now);
+            let due = start + self.period * self.frames;
+            std::thread::sleep(due.saturating_duration_since(Instant::now()));
+        }
         self.frames = self.frames.saturating_add(1);
         let scene = scene_view(&self.monitor.latest());
         self.renderer
@@ -156,6 +177,23 @@ mod tests {
             "{:?}",
             t0.elapsed()
         );
+    }
+
+    #[test]
+    fn on_demand_renders_at_once() {
+        let task = EpisodeConfig::with_rps(crate::scene::DYNAMIC_TURNTABLE_RPS);
+        let arm = SimArm::piper(task.arm.clone()).unwrap();
+        let (_robot, monitor) = TurntableRobot::new(arm, episode_scene(&task, 3).unwrap());
+        // At 1 fps a paced camera would take 4 s for five frames; on demand it does not wait.
+        let mut cam =
+            SimCamera::on_demand(monitor, &task.scene, CameraView::front(32, 32), 1.0).unwrap();
+        let mut frame = RawFrame::empty();
+        let t0 = Instant::now();
+        for _ in 0..5 {
+            cam.next_frame(&mut frame).unwrap();
+        }
+        assert!(t0.elapsed() < Duration::from_secs(2), "{:?}", t0.elapsed());
+        assert_eq!(frame.data.len(), 32 * 32 * 3);
     }
 
     #[test]

@@ -26,8 +26,10 @@ use super::episode::{
     DEFAULT_RATE_HZ, EPISODE_TIMEOUT_S, EpisodeConfig, EpisodeEnd, EpisodeReport, Summary,
     derive_seed, episode_scene,
 };
+use super::latency::LatencyModel;
 use super::robot::{SceneMonitor, TurntableRobot};
 use super::scene::{BLOCK_EXTRA_NAME, Outcome, SceneConfig, SceneError};
+use super::virtual_eval::{VirtualEpisode, run_virtual_episode};
 use abp_client::OpenedCamera;
 use abp_client::control::ExecutionMode;
 use abp_client::link::extras::{Extras, ExtrasSchedule};
@@ -44,6 +46,8 @@ use abp_robot::sim::SimArm;
 const EVAL_ARM_NOISE_SEED_STREAM: u64 = 2;
 /// Seed stream of the request noise base (mixed with the episode seed).
 const EVAL_REQUEST_SEED_STREAM: u64 = 3;
+/// Seed stream of the simulated network's draws (virtual time).
+const EVAL_NETWORK_SEED_STREAM: u64 = 4;
 /// Fusion window passed to the session (used only by `--merge fusion`), chunk steps.
 pub const DEFAULT_FUSION_WINDOW_STEPS: f64 = 8.0;
 /// Ensemble decay passed to the session (used only by `--merge ensemble`).
@@ -80,6 +84,7 @@ fn sim_cameras(
     monitor: &SceneMonitor,
     scene: &SceneConfig,
     fps: f64,
+    paced: bool,
 ) -> Result<Vec<OpenedCamera>, EvalError> {
     spec.cameras
         .iter()
@@ -92,8 +97,12 @@ fn sim_cameras(
                     scene.camera_names()
                 ))
             })?;
-            let camera = SimCamera::new(monitor.clone(), scene, view, fps)
-                .map_err(|e| EvalError::Config(e.to_string()))?;
+            let camera = if paced {
+                SimCamera::new(monitor.clone(), scene, view, fps)
+            } else {
+                SimCamera::on_demand(monitor.clone(), scene, view, fps)
+            }
+            .map_err(|e| EvalError::Config(e.to_string()))?;
             Ok(camera.opened(&c.name))
         })
         .collect()
@@ -129,6 +138,9 @@ pub struct EvalConfig {
     /// Vision models: record the frames the first episode sent to the policy here (the client's
     /// `record_frames` layout), so a run's eyes can be audited and drawn.
     pub record_frames: Option<PathBuf>,
+    /// `Some`: run in virtual time on this simulated network ([`crate::virtual_eval`]); `None`: real
+    /// time over the real network.
+    pub network: Option<LatencyModel>,
 }
 
 impl EvalConfig {
@@ -149,6 +161,7 @@ impl EvalConfig {
             startup_timeout: DEFAULT_STARTUP_TIMEOUT,
             camera_fps: DEFAULT_SIM_CAMERA_FPS,
             record_frames: None,
+            network: None,
         }
     }
 
@@ -541,15 +554,40 @@ pub async fn run_episode(
     let servers = Arc::new(ServerPool::plaintext(&config.server).map_err(ClientError::from)?);
     let (spec, _) = fetch_spec_with_retry(&servers, config.startup_timeout).await?;
     let takes_block = spec.extras.iter().any(|e| e.name == BLOCK_EXTRA_NAME);
-    let cameras = sim_cameras(&spec, &monitor, &task.scene, config.camera_fps)?;
+    let cameras = sim_cameras(
+        &spec,
+        &monitor,
+        &task.scene,
+        config.camera_fps,
+        config.network.is_none(),
+    )?;
+    let session_config = session_config(
+        config,
+        seed,
+        takes_block.then_some(&start_block[..]),
+        csv.clone(),
+        frames,
+    );
+    if let Some(network) = &config.network {
+        let run = run_virtual_episode(
+            VirtualEpisode {
+                config: session_config,
+                servers,
+                robot: Box::new(robot),
+                monitor: monitor.clone(),
+                cameras,
+                camera_fps: config.camera_fps,
+                takes_block,
+                max_ticks: (task.timeout_s * task.rate_hz).round() as u64,
+                network_seed: derive_seed(seed, EVAL_NETWORK_SEED_STREAM),
+            },
+            network,
+        )
+        .await?;
+        return Ok(episode_of(seed, &monitor, csv, run));
+    }
     let session = Session::start_with_cameras(
-        session_config(
-            config,
-            seed,
-            takes_block.then_some(&start_block[..]),
-            csv.clone(),
-            frames,
-        ),
+        session_config,
         servers,
         move |_clock| Ok(Box::new(robot)),
         cameras,
@@ -569,6 +607,16 @@ pub async fn run_episode(
         }
     }
     let run = session.finish().await?;
+    Ok(episode_of(seed, &monitor, csv, run))
+}
+
+/// The episode's outcome from its scene and its run report.
+fn episode_of(
+    seed: u64,
+    monitor: &SceneMonitor,
+    csv: Option<PathBuf>,
+    run: RunReport,
+) -> EvalEpisode {
     let scene = monitor.latest();
     let end = match scene.outcome {
         Outcome::Success => EvalEnd::Success,
@@ -576,14 +624,14 @@ pub async fn run_episode(
         Outcome::Running if run.error.is_some() => EvalEnd::Error,
         Outcome::Running => EvalEnd::Timeout,
     };
-    Ok(EvalEpisode {
+    EvalEpisode {
         seed,
         end,
         completion_time_s: scene.completion_time_s,
         grasp_attempts: scene.grasp_attempts,
         ticks_csv: csv,
         run,
-    })
+    }
 }
 
 /// Runs `config.episodes` episodes one after the other (seeds `seed`, `seed + 1`, ...); `csv_for(i,
@@ -657,7 +705,7 @@ mod tests {
         let arm = SimArm::piper(task.arm.clone()).unwrap();
         let (_robot, monitor) = TurntableRobot::new(arm, episode_scene(&task, 1).unwrap());
         let spec = spec_with_cameras(&[("side", 64, 48), ("front", 96, 96)]);
-        let mut cameras = sim_cameras(&spec, &monitor, &task.scene, 500.0).unwrap();
+        let mut cameras = sim_cameras(&spec, &monitor, &task.scene, 500.0, true).unwrap();
         let names: Vec<&str> = cameras.iter().map(|c| c.name.as_str()).collect();
         assert_eq!(names, ["side", "front"]);
         let mut frame = RawFrame::empty();
@@ -669,7 +717,7 @@ mod tests {
         assert!(cameras[1].source.describe().contains("front 96x96"));
         // No cameras for a model without them; a camera the scene has no view for is refused by name.
         assert!(
-            sim_cameras(&spec_with_cameras(&[]), &monitor, &task.scene, 30.0)
+            sim_cameras(&spec_with_cameras(&[]), &monitor, &task.scene, 30.0, true)
                 .unwrap()
                 .is_empty()
         );
@@ -678,6 +726,7 @@ mod tests {
             &monitor,
             &task.scene,
             30.0,
+            true,
         )
         .err()
         .unwrap()

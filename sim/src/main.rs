@@ -27,6 +27,7 @@ use abp_sim::eval::{EvalConfig, EvalEnd, run_eval};
 use abp_sim::expert::Phase;
 use abp_sim::frame_strip::strip_of_sent_frames;
 use abp_sim::kinematics::PiperKinematics;
+use abp_sim::latency::LatencyModel;
 use abp_sim::plot::{TickSeries, plot_trajectories};
 use abp_sim::recording::{RecordingError, RecordingMeta, RecordingWriter};
 use abp_sim::render::strip::tile_rgb;
@@ -122,6 +123,20 @@ struct EvalArgs {
     /// Draw the first episode's joint trajectories with chunk switches marked to this PNG.
     #[arg(long)]
     plot: Option<PathBuf>,
+    /// Run in virtual time: the scene, the control loop, the cameras and the network on a simulated
+    /// clock, each request answered by the real server while simulated time stands still, its round
+    /// trip drawn from --latency. Deterministic (same seed and settings, same report) and faster than
+    /// real time whenever the model is faster than the modelled latency.
+    #[arg(long)]
+    virtual_time: bool,
+    /// Virtual time: the round trip of each request, `fixed:MS`, `normal:MEAN_MS,SD_MS` or
+    /// `trace:FILE` (one round trip in ms per line, replayed in order).
+    #[arg(long, default_value = "fixed:10", requires = "virtual_time")]
+    latency: String,
+    /// Virtual time: a window of the session clock `START-END` (seconds) in which no request is
+    /// answered; repeat for several.
+    #[arg(long, requires = "virtual_time")]
+    outage: Vec<String>,
     /// Vision models: record the frames the first episode sent to the policy to DIR (new or empty;
     /// DIR/<camera>/<tick>.jpg and DIR/frames.csv, the client's --record-frames layout).
     #[arg(long)]
@@ -317,6 +332,15 @@ fn run_cli(cli: Cli) -> Result<()> {
     Ok(())
 }
 
+/// The simulated network of `--virtual-time`.
+fn network_of(args: &EvalArgs) -> Result<LatencyModel> {
+    let mut network = LatencyModel::new(LatencyModel::parse_round_trip(&args.latency)?);
+    for spec in &args.outage {
+        network.outages.push(LatencyModel::parse_outage(spec)?);
+    }
+    Ok(network)
+}
+
 /// The tick CSV of episode `index` (seed `seed`), if the flags ask for one.
 fn eval_csv_path(args: &EvalArgs, index: usize, seed: u64) -> Option<PathBuf> {
     match (&args.record_dir, &args.plot) {
@@ -345,6 +369,7 @@ fn eval(args: &EvalArgs) -> Result<()> {
         steps: args.steps,
         startup_timeout: std::time::Duration::from_secs_f64(args.startup_timeout_s),
         camera_fps: args.camera_fps,
+        network: args.virtual_time.then(|| network_of(args)).transpose()?,
         record_frames: args.record_frames.clone().or_else(|| {
             args.frame_strip
                 .as_ref()
@@ -373,6 +398,7 @@ fn eval(args: &EvalArgs) -> Result<()> {
     let bar = progress_bar(args.task.episodes);
     let mut successes = 0usize;
     let mut done = 0usize;
+    let wall = std::time::Instant::now();
     let report = runtime
         .block_on(run_eval(
             &config,
@@ -401,6 +427,16 @@ fn eval(args: &EvalArgs) -> Result<()> {
         config.seed
     );
     println!("{}", report.summary);
+    if let Some(network) = &config.network {
+        let simulated: f64 = report.episodes.iter().map(|e| e.run.duration_s).sum();
+        let wall_s = wall.elapsed().as_secs_f64();
+        println!(
+            "virtual time ({:?}, {} outages): {simulated:.1} s simulated in {wall_s:.1} s wall, {:.1}x real time",
+            network.round_trip,
+            network.outages.len(),
+            simulated / wall_s.max(1e-9)
+        );
+    }
     if let Some(path) = &args.report {
         let json = serde_json::to_string_pretty(&report).context("encoding the report")?;
         std::fs::write(path, json).with_context(|| format!("writing {}", path.display()))?;
