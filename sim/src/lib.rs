@@ -74,4 +74,5 @@ pub mod recording;
 pub mod render;
 pub mod robot;
 pub mod scene;
+pub mod sweep;
 pub mod virtual_eval;

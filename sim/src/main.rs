@@ -74,6 +74,29 @@ enum Command {
     Eval(EvalArgs),
     /// Render both cameras at three moments of one expert episode (start, approach, lift) to PNGs.
     Render(RenderArgs),
+    /// Success against round-trip latency in virtual time, per execution mode: a CSV and a PNG.
+    Sweep(SweepArgs),
+}
+
+#[derive(Debug, Args)]
+struct SweepArgs {
+    #[command(flatten)]
+    task: TaskArgs,
+    /// Policy server URL.
+    #[arg(long, default_value = "http://127.0.0.1:50051")]
+    server: String,
+    /// Execution modes to compare, comma-separated.
+    #[arg(long, value_enum, value_delimiter = ',', default_values_t = [ExecutionMode::Async, ExecutionMode::Sync])]
+    modes: Vec<ExecutionMode>,
+    /// Merge mode.
+    #[arg(long, value_enum, default_value_t = MergeMode::Ccr)]
+    merge: MergeMode,
+    /// Round trips to evaluate at, ms, comma-separated.
+    #[arg(long, value_delimiter = ',', default_values_t = [0.0, 50.0, 100.0, 150.0, 200.0, 300.0, 400.0, 500.0, 600.0])]
+    round_trips_ms: Vec<f64>,
+    /// Output directory (sweep.csv, sweep.png).
+    #[arg(long)]
+    out: PathBuf,
 }
 
 #[derive(Debug, Args)]
@@ -272,6 +295,7 @@ fn run_cli(cli: Cli) -> Result<()> {
     match cli.command {
         Command::Eval(args) => eval(&args)?,
         Command::Render(args) => render(&args)?,
+        Command::Sweep(args) => sweep(&args)?,
         Command::Expert(task) => {
             let config = task.config()?;
             let reports = run(&task, &config, |_| Ok(()))?;
@@ -329,6 +353,65 @@ fn run_cli(cli: Cli) -> Result<()> {
             }
         }
     }
+    Ok(())
+}
+
+fn sweep(args: &SweepArgs) -> Result<()> {
+    args.task.config()?;
+    let mut config = EvalConfig::new(&args.server, args.task.episodes, args.task.turntable_rps);
+    config.seed = args.task.seed;
+    config.rate_hz = args.task.rate;
+    config.timeout_s = args.task.timeout_s;
+    config.merge = args.merge;
+    std::fs::create_dir_all(&args.out)
+        .with_context(|| format!("creating {}", args.out.display()))?;
+    let runtime = tokio::runtime::Builder::new_multi_thread()
+        .worker_threads(2)
+        .enable_all()
+        .thread_name("abp-sweep")
+        .build()
+        .context("starting the tokio runtime")?;
+    let wall = std::time::Instant::now();
+    println!(
+        "| mode | round trip | success | 95 % interval | completion time mean | starved ticks |\n|---|---|---|---|---|---|"
+    );
+    let points = runtime
+        .block_on(abp_sim::sweep::run_sweep(
+            &config,
+            &args.modes,
+            &args.round_trips_ms,
+            |p| {
+                println!(
+                    "| {} | {} ms | {}/{} | {:.0}-{:.0} % | {} | {} |",
+                    p.mode,
+                    p.round_trip_ms,
+                    p.successes,
+                    p.episodes,
+                    100.0 * p.success_ci95.0,
+                    100.0 * p.success_ci95.1,
+                    p.completion_time_mean_s
+                        .map_or_else(|| "-".to_owned(), |t| format!("{t:.2} s")),
+                    p.starved_ticks
+                );
+            },
+        ))
+        .context("sweep")?;
+    let csv = args.out.join("sweep.csv");
+    abp_sim::sweep::write_sweep_csv(&csv, &points)
+        .with_context(|| format!("writing {}", csv.display()))?;
+    let png = args.out.join("sweep.png");
+    let title = format!(
+        "success vs round trip, turntable {} rev/s, {} episodes per point from seed {} (virtual time)",
+        args.task.turntable_rps, args.task.episodes, args.task.seed
+    );
+    abp_sim::sweep::plot_sweep(&png, &points, &title)?;
+    println!(
+        "{} cells in {:.0} s; {} and {}",
+        points.len(),
+        wall.elapsed().as_secs_f64(),
+        csv.display(),
+        png.display()
+    );
     Ok(())
 }
 

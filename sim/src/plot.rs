@@ -29,7 +29,7 @@ pub const PLOT_SIZE_PX: (u32, u32) = (1400, 820);
 /// Share of the height the joint panel takes (the gripper panel gets the rest).
 const JOINT_PANEL_SHARE: f64 = 0.68;
 /// Font family name the loaded font is registered under.
-const FONT_FAMILY: &str = "abp-plot";
+pub(crate) const FONT_FAMILY: &str = "abp-plot";
 /// Recorder CSV columns the plot needs besides the `cmd_*` ones.
 const TIME_COLUMN: &str = "time_s";
 const SWITCH_COLUMN: &str = "switched";
@@ -158,7 +158,7 @@ impl TickSeries {
 }
 
 /// Loads and registers the plot font once per process; `true` if text can be drawn.
-fn font_available() -> bool {
+pub(crate) fn font_available() -> bool {
     static LOADED: OnceLock<bool> = OnceLock::new();
     *LOADED.get_or_init(|| {
         let from_env = std::env::var_os(FONT_ENV).map(PathBuf::from);
