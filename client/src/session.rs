@@ -450,12 +450,14 @@ impl Session {
     /// # Errors
     /// [`ClientError::Spec`] if the model takes no such extra or the size is wrong.
     pub fn set_extra(&self, name: &str, values: Vec<f32>) -> Result<(), ClientError> {
-        let mut next = self.overrides.borrow().clone();
-        next.insert(name.to_owned(), values);
-        let merged = self.config.extras.at(self.clock.now(), &next);
-        self.spec.check_extras(&merged)?;
-        self.overrides.send_replace(next);
-        Ok(())
+        set_extra_override(
+            &self.overrides,
+            &self.config,
+            &self.spec,
+            self.clock.now(),
+            name,
+            values,
+        )
     }
 
     /// Asks the loop to stop at its next tick (the run then finishes as after its duration).
@@ -915,4 +917,22 @@ pub(crate) fn session_report(
         error,
         robot_error_kind,
     })
+}
+
+/// Overrides extra `name` with `values` from now on, checked against the spec with the schedule's
+/// values at `now` (both sessions' `set_extra`).
+pub(crate) fn set_extra_override(
+    overrides: &watch::Sender<Extras>,
+    config: &SessionConfig,
+    spec: &ModelSpec,
+    now: Duration,
+    name: &str,
+    values: Vec<f32>,
+) -> Result<(), ClientError> {
+    let mut next = overrides.borrow().clone();
+    next.insert(name.to_owned(), values);
+    let merged = config.extras.at(now, &next);
+    spec.check_extras(&merged)?;
+    overrides.send_replace(next);
+    Ok(())
 }

@@ -29,7 +29,7 @@ use crate::link::{Link, LinkShared, SentRequest};
 use crate::report::RunReport;
 use crate::session::{
     Assembled, ClientError, OpenedCamera, RecorderThread, SessionConfig, assemble, camera_feed,
-    check_robot_fits, fetch_spec_with_retry, session_report, validate,
+    check_robot_fits, fetch_spec_with_retry, session_report, set_extra_override, validate,
 };
 
 /// A session the caller steps on a simulated clock.
@@ -209,12 +209,14 @@ impl VirtualSession {
     /// # Errors
     /// [`ClientError::Spec`] if the model takes no such extra or the size is wrong.
     pub fn set_extra(&self, name: &str, values: Vec<f32>) -> Result<(), ClientError> {
-        let mut next = self.overrides.borrow().clone();
-        next.insert(name.to_owned(), values);
-        let merged = self.config.extras.at(self.clock.now(), &next);
-        self.spec.check_extras(&merged)?;
-        self.overrides.send_replace(next);
-        Ok(())
+        set_extra_override(
+            &self.overrides,
+            &self.config,
+            &self.spec,
+            self.clock.now(),
+            name,
+            values,
+        )
     }
 
     /// Plans executed so far.
