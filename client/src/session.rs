@@ -280,7 +280,7 @@ pub struct Session {
     link_shutdown: CancellationToken,
     loop_done: Option<oneshot::Receiver<LoopOutcome>>,
     control_thread: Option<std::thread::JoinHandle<()>>,
-    recorder: Option<std::thread::JoinHandle<Result<crate::recorder::Recording, RecorderError>>>,
+    recorder: Option<RecorderThread>,
     link_task: Option<tokio::task::JoinHandle<()>>,
 }
 
@@ -354,9 +354,18 @@ impl Session {
         spec.check_cameras(cameras.iter().map(|c| c.name.as_str()))?;
         let clock: Arc<dyn Clock> = Arc::new(MonotonicClock::new());
         let robot = open_robot(Arc::clone(&clock))?;
-        check_robot_fits(&config, &spec, robot.profile())?;
-        let image_feed = start_cameras(&config, &spec, cameras, &clock)?;
-        let parts = assemble(&config, &spec, robot, image_feed, &clock, servers)?;
+        let parts = assemble(
+            &config,
+            &spec,
+            robot,
+            cameras,
+            &clock,
+            servers,
+            |name, source, pre| {
+                spawn_camera(name, source, pre, Arc::clone(&clock))
+                    .map_err(|e| ClientError::Thread(format!("camera {name}: {e}")))
+            },
+        )?;
         let Assembled {
             controller,
             link,
@@ -622,23 +631,9 @@ fn frame_record_failure(images: &ImageTelemetry) -> Option<String> {
         .then(|| format!("{failed} frames could not be written to the record_frames directory"))
 }
 
-/// Starts a capture thread per camera of the model, preprocessing to its size, and the frame
-/// recording when asked; the feed the link reads them through.
-fn start_cameras(
-    config: &SessionConfig,
-    spec: &ModelSpec,
-    opened: Vec<OpenedCamera>,
-    clock: &Arc<dyn Clock>,
-) -> Result<ImageFeed, ClientError> {
-    camera_feed(config, spec, opened, |name, source, pre| {
-        spawn_camera(name, source, pre, Arc::clone(clock))
-            .map_err(|e| ClientError::Thread(format!("camera {name}: {e}")))
-    })
-}
-
 /// The image feed of the model's cameras, each preprocessed to its size and started by `start`
 /// (a capture thread, or a camera the caller steps), with the frame recording when asked.
-pub(crate) fn camera_feed(
+fn camera_feed(
     config: &SessionConfig,
     spec: &ModelSpec,
     mut opened: Vec<OpenedCamera>,
@@ -720,18 +715,6 @@ pub async fn fetch_spec_with_retry(
     }
 }
 
-/// Checks that `spec` fits the robot and every extras state of the schedule.
-pub(crate) fn check_robot_fits(
-    config: &SessionConfig,
-    spec: &ModelSpec,
-    profile: &abp_robot::RobotProfile,
-) -> Result<(), ClientError> {
-    for state in config.extras.all_states() {
-        spec.check_fits(profile, &state)?;
-    }
-    Ok(())
-}
-
 /// What a session runs, wired together but not started: the tick, the policy link, the recorder and
 /// the counters they share. [`Session`] runs the tick on its control thread and the link as a task;
 /// [`crate::virtual_session::VirtualSession`] steps both itself on a simulated clock.
@@ -751,18 +734,28 @@ pub(crate) struct Assembled {
 pub(crate) type RecorderThread =
     std::thread::JoinHandle<Result<crate::recorder::Recording, RecorderError>>;
 
-/// Wires the tick, the link and the recorder for `spec` (the recorder thread is started; nothing
-/// else runs yet).
+/// Checks that `spec` fits the robot and every extras state of the schedule, starts the model's
+/// cameras with `start_camera` (a capture thread, or a camera the caller steps) and wires the tick,
+/// the link and the recorder (the recorder thread is started; nothing else runs yet).
 pub(crate) fn assemble(
     config: &SessionConfig,
     spec: &ModelSpec,
     robot: Box<dyn Robot>,
-    image_feed: ImageFeed,
+    cameras: Vec<OpenedCamera>,
     clock: &Arc<dyn Clock>,
     servers: Arc<ServerPool>,
+    start_camera: impl FnMut(
+        &str,
+        Box<dyn CameraSource>,
+        Preprocessor,
+    ) -> Result<CameraHandle, ClientError>,
 ) -> Result<Assembled, ClientError> {
-    let images = image_feed.telemetry();
     let profile = robot.profile().clone();
+    for state in config.extras.all_states() {
+        spec.check_fits(&profile, &state)?;
+    }
+    let image_feed = camera_feed(config, spec, cameras, start_camera)?;
+    let images = image_feed.telemetry();
     let execute_horizon = config
         .execute_horizon
         .unwrap_or(spec.horizon_steps / 2)

@@ -17,36 +17,25 @@ use std::time::Duration;
 use abp_proto::v1;
 use abp_robot::clock::{Clock, ManualClock};
 use abp_robot::{Robot, RobotError};
-use tokio::sync::watch;
 
 use crate::camera::{ManualCamera, manual_camera};
-use crate::control::{Controller, LiveStats, RealtimeStatus, TickTiming};
-use crate::link::extras::Extras;
-use crate::link::images::ImageTelemetry;
+use crate::control::{RealtimeStatus, TickTiming};
+use crate::link::SentRequest;
 use crate::link::spec::ModelSpec;
 use crate::link::transport::ServerPool;
-use crate::link::{Link, LinkShared, SentRequest};
 use crate::report::RunReport;
 use crate::session::{
-    Assembled, ClientError, OpenedCamera, RecorderThread, SessionConfig, assemble, camera_feed,
-    check_robot_fits, fetch_spec_with_retry, session_report, set_extra_override, validate,
+    Assembled, ClientError, OpenedCamera, SessionConfig, assemble, fetch_spec_with_retry,
+    session_report, set_extra_override, validate,
 };
 
 /// A session the caller steps on a simulated clock.
 pub struct VirtualSession {
     config: SessionConfig,
     spec: ModelSpec,
-    profile: abp_robot::RobotProfile,
     clock: Arc<ManualClock>,
-    controller: Controller,
-    link: Link,
+    parts: Assembled,
     cameras: Vec<ManualCamera>,
-    recorder: RecorderThread,
-    stop_recorder: Arc<std::sync::atomic::AtomicBool>,
-    live: Arc<LiveStats>,
-    link_shared: Arc<LinkShared>,
-    images: Arc<ImageTelemetry>,
-    overrides: watch::Sender<Extras>,
     rate_hz: f64,
     next_tick: u64,
     robot_result: Result<(), RobotError>,
@@ -81,41 +70,29 @@ impl VirtualSession {
         spec.check_cameras(cameras.iter().map(|c| c.name.as_str()))?;
         let clock = Arc::new(ManualClock::new(Duration::ZERO));
         let session_clock: Arc<dyn Clock> = clock.clone();
-        let mut robot = open_robot(Arc::clone(&session_clock))?;
-        check_robot_fits(&config, &spec, robot.profile())?;
+        let robot = open_robot(Arc::clone(&session_clock))?;
         let mut manual = Vec::with_capacity(spec.cameras.len());
-        let image_feed = camera_feed(&config, &spec, cameras, |name, source, pre| {
-            let (handle, camera) = manual_camera(name, source, pre);
-            manual.push(camera);
-            Ok(handle)
-        })?;
-        robot.start(Duration::ZERO)?;
-        let Assembled {
-            controller,
-            link,
-            recorder,
-            stop_recorder,
-            live,
-            link_shared,
-            overrides,
-            profile,
-            images,
-        } = assemble(&config, &spec, robot, image_feed, &session_clock, servers)?;
+        let mut parts = assemble(
+            &config,
+            &spec,
+            robot,
+            cameras,
+            &session_clock,
+            servers,
+            |name, source, pre| {
+                let (handle, camera) = manual_camera(name, source, pre);
+                manual.push(camera);
+                Ok(handle)
+            },
+        )?;
+        parts.controller.robot_mut().start(Duration::ZERO)?;
         Ok(Self {
             rate_hz: config.rate_hz,
             config,
             spec,
-            profile,
             clock,
-            controller,
-            link,
+            parts,
             cameras: manual,
-            recorder,
-            stop_recorder,
-            live,
-            link_shared,
-            images,
-            overrides,
             next_tick: 0,
             robot_result: Ok(()),
         })
@@ -174,7 +151,7 @@ impl VirtualSession {
             period: (self.next_tick > 0).then_some(period),
             prev_compute: (self.next_tick > 0).then_some(Duration::ZERO),
         };
-        let result = self.controller.tick(self.next_tick, now, timing);
+        let result = self.parts.controller.tick(self.next_tick, now, timing);
         self.next_tick += 1;
         if let Err(e) = &result {
             self.robot_result = Err(e.clone());
@@ -184,7 +161,7 @@ impl VirtualSession {
 
     /// The request for the newest observation worth sending now, if any (the caller sends it).
     pub fn poll_request(&mut self) -> Option<(v1::PredictRequest, SentRequest)> {
-        self.link.poll_request()
+        self.parts.link.poll_request()
     }
 
     /// The answer to `sent` arrives now; whether a plan was published.
@@ -196,12 +173,12 @@ impl VirtualSession {
         response: v1::PredictResponse,
         sent: SentRequest,
     ) -> Result<bool, String> {
-        self.link.deliver(response, sent)
+        self.parts.link.deliver(response, sent)
     }
 
     /// `sent` got no answer (an outage).
     pub fn lose(&mut self, sent: SentRequest) {
-        self.link.lose(sent);
+        self.parts.link.lose(sent);
     }
 
     /// Sets an extra for every observation from now on, as [`crate::session::Session::set_extra`].
@@ -210,7 +187,7 @@ impl VirtualSession {
     /// [`ClientError::Spec`] if the model takes no such extra or the size is wrong.
     pub fn set_extra(&self, name: &str, values: Vec<f32>) -> Result<(), ClientError> {
         set_extra_override(
-            &self.overrides,
+            &self.parts.overrides,
             &self.config,
             &self.spec,
             self.clock.now(),
@@ -221,7 +198,7 @@ impl VirtualSession {
 
     /// Plans executed so far.
     pub fn chunk_switches(&self) -> u64 {
-        self.live.chunk_switches.load(Ordering::Relaxed)
+        self.parts.live.chunk_switches.load(Ordering::Relaxed)
     }
 
     /// Stops the robot, the link and the recorder and returns the report, as
@@ -232,27 +209,29 @@ impl VirtualSession {
     /// recorder thread died.
     pub fn finish(mut self) -> Result<RunReport, ClientError> {
         let now = self.clock.now();
-        if let Err(e) = self.controller.robot_mut().stop(now) {
+        if let Err(e) = self.parts.controller.robot_mut().stop(now) {
             tracing::error!("robot stop failed: {e}");
             if self.robot_result.is_ok() {
                 self.robot_result = Err(e);
             }
         }
-        self.link.finish();
-        self.stop_recorder
+        self.parts.link.finish();
+        self.parts
+            .stop_recorder
             .store(true, std::sync::atomic::Ordering::Release);
         let recording = self
+            .parts
             .recorder
             .join()
             .map_err(|_| ClientError::Thread("the recorder thread panicked".to_owned()))??;
         Ok(session_report(
             &self.config,
             &self.spec,
-            &self.profile,
+            &self.parts.profile,
             &recording,
-            &self.live,
-            &self.link_shared,
-            &self.images,
+            &self.parts.live,
+            &self.parts.link_shared,
+            &self.parts.images,
             Some((RealtimeStatus::NotRequested, self.robot_result)),
         ))
     }
