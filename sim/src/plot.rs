@@ -213,6 +213,22 @@ fn padded_range<'a>(values: impl Iterator<Item = &'a f64>) -> (f64, f64) {
     (lo - pad, hi + pad)
 }
 
+/// Draws the legend of `chart`'s labelled series in the upper right, in `font_px` text on a
+/// translucent white box (the house style of every plot here).
+pub(crate) fn draw_legend<'a, DB: DrawingBackend + 'a, CT: CoordTranslate>(
+    chart: &mut ChartContext<'a, DB, CT>,
+    font_px: u32,
+) -> Result<(), String> {
+    chart
+        .configure_series_labels()
+        .label_font((FONT_FAMILY, font_px))
+        .background_style(WHITE.mix(0.85))
+        .border_style(BLACK)
+        .position(SeriesLabelPosition::UpperRight)
+        .draw()
+        .map_err(|e| e.to_string())
+}
+
 /// Draws `series` to the PNG `path` with `title` above it.
 ///
 /// # Errors
@@ -297,14 +313,7 @@ pub fn plot_trajectories(path: &Path, series: &TickSeries, title: &str) -> Resul
                 });
         }
         if text {
-            chart
-                .configure_series_labels()
-                .label_font((FONT_FAMILY, 15))
-                .background_style(WHITE.mix(0.85))
-                .border_style(BLACK)
-                .position(SeriesLabelPosition::UpperRight)
-                .draw()
-                .map_err(|e| draw_err(&e))?;
+            draw_legend(&mut chart, 15).map_err(|e| draw_err(&e))?;
         }
     }
     root.present().map_err(|e| draw_err(&e))?;

@@ -13,7 +13,7 @@ use serde::Serialize;
 
 use super::eval::{EvalConfig, EvalError, run_eval};
 use super::latency::{LatencyModel, RoundTrip};
-use super::plot::{FONT_FAMILY, PlotError, font_available};
+use super::plot::{FONT_FAMILY, PlotError, draw_legend, font_available};
 
 /// One cell of the sweep.
 #[derive(Debug, Clone, PartialEq, Serialize)]
@@ -183,14 +183,7 @@ pub fn plot_sweep(path: &Path, points: &[SweepPoint], title: &str) -> Result<(),
             .map_err(|e| draw_err(&e))?;
     }
     if text {
-        chart
-            .configure_series_labels()
-            .label_font((FONT_FAMILY, 16))
-            .background_style(WHITE.mix(0.85))
-            .border_style(BLACK)
-            .position(SeriesLabelPosition::UpperRight)
-            .draw()
-            .map_err(|e| draw_err(&e))?;
+        draw_legend(&mut chart, 16).map_err(|e| draw_err(&e))?;
     }
     root.present().map_err(|e| draw_err(&e))?;
     Ok(())
