@@ -12,6 +12,8 @@ use abp_sim::frame_strip::strip_of_sent_frames;
 use abp_tests::ServerProcess;
 use abp_tests::oracle_vision::generate_variant;
 
+mod client_common;
+
 const EPISODE_S: f64 = 3.0;
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
@@ -56,18 +58,10 @@ async fn rendered_cameras_reach_a_vision_model_through_the_client() {
         "{:?}",
         episode.end
     );
-    let names: Vec<&str> = r.cameras.iter().map(|c| c.name.as_str()).collect();
-    assert_eq!(names, ["front", "side"]);
+    client_common::assert_every_request_carried_clean_frames(r, &["front", "side"]);
     assert!(r.inferences > 0 && r.requests > 0);
     for c in &r.cameras {
-        // Every request carried this camera's image, none older than max_image_age, none corrupt.
-        assert_eq!(c.sent, r.requests, "{}", c.name);
-        assert_eq!(
-            (c.corrupt_frames, c.preprocess_errors),
-            (0, 0),
-            "{}",
-            c.name
-        );
+        // No image older than max_image_age reached a request.
         assert!(
             c.image_age_ms.max <= 150.0,
             "{}: {:?}",

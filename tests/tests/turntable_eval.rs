@@ -14,6 +14,8 @@ use abp_sim::eval::{EvalConfig, EvalEnd, run_eval};
 use abp_sim::plot::{TickSeries, plot_trajectories};
 use abp_tests::{ServerProcess, repo_root};
 
+mod client_common;
+
 /// How close to its outcome (success, timeout) an episode must stop, s.
 const STOP_SLACK_S: f64 = 0.5;
 /// The evaluation's control rate, Hz.
@@ -155,18 +157,7 @@ async fn vision_policy_runs_through_server_client_and_rendered_cameras() {
         dir.path(),
     )
     .await;
-    let names: Vec<&str> = run.cameras.iter().map(|c| c.name.as_str()).collect();
-    assert_eq!(names, ["front", "side"]);
-    for c in &run.cameras {
-        // Every request carried this camera's frame; none was corrupt or failed to preprocess.
-        assert_eq!(c.sent, run.requests, "{}", c.name);
-        assert_eq!(
-            (c.corrupt_frames, c.preprocess_errors),
-            (0, 0),
-            "{}",
-            c.name
-        );
-    }
+    client_common::assert_every_request_carried_clean_frames(&run, &["front", "side"]);
     // Only ticks before the cameras' first frames hold observations back (a few at start-up).
     assert!(
         run.stale_image_ticks <= 3,

@@ -319,3 +319,22 @@ impl Drop for KillOnDrop {
         }
     }
 }
+
+/// The run's cameras are `names` (in the model's order) and every request carried a frame of each:
+/// none was corrupt or failed to preprocess.
+pub fn assert_every_request_carried_clean_frames(
+    run: &abp_client::report::RunReport,
+    names: &[&str],
+) {
+    let got: Vec<&str> = run.cameras.iter().map(|c| c.name.as_str()).collect();
+    assert_eq!(got, names);
+    for c in &run.cameras {
+        assert_eq!(c.sent, run.requests, "{}", c.name);
+        assert_eq!(
+            (c.corrupt_frames, c.preprocess_errors),
+            (0, 0),
+            "{}",
+            c.name
+        );
+    }
+}
