@@ -19,7 +19,7 @@ use std::path::PathBuf;
 use std::sync::Arc;
 use std::time::Duration;
 
-use serde::Serialize;
+use serde::{Deserialize, Serialize};
 
 use super::camera::{DEFAULT_SIM_CAMERA_FPS, SimCamera};
 use super::episode::{
@@ -36,7 +36,7 @@ use abp_client::link::extras::{Extras, ExtrasSchedule};
 use abp_client::link::spec::ModelSpec;
 use abp_client::link::transport::ServerPool;
 use abp_client::merge::{MergeMode, MergeSettings};
-use abp_client::report::RunReport;
+use abp_client::report::{JumpStats, RunReport};
 use abp_client::session::fetch_spec_with_retry;
 use abp_client::session::{ClientError, DEFAULT_STARTUP_TIMEOUT, Session, SessionConfig};
 use abp_robot::RobotError;
@@ -48,10 +48,6 @@ const EVAL_ARM_NOISE_SEED_STREAM: u64 = 2;
 const EVAL_REQUEST_SEED_STREAM: u64 = 3;
 /// Seed stream of the simulated network's draws (virtual time).
 const EVAL_NETWORK_SEED_STREAM: u64 = 4;
-/// Fusion window passed to the session (used only by `--merge fusion`), chunk steps.
-pub const DEFAULT_FUSION_WINDOW_STEPS: f64 = 8.0;
-/// Ensemble decay passed to the session (used only by `--merge ensemble`).
-pub const DEFAULT_ENSEMBLE_DECAY: f64 = 0.01;
 /// First reconnect delay of the link.
 const BACKOFF_INITIAL: Duration = Duration::from_millis(100);
 /// Longest reconnect delay of the link.
@@ -125,8 +121,8 @@ pub struct EvalConfig {
     pub timeout_s: f64,
     /// Execution mode.
     pub mode: ExecutionMode,
-    /// Merge mode.
-    pub merge: MergeMode,
+    /// Merge mode with its settings (e.g. the fusion window).
+    pub merge: MergeSettings,
     /// Sync mode: steps per chunk (`None`: half the model's horizon).
     pub execute_horizon: Option<usize>,
     /// Denoising steps per request (`None`: the model's default).
@@ -141,6 +137,10 @@ pub struct EvalConfig {
     /// `Some`: run in virtual time on this simulated network ([`crate::virtual_eval`]); `None`: real
     /// time over the real network.
     pub network: Option<LatencyModel>,
+    /// Virtual time: the least time between two requests, modelling a policy that answers at most
+    /// `1 / interval` chunks per second however short the round trip (`None`: a request goes out as
+    /// soon as the previous answer is in).
+    pub request_interval: Option<Duration>,
 }
 
 impl EvalConfig {
@@ -155,7 +155,8 @@ impl EvalConfig {
             rate_hz: DEFAULT_RATE_HZ,
             timeout_s: EPISODE_TIMEOUT_S,
             mode: ExecutionMode::Async,
-            merge: MergeMode::Ccr,
+            merge: MergeSettings::defaults_for(MergeMode::Ccr),
+            request_interval: None,
             execute_horizon: None,
             steps: None,
             startup_timeout: DEFAULT_STARTUP_TIMEOUT,
@@ -179,6 +180,13 @@ impl EvalConfig {
         config
             .validate()
             .map_err(|e| EvalError::Config(e.to_string()))?;
+        if self.request_interval.is_some() && self.network.is_none() {
+            return Err(EvalError::Config(
+                "a request interval is a virtual-time setting: give a simulated network too"
+                    .to_owned(),
+            ));
+        }
+        self.merge.validate().map_err(EvalError::Config)?;
         Ok(config)
     }
 }
@@ -222,7 +230,7 @@ impl EvalEpisode {
 }
 
 /// Task and run figures over all episodes of an evaluation.
-#[derive(Debug, Clone, PartialEq, Serialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct EvalSummary {
     /// Episodes run.
     pub episodes: usize,
@@ -256,6 +264,10 @@ pub struct EvalSummary {
     pub boundary_jump_mean: f64,
     /// Largest boundary jump, units per tick².
     pub boundary_jump_max: f64,
+    /// Mean boundary jump of the planned actions (before the safety layer), units per tick².
+    pub planned_boundary_jump_mean: f64,
+    /// Largest planned boundary jump, units per tick².
+    pub planned_boundary_jump_max: f64,
     /// Velocity zero-crossing rate of the commands, mean over episodes, per dimension.
     pub velocity_zcr: BTreeMap<String, f64>,
     /// 95th percentile |acceleration| of the commands, mean over episodes, per dimension, units/s².
@@ -305,6 +317,18 @@ fn mean_per_dimension(maps: impl Iterator<Item = BTreeMap<String, f64>>) -> BTre
         .collect()
 }
 
+/// Mean over all switches (each episode's mean weighted by its switch count; 0 without switches) and
+/// largest of per-episode jump statistics.
+fn pooled_jumps<'a>(stats: impl Iterator<Item = &'a JumpStats>) -> (f64, f64) {
+    let (mut count, mut sum, mut max) = (0usize, 0.0, 0.0f64);
+    for s in stats {
+        count += s.count;
+        sum += s.mean * s.count as f64;
+        max = max.max(s.max);
+    }
+    (if count > 0 { sum / count as f64 } else { 0.0 }, max)
+}
+
 impl EvalSummary {
     /// The summary of `episodes` (task figures through [`Summary::of`], run figures as the module
     /// documentation says).
@@ -331,10 +355,9 @@ impl EvalSummary {
         let count = |end: EvalEnd| episodes.iter().filter(|e| e.end == end).count();
         let mut p50s: Vec<f64> = episodes.iter().map(|e| e.run.round_trip_ms.p50).collect();
         let jump_count: usize = episodes.iter().map(|e| e.run.boundary_jump.count).sum();
-        let jump_sum: f64 = episodes
-            .iter()
-            .map(|e| e.run.boundary_jump.mean * e.run.boundary_jump.count as f64)
-            .sum();
+        let (jump_mean, jump_max) = pooled_jumps(episodes.iter().map(|e| &e.run.boundary_jump));
+        let (planned_mean, planned_max) =
+            pooled_jumps(episodes.iter().map(|e| &e.run.planned_boundary_jump));
         let total = |f: fn(&RunReport) -> u64| episodes.iter().map(|e| f(&e.run)).sum::<u64>();
         Self {
             episodes: episodes.len(),
@@ -359,15 +382,10 @@ impl EvalSummary {
                 .map(|e| e.run.round_trip_ms.p99)
                 .fold(0.0, f64::max),
             boundary_jump_count: jump_count,
-            boundary_jump_mean: if jump_count > 0 {
-                jump_sum / jump_count as f64
-            } else {
-                0.0
-            },
-            boundary_jump_max: episodes
-                .iter()
-                .map(|e| e.run.boundary_jump.max)
-                .fold(0.0, f64::max),
+            boundary_jump_mean: jump_mean,
+            boundary_jump_max: jump_max,
+            planned_boundary_jump_mean: planned_mean,
+            planned_boundary_jump_max: planned_max,
             velocity_zcr: mean_per_dimension(episodes.iter().map(|e| e.run.velocity_zcr.clone())),
             acceleration_p95: mean_per_dimension(
                 episodes.iter().map(|e| e.run.acceleration_p95.clone()),
@@ -506,7 +524,7 @@ fn session_config(
         server: config.server.clone(),
         rate_hz: config.rate_hz,
         mode: config.mode,
-        merge: MergeSettings::defaults_for(config.merge),
+        merge: config.merge.clone(),
         // The loop ends by itself at the task timeout; success or a collision stops it earlier.
         duration: Some(Duration::from_secs_f64(config.timeout_s)),
         extras: ExtrasSchedule::new(
@@ -580,6 +598,7 @@ pub async fn run_episode(
                 takes_block,
                 max_ticks: (task.timeout_s * task.rate_hz).round() as u64,
                 network_seed: derive_seed(seed, EVAL_NETWORK_SEED_STREAM),
+                request_interval: config.request_interval.unwrap_or(Duration::ZERO),
             },
             network,
         )
@@ -671,7 +690,7 @@ pub async fn run_eval(
             rate_hz: config.rate_hz,
             timeout_s: config.timeout_s,
             mode: config.mode.as_str().to_owned(),
-            merge: config.merge.as_str().to_owned(),
+            merge: config.merge.mode().as_str().to_owned(),
             model,
             model_version,
         },

@@ -8,7 +8,8 @@
 //! the scene as of the last tick when a frame is due at their rate, the control tick runs, and if no
 //! request is in flight the newest observation is sent. A request whose send or arrival falls in an
 //! outage is lost (counted as a response timeout and a stream break) and the next one goes out when
-//! the outage ends, as the streaming link would reconnect.
+//! the outage ends, as the streaming link would reconnect. With a request interval, a request goes out
+//! no sooner than that interval after the previous one (a policy with that inference rate).
 //!
 //! Same seed and settings, same report (every count, figure and tick): nothing depends on wall time
 //! except the `wall_s` the caller measures. Across machines, ONNX Runtime's kernels may round
@@ -49,6 +50,8 @@ pub(crate) struct VirtualEpisode {
     pub max_ticks: u64,
     /// Seed of the network's draws.
     pub network_seed: u64,
+    /// Least time between two requests (zero: none).
+    pub request_interval: Duration,
 }
 
 /// Runs the episode to its outcome, the timeout or a fault; the client's report.
@@ -70,6 +73,7 @@ pub(crate) async fn run_virtual_episode(
         takes_block,
         max_ticks,
         network_seed,
+        request_interval,
     } = episode;
     let mut server = PolicyServiceClient::connect(config.server.clone())
         .await
@@ -81,6 +85,7 @@ pub(crate) async fn run_virtual_episode(
     let mut net = network.episode(network_seed);
     let mut in_flight = None;
     let mut quiet_until = Duration::ZERO;
+    let mut next_request = Duration::ZERO;
     while session.ticks() < max_ticks {
         let t = session.next_tick_time();
         if let Some((arrival, _, _)) = &in_flight
@@ -113,8 +118,10 @@ pub(crate) async fn run_virtual_episode(
         }
         if in_flight.is_none()
             && t >= quiet_until
+            && t >= next_request
             && let Some((request, sent)) = session.poll_request()
         {
+            next_request = t + request_interval;
             let rtt = net.round_trip();
             let arrival = t + rtt;
             if let Some(outage) = net.outage_between(t, arrival) {
