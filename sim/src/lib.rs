@@ -69,6 +69,7 @@ pub mod frame_strip;
 pub mod frames;
 pub mod kinematics;
 pub mod latency;
+pub mod paper;
 pub mod plot;
 pub mod recording;
 pub mod render;

@@ -12,13 +12,17 @@
 //!   turntable and writes what the two fixed cameras see at its start, approach and lift as PNGs
 //!   (`DIR/{front,side}_{start,approach,lift}.png`) and all six in one grid, `DIR/views.png`.
 //!
+//! - `abp-sim paper --server abpolicy=URL --server abpolicy-p0=URL --server raw-action=URL [--out DIR]
+//!   [--compare docs/paper-results.json]` runs every closed-loop table and figure of the paper in
+//!   virtual time and writes the report (see `abp_sim::paper`; `make paper` starts the servers).
+//!
 //! The episode commands show a progress bar and end with the success rate and completion times.
 
 use std::path::PathBuf;
 use std::process::ExitCode;
 
 use abp_client::control::ExecutionMode;
-use abp_client::merge::MergeMode;
+use abp_client::merge::{MergeMode, MergeSettings};
 use abp_robot::RobotProfile;
 use abp_sim::episode::{
     DEFAULT_RATE_HZ, EPISODE_TIMEOUT_S, EpisodeConfig, EpisodeReport, Summary, run_expert_episode,
@@ -76,6 +80,8 @@ enum Command {
     Render(RenderArgs),
     /// Success against round-trip latency in virtual time, per execution mode: a CSV and a PNG.
     Sweep(SweepArgs),
+    /// Every closed-loop table and figure of the paper in virtual time: report.md, results.json, PNGs.
+    Paper(abp_sim::paper::command::PaperArgs),
 }
 
 #[derive(Debug, Args)]
@@ -296,6 +302,7 @@ fn run_cli(cli: Cli) -> Result<()> {
         Command::Eval(args) => eval(&args)?,
         Command::Render(args) => render(&args)?,
         Command::Sweep(args) => sweep(&args)?,
+        Command::Paper(args) => abp_sim::paper::command::run(&args)?,
         Command::Expert(task) => {
             let config = task.config()?;
             let reports = run(&task, &config, |_| Ok(()))?;
@@ -362,7 +369,7 @@ fn sweep(args: &SweepArgs) -> Result<()> {
     config.seed = args.task.seed;
     config.rate_hz = args.task.rate;
     config.timeout_s = args.task.timeout_s;
-    config.merge = args.merge;
+    config.merge = MergeSettings::defaults_for(args.merge);
     std::fs::create_dir_all(&args.out)
         .with_context(|| format!("creating {}", args.out.display()))?;
     let runtime = tokio::runtime::Builder::new_multi_thread()
@@ -447,12 +454,13 @@ fn eval(args: &EvalArgs) -> Result<()> {
         rate_hz: args.task.rate,
         timeout_s: args.task.timeout_s,
         mode: args.mode,
-        merge: args.merge,
+        merge: MergeSettings::defaults_for(args.merge),
         execute_horizon: args.execute_horizon,
         steps: args.steps,
         startup_timeout: std::time::Duration::from_secs_f64(args.startup_timeout_s),
         camera_fps: args.camera_fps,
         network: args.virtual_time.then(|| network_of(args)).transpose()?,
+        request_interval: None,
         record_frames: args.record_frames.clone().or_else(|| {
             args.frame_strip
                 .as_ref()

@@ -8,12 +8,12 @@ use std::path::Path;
 use std::time::Duration;
 
 use abp_client::control::ExecutionMode;
-use plotters::prelude::*;
 use serde::Serialize;
 
 use super::eval::{EvalConfig, EvalError, run_eval};
 use super::latency::{LatencyModel, RoundTrip};
-use super::plot::{FONT_FAMILY, PlotError, draw_legend, font_available};
+use super::paper::figures::{SuccessCurve, plot_success_curves};
+use super::plot::PlotError;
 
 /// One cell of the sweep.
 #[derive(Debug, Clone, PartialEq, Serialize)]
@@ -105,88 +105,25 @@ pub fn write_sweep_csv(path: &Path, points: &[SweepPoint]) -> std::io::Result<()
     out.flush()
 }
 
-/// Line colour of mode number `i`.
-fn mode_color(i: usize) -> RGBColor {
-    [
-        RGBColor(31, 119, 180),
-        RGBColor(214, 39, 40),
-        RGBColor(44, 160, 44),
-    ][i % 3]
-}
-
 /// Draws success rate (with its 95 % interval as a bar) against the round trip, one line per mode.
 ///
 /// # Errors
 /// [`PlotError::Draw`] if the image cannot be drawn or written.
 pub fn plot_sweep(path: &Path, points: &[SweepPoint], title: &str) -> Result<(), PlotError> {
-    let draw_err = |e: &dyn std::fmt::Display| PlotError::Draw {
-        path: path.to_owned(),
-        reason: e.to_string(),
-    };
-    let text = font_available();
-    let root = BitMapBackend::new(path, (1100, 640)).into_drawing_area();
-    root.fill(&WHITE).map_err(|e| draw_err(&e))?;
-    let x_max = points.iter().map(|p| p.round_trip_ms).fold(1.0, f64::max);
-    let mut builder = ChartBuilder::on(&root);
-    builder.margin(16);
-    if text {
-        builder
-            .caption(title, (FONT_FAMILY, 22))
-            .x_label_area_size(46)
-            .y_label_area_size(64);
-    }
-    let mut chart = builder
-        .build_cartesian_2d(-0.02 * x_max..1.02 * x_max, 0.0..102.0)
-        .map_err(|e| draw_err(&e))?;
-    if text {
-        chart
-            .configure_mesh()
-            .x_desc("round trip (ms)")
-            .y_desc("success (%), 95 % interval")
-            .label_style((FONT_FAMILY, 16))
-            .axis_desc_style((FONT_FAMILY, 18))
-            .light_line_style(WHITE.mix(0.0))
-            .draw()
-            .map_err(|e| draw_err(&e))?;
-    }
     let mut modes: Vec<&str> = points.iter().map(|p| p.mode.as_str()).collect();
     modes.dedup();
-    for (i, mode) in modes.iter().enumerate() {
-        let color = mode_color(i);
-        let cells: Vec<&SweepPoint> = points.iter().filter(|p| p.mode == *mode).collect();
-        let rate = |p: &SweepPoint| 100.0 * p.successes as f64 / p.episodes.max(1) as f64;
-        chart
-            .draw_series(LineSeries::new(
-                cells.iter().map(|p| (p.round_trip_ms, rate(p))),
-                color.stroke_width(3),
-            ))
-            .map_err(|e| draw_err(&e))?
-            .label(*mode)
-            .legend(move |(x, y)| {
-                PathElement::new(vec![(x, y), (x + 20, y)], color.stroke_width(3))
-            });
-        // The interval as a vertical bar with caps (a cap is 1 % of the x range wide).
-        let cap = 0.01 * x_max;
-        chart
-            .draw_series(cells.iter().flat_map(|p| {
-                let (x, lo, hi) = (
-                    p.round_trip_ms,
-                    100.0 * p.success_ci95.0,
-                    100.0 * p.success_ci95.1,
-                );
-                [
-                    PathElement::new(vec![(x, lo), (x, hi)], color.stroke_width(2)),
-                    PathElement::new(vec![(x - cap, lo), (x + cap, lo)], color.stroke_width(2)),
-                    PathElement::new(vec![(x - cap, hi), (x + cap, hi)], color.stroke_width(2)),
-                ]
-            }))
-            .map_err(|e| draw_err(&e))?;
-    }
-    if text {
-        draw_legend(&mut chart, 16).map_err(|e| draw_err(&e))?;
-    }
-    root.present().map_err(|e| draw_err(&e))?;
-    Ok(())
+    let curves: Vec<SuccessCurve> = modes
+        .iter()
+        .map(|mode| SuccessCurve {
+            label: (*mode).to_owned(),
+            points: points
+                .iter()
+                .filter(|p| p.mode == *mode)
+                .map(|p| (p.round_trip_ms, p.successes, p.episodes, p.success_ci95))
+                .collect(),
+        })
+        .collect();
+    plot_success_curves(path, title, "round trip (ms)", &curves)
 }
 
 #[cfg(test)]

@@ -1,0 +1,231 @@
+//! The `abp-sim paper` command: plan, run every cell against its policy's server with a progress bar,
+//! write `results.json`, the figures and `report.md`, and check the result against the committed one.
+//!
+//! It exits non-zero when a cell drifted outside the committed 95 % interval (`--compare`), when every
+//! episode of a cell ended on a fault, or when any command left a position or velocity limit: a run
+//! whose numbers cannot be trusted is loud.
+
+use std::collections::BTreeMap;
+use std::path::PathBuf;
+use std::time::Instant;
+
+use anyhow::{Context, Result, bail};
+use indicatif::{ProgressBar, ProgressStyle};
+
+use super::drift::compare;
+use super::plan::{DEFAULT_SEED, Group, PlanSettings, Policy, plan, policies_of};
+use super::report::write_report;
+use super::run::{PaperResults, run_cells};
+use super::write_figures;
+
+/// The folder of the figures beside `report.md` (and beside `docs/paper-results.md`).
+pub const FIGURES_DIR: &str = "paper-figures";
+/// The results file in the output folder.
+pub const RESULTS_JSON: &str = "results.json";
+/// The report in the output folder.
+pub const REPORT_MD: &str = "report.md";
+
+/// Settings of `abp-sim paper`.
+#[derive(Debug, clap::Args)]
+pub struct PaperArgs {
+    /// The server of each policy the plan needs, NAME=URL (names: abpolicy, abpolicy-p0,
+    /// raw-action); repeat the flag.
+    #[arg(long = "server", value_parser = parse_server, required = true)]
+    servers: Vec<(Policy, String)>,
+    /// Output folder: report.md, results.json, paper-figures/, ticks/.
+    #[arg(long, default_value = "out/paper")]
+    out: PathBuf,
+    /// Episodes of each table cell.
+    #[arg(long, default_value_t = 100)]
+    episodes: usize,
+    /// Episodes of each figure point.
+    #[arg(long, default_value_t = 40)]
+    figure_episodes: usize,
+    /// First seed of every cell.
+    #[arg(long, default_value_t = DEFAULT_SEED)]
+    seed: u64,
+    /// Only these groups, comma-separated (table1, table4, fusion, latency, inference-rate).
+    #[arg(long, value_delimiter = ',')]
+    only: Vec<Group>,
+    /// Cells run at once.
+    #[arg(long, default_value_t = 2)]
+    jobs: usize,
+    /// Committed results to check against (docs/paper-results.json): exit non-zero if a cell's
+    /// success rate moved outside the committed 95 % interval.
+    #[arg(long)]
+    compare: Option<PathBuf>,
+}
+
+/// `NAME=URL`.
+fn parse_server(text: &str) -> Result<(Policy, String), String> {
+    let (name, url) = text
+        .split_once('=')
+        .ok_or_else(|| format!("`{text}` is not NAME=URL"))?;
+    if url.is_empty() {
+        return Err(format!("`{text}` has no URL"));
+    }
+    Ok((name.parse()?, url.to_owned()))
+}
+
+/// Runs the command.
+///
+/// # Errors
+/// Bad settings, a cell that fails, a file that cannot be written, drift, faults or limit violations.
+pub fn run(args: &PaperArgs) -> Result<()> {
+    let settings = PlanSettings {
+        table_episodes: args.episodes,
+        figure_episodes: args.figure_episodes,
+        seed: args.seed,
+        groups: if args.only.is_empty() {
+            Group::ALL.to_vec()
+        } else {
+            args.only.clone()
+        },
+    };
+    if settings.table_episodes == 0 || settings.figure_episodes == 0 {
+        bail!("--episodes and --figure-episodes must be at least 1");
+    }
+    let committed: Option<PaperResults> = args
+        .compare
+        .as_ref()
+        .map(|path| {
+            let text = std::fs::read_to_string(path)
+                .with_context(|| format!("reading the committed results {}", path.display()))?;
+            serde_json::from_str(&text).with_context(|| format!("parsing {}", path.display()))
+        })
+        .transpose()?;
+    let cells = plan(&settings);
+    let servers: BTreeMap<Policy, String> = args.servers.iter().cloned().collect();
+    for policy in policies_of(&cells) {
+        if !servers.contains_key(&policy) {
+            bail!(
+                "the plan needs a server for `{policy}` ({}): add --server {policy}=URL",
+                policy.package()
+            );
+        }
+    }
+    let figures_dir = args.out.join(FIGURES_DIR);
+    let ticks_dir = args.out.join("ticks");
+    for dir in [&args.out, &figures_dir, &ticks_dir] {
+        std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
+    }
+    let total: usize = cells.iter().map(|c| c.episodes).sum();
+    println!(
+        "paper: {} cells, {total} episodes in virtual time, {} at a time",
+        cells.len(),
+        args.jobs
+    );
+    let bar = ProgressBar::new(total as u64);
+    bar.set_style(
+        ProgressStyle::with_template(
+            "{bar:40} {pos}/{len} episodes  {msg}  [{elapsed_precise}, eta {eta}]",
+        )
+        .context("progress bar template")?,
+    );
+    let runtime = tokio::runtime::Builder::new_multi_thread()
+        .worker_threads(2)
+        .enable_all()
+        .thread_name("abp-paper")
+        .build()
+        .context("starting the tokio runtime")?;
+    let started = Instant::now();
+    let episode_bar = bar.clone();
+    let cell_bar = bar.clone();
+    let results = runtime
+        .block_on(run_cells(
+            &cells,
+            &servers,
+            &ticks_dir,
+            args.jobs,
+            move |_| episode_bar.inc(1),
+            |c| {
+                cell_bar.println(format!(
+                    "  {}: {}/{} ({:.0}-{:.0} %), {:.0} s simulated in {:.0} s",
+                    c.id,
+                    c.summary.successes,
+                    c.summary.episodes,
+                    100.0 * c.summary.success_ci95.0,
+                    100.0 * c.summary.success_ci95.1,
+                    c.simulated_s,
+                    c.wall_s
+                ));
+                cell_bar.set_message(c.id.clone());
+            },
+        ))
+        .context("paper run")?;
+    bar.finish_and_clear();
+    let results = PaperResults {
+        table_episodes: settings.table_episodes,
+        figure_episodes: settings.figure_episodes,
+        cells: results,
+        wall_s: started.elapsed().as_secs_f64(),
+    };
+    let json = args.out.join(RESULTS_JSON);
+    std::fs::write(&json, serde_json::to_string_pretty(&results)?)
+        .with_context(|| format!("writing {}", json.display()))?;
+    let figures = write_figures(&results, &figures_dir)?;
+    let drift = committed.as_ref().map(|c| compare(&results, c));
+    let report = args.out.join(REPORT_MD);
+    std::fs::write(&report, write_report(&results, FIGURES_DIR, drift.as_ref()))
+        .with_context(|| format!("writing {}", report.display()))?;
+    println!(
+        "paper: {} cells in {:.0} s; {}, {} and {} figures in {}",
+        results.cells.len(),
+        results.wall_s,
+        report.display(),
+        json.display(),
+        figures.len(),
+        figures_dir.display()
+    );
+    let faulted: Vec<&str> = results
+        .cells
+        .iter()
+        .filter(|c| c.summary.errors == c.summary.episodes)
+        .map(|c| c.id.as_str())
+        .collect();
+    if !faulted.is_empty() {
+        bail!("every episode ended on a fault in {faulted:?} (see the run reports)");
+    }
+    let violations: u64 = results
+        .cells
+        .iter()
+        .map(|c| c.summary.limit_violations)
+        .sum();
+    if violations > 0 {
+        bail!("{violations} commands left a position or velocity limit");
+    }
+    if let Some(drift) = drift {
+        print!("{drift}");
+        let moved = drift.drifted().count();
+        if moved > 0 {
+            bail!(
+                "{moved} cells moved outside the committed 95 % interval ({}); if the change is meant, \
+                 commit the new results (scripts/paper.sh --update-docs)",
+                args.compare
+                    .as_ref()
+                    .map_or(String::new(), |p| p.display().to_string())
+            );
+        }
+    }
+    Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn servers_parse_as_name_equals_url() {
+        assert_eq!(
+            parse_server("raw-action=http://127.0.0.1:5").unwrap(),
+            (Policy::RawAction, "http://127.0.0.1:5".to_owned())
+        );
+        assert!(parse_server("abpolicy").unwrap_err().contains("NAME=URL"));
+        assert!(parse_server("abpolicy=").unwrap_err().contains("no URL"));
+        assert!(
+            parse_server("dp=http://x")
+                .unwrap_err()
+                .contains("unknown policy")
+        );
+    }
+}
