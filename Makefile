@@ -16,7 +16,7 @@ DATA          ?= $(CURDIR)/../shared/data/g1_arm_real
 
 export ORT_DYLIB_PATH := $(ORT_LIB)
 
-.PHONY: help demo test ort venv venv-torch build lint test-rust test-python bench repr fixtures clean oracle check-oracle deploy-check
+.PHONY: help demo paper test ort venv venv-torch build lint test-rust test-python bench repr fixtures clean oracle check-oracle deploy-check
 
 help:
 	@echo "make demo   - the vision turntable policy on loopback: 20 episodes async+ccr, out/demo.png"
@@ -24,6 +24,7 @@ help:
 	@echo "make bench  - run the benchmarks (batch latency, image decode, camera preprocessing, camera round trip, tick)"
 	@echo "make oracle - regenerate models/oracle and models/oracle-vision (checked by make test)"
 	@echo "make repr   - the representation tables (paper Tables 2 and 3) on $(DATA)"
+	@echo "make paper  - every closed-loop table and figure of the paper in virtual time: out/paper/report.md"
 
 ## ONNX Runtime shared library, unpacked from the official wheel (the build downloads nothing else).
 ort: $(ORT_LIB)
@@ -121,6 +122,12 @@ repr:
 ## client's camera path; prints the figures, writes out/demo_report.json, out/demo.png, out/demo_frames.png.
 demo: ort
 	scripts/demo.sh
+
+## The paper's closed-loop tables (1, 3, 4) and figures (3, 4, success vs latency and inference rate) in
+## virtual time on the committed packages (TRAIN=1 retrains them first, UPDATE_DOCS=1 commits the report
+## to docs/paper-results.md); fails if a cell moved outside the committed 95 % interval. About an hour.
+paper: ort
+	scripts/paper.sh
 
 clean:
 	$(CARGO) clean

@@ -25,9 +25,6 @@ SEED="${SEED:-5000}"
 OUT="${OUT:-$ROOT/out}"
 MODEL="${MODEL:-$ROOT/models/turntable-vision}"
 CARGO="${CARGO:-cargo}"
-# Bounded wait for the server: STARTUP_POLLS x 0.1 s.
-STARTUP_POLLS=300
-GRPC_LINE="abp-server: grpc listening on "
 
 if [[ -z "${ORT_DYLIB_PATH:-}" || ! -f "${ORT_DYLIB_PATH}" ]]; then
     echo "demo: ORT_DYLIB_PATH must name the ONNX Runtime library (run through 'make demo')" >&2
@@ -38,45 +35,12 @@ echo "demo: building abp-server and abp-sim (release)"
 "$CARGO" build --release --quiet -p abp-server -p abp-sim
 mkdir -p "$OUT"
 SERVER_LOG="$OUT/demo_server.log"
-SERVER_PID=""
-
-stop_server() {
-    if [[ -n "$SERVER_PID" ]] && kill -0 "$SERVER_PID" 2>/dev/null; then
-        kill -TERM "$SERVER_PID" 2>/dev/null || true
-        wait "$SERVER_PID" 2>/dev/null || true
-    fi
-    SERVER_PID=""
-}
-trap stop_server EXIT
+# shellcheck source=lib/server.sh
+source "$ROOT/scripts/lib/server.sh"
+trap stop_servers EXIT
 trap 'exit 130' INT TERM
-
-# Port 0: the OS picks a free loopback port and the server prints the one it bound.
-# A server that requires an explicit transport choice gets --plaintext (loopback only).
-TRANSPORT=()
-if target/release/abp-server --help 2>/dev/null | grep -q -- '--plaintext'; then
-    TRANSPORT=(--plaintext)
-fi
-target/release/abp-server --model "$MODEL" --listen 127.0.0.1:0 --metrics 127.0.0.1:0 "${TRANSPORT[@]}" \
-    >"$SERVER_LOG" 2>&1 &
-SERVER_PID=$!
-
-# The server prints its address once its gRPC health reports SERVING.
-ADDR=""
-for ((i = 0; i < STARTUP_POLLS; i++)); do
-    ADDR="$(sed -n "s/^${GRPC_LINE}//p" "$SERVER_LOG" | head -n 1)"
-    [[ -n "$ADDR" ]] && break
-    if ! kill -0 "$SERVER_PID" 2>/dev/null; then
-        echo "demo: abp-server exited during start-up:" >&2
-        cat "$SERVER_LOG" >&2
-        exit 1
-    fi
-    sleep 0.1
-done
-if [[ -z "$ADDR" ]]; then
-    echo "demo: abp-server did not report SERVING within $((STARTUP_POLLS / 10)) s:" >&2
-    cat "$SERVER_LOG" >&2
-    exit 1
-fi
+start_server "$MODEL" "$SERVER_LOG"
+ADDR="$SERVER_ADDR"
 echo "demo: abp-server serving $MODEL on $ADDR"
 
 # A model with cameras (policy.json names their width) also gets the sheet of the frames it was sent.
