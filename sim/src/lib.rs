@@ -75,4 +75,5 @@ pub mod render;
 pub mod robot;
 pub mod scene;
 pub mod sweep;
+pub mod task;
 pub mod virtual_eval;
