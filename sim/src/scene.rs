@@ -1,5 +1,6 @@
 //! The scene: a block on a turntable in front of the arm, the grasp, the lift, and the episode's
-//! success, stepped once per control tick from the arm's measured joints.
+//! success, stepped once per control tick from the arm's measured joints; for the push and stack
+//! tasks ([`crate::task::Task`]) also the task's second object on the platform and its rules.
 //!
 //! The turntable turns counter-clockwise seen from above (positive about base +z) at `turntable_rps`
 //! revolutions per second: a block resting on it at polar angle `a0` and radius `r` (about the
@@ -9,7 +10,24 @@
 //! past the block's width (plus hysteresis) drops it back onto the turntable, where it turns again.
 //! The episode succeeds when a held block is raised [`LIFT_SUCCESS_M`] above its resting height; the
 //! tool centre point going below the turntable surface is a collision and fails the episode.
-//! Contacts other than these (pushing the block with closed fingers, say) are not simulated.
+//! Contacts other than these (pushing the block with closed fingers, say) are not simulated in the
+//! lift task.
+//!
+//! The other tasks ([`SceneConfig::task`]), each with the same collision rule:
+//! - **push**: a target zone, a disc of [`push::TARGET_ZONE_RADIUS_M`] fixed on the platform (it
+//!   turns with it). The block cannot be grasped; the closed fingers push it by the kinematic contact
+//!   model of [`push`]. Success: the block's centre within the zone.
+//! - **stack**: a base block, the same cube, fixed on the platform. The block is grasped as in lift;
+//!   released, it lands by the rule of [`stack`] (on the base within
+//!   [`stack::STACK_TOLERANCE_XY_M`], else on the platform) and turns with the table. Success: the
+//!   block released (the gripper open) resting on the base.
+//!
+//! Submodules: [`layout`] (where the objects start), [`push`] (the contact model), [`stack`] (the
+//! landing rule).
+
+pub mod layout;
+pub mod push;
+pub mod stack;
 
 use std::time::Duration;
 
@@ -19,6 +37,10 @@ use rand_chacha::ChaCha8Rng;
 
 use super::kinematics::{NUM_JOINTS, PiperKinematics};
 use super::render::CameraView;
+use super::task::{GOAL_EXTRA_DIM, Task};
+use layout::{MIN_OBJECT_SEPARATION_M, TASK_RADIUS_MAX_M, TASK_REGION_SIDE_M, TaskLayout};
+use push::{PUSH_TOOL_RADIUS_M, TARGET_ZONE_RADIUS_M};
+use stack::{Landing, STACK_TOLERANCE_XY_M};
 
 /// Turntable speed of the dynamic tasks: one revolution per 10 s, as in the paper.
 pub const DYNAMIC_TURNTABLE_RPS: f64 = 0.1;
@@ -52,9 +74,15 @@ pub const DEFAULT_CAMERA_SIDE_PX: u32 = 96;
 /// Name of the block extra observation tensor (shape `[BLOCK_EXTRA_DIM]`).
 pub const BLOCK_EXTRA_NAME: &str = "block";
 
-/// Settings of the scene. [`SceneConfig::dynamic`] and [`SceneConfig::static_table`] are the two tasks.
+/// Settings of the scene. [`SceneConfig::dynamic`] and [`SceneConfig::static_table`] are the two lift
+/// tasks, [`SceneConfig::for_task`] any task at any speed.
+///
+/// The task is a scene setting because everything that is handed the scene's settings needs it: the
+/// scene's rules, the expert, the renderer (which objects to draw) and the cameras.
 #[derive(Debug, Clone, PartialEq)]
 pub struct SceneConfig {
+    /// The task: which objects the platform holds and which success test applies.
+    pub task: Task,
     /// Turntable speed, revolutions per second (0 for the static task).
     pub turntable_rps: f64,
     /// Centre of the turntable's top surface, base frame, metres.
@@ -74,6 +102,19 @@ pub struct SceneConfig {
     /// The task's fixed cameras with their poses and intrinsics (`front` and `side`, third-person as
     /// the paper's, 96 x 96 by default); a model or a recording asks for them by name and size.
     pub cameras: Vec<CameraView>,
+    /// Push and stack: side of the square (centred on the turntable) the objects start in, metres.
+    pub task_region_side_m: f64,
+    /// Push and stack: largest distance of a start centre from the turntable's centre, metres.
+    pub task_radius_max_m: f64,
+    /// Push and stack: smallest distance between the block's and the second object's start, metres.
+    pub min_separation_m: f64,
+    /// Push: radius of the target zone, metres.
+    pub target_zone_radius_m: f64,
+    /// Push: radius of the disc the closed fingers push with, metres.
+    pub push_tool_radius_m: f64,
+    /// Stack: largest horizontal offset from the base block's centre at which a released block lands
+    /// on it, metres.
+    pub stack_tolerance_xy_m: f64,
 }
 
 impl SceneConfig {
@@ -87,9 +128,17 @@ impl SceneConfig {
         Self::with_rps(0.0)
     }
 
-    /// The task with the turntable at `turntable_rps` and every other setting at its default constant.
+    /// The lift task with the turntable at `turntable_rps` and every other setting at its default
+    /// constant.
     pub fn with_rps(turntable_rps: f64) -> Self {
+        Self::for_task(Task::Lift, turntable_rps)
+    }
+
+    /// `task` with the turntable at `turntable_rps` (0.1 the dynamic variant, 0 the static one) and
+    /// every other setting at its default constant.
+    pub fn for_task(task: Task, turntable_rps: f64) -> Self {
         Self {
+            task,
             turntable_rps,
             turntable_center_m: TURNTABLE_CENTER_M,
             block_size_m: BLOCK_SIZE_M,
@@ -102,6 +151,12 @@ impl SceneConfig {
                 CameraView::front(DEFAULT_CAMERA_SIDE_PX, DEFAULT_CAMERA_SIDE_PX),
                 CameraView::side(DEFAULT_CAMERA_SIDE_PX, DEFAULT_CAMERA_SIDE_PX),
             ],
+            task_region_side_m: TASK_REGION_SIDE_M,
+            task_radius_max_m: TASK_RADIUS_MAX_M,
+            min_separation_m: MIN_OBJECT_SEPARATION_M,
+            target_zone_radius_m: TARGET_ZONE_RADIUS_M,
+            push_tool_radius_m: PUSH_TOOL_RADIUS_M,
+            stack_tolerance_xy_m: STACK_TOLERANCE_XY_M,
         }
     }
 
@@ -131,6 +186,26 @@ impl SceneConfig {
     /// Height of the block's centre when it rests on the turntable, metres.
     pub fn resting_z_m(&self) -> f64 {
         self.turntable_center_m[2] + 0.5 * self.block_size_m
+    }
+
+    /// Height of the top face of a block resting on the turntable, metres.
+    pub fn block_top_z_m(&self) -> f64 {
+        self.turntable_center_m[2] + self.block_size_m
+    }
+
+    /// Height of the centre of the task's second object at rest: the zone lies on the turntable's
+    /// surface, the base block's centre at the resting height.
+    pub fn goal_z_m(&self) -> f64 {
+        match self.task {
+            Task::Stack => self.resting_z_m(),
+            Task::Lift | Task::Push => self.turntable_center_m[2],
+        }
+    }
+
+    /// Distance between the tool's and the block's centres at which the closed fingers touch the
+    /// block in the push task: half the block's edge plus the push disc's radius, metres.
+    pub fn push_contact_m(&self) -> f64 {
+        0.5 * self.block_size_m + self.push_tool_radius_m
     }
 
     /// The gripper aperture at which the fingers touch the block's sides.
@@ -187,6 +262,25 @@ impl SceneConfig {
         if self.block_size_m >= self.gripper_max_opening_m {
             return bad("the block must be narrower than the open gripper");
         }
+        for (name, v) in [
+            ("task_region_side_m", self.task_region_side_m),
+            ("task_radius_max_m", self.task_radius_max_m),
+            ("min_separation_m", self.min_separation_m),
+            ("target_zone_radius_m", self.target_zone_radius_m),
+            ("push_tool_radius_m", self.push_tool_radius_m),
+            ("stack_tolerance_xy_m", self.stack_tolerance_xy_m),
+        ] {
+            if !(v.is_finite() && v > 0.0) {
+                return Err(SceneError::Config(format!("{name} = {v} must be > 0")));
+            }
+        }
+        if self.min_separation_m >= 2.0 * self.task_radius_max_m.min(0.5 * self.task_region_side_m)
+        {
+            return bad("min_separation_m must be below twice the region's reach");
+        }
+        if self.stack_tolerance_xy_m >= self.block_size_m {
+            return bad("stack_tolerance_xy_m must be below the block size");
+        }
         for (k, camera) in self.cameras.iter().enumerate() {
             camera
                 .validate()
@@ -202,7 +296,8 @@ impl SceneConfig {
     }
 }
 
-/// Where the block starts: polar coordinates about the turntable's centre at t = 0.
+/// Where the block (or the task's second object) starts: polar coordinates about the turntable's
+/// centre at t = 0.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct BlockStart {
     /// Polar angle about the turntable centre, radians (0 = base +x).
@@ -259,6 +354,13 @@ enum BlockMotion {
     },
     /// Held by the gripper, at `offset_m` from the tool centre point (base-frame axes).
     Held { offset_m: Vector3<f64> },
+    /// Stack: resting on the base block (one edge above the resting height), turning with the
+    /// turntable from polar angle `angle_rad` and `radius_m` at `since_s`.
+    OnBase {
+        angle_rad: f64,
+        radius_m: f64,
+        since_s: f64,
+    },
 }
 
 /// How an episode stands after a step.
@@ -266,7 +368,7 @@ enum BlockMotion {
 pub enum Outcome {
     /// Neither success nor failure yet.
     Running,
-    /// The block was lifted; the episode succeeded.
+    /// The task's success test held (lifted, pushed in, stacked); the episode succeeded.
     Success,
     /// The tool went below the turntable surface.
     Collision,
@@ -293,6 +395,20 @@ pub struct SceneState {
     pub missed_grasps: u32,
     /// Success, collision, or still running (latched: the first terminal outcome stays).
     pub outcome: Outcome,
+    /// The task's second object: the target zone's centre (push) or the base block's centre (stack);
+    /// `None` for lift.
+    pub goal: Option<GoalState>,
+    /// Stack: whether the block rests on the base block.
+    pub stacked: bool,
+}
+
+/// Where the task's second object is and how it moves (it is fixed on the turntable).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct GoalState {
+    /// Centre, base frame, metres (the zone's on the turntable's surface).
+    pub position_m: Vector3<f64>,
+    /// Velocity, base frame, m/s.
+    pub velocity_m_s: Vector3<f64>,
 }
 
 /// A block on a turntable, stepped from the arm's measured joints.
@@ -301,6 +417,8 @@ pub struct TurntableScene {
     config: SceneConfig,
     kinematics: PiperKinematics,
     motion: BlockMotion,
+    /// The task's second object at t = 0 (push, stack).
+    goal: Option<BlockStart>,
     /// Fingers open wide enough that closing through the contact width counts as a grasp.
     armed: bool,
     last: Option<SceneState>,
@@ -311,20 +429,65 @@ pub struct TurntableScene {
 }
 
 impl TurntableScene {
-    /// A scene with the block at `start` at t = 0.
+    /// A lift scene with the block at `start` at t = 0.
     ///
     /// # Errors
-    /// [`SceneError::Config`] if `config` does not validate.
+    /// [`SceneError::Config`] if `config` does not validate or its task needs a second object (use
+    /// [`TurntableScene::with_layout`]).
     pub fn new(
         config: SceneConfig,
         kinematics: PiperKinematics,
         start: BlockStart,
     ) -> Result<Self, SceneError> {
+        Self::with_layout(
+            config,
+            kinematics,
+            TaskLayout {
+                block: start,
+                goal: None,
+            },
+        )
+    }
+
+    /// A scene with the objects of `layout` at t = 0: the block, and the second object push and
+    /// stack need (and lift must not have).
+    ///
+    /// # Errors
+    /// [`SceneError::Config`] if `config` does not validate, a start is not finite with radius >= 0,
+    /// or the layout's goal does not match the task.
+    pub fn with_layout(
+        config: SceneConfig,
+        kinematics: PiperKinematics,
+        layout: TaskLayout,
+    ) -> Result<Self, SceneError> {
         config.validate()?;
-        if !(start.angle_rad.is_finite() && start.radius_m.is_finite() && start.radius_m >= 0.0) {
+        let valid =
+            |s: &BlockStart| s.angle_rad.is_finite() && s.radius_m.is_finite() && s.radius_m >= 0.0;
+        let start = layout.block;
+        if !valid(&start) {
             return Err(SceneError::Config(
                 "block start must be finite with radius >= 0".to_owned(),
             ));
+        }
+        match (config.task.has_goal(), &layout.goal) {
+            (true, None) => {
+                return Err(SceneError::Config(format!(
+                    "the {} task needs the start of its second object",
+                    config.task
+                )));
+            }
+            (false, Some(_)) => {
+                return Err(SceneError::Config(format!(
+                    "the {} task has no second object",
+                    config.task
+                )));
+            }
+            (true, Some(goal)) if !valid(goal) => {
+                return Err(SceneError::Config(
+                    "goal start must be finite with radius >= 0".to_owned(),
+                ));
+            }
+            _ => {}
         }
         Ok(Self {
             config,
@@ -334,6 +497,7 @@ impl TurntableScene {
                 radius_m: start.radius_m,
                 since_s: 0.0,
             },
+            goal: layout.goal,
             armed: false,
             last: None,
             grasp_attempts: 0,
@@ -343,22 +507,46 @@ impl TurntableScene {
         })
     }
 
-    /// A scene with the block's start drawn from `seed` ([`BlockStart::random`]).
+    /// A scene with the objects' starts drawn from `seed` ([`TaskLayout::random`]; for lift
+    /// [`BlockStart::random`]).
     ///
     /// # Errors
-    /// As [`TurntableScene::new`].
+    /// As [`TurntableScene::with_layout`].
     pub fn seeded(
         config: SceneConfig,
         kinematics: PiperKinematics,
         seed: u64,
     ) -> Result<Self, SceneError> {
-        let start = BlockStart::random(&config, seed);
-        Self::new(config, kinematics, start)
+        let layout = TaskLayout::random(&config, seed);
+        Self::with_layout(config, kinematics, layout)
     }
 
     /// The scene's settings.
     pub fn config(&self) -> &SceneConfig {
         &self.config
+    }
+
+    /// The scene's task.
+    pub fn task(&self) -> Task {
+        self.config.task
+    }
+
+    /// Where the task's second object (the zone's centre, the base block's centre) is at `time_s`:
+    /// it turns with the turntable from its start; `None` for lift.
+    pub fn goal_position_at(&self, time_s: f64) -> Option<Vector3<f64>> {
+        self.goal.map(|g| {
+            let mut p = self.on_table_position(g.angle_rad, g.radius_m, 0.0, time_s);
+            p.z = self.config.goal_z_m();
+            p
+        })
+    }
+
+    /// The task's second object at `time_s`, position and velocity.
+    fn goal_state_at(&self, time_s: f64) -> Option<GoalState> {
+        self.goal_position_at(time_s).map(|position_m| GoalState {
+            position_m,
+            velocity_m_s: self.config.turntable_velocity(&position_m),
+        })
     }
 
     /// Block centre at `time_s` if it rests on the turntable from the given polar state: the closed form
@@ -404,8 +592,27 @@ impl TurntableScene {
 
         // Where the block is before this tick's gripper event.
         let mut block = self.block_position_at(time_s, &tcp);
+        let goal = self.goal_state_at(time_s);
         match self.motion {
-            BlockMotion::OnTable { .. } => {
+            BlockMotion::OnTable { .. } if self.config.task == Task::Push => {
+                let tool_low = tcp.z < self.config.block_top_z_m();
+                if tool_low && aperture < contact {
+                    let motion = self.last.map_or([0.0; 2], |last| {
+                        [tcp.x - last.tcp_position_m.x, tcp.y - last.tcp_position_m.y]
+                    });
+                    let pushed = push::push_out(
+                        [tcp.x, tcp.y],
+                        [block.x, block.y],
+                        self.config.push_contact_m(),
+                        motion,
+                    );
+                    if let Some(xy) = pushed {
+                        self.motion = self.resting_at(xy, false, time_s);
+                        block = self.block_position_at(time_s, &tcp);
+                    }
+                }
+            }
+            BlockMotion::OnTable { .. } | BlockMotion::OnBase { .. } => {
                 if self.armed && aperture < contact {
                     self.armed = false;
                     self.grasp_attempts += 1;
@@ -423,13 +630,22 @@ impl TurntableScene {
             }
             BlockMotion::Held { .. } => {
                 if aperture > contact + GRIPPER_HYSTERESIS {
-                    // Dropped: it falls straight down onto the turntable and turns with it again.
-                    let c = self.config.turntable_center_m;
-                    let (dx, dy) = (block.x - c[0], block.y - c[1]);
-                    self.motion = BlockMotion::OnTable {
-                        angle_rad: dy.atan2(dx),
-                        radius_m: dx.hypot(dy),
-                        since_s: time_s,
+                    // Dropped: it falls straight down onto the turntable (stack: by the landing
+                    // rule, maybe onto the base block) and turns with it again.
+                    let landing = match goal {
+                        Some(base) if self.config.task == Task::Stack => stack::landing(
+                            block.into(),
+                            base.position_m.into(),
+                            self.config.block_size_m,
+                            self.config.stack_tolerance_xy_m,
+                        ),
+                        _ => Landing::OnTable {
+                            xy_m: [block.x, block.y],
+                        },
+                    };
+                    self.motion = match landing {
+                        Landing::OnBase { xy_m } => self.resting_at(xy_m, true, time_s),
+                        Landing::OnTable { xy_m } => self.resting_at(xy_m, false, time_s),
                     };
                     self.armed = true;
                     block = self.block_position_at(time_s, &tcp);
@@ -437,17 +653,33 @@ impl TurntableScene {
             }
         }
         let held = matches!(self.motion, BlockMotion::Held { .. });
+        let stacked = matches!(self.motion, BlockMotion::OnBase { .. });
         let velocity = match (self.motion, &self.last) {
-            (BlockMotion::OnTable { .. }, _) => self.config.turntable_velocity(&block),
+            (BlockMotion::OnTable { .. } | BlockMotion::OnBase { .. }, _) => {
+                self.config.turntable_velocity(&block)
+            }
             (BlockMotion::Held { .. }, Some(last)) if time_s > last.time_s => {
                 (block - last.block_position_m) / (time_s - last.time_s)
             }
             (BlockMotion::Held { .. }, _) => Vector3::zeros(),
         };
         if self.outcome == Outcome::Running {
+            let succeeded = match self.config.task {
+                Task::Lift => {
+                    held && block.z >= self.config.resting_z_m() + self.config.lift_success_m
+                }
+                Task::Push => goal.is_some_and(|zone| {
+                    push::in_zone(
+                        [block.x, block.y],
+                        [zone.position_m.x, zone.position_m.y],
+                        self.config.target_zone_radius_m,
+                    )
+                }),
+                Task::Stack => stacked && aperture > contact + GRIPPER_HYSTERESIS,
+            };
             if tcp.z < self.config.turntable_center_m[2] {
                 self.outcome = Outcome::Collision;
-            } else if held && block.z >= self.config.resting_z_m() + self.config.lift_success_m {
+            } else if succeeded {
                 self.outcome = Outcome::Success;
                 self.completion_time_s = Some(time_s);
             }
@@ -462,9 +694,33 @@ impl TurntableScene {
             grasp_attempts: self.grasp_attempts,
             missed_grasps: self.missed_grasps,
             outcome: self.outcome,
+            goal,
+            stacked,
         };
         self.last = Some(state);
         Ok(state)
+    }
+
+    /// The block resting at horizontal position `xy_m` from `time_s` on, turning with the
+    /// turntable: on the platform, or on the base block when `on_base`. The same polar arithmetic as
+    /// a lift block dropped back onto the table.
+    fn resting_at(&self, xy_m: [f64; 2], on_base: bool, time_s: f64) -> BlockMotion {
+        let c = self.config.turntable_center_m;
+        let (dx, dy) = (xy_m[0] - c[0], xy_m[1] - c[1]);
+        let (angle_rad, radius_m, since_s) = (dy.atan2(dx), dx.hypot(dy), time_s);
+        if on_base {
+            BlockMotion::OnBase {
+                angle_rad,
+                radius_m,
+                since_s,
+            }
+        } else {
+            BlockMotion::OnTable {
+                angle_rad,
+                radius_m,
+                since_s,
+            }
+        }
     }
 
     /// Block centre at `time_s` given the tool centre point (used when held).
@@ -476,6 +732,15 @@ impl TurntableScene {
                 since_s,
             } => self.on_table_position(angle_rad, radius_m, since_s, time_s),
             BlockMotion::Held { offset_m } => tcp + offset_m,
+            BlockMotion::OnBase {
+                angle_rad,
+                radius_m,
+                since_s,
+            } => {
+                let mut p = self.on_table_position(angle_rad, radius_m, since_s, time_s);
+                p.z += self.config.block_size_m;
+                p
+            }
         }
     }
 
@@ -501,7 +766,9 @@ impl TurntableScene {
                 let p = self.on_table_position(angle_rad, radius_m, since_s, 0.0);
                 (p, self.config.turntable_velocity(&p))
             }
-            (None, BlockMotion::Held { .. }) => (Vector3::zeros(), Vector3::zeros()),
+            (None, BlockMotion::Held { .. } | BlockMotion::OnBase { .. }) => {
+                (Vector3::zeros(), Vector3::zeros())
+            }
         };
         let mut out = [0.0f32; BLOCK_EXTRA_DIM];
         for i in 0..3 {
@@ -511,7 +778,24 @@ impl TurntableScene {
         out
     }
 
-    /// Whether the block has been lifted (latched).
+    /// The task's goal extra after the last step (before the first: at t = 0), `None` for lift: the
+    /// push task's `target` (the zone's centre on the turntable's surface) or the stack task's `base`
+    /// (the base block's centre), position (m) then velocity (m/s) in the base frame, as f32 for the
+    /// wire, the layout of the `block` extra. Its name is [`Task::goal_extra_name`].
+    pub fn goal_extra(&self) -> Option<[f32; GOAL_EXTRA_DIM]> {
+        let goal = match &self.last {
+            Some(s) => s.goal,
+            None => self.goal_state_at(0.0),
+        }?;
+        let mut out = [0.0f32; GOAL_EXTRA_DIM];
+        for i in 0..3 {
+            out[i] = goal.position_m[i] as f32;
+            out[3 + i] = goal.velocity_m_s[i] as f32;
+        }
+        Some(out)
+    }
+
+    /// Whether the task's success test has held (latched): lifted, pushed in, or stacked.
     pub fn success(&self) -> bool {
         self.outcome == Outcome::Success
     }
@@ -526,6 +810,9 @@ impl TurntableScene {
         self.completion_time_s
     }
 }
+
+#[cfg(test)]
+mod task_tests;
 
 #[cfg(test)]
 mod tests {

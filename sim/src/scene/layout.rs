@@ -1,0 +1,147 @@
+//! Where the objects of an episode start: the block, and for push and stack the task's second object
+//! (the target zone's centre or the base block), all on the platform at t = 0.
+//!
+//! The lift task keeps its own draw ([`BlockStart::random`]: polar angle and radius about the
+//! turntable's centre), so its episodes stay what they were. Push and stack draw like the paper: each
+//! object's centre uniform in a 20 cm x 20 cm square centred on the turntable's centre
+//! ([`TASK_REGION_SIDE_M`]), redrawn while it lies farther than [`TASK_RADIUS_MAX_M`] from the centre
+//! (so the 12 cm platform holds the whole block or zone) or the two lie closer than
+//! [`MIN_OBJECT_SEPARATION_M`] (so the block starts clearly outside the zone and the open fingers
+//! clear the base block).
+
+use rand::{Rng, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+
+use super::{BlockStart, SceneConfig};
+use crate::task::Task;
+
+/// Side of the square in which push and stack draw their objects, metres (the paper's 20 x 20 cm).
+pub const TASK_REGION_SIDE_M: f64 = 0.20;
+/// Largest distance of a drawn object's centre from the turntable's centre, metres: a 40 mm block's
+/// corner then reaches 11.8 cm, a 3 cm zone's edge 12 cm, the platform's radius.
+pub const TASK_RADIUS_MAX_M: f64 = 0.09;
+/// Smallest distance between the block's and the second object's start centres, metres.
+pub const MIN_OBJECT_SEPARATION_M: f64 = 0.08;
+/// Draws tried before giving up on the rejection sampling (never reached with valid settings: a
+/// draw is accepted with probability above 0.3), after which a fixed layout is used.
+const MAX_LAYOUT_DRAWS: usize = 10_000;
+
+/// Where an episode's objects start: polar coordinates about the turntable's centre at t = 0.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct TaskLayout {
+    /// The block (the one lifted, pushed or stacked).
+    pub block: BlockStart,
+    /// The second object: the target zone's centre (push) or the base block (stack); `None` for
+    /// lift.
+    pub goal: Option<BlockStart>,
+}
+
+impl TaskLayout {
+    /// The layout of `config`'s task drawn from `seed` (see the module documentation). For lift it is
+    /// [`BlockStart::random`] with no goal.
+    pub fn random(config: &SceneConfig, seed: u64) -> Self {
+        if config.task == Task::Lift {
+            return Self {
+                block: BlockStart::random(config, seed),
+                goal: None,
+            };
+        }
+        let mut rng = ChaCha8Rng::seed_from_u64(seed);
+        let half = 0.5 * config.task_region_side_m;
+        let r_max = config.task_radius_max_m;
+        let draw = |rng: &mut ChaCha8Rng| loop {
+            let x = rng.random_range(-half..=half);
+            let y = rng.random_range(-half..=half);
+            if x.hypot(y) <= r_max {
+                return [x, y];
+            }
+        };
+        for _ in 0..MAX_LAYOUT_DRAWS {
+            let block = draw(&mut rng);
+            let goal = draw(&mut rng);
+            if (block[0] - goal[0]).hypot(block[1] - goal[1]) >= config.min_separation_m {
+                return Self {
+                    block: polar(block),
+                    goal: Some(polar(goal)),
+                };
+            }
+        }
+        Self::fallback(config)
+    }
+
+    /// A fixed layout of a task with a goal: the block and the goal on opposite sides of the
+    /// centre along base x, as far out as the region allows (valid settings keep them the minimum
+    /// separation apart).
+    fn fallback(config: &SceneConfig) -> Self {
+        let r = config
+            .task_radius_max_m
+            .min(0.5 * config.task_region_side_m);
+        Self {
+            block: BlockStart {
+                angle_rad: 0.0,
+                radius_m: r,
+            },
+            goal: Some(BlockStart {
+                angle_rad: std::f64::consts::PI,
+                radius_m: r,
+            }),
+        }
+    }
+}
+
+/// Polar coordinates of an offset from the turntable's centre.
+fn polar(xy: [f64; 2]) -> BlockStart {
+    BlockStart {
+        angle_rad: xy[1].atan2(xy[0]).rem_euclid(std::f64::consts::TAU),
+        radius_m: xy[0].hypot(xy[1]),
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn xy(s: BlockStart) -> [f64; 2] {
+        [
+            s.radius_m * s.angle_rad.cos(),
+            s.radius_m * s.angle_rad.sin(),
+        ]
+    }
+
+    #[test]
+    fn push_and_stack_draw_in_the_region_apart_and_reproducibly() {
+        for task in [Task::Push, Task::Stack] {
+            let config = SceneConfig::for_task(task, 0.1);
+            let layouts: Vec<_> = (0..500).map(|s| TaskLayout::random(&config, s)).collect();
+            assert_eq!(layouts[7], TaskLayout::random(&config, 7));
+            let (mut min_x, mut max_x) = (f64::MAX, f64::MIN);
+            for l in &layouts {
+                let goal = l.goal.unwrap();
+                let (b, g) = (xy(l.block), xy(goal));
+                for p in [b, g] {
+                    assert!(p[0].abs() <= 0.1 + 1e-12 && p[1].abs() <= 0.1 + 1e-12);
+                    assert!(p[0].hypot(p[1]) <= TASK_RADIUS_MAX_M + 1e-12);
+                    min_x = min_x.min(p[0]);
+                    max_x = max_x.max(p[0]);
+                }
+                assert!((b[0] - g[0]).hypot(b[1] - g[1]) >= MIN_OBJECT_SEPARATION_M - 1e-12);
+                assert!((0.0..std::f64::consts::TAU).contains(&l.block.angle_rad));
+            }
+            // The draws reach across the region.
+            assert!(min_x < -0.08 && max_x > 0.08, "{min_x} .. {max_x}");
+        }
+    }
+
+    #[test]
+    fn lift_keeps_its_own_draw_and_impossible_settings_fall_back() {
+        let config = SceneConfig::dynamic();
+        let l = TaskLayout::random(&config, 3);
+        assert_eq!(l.block, BlockStart::random(&config, 3));
+        assert_eq!(l.goal, None);
+        let mut tight = SceneConfig::for_task(Task::Push, 0.0);
+        tight.min_separation_m = 1.0;
+        let l = TaskLayout::random(&tight, 3);
+        assert_eq!(l, TaskLayout::fallback(&tight));
+        assert_eq!(l.goal.unwrap().radius_m, TASK_RADIUS_MAX_M);
+    }
+}
