@@ -4,17 +4,20 @@
 //! Tick k runs at t = k / rate: read the arm's measured state (the recorded **state**), step the scene
 //! with it, ask the expert for the next command (the recorded **action**), send it to the arm.
 //!
-//! **Success**: the held block is raised [`super::scene::LIFT_SUCCESS_M`] above its resting height
-//! before the timeout ([`EPISODE_TIMEOUT_S`]) with no collision. **Completion time**: the scene time of
-//! the first tick at which success holds, from the episode's first tick (t = 0). After success the
-//! episode goes on for [`POST_SUCCESS_S`] (the expert holding the block) so recordings show the end of
-//! the task, then stops.
+//! **Success**: the task's success test holds before the timeout ([`EPISODE_TIMEOUT_S`]) with no
+//! collision: for lift the held block is raised [`super::scene::LIFT_SUCCESS_M`] above its resting
+//! height, for push its centre lies in the target zone, for stack it rests released on the base block
+//! (see [`super::scene`]). **Completion time**: the scene time of the first tick at which success
+//! holds, from the episode's first tick (t = 0). After success the episode goes on for
+//! [`POST_SUCCESS_S`] (the expert holding still or rising clear) so recordings show the end of the
+//! task, then stops.
 
 use std::time::Duration;
 
 use super::expert::{ACTION_DIM, ExpertConfig, ExpertError, Phase, ScriptedExpert};
 use super::kinematics::PiperKinematics;
 use super::scene::{BLOCK_EXTRA_DIM, Outcome, SceneConfig, SceneError, TurntableScene};
+use super::task::{GOAL_EXTRA_DIM, Task};
 use abp_robot::sim::{SimArm, SimConfig};
 use abp_robot::{Robot, RobotError, RobotProfile};
 
@@ -47,16 +50,27 @@ pub struct EpisodeConfig {
 }
 
 impl EpisodeConfig {
-    /// The task with the turntable at `turntable_rps` and every other setting at its default.
+    /// The lift task with the turntable at `turntable_rps` and every other setting at its default.
     pub fn with_rps(turntable_rps: f64) -> Self {
+        Self::with_task(Task::Lift, turntable_rps)
+    }
+
+    /// `task` with the turntable at `turntable_rps` (0.1 dynamic, 0 static) and every other setting
+    /// at its default. The task lives in the scene's settings ([`SceneConfig::task`]).
+    pub fn with_task(task: Task, turntable_rps: f64) -> Self {
         Self {
             rate_hz: DEFAULT_RATE_HZ,
             timeout_s: EPISODE_TIMEOUT_S,
             post_success_s: POST_SUCCESS_S,
-            scene: SceneConfig::with_rps(turntable_rps),
+            scene: SceneConfig::for_task(task, turntable_rps),
             expert: ExpertConfig::default(),
             arm: SimConfig::default(),
         }
+    }
+
+    /// The episode's task.
+    pub fn task(&self) -> Task {
+        self.scene.task
     }
 
     /// The tick period, seconds.
@@ -112,6 +126,9 @@ pub struct EpisodeStep {
     pub action: [f64; ACTION_DIM],
     /// The `block` extra observation: position (m), velocity (m/s).
     pub block: [f32; BLOCK_EXTRA_DIM],
+    /// The task's goal extra (`target` for push, `base` for stack; `None` for lift): position (m),
+    /// velocity (m/s).
+    pub goal: Option<[f32; GOAL_EXTRA_DIM]>,
     /// The expert's phase when it chose the action.
     pub phase: Phase,
     /// Whether the gripper held the block.
@@ -123,7 +140,7 @@ pub struct EpisodeStep {
 /// How an episode ended.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum EpisodeEnd {
-    /// The block was lifted.
+    /// The task's success test held (lifted, pushed in, stacked).
     Success,
     /// The tool hit the turntable surface.
     Collision,
@@ -160,6 +177,8 @@ impl EpisodeReport {
 /// An episode's figures and its steps.
 #[derive(Debug, Clone, PartialEq)]
 pub struct EpisodeOutcome {
+    /// The task the episode ran.
+    pub task: Task,
     /// The figures.
     pub report: EpisodeReport,
     /// Every tick, in order.
@@ -177,8 +196,8 @@ pub fn derive_seed(seed: u64, stream: u64) -> u64 {
     z ^ (z >> 31)
 }
 
-/// The scene of episode `seed`: the block start the expert episodes with that seed use, so a policy
-/// can be evaluated on exactly the expert's block positions.
+/// The scene of episode `seed`: the objects' starts the expert episodes with that seed use, so a
+/// policy can be evaluated on exactly the expert's block (and zone or base block) positions.
 ///
 /// # Errors
 /// [`SceneError::Config`] for bad scene settings.
@@ -242,6 +261,7 @@ pub fn run_episode_with<R: Robot>(
             state,
             action,
             block: scene.block_extra(),
+            goal: scene.goal_extra(),
             phase: expert.phase(),
             held: scene_state.held,
             success: scene_state.outcome == Outcome::Success,
@@ -264,6 +284,7 @@ pub fn run_episode_with<R: Robot>(
     robot.stop(now)?;
     let last = scene.last_state();
     Ok(EpisodeOutcome {
+        task: config.task(),
         report: EpisodeReport {
             seed,
             end,

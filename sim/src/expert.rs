@@ -12,11 +12,25 @@
 //! profile's velocity and acceleration limits, inside the joint limits; the gripper command is limited
 //! the same way. The lead time compensates the arm's tracking lag (a 4 Hz critically damped response
 //! lags a ramp by 2ζ/ω ≈ 0.08 s) plus half a tick of zero-order hold.
+//!
+//! The phases above are the lift task's. The scene's task ([`SceneConfig::task`]) picks the phases
+//! the expert runs; the IK, the limits and the tracking are shared:
+//! - [`push`]: approach a point behind the block with closed fingers, descend, **push** it into the
+//!   zone, hold;
+//! - [`stack`]: pick as in lift, then **carry** it above the base block, **place** it, **release**
+//!   it, hold.
+
+mod push;
+mod stack;
+
+pub use push::PushExpertConfig;
+pub use stack::StackExpertConfig;
 
 use nalgebra::Vector3;
 
 use super::kinematics::{IkConfig, NUM_JOINTS, PiperKinematics};
 use super::scene::{Outcome, SceneConfig, SceneState};
+use super::task::Task;
 use abp_robot::RobotProfile;
 
 /// Action dimensions: 6 joints, then the gripper aperture.
@@ -41,10 +55,19 @@ pub enum Phase {
     Hold,
     /// A grasp missed: open and rise before approaching again.
     Reopen,
+    /// Push: move the closed fingers through the block toward the zone.
+    Push,
+    /// Stack: carry the held block above the base block.
+    Carry,
+    /// Stack: lower the held block onto the base block.
+    Place,
+    /// Stack: open the gripper above the base block.
+    Release,
 }
 
 impl Phase {
-    /// The phase's number in recordings: approach 0, descend 1, close 2, lift 3, hold 4, reopen 5.
+    /// The phase's number in recordings: approach 0, descend 1, close 2, lift 3, hold 4, reopen 5,
+    /// push 6, carry 7, place 8, release 9.
     pub fn code(self) -> u8 {
         match self {
             Phase::Approach => 0,
@@ -53,6 +76,10 @@ impl Phase {
             Phase::Lift => 3,
             Phase::Hold => 4,
             Phase::Reopen => 5,
+            Phase::Push => 6,
+            Phase::Carry => 7,
+            Phase::Place => 8,
+            Phase::Release => 9,
         }
     }
 }
@@ -93,6 +120,10 @@ pub struct ExpertConfig {
     pub reopened_aperture: f64,
     /// IK settings.
     pub ik: IkConfig,
+    /// The push task's settings.
+    pub push: PushExpertConfig,
+    /// The stack task's settings.
+    pub stack: StackExpertConfig,
 }
 
 impl Default for ExpertConfig {
@@ -113,6 +144,8 @@ impl Default for ExpertConfig {
             gripper_closed: 0.0,
             reopened_aperture: 0.95,
             ik: IkConfig::default(),
+            push: PushExpertConfig::default(),
+            stack: StackExpertConfig::default(),
         }
     }
 }
@@ -131,6 +164,9 @@ pub enum ExpertError {
     /// A setting is out of range.
     #[error("bad expert setting: {0}")]
     Config(String),
+    /// A measured value is NaN or infinite.
+    #[error("measured state is not finite")]
+    NotFinite,
 }
 
 /// The scripted expert. One instance per episode.
@@ -154,6 +190,14 @@ pub struct ScriptedExpert {
     lift_xy_m: [f64; 2],
     missed_at_close: u32,
     ik_failures: u32,
+    /// Push: the unit push direction (block toward zone), the pre-push point, and the push point
+    /// with its velocity, all in the turntable's frame (metres, m/s).
+    push_dir: [f64; 2],
+    push_start_m: [f64; 2],
+    push_point_m: [f64; 2],
+    push_velocity_m_s: [f64; 2],
+    /// Stack: the block's horizontal offset from the tool centre point when it was released, metres.
+    release_offset_m: [f64; 2],
 }
 
 impl ScriptedExpert {
@@ -191,7 +235,11 @@ impl ScriptedExpert {
             ("approach_tolerance_m", config.approach_tolerance_m),
             ("close_tolerance_xy_m", config.close_tolerance_xy_m),
             ("close_tolerance_z_m", config.close_tolerance_z_m),
-        ] {
+        ]
+        .into_iter()
+        .chain(config.push.positive())
+        .chain(config.stack.positive())
+        {
             if !(v.is_finite() && v > 0.0) {
                 return Err(ExpertError::Config(format!("{name} = {v} must be > 0")));
             }
@@ -224,6 +272,11 @@ impl ScriptedExpert {
             lift_xy_m: [0.0; 2],
             missed_at_close: 0,
             ik_failures: 0,
+            push_dir: [1.0, 0.0],
+            push_start_m: [0.0; 2],
+            push_point_m: [0.0; 2],
+            push_velocity_m_s: [0.0; 2],
+            release_offset_m: [0.0; 2],
         })
     }
 
@@ -242,7 +295,8 @@ impl ScriptedExpert {
     /// starts where the arm is).
     ///
     /// # Errors
-    /// [`ExpertError::Dimension`] if `measured` is not 7 values.
+    /// [`ExpertError::Dimension`] if `measured` is not 7 values, [`ExpertError::NotFinite`] if one
+    /// of them is NaN or infinite.
     pub fn act(
         &mut self,
         measured: &[f64],
@@ -253,6 +307,9 @@ impl ScriptedExpert {
                 expected: ACTION_DIM,
                 got: measured.len(),
             });
+        }
+        if !measured.iter().all(|v| v.is_finite()) {
+            return Err(ExpertError::NotFinite);
         }
         let time_s = scene.time_s;
         let Some(last_time_s) = self.last_time_s.filter(|last| time_s > *last) else {
@@ -303,8 +360,26 @@ impl ScriptedExpert {
         Ok(self.command)
     }
 
-    /// Phase transitions from what the scene shows.
+    /// Phase transitions from what the scene shows, by the scene's task.
     fn update_phase(&mut self, scene: &SceneState, dt_s: f64) {
+        match self.scene.task {
+            Task::Lift => self.update_lift_phase(scene, dt_s),
+            Task::Push => self.update_push_phase(scene, dt_s),
+            Task::Stack => self.update_stack_phase(scene, dt_s),
+        }
+    }
+
+    /// The Cartesian target of the tool centre point and the gripper command, by the scene's task.
+    fn phase_target(&self, scene: &SceneState) -> (Vector3<f64>, f64) {
+        match self.scene.task {
+            Task::Lift => self.lift_target(scene),
+            Task::Push => self.push_target(scene),
+            Task::Stack => self.stack_target(scene),
+        }
+    }
+
+    /// Phase transitions of the lift task (and of the stack task's pick).
+    fn update_lift_phase(&mut self, scene: &SceneState, dt_s: f64) {
         let tcp = scene.tcp_position_m;
         let block = scene.block_position_m;
         let resting_z = self.scene.resting_z_m();
@@ -358,6 +433,8 @@ impl ScriptedExpert {
                 let top = resting_z + self.config.lift_height_m;
                 self.move_target_z(top, self.config.lift_speed_m_s, dt_s);
             }
+            // Phases of the other tasks: never entered in lift.
+            Phase::Push | Phase::Carry | Phase::Place | Phase::Release => {}
         }
     }
 
@@ -374,8 +451,9 @@ impl ScriptedExpert {
         self.target_z_velocity_m_s = velocity;
     }
 
-    /// The Cartesian target of the tool centre point and the gripper command for the current phase.
-    fn phase_target(&self, scene: &SceneState) -> (Vector3<f64>, f64) {
+    /// The Cartesian target of the tool centre point and the gripper command of the lift task's
+    /// phase (and of the stack task's pick).
+    fn lift_target(&self, scene: &SceneState) -> (Vector3<f64>, f64) {
         let resting_z = self.scene.resting_z_m();
         let ahead = if scene.held {
             scene.block_position_m
@@ -387,7 +465,12 @@ impl ScriptedExpert {
         let open = self.config.gripper_open;
         let closed = self.config.gripper_closed;
         match self.phase {
-            Phase::Approach | Phase::Reopen => (Vector3::new(ahead.x, ahead.y, hover_z), open),
+            Phase::Approach
+            | Phase::Reopen
+            | Phase::Push
+            | Phase::Carry
+            | Phase::Place
+            | Phase::Release => (Vector3::new(ahead.x, ahead.y, hover_z), open),
             Phase::Descend => (Vector3::new(ahead.x, ahead.y, self.target_z_m), open),
             Phase::Close => (
                 Vector3::new(ahead.x, ahead.y, scene.block_position_m.z),
@@ -441,6 +524,9 @@ pub fn braking_speed(distance: f64, accel: f64, dt_s: f64) -> f64 {
     let m = ((-1.0 + (1.0 + 8.0 * distance / step_m).sqrt()) / 2.0).floor();
     distance / ((m + 1.0) * dt_s) + accel * dt_s * m / 2.0
 }
+
+#[cfg(test)]
+mod task_tests;
 
 #[cfg(test)]
 mod tests {
