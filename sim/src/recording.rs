@@ -4,13 +4,17 @@
 //!
 //! `meta.json`: `{"format": "abp-sim-episodes", "version": 1, "state_names", "action_names",
 //! "extras": [{"name": "block", "shape": [6]}], "rate_hz"}` plus descriptive keys the reader ignores
-//! (`columns`, `task`, `summary`).
+//! (`columns`, `task`, `summary`). The push and stack tasks list their goal extra second
+//! (`{"name": "target", "shape": [6]}` or `{"name": "base", "shape": [6]}`) and name the task in
+//! `task.name` (absent in lift recordings, which stay byte for byte what they were: no name means
+//! lift).
 //!
 //! Each CSV has a header and one row per tick, every field numeric: `time_s`, `state.0..6` (measured
 //! joints in rad, gripper aperture), `action.0..6` (the expert's command, same units),
-//! `extra.block.0..5` (block position in m, velocity in m/s, base frame), then `phase` (the expert's
-//! [`super::expert::Phase::code`]), `held` (0/1) and `success` (0/1). The reader picks columns by name,
-//! so the extra columns cost it nothing.
+//! `extra.block.0..5` (block position in m, velocity in m/s, base frame), for push and stack the goal
+//! extra the same way (`extra.target.0..5`: the zone's centre; `extra.base.0..5`: the base block's
+//! centre), then `phase` (the expert's [`super::expert::Phase::code`]), `held` (0/1) and `success`
+//! (0/1). The reader picks columns by name, so the extra columns cost it nothing.
 
 use std::fs;
 use std::io::Write;
@@ -22,6 +26,7 @@ use super::episode::{EpisodeConfig, EpisodeOutcome, Summary};
 use super::expert::ACTION_DIM;
 use super::frames::{CameraMeta, EpisodeFrameWriter, FrameError, FrameSlot};
 use super::scene::{BLOCK_EXTRA_DIM, BLOCK_EXTRA_NAME};
+use super::task::{GOAL_EXTRA_DIM, Task};
 
 /// `meta.json` `format` value of the simulator's recordings.
 pub const SIM_FORMAT: &str = "abp-sim-episodes";
@@ -74,6 +79,9 @@ pub struct ExtraSpec {
 /// The task settings stored in `meta.json` for reference.
 #[derive(Debug, Clone, PartialEq, Serialize)]
 pub struct TaskInfo {
+    /// The task; not written for lift (recordings from before the tasks have no name: lift).
+    #[serde(skip_serializing_if = "is_lift")]
+    pub name: Task,
     /// Turntable speed, revolutions per second.
     pub turntable_rps: f64,
     /// Centre of the turntable surface, base frame, metres.
@@ -90,6 +98,39 @@ pub struct TaskInfo {
     pub seed: u64,
     /// Whether failed episodes were written too.
     pub includes_failures: bool,
+    /// Push: the target zone's radius, metres (the success test: the block's centre within it).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub target_zone_radius_m: Option<f64>,
+    /// Stack: the largest horizontal offset from the base block's centre at which a released block
+    /// lands on it, metres.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub stack_tolerance_xy_m: Option<f64>,
+}
+
+/// Whether `task` is lift (whose name `meta.json` leaves out).
+fn is_lift(task: &Task) -> bool {
+    *task == Task::Lift
+}
+
+/// The `phase` column's legend of `task`'s expert.
+fn phase_legend(task: Task) -> &'static str {
+    match task {
+        Task::Lift => "expert phase: 0 approach, 1 descend, 2 close, 3 lift, 4 hold, 5 reopen",
+        Task::Push => "expert phase: 0 approach, 1 descend, 6 push, 4 hold",
+        Task::Stack => {
+            "expert phase: 0 approach, 1 descend, 2 close, 3 lift, 7 carry, 8 place, 9 release, \
+             4 hold, 5 reopen"
+        }
+    }
+}
+
+/// What the `success` column means in `task`.
+fn success_legend(task: Task) -> &'static str {
+    match task {
+        Task::Lift => "1 from the tick the block counts as lifted",
+        Task::Push => "1 from the tick the block's centre is in the target zone",
+        Task::Stack => "1 from the tick the block rests released on the base block",
+    }
 }
 
 /// The contents of `meta.json`.
@@ -128,26 +169,43 @@ impl RecordingMeta {
         seed: u64,
         includes_failures: bool,
     ) -> Self {
+        let task = config.task();
+        let mut extras = vec![ExtraSpec {
+            name: BLOCK_EXTRA_NAME.to_owned(),
+            shape: vec![BLOCK_EXTRA_DIM],
+        }];
+        let mut columns = serde_json::json!({
+            "time_s": "scene time of the tick, seconds from the episode start",
+            "state": "measured joints j1..j6 (rad) and gripper aperture [0, 1]",
+            "action": "expert command, same units as state",
+            "extra.block": "block position x, y, z (m) then velocity (m/s), arm base frame",
+            "phase": phase_legend(task),
+            "held": "1 while the gripper holds the block",
+            "success": success_legend(task),
+        });
+        if let Some(name) = task.goal_extra_name() {
+            extras.push(ExtraSpec {
+                name: name.to_owned(),
+                shape: vec![GOAL_EXTRA_DIM],
+            });
+            let what = match task {
+                Task::Stack => "base block centre",
+                Task::Lift | Task::Push => "target zone centre (on the turntable surface)",
+            };
+            columns[format!("extra.{name}")] = serde_json::Value::String(format!(
+                "{what} x, y, z (m) then velocity (m/s), arm base frame"
+            ));
+        }
         Self {
             format: SIM_FORMAT,
             version: SIM_FORMAT_VERSION,
             state_names: joint_names.to_vec(),
             action_names: joint_names.to_vec(),
-            extras: vec![ExtraSpec {
-                name: BLOCK_EXTRA_NAME.to_owned(),
-                shape: vec![BLOCK_EXTRA_DIM],
-            }],
+            extras,
             rate_hz: config.rate_hz,
-            columns: serde_json::json!({
-                "time_s": "scene time of the tick, seconds from the episode start",
-                "state": "measured joints j1..j6 (rad) and gripper aperture [0, 1]",
-                "action": "expert command, same units as state",
-                "extra.block": "block position x, y, z (m) then velocity (m/s), arm base frame",
-                "phase": "expert phase: 0 approach, 1 descend, 2 close, 3 lift, 4 hold, 5 reopen",
-                "held": "1 while the gripper holds the block",
-                "success": "1 from the tick the block counts as lifted",
-            }),
+            columns,
             task: TaskInfo {
+                name: task,
                 turntable_rps: config.scene.turntable_rps,
                 turntable_center_m: config.scene.turntable_center_m,
                 block_size_m: config.scene.block_size_m,
@@ -156,6 +214,10 @@ impl RecordingMeta {
                 post_success_s: config.post_success_s,
                 seed,
                 includes_failures,
+                target_zone_radius_m: (task == Task::Push)
+                    .then_some(config.scene.target_zone_radius_m),
+                stack_tolerance_xy_m: (task == Task::Stack)
+                    .then_some(config.scene.stack_tolerance_xy_m),
             },
             cameras: Vec::new(),
             summary: None,
@@ -163,12 +225,21 @@ impl RecordingMeta {
     }
 }
 
-/// The CSV header of an episode file with frames of `cameras`.
+/// The CSV header of a lift episode file with frames of `cameras`.
 pub fn episode_header(cameras: &[String]) -> Vec<String> {
+    task_episode_header(Task::Lift, cameras)
+}
+
+/// The CSV header of an episode file of `task` with frames of `cameras`: the goal extra's columns
+/// (push, stack) follow the block's.
+pub fn task_episode_header(task: Task, cameras: &[String]) -> Vec<String> {
     let mut header = vec!["time_s".to_owned()];
     header.extend((0..ACTION_DIM).map(|i| format!("state.{i}")));
     header.extend((0..ACTION_DIM).map(|i| format!("action.{i}")));
     header.extend((0..BLOCK_EXTRA_DIM).map(|i| format!("extra.{BLOCK_EXTRA_NAME}.{i}")));
+    if let Some(name) = task.goal_extra_name() {
+        header.extend((0..GOAL_EXTRA_DIM).map(|i| format!("extra.{name}.{i}")));
+    }
     header.extend(["phase", "held", "success"].map(str::to_owned));
     for camera in cameras {
         header.push(format!("frame.{camera}.offset"));
@@ -177,8 +248,9 @@ pub fn episode_header(cameras: &[String]) -> Vec<String> {
     header
 }
 
-/// Writes one episode as CSV to `writer` (`path` only names it in errors). Floats are written in their
-/// shortest form that reads back to the same value.
+/// Writes one episode as CSV to `writer` (`path` only names it in errors), with the columns of its
+/// task ([`task_episode_header`]). Floats are written in their shortest form that reads back to the
+/// same value.
 ///
 /// # Errors
 /// [`RecordingError::Csv`] if writing fails.
@@ -194,14 +266,21 @@ pub fn write_episode_csv<W: Write>(
         error,
     };
     let mut out = csv::Writer::from_writer(writer);
-    out.write_record(episode_header(cameras)).map_err(csv_err)?;
-    let mut row: Vec<String> = Vec::with_capacity(1 + 2 * ACTION_DIM + BLOCK_EXTRA_DIM + 3);
+    out.write_record(task_episode_header(outcome.task, cameras))
+        .map_err(csv_err)?;
+    let has_goal = outcome.task.has_goal();
+    let mut row: Vec<String> =
+        Vec::with_capacity(1 + 2 * ACTION_DIM + BLOCK_EXTRA_DIM + GOAL_EXTRA_DIM + 3);
     for (tick, step) in outcome.steps.iter().enumerate() {
         row.clear();
         row.push(step.time_s.to_string());
         row.extend(step.state.iter().map(f64::to_string));
         row.extend(step.action.iter().map(f64::to_string));
         row.extend(step.block.iter().map(f32::to_string));
+        if has_goal {
+            let goal = step.goal.unwrap_or([0.0; GOAL_EXTRA_DIM]);
+            row.extend(goal.iter().map(f32::to_string));
+        }
         row.push(step.phase.code().to_string());
         row.push(u8::from(step.held).to_string());
         row.push(u8::from(step.success).to_string());
@@ -534,6 +613,69 @@ mod tests {
             assert!(!left.is_empty());
             assert_eq!(left, fs::read(b.path().join(name)).unwrap(), "{name}");
         }
+    }
+
+    #[test]
+    fn push_and_stack_recordings_carry_their_goal_extra_as_columns() {
+        for (task, name, key, value) in [
+            (Task::Push, "target", "target_zone_radius_m", 0.03),
+            (Task::Stack, "base", "stack_tolerance_xy_m", 0.015),
+        ] {
+            let dir = tempfile::tempdir().unwrap();
+            let mut config = EpisodeConfig::with_task(task, 0.1);
+            config.timeout_s = 0.5;
+            let names = RobotProfile::piper().joint_names;
+            let meta = RecordingMeta::new(&config, &names, 3, true);
+            let mut writer = RecordingWriter::create(dir.path(), meta, false).unwrap();
+            let outcome = run_expert_episode(&config, 3).unwrap();
+            writer.write_episode(&outcome).unwrap();
+            writer.finish(Summary::of(&[outcome.report])).unwrap();
+            let meta: serde_json::Value =
+                serde_json::from_str(&fs::read_to_string(dir.path().join("meta.json")).unwrap())
+                    .unwrap();
+            assert_eq!(
+                meta["extras"],
+                serde_json::json!([{"name": "block", "shape": [6]}, {"name": name, "shape": [6]}])
+            );
+            assert_eq!(meta["task"]["name"], task.name());
+            assert_eq!(meta["task"][key], value);
+            assert!(meta["columns"][format!("extra.{name}")].is_string());
+            let mut reader = csv::Reader::from_path(dir.path().join("episode_000000.csv")).unwrap();
+            let header: Vec<String> = reader
+                .headers()
+                .unwrap()
+                .iter()
+                .map(str::to_owned)
+                .collect();
+            assert_eq!(header, task_episode_header(task, &[]));
+            let goal_at = header
+                .iter()
+                .position(|h| *h == format!("extra.{name}.0"))
+                .unwrap();
+            assert_eq!(goal_at, 21, "the goal follows the block's six columns");
+            assert_eq!(header[goal_at + 6], "phase");
+            let mut rows = 0;
+            for (row, step) in reader.records().zip(&outcome.steps) {
+                let row = row.unwrap();
+                let goal = step.goal.unwrap();
+                for i in 0..6 {
+                    assert_eq!(row[goal_at + i].parse::<f32>().unwrap(), goal[i]);
+                }
+                rows += 1;
+            }
+            assert_eq!(rows, outcome.steps.len());
+        }
+        // A lift recording names no task (as before the tasks) and has no goal columns.
+        let lift = RecordingMeta::new(
+            &EpisodeConfig::with_rps(0.1),
+            &RobotProfile::piper().joint_names,
+            0,
+            false,
+        );
+        let json = serde_json::to_value(&lift).unwrap();
+        assert!(json["task"].get("name").is_none());
+        assert!(json["task"].get("target_zone_radius_m").is_none());
+        assert_eq!(episode_header(&[]), task_episode_header(Task::Lift, &[]));
     }
 
     #[test]

@@ -4,8 +4,9 @@
 //!
 //! This is how `abp-client` evaluates a trained policy on the task: hand the control loop a
 //! `TurntableRobot` instead of the bare arm, and from the session's side poll the monitor each tick to
-//! send `block` (`Session::set_extra("block", monitor.latest().block.to_vec())`) and to end the run on
-//! success or timeout. The scene runs on the control loop's clock, so its t = 0 is the loop's start.
+//! send `block` (`Session::set_extra("block", monitor.latest().block.to_vec())`; for push and stack
+//! also the task's goal extra, `monitor.latest().goal`, under `Task::goal_extra_name`) and to end the
+//! run on success or timeout. The scene runs on the control loop's clock, so its t = 0 is the loop's start.
 
 use std::sync::Arc;
 use std::time::Duration;
@@ -14,6 +15,7 @@ use arc_swap::ArcSwap;
 
 use super::kinematics::NUM_JOINTS;
 use super::scene::{BLOCK_EXTRA_DIM, Outcome, TurntableScene};
+use super::task::GOAL_EXTRA_DIM;
 use abp_robot::{Robot, RobotError, RobotProfile};
 
 /// What the scene looked like after the newest control tick.
@@ -39,6 +41,10 @@ pub struct SceneSnapshot {
     /// Block yaw, rad: on the turntable it turns with it (its polar angle about the centre); held, it
     /// keeps the yaw it had when it was picked up.
     pub block_yaw_rad: f64,
+    /// The task's goal extra (`target` for push, `base` for stack, named by
+    /// [`crate::task::Task::goal_extra_name`]): position (m), velocity (m/s), base frame; `None` for
+    /// lift.
+    pub goal: Option<[f32; GOAL_EXTRA_DIM]>,
 }
 
 /// A cheap, cloneable, lock-free view of the newest [`SceneSnapshot`].
@@ -112,6 +118,7 @@ fn snapshot(
         block_yaw_rad,
         time_s,
         block,
+        goal: scene.goal_extra(),
         held,
         outcome: scene.outcome(),
         completion_time_s: scene.completion_time_s(),
