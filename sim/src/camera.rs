@@ -1,5 +1,6 @@
 //! The simulator's cameras as the client's `sim` camera source: each camera renders the newest scene
-//! snapshot (the arm as measured at the last control tick, the block, the turntable) at a fixed rate,
+//! snapshot (the arm as measured at the last control tick, the block, the task's zone or base block,
+//! the turntable) at a fixed rate,
 //! on the capture thread the client gives it, so a vision policy sees the simulated task through the
 //! same path as a USB camera (crop, resize, JPEG, send, server decode).
 //!
@@ -13,7 +14,7 @@ use abp_client::OpenedCamera;
 use abp_client::camera::source::{CameraError, CameraSource, PixelFormat, RawFrame};
 
 use super::kinematics::PiperKinematics;
-use super::render::{CameraView, Renderer, SceneView};
+use super::render::{CameraView, Renderer, SceneView, TaskObjects};
 use super::robot::SceneMonitor;
 use super::scene::SceneConfig;
 
@@ -126,9 +127,11 @@ impl CameraSource for SimCamera {
             std::thread::sleep(due.saturating_duration_since(Instant::now()));
         }
         self.frames = self.frames.saturating_add(1);
-        let scene = scene_view(&self.monitor.latest());
+        let snapshot = self.monitor.latest();
+        let scene = scene_view(&snapshot);
+        let objects = TaskObjects::of_goal(self.renderer.config(), snapshot.goal.as_ref());
         self.renderer
-            .render(&self.view, &scene, &mut frame.data)
+            .render_task(&self.view, &scene, &objects, &mut frame.data)
             .map_err(|e| CameraError::Corrupt(format!("rendering: {e}")))?;
         frame.width = self.view.width;
         frame.height = self.view.height;

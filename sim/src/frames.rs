@@ -14,7 +14,7 @@ use serde::Serialize;
 
 use super::episode::EpisodeOutcome;
 use super::kinematics::PiperKinematics;
-use super::render::{CameraView, RenderError, Renderer, episode_views};
+use super::render::{CameraView, RenderError, Renderer, episode_task_objects, episode_views};
 use super::scene::SceneConfig;
 
 /// Default JPEG quality of recorded frames: above the client's 90, so training sees at most the
@@ -183,6 +183,7 @@ impl EpisodeFrameWriter {
         outcome: &EpisodeOutcome,
     ) -> Result<Vec<Vec<FrameSlot>>, FrameError> {
         let views = episode_views(&self.scene, &outcome.steps);
+        let objects = episode_task_objects(&self.scene, &outcome.steps);
         let mut slots = Vec::with_capacity(self.cameras.len());
         for camera in &self.cameras {
             let path = dir.join(format!("{stem}.{}.{FRAME_FILE_SUFFIX}", camera.name));
@@ -193,8 +194,9 @@ impl EpisodeFrameWriter {
             let mut file = std::io::BufWriter::new(fs::File::create(&path).map_err(io)?);
             let mut offset = 0u64;
             let mut camera_slots = Vec::with_capacity(views.len());
-            for view in &views {
-                self.renderer.render(camera, view, &mut self.pixels)?;
+            for (view, objects) in views.iter().zip(&objects) {
+                self.renderer
+                    .render_task(camera, view, objects, &mut self.pixels)?;
                 self.jpeg.clear();
                 JpegEncoder::new_with_quality(&mut self.jpeg, self.quality)
                     .encode(

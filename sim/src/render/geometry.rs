@@ -9,12 +9,12 @@
 
 use nalgebra::{Matrix3, Matrix4, Vector3};
 
-use super::SceneView;
 use super::mesh::{Placement, TriangleBuffer, UnitMesh};
 use super::shade::{
-    BLOCK_RGB, FINGER_RGB, JOINT_RGB, LINK_RGB, MARKING_RGB, PALM_RGB, PLATE_RGB, TABLE_RGB,
-    TURNTABLE_RGB,
+    BASE_BLOCK_RGB, BLOCK_RGB, FINGER_RGB, JOINT_RGB, LINK_RGB, MARKING_RGB, PALM_RGB, PLATE_RGB,
+    TABLE_RGB, TARGET_ZONE_RGB, TURNTABLE_RGB,
 };
+use super::{SceneView, TaskObjects};
 use crate::kinematics::{NUM_JOINTS, PiperKinematics};
 use crate::scene::SceneConfig;
 
@@ -32,6 +32,9 @@ const MARKING_INNER_M: f64 = 0.01;
 const MARKING_OUTER_M: f64 = 0.112;
 /// How far the marking stands above the turntable's top, metres (so it wins the depth test).
 const MARKING_RAISE_M: f64 = 0.001;
+/// How far the push task's target zone stands above the turntable's top, metres: above the marking,
+/// so the zone shows whole where the marking crosses it, and far below the block's height.
+pub const ZONE_RAISE_M: f64 = 0.0015;
 /// The table's extent along base x, metres (from behind the arm to beyond the turntable).
 const TABLE_X_M: (f64, f64) = (-0.35, 0.9);
 /// The table's half width along base y, metres.
@@ -87,12 +90,27 @@ impl SceneShapes {
         }
     }
 
-    /// Pushes the triangles of the whole scene at `view` into `out` (cleared first).
+    /// Pushes the triangles of the whole scene at `view` into `out` (cleared first), with no task
+    /// objects (the lift task's scene).
+    #[cfg(test)]
     pub fn build(
         &self,
         config: &SceneConfig,
         kinematics: &PiperKinematics,
         view: &SceneView,
+        out: &mut TriangleBuffer,
+    ) {
+        self.build_task(config, kinematics, view, &TaskObjects::None, out);
+    }
+
+    /// Pushes the triangles of the whole scene at `view` with the task's `objects` into `out`
+    /// (cleared first).
+    pub fn build_task(
+        &self,
+        config: &SceneConfig,
+        kinematics: &PiperKinematics,
+        view: &SceneView,
+        objects: &TaskObjects,
         out: &mut TriangleBuffer,
     ) {
         out.clear();
@@ -162,6 +180,26 @@ impl SceneShapes {
             ),
             BLOCK_RGB,
         );
+
+        // The task's second object: the zone on the turntable's top, or the base block.
+        match *objects {
+            TaskObjects::None => {}
+            TaskObjects::TargetZone { centre_m } => {
+                let r = config.target_zone_radius_m;
+                out.push(
+                    &self.disc,
+                    &Placement::new(&turned, [r, r, 2.0 * ZONE_RAISE_M], Vector3::from(centre_m)),
+                    TARGET_ZONE_RGB,
+                );
+            }
+            TaskObjects::BaseBlock { centre_m, yaw_rad } => {
+                out.push(
+                    &self.cube,
+                    &Placement::new(&yaw_axes(yaw_rad), [s, s, s], Vector3::from(centre_m)),
+                    BASE_BLOCK_RGB,
+                );
+            }
+        }
 
         // Arm: link i from frame i-1 (the base for link 1) to frame i, housings on joints 1 to 5.
         let frames = kinematics.link_frames(&view.joints_rad);

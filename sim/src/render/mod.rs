@@ -2,15 +2,17 @@
 //! cameras see, as packed RGB8, on the CPU (no GPU, no display).
 //!
 //! Drawn: the table, the plate the arm stands on, the turntable disc with a radial marking (so its
-//! rotation shows), the block, the arm's six links and joint housings from the simulator's
-//! kinematics, and the gripper with its two fingers the aperture apart. Faces are flat-shaded
+//! rotation shows), the block, the task's second object ([`TaskObjects`]: the push task's target
+//! zone as a green disc on the turntable's top, the stack task's base block in blue-violet), the
+//! arm's six links and joint housings from the simulator's kinematics, and the gripper with its two
+//! fingers the aperture apart. Faces are flat-shaded
 //! (Lambert from a fixed light plus ambient) in one colour per object over a plain background.
 //!
 //! Modules, one job each:
 //! - [`camera`]: [`CameraView`], a pinhole camera's pose and intrinsics, the two fixed cameras, and
 //!   its projection;
-//! - `view`: [`SceneView`], the moving parts at one instant, and [`episode_views`] of a recorded
-//!   episode;
+//! - `view`: [`SceneView`], the moving parts at one instant, [`TaskObjects`], the task's second
+//!   object, and [`episode_views`] / [`episode_task_objects`] of a recorded episode;
 //! - `mesh`: the unit shapes and the per-frame buffer of lit triangles;
 //! - `geometry`: the scene as placed shapes;
 //! - [`shade`]: the colours and the light;
@@ -32,8 +34,8 @@ mod view;
 mod tests;
 
 pub use camera::CameraView;
-pub use geometry::{MARKING_WIDTH_M, TURNTABLE_RADIUS_M, TURNTABLE_THICKNESS_M};
-pub use view::{SceneView, block_yaw_rad, episode_views};
+pub use geometry::{MARKING_WIDTH_M, TURNTABLE_RADIUS_M, TURNTABLE_THICKNESS_M, ZONE_RAISE_M};
+pub use view::{SceneView, TaskObjects, block_yaw_rad, episode_task_objects, episode_views};
 
 use camera::Projector;
 use geometry::SceneShapes;
@@ -63,8 +65,8 @@ pub struct Renderer {
     kinematics: PiperKinematics,
     shapes: SceneShapes,
     triangles: TriangleBuffer,
-    /// The scene view the triangles were built for.
-    built_for: Option<SceneView>,
+    /// The scene view and task objects the triangles were built for.
+    built_for: Option<(SceneView, TaskObjects)>,
     depth: Vec<f32>,
 }
 
@@ -82,6 +84,11 @@ impl Renderer {
         }
     }
 
+    /// The scene settings the renderer draws with (geometry and task).
+    pub fn config(&self) -> &SceneConfig {
+        &self.config
+    }
+
     /// Draws `scene` as `view` sees it into `out`: resized to `width * height * 3` bytes of packed
     /// RGB8, rows top to bottom.
     ///
@@ -95,21 +102,46 @@ impl Renderer {
         scene: &SceneView,
         out: &mut Vec<u8>,
     ) -> Result<(), RenderError> {
+        self.render_task(view, scene, &TaskObjects::None, out)
+    }
+
+    /// Draws `scene` with the task's `objects` (the push task's zone, the stack task's base block)
+    /// as `view` sees it into `out`, as [`Renderer::render`] does; with [`TaskObjects::None`] the
+    /// same bytes as [`Renderer::render`].
+    ///
+    /// # Errors
+    /// As [`Renderer::render`]; [`RenderError::NotFinite`] also for non-finite `objects`.
+    pub fn render_task(
+        &mut self,
+        view: &CameraView,
+        scene: &SceneView,
+        objects: &TaskObjects,
+        out: &mut Vec<u8>,
+    ) -> Result<(), RenderError> {
         view.validate()?;
         if !scene.is_finite() {
             return Err(RenderError::NotFinite("scene view"));
         }
+        if !objects.is_finite() {
+            return Err(RenderError::NotFinite("task objects"));
+        }
         let c = &self.config;
         if !(c.turntable_center_m.iter().all(|v| v.is_finite())
             && c.block_size_m.is_finite()
-            && c.gripper_max_opening_m.is_finite())
+            && c.gripper_max_opening_m.is_finite()
+            && c.target_zone_radius_m.is_finite())
         {
             return Err(RenderError::NotFinite("scene config"));
         }
-        if self.built_for != Some(*scene) {
-            self.shapes
-                .build(&self.config, &self.kinematics, scene, &mut self.triangles);
-            self.built_for = Some(*scene);
+        if self.built_for != Some((*scene, *objects)) {
+            self.shapes.build_task(
+                &self.config,
+                &self.kinematics,
+                scene,
+                objects,
+                &mut self.triangles,
+            );
+            self.built_for = Some((*scene, *objects));
         }
         let (w, h) = (view.width as usize, view.height as usize);
         out.resize(w * h * 3, 0);

@@ -12,6 +12,10 @@ pub const TURNTABLE_RGB: [u8; 3] = [78, 82, 92];
 pub const MARKING_RGB: [u8; 3] = [250, 210, 40];
 /// The block.
 pub const BLOCK_RGB: [u8; 3] = [220, 40, 40];
+/// The push task's target zone on the turntable's top.
+pub const TARGET_ZONE_RGB: [u8; 3] = [60, 200, 90];
+/// The stack task's base block (the block it is stacked on).
+pub const BASE_BLOCK_RGB: [u8; 3] = [130, 80, 220];
 /// The plate the arm stands on.
 pub const PLATE_RGB: [u8; 3] = [58, 62, 70];
 /// The arm's links.

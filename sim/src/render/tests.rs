@@ -379,3 +379,170 @@ fn episode_views_follow_the_recorded_episode() {
     assert!(!held.is_empty());
     assert!(held.iter().all(|&y| y == held[0]));
 }
+
+/// A renderer of `task`'s scene (the zone's radius and the task come from its settings).
+fn task_renderer(task: crate::task::Task) -> Renderer {
+    Renderer::new(&SceneConfig::for_task(task, 0.1), PiperKinematics::piper())
+}
+
+#[test]
+fn the_push_zone_is_drawn_on_the_turntable_where_it_projects() {
+    use super::shade::{TARGET_ZONE_RGB, TURNTABLE_RGB};
+    let config = SceneConfig::for_task(crate::task::Task::Push, 0.1);
+    let c = config.turntable_center_m;
+    let mut scene = clear_scene();
+    // The block on the far side; the marking pointing away from the zones.
+    scene.block_position_m = [c[0] - 0.06, c[1] + 0.05, config.resting_z_m()];
+    scene.turntable_angle_rad = 2.3;
+    for (k, centre) in [[0.32, -0.04], [0.25, -0.06], [0.30, 0.0]]
+        .into_iter()
+        .enumerate()
+    {
+        let zone = TaskObjects::TargetZone {
+            centre_m: [centre[0], centre[1], c[2]],
+        };
+        for view in views(96 + 64 * k as u32) {
+            let mut r = task_renderer(crate::task::Task::Push);
+            let with = {
+                let mut out = Vec::new();
+                r.render_task(&view, &scene, &zone, &mut out).unwrap();
+                out
+            };
+            let without = render(&mut r, &view, &scene);
+            // The zone's top face, 1.5 mm above the turntable's, at its centre and 2 cm out.
+            for (dx, dy) in [(0.0, 0.0), (0.02, 0.0), (0.0, -0.02)] {
+                let p = [centre[0] + dx, centre[1] + dy, c[2] + ZONE_RAISE_M];
+                let at = pinhole(&view, p);
+                let px = pixel(&with, &view, at);
+                assert!(
+                    is_shade_of(px, TARGET_ZONE_RGB),
+                    "{} zone {centre:?}: {p:?} projects to {at:?}, colour {px:?}",
+                    view.name
+                );
+                // Without the zone the same pixel is the turntable's top.
+                assert!(is_shade_of(pixel(&without, &view, at), TURNTABLE_RGB));
+            }
+            // Outside the zone (4 cm from its centre, still on the turntable) nothing changed.
+            let beyond = pinhole(&view, [centre[0] + 0.04, centre[1] - 0.0, c[2]]);
+            assert_eq!(pixel(&with, &view, beyond), pixel(&without, &view, beyond));
+        }
+    }
+}
+
+#[test]
+fn the_stack_base_block_is_drawn_in_its_own_colour_where_it_projects() {
+    use super::shade::BASE_BLOCK_RGB;
+    let config = SceneConfig::for_task(crate::task::Task::Stack, 0.1);
+    let c = config.turntable_center_m;
+    let mut r = task_renderer(crate::task::Task::Stack);
+    for (radius, angle) in [(0.05, -0.8), (0.08, 0.0), (0.03, -1.4)] {
+        let centre = [
+            c[0] + radius * f64::cos(angle),
+            c[1] + radius * f64::sin(angle),
+            config.resting_z_m(),
+        ];
+        let base = TaskObjects::BaseBlock {
+            centre_m: centre,
+            yaw_rad: angle,
+        };
+        // The red block on the base: one edge up.
+        let mut stacked = clear_scene();
+        stacked.block_position_m = [centre[0], centre[1], centre[2] + config.block_size_m];
+        for view in views(224) {
+            // Alone (the red block on the turntable's far side), its centre projects onto it.
+            let mut apart = clear_scene();
+            apart.block_position_m = [c[0] - 0.07, c[1] + 0.06, config.resting_z_m()];
+            let mut img = Vec::new();
+            r.render_task(&view, &apart, &base, &mut img).unwrap();
+            let at = pinhole(&view, centre);
+            let px = pixel(&img, &view, at);
+            assert!(
+                is_shade_of(px, BASE_BLOCK_RGB),
+                "{} base at {centre:?} projects to {at:?}, colour {px:?}",
+                view.name
+            );
+            // Under the red block: its lower half, seen from the camera's side, is still its own
+            // colour, and the red block's centre is red.
+            r.render_task(&view, &stacked, &base, &mut img).unwrap();
+            let toward = Vector3::new(view.eye_m[0] - centre[0], view.eye_m[1] - centre[1], 0.0)
+                .normalize()
+                * 0.015;
+            let low = [centre[0] + toward.x, centre[1] + toward.y, centre[2] - 0.01];
+            let px = pixel(&img, &view, pinhole(&view, low));
+            assert!(is_shade_of(px, BASE_BLOCK_RGB), "{}: {px:?}", view.name);
+            let top = pinhole(&view, stacked.block_position_m);
+            assert!(
+                is_shade_of(pixel(&img, &view, top), BLOCK_RGB),
+                "{}",
+                view.name
+            );
+        }
+    }
+}
+
+#[test]
+fn no_task_objects_draw_the_lift_scene_byte_for_byte_and_bad_ones_are_refused() {
+    let scene = clear_scene();
+    let mut r = renderer();
+    for view in views(96) {
+        let plain = render(&mut r, &view, &scene);
+        let mut none = Vec::new();
+        r.render_task(&view, &scene, &TaskObjects::None, &mut none)
+            .unwrap();
+        assert_eq!(plain, none);
+        let mut out = vec![7u8; 3];
+        let bad = TaskObjects::BaseBlock {
+            centre_m: [0.3, f64::NAN, -0.02],
+            yaw_rad: 0.0,
+        };
+        assert_eq!(
+            r.render_task(&view, &scene, &bad, &mut out),
+            Err(RenderError::NotFinite("task objects"))
+        );
+        assert_eq!(out, [7, 7, 7], "the output is left alone");
+    }
+    // The objects follow the goal extra of the task.
+    let goal = [0.3f32, -0.05, -0.04, 0.0, 0.0, 0.0];
+    let push = SceneConfig::for_task(crate::task::Task::Push, 0.1);
+    assert_eq!(
+        TaskObjects::of_goal(&push, Some(&goal)),
+        TaskObjects::TargetZone {
+            centre_m: goal.map(f64::from)[..3].try_into().unwrap()
+        }
+    );
+    let stack = SceneConfig::for_task(crate::task::Task::Stack, 0.1);
+    assert!(matches!(
+        TaskObjects::of_goal(&stack, Some(&goal)),
+        TaskObjects::BaseBlock { .. }
+    ));
+    assert_eq!(TaskObjects::of_goal(&stack, None), TaskObjects::None);
+    assert_eq!(
+        TaskObjects::of_goal(&SceneConfig::dynamic(), Some(&goal)),
+        TaskObjects::None
+    );
+}
+
+#[test]
+fn recorded_push_and_stack_episodes_show_their_second_object() {
+    use super::shade::{BASE_BLOCK_RGB, TARGET_ZONE_RGB};
+    use crate::episode::{EpisodeConfig, run_expert_episode};
+    use crate::task::Task;
+    for (task, rgb) in [(Task::Push, TARGET_ZONE_RGB), (Task::Stack, BASE_BLOCK_RGB)] {
+        let mut config = EpisodeConfig::with_task(task, 0.1);
+        config.timeout_s = 0.2;
+        let outcome = run_expert_episode(&config, 2).unwrap();
+        let views_of = episode_views(&config.scene, &outcome.steps);
+        let objects = episode_task_objects(&config.scene, &outcome.steps);
+        assert_eq!(objects.len(), outcome.steps.len());
+        let mut r = Renderer::new(&config.scene, PiperKinematics::piper());
+        let view = CameraView::front(224, 224);
+        let mut img = Vec::new();
+        r.render_task(&view, &views_of[0], &objects[0], &mut img)
+            .unwrap();
+        let n = img
+            .chunks_exact(3)
+            .filter(|p| is_shade_of([p[0], p[1], p[2]], rgb))
+            .count();
+        assert!(n > 50, "{task}: {n} pixels of the second object");
+    }
+}

@@ -1,9 +1,11 @@
-//! What the renderer draws: the scene's moving parts at one instant ([`SceneView`]), and the views of
-//! a recorded expert episode ([`episode_views`]).
+//! What the renderer draws: the scene's moving parts at one instant ([`SceneView`]), the task's
+//! second object ([`TaskObjects`]), and the views of a recorded expert episode ([`episode_views`],
+//! [`episode_task_objects`]).
 
 use crate::episode::EpisodeStep;
 use crate::kinematics::NUM_JOINTS;
 use crate::scene::SceneConfig;
+use crate::task::{GOAL_EXTRA_DIM, Task};
 
 /// The scene's moving parts at one instant: everything a camera frame depends on that changes during
 /// an episode (the fixed geometry comes from the [`SceneConfig`] the renderer was built with).
@@ -58,6 +60,59 @@ impl SceneView {
     }
 }
 
+/// The task's objects beside the block at one instant: nothing for lift, the target zone for push,
+/// the base block for stack. Kept apart from [`SceneView`] so the lift task's views (and their
+/// bytes) are what they were.
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+pub enum TaskObjects {
+    /// Lift: nothing beside the block.
+    #[default]
+    None,
+    /// Push: the target zone, a disc of the scene's `target_zone_radius_m` lying on the turntable's
+    /// top, centred at `centre_m` (base frame, metres).
+    TargetZone {
+        /// The zone's centre on the turntable's surface.
+        centre_m: [f64; 3],
+    },
+    /// Stack: the base block, the block's cube in another colour.
+    BaseBlock {
+        /// Its centre, base frame, metres.
+        centre_m: [f64; 3],
+        /// Its yaw about base +z, radians ([`block_yaw_rad`]'s convention).
+        yaw_rad: f64,
+    },
+}
+
+impl TaskObjects {
+    /// The objects of `config`'s task with its goal extra `goal` (`target` for push, `base` for
+    /// stack: position then velocity); nothing for lift or without a goal.
+    pub fn of_goal(config: &SceneConfig, goal: Option<&[f32; GOAL_EXTRA_DIM]>) -> Self {
+        let Some(g) = goal else {
+            return Self::None;
+        };
+        let centre_m = [f64::from(g[0]), f64::from(g[1]), f64::from(g[2])];
+        match config.task {
+            Task::Lift => Self::None,
+            Task::Push => Self::TargetZone { centre_m },
+            Task::Stack => Self::BaseBlock {
+                centre_m,
+                yaw_rad: block_yaw_rad(config, [centre_m[0], centre_m[1]], false, None),
+            },
+        }
+    }
+
+    /// Whether every value is finite (the renderer refuses the rest).
+    pub fn is_finite(&self) -> bool {
+        match self {
+            Self::None => true,
+            Self::TargetZone { centre_m } => centre_m.iter().all(|v| v.is_finite()),
+            Self::BaseBlock { centre_m, yaw_rad } => {
+                centre_m.iter().all(|v| v.is_finite()) && yaw_rad.is_finite()
+            }
+        }
+    }
+}
+
 /// The block's yaw about base +z, radians, by the scene's one convention: on the turntable, its polar
 /// angle about the turntable's centre (it turns with the table); held, the yaw of the previous instant
 /// (`previous_yaw_rad`), so it keeps the yaw it was picked up with.
@@ -72,6 +127,15 @@ pub fn block_yaw_rad(
         Some(yaw) if held => yaw,
         _ => (block_xy_m[1] - centre[1]).atan2(block_xy_m[0] - centre[0]),
     }
+}
+
+/// The task's objects at every step of an expert episode run in `config`'s scene (all
+/// [`TaskObjects::None`] for lift), from the steps' goal extras.
+pub fn episode_task_objects(config: &SceneConfig, steps: &[EpisodeStep]) -> Vec<TaskObjects> {
+    steps
+        .iter()
+        .map(|step| TaskObjects::of_goal(config, step.goal.as_ref()))
+        .collect()
 }
 
 /// The view of every step of an expert episode run in `config`'s scene: the measured joints and
