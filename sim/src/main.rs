@@ -1,16 +1,19 @@
 //! `abp-sim`: the turntable simulator's command line.
 //!
-//! - `abp-sim record --episodes N --out DIR [--turntable-rps 0.1] [--seed S] [--rate 30]` runs N
-//!   scripted-expert episodes and writes them in the recording format `train/` reads (`meta.json` plus
-//!   `episode_NNNNNN.csv`; see `abp_sim::recording`).
-//! - `abp-sim expert --episodes N [...]` only runs and scores the expert.
+//! - `abp-sim record --episodes N --out DIR [--task lift|push|stack] [--turntable-rps 0.1] [--seed S]
+//!   [--rate 30]` runs N scripted-expert episodes of the task and writes them in the recording format
+//!   `train/` reads (`meta.json` plus `episode_NNNNNN.csv`; see `abp_sim::recording`).
+//! - `abp-sim expert --episodes N [--task ...] [...]` only runs and scores the expert.
 //! - `abp-sim eval --server URL --episodes N [--turntable-rps 0.1] [--mode async|sync] [--merge ccr]
 //!   [--seed S] [--report FILE.json] [--plot FILE.png] [--record-dir DIR]` runs a served policy on the
 //!   task through the real client (see `abp_sim::eval`) and prints the success rate,
 //!   completion time, round trip, boundary jump, velocity ZCR and acceleration p95.
-//! - `abp-sim render --out DIR [--size N] [--seed S]` runs one scripted-expert episode on the dynamic
-//!   turntable and writes what the two fixed cameras see at its start, approach and lift as PNGs
-//!   (`DIR/{front,side}_{start,approach,lift}.png`) and all six in one grid, `DIR/views.png`.
+//! - `abp-sim render --out DIR [--task lift|push|stack] [--size N] [--seed S]` runs one
+//!   scripted-expert episode on the dynamic turntable and writes what the two fixed cameras see at its
+//!   start, approach and end as PNGs (`DIR/{front,side}_{start,approach,<task's end>}.png`, the end
+//!   named `lift`, `push` or `stack`) and all six in one grid, `DIR/views.png`.
+//!
+//! `eval` and `sweep` run the lift task only (the policy session is given the `block` extra alone).
 //!
 //! The episode commands show a progress bar and end with the success rate and completion times.
 
@@ -31,8 +34,9 @@ use abp_sim::latency::LatencyModel;
 use abp_sim::plot::{TickSeries, plot_trajectories};
 use abp_sim::recording::{RecordingError, RecordingMeta, RecordingWriter};
 use abp_sim::render::strip::tile_rgb;
-use abp_sim::render::{CameraView, Renderer, episode_views};
+use abp_sim::render::{CameraView, Renderer, episode_task_objects, episode_views};
 use abp_sim::scene::{DYNAMIC_TURNTABLE_RPS, SceneConfig};
+use abp_sim::task::Task;
 use anyhow::{Context, Result, anyhow, bail};
 use clap::{Args, Parser, Subcommand};
 use indicatif::{ProgressBar, ProgressStyle};
@@ -113,6 +117,9 @@ struct RenderArgs {
     /// Turntable speed in revolutions per second.
     #[arg(long, default_value_t = DYNAMIC_TURNTABLE_RPS)]
     turntable_rps: f64,
+    /// The task: lift, push or stack.
+    #[arg(long, default_value_t = Task::Lift)]
+    task: Task,
 }
 
 #[derive(Debug, Args)]
@@ -176,6 +183,10 @@ struct EvalArgs {
 
 #[derive(Debug, Args)]
 struct TaskArgs {
+    /// The task: lift (pick the block up), push (into the target zone) or stack (on the base
+    /// block). `eval` and `sweep` run lift only.
+    #[arg(long, default_value_t = Task::Lift)]
+    task: Task,
     /// Number of episodes.
     #[arg(long, default_value_t = 100)]
     episodes: usize,
@@ -234,7 +245,7 @@ fn recording_view(
 
 impl TaskArgs {
     fn config(&self) -> Result<EpisodeConfig> {
-        let mut config = EpisodeConfig::with_rps(self.turntable_rps);
+        let mut config = EpisodeConfig::with_task(self.task, self.turntable_rps);
         config.rate_hz = self.rate;
         config.timeout_s = self.timeout_s;
         config.validate().context("invalid task settings")?;
@@ -300,8 +311,8 @@ fn run_cli(cli: Cli) -> Result<()> {
             let config = task.config()?;
             let reports = run(&task, &config, |_| Ok(()))?;
             println!(
-                "expert on the turntable at {} rev/s, {} Hz",
-                task.turntable_rps, task.rate
+                "expert, task {}, on the turntable at {} rev/s, {} Hz",
+                task.task, task.turntable_rps, task.rate
             );
             println!("{}", Summary::of(&reports));
         }
@@ -342,8 +353,9 @@ fn run_cli(cli: Cli) -> Result<()> {
             let summary = Summary::of(&reports);
             let dir = writer.finish(summary.clone())?;
             println!(
-                "recorded {written} episodes to {} (turntable {} rev/s, {} Hz)",
+                "recorded {written} episodes to {} (task {}, turntable {} rev/s, {} Hz)",
                 dir.display(),
+                args.task.task,
                 args.task.turntable_rps,
                 args.task.rate
             );
@@ -356,7 +368,19 @@ fn run_cli(cli: Cli) -> Result<()> {
     Ok(())
 }
 
+/// Refuses a task other than lift for the policy commands (their session sends `block` only).
+fn lift_only(task: &TaskArgs, command: &str) -> Result<()> {
+    if task.task != Task::Lift {
+        bail!(
+            "{command} runs the lift task only (--task {} is for record, expert and render)",
+            task.task
+        );
+    }
+    Ok(())
+}
+
 fn sweep(args: &SweepArgs) -> Result<()> {
+    lift_only(&args.task, "sweep")?;
     args.task.config()?;
     let mut config = EvalConfig::new(&args.server, args.task.episodes, args.task.turntable_rps);
     config.seed = args.task.seed;
@@ -435,6 +459,7 @@ fn eval_csv_path(args: &EvalArgs, index: usize, seed: u64) -> Option<PathBuf> {
 
 fn eval(args: &EvalArgs) -> Result<()> {
     // Checks the task flags (rate, timeout, episodes) the same way record does.
+    lift_only(&args.task, "eval")?;
     args.task.config()?;
     if !(args.startup_timeout_s.is_finite() && args.startup_timeout_s > 0.0) {
         bail!("--startup-timeout-s must be a positive number of seconds");
@@ -571,20 +596,21 @@ fn eval(args: &EvalArgs) -> Result<()> {
 }
 
 /// The ticks `abp-sim render` draws: the first, the last tick of the descent (the open gripper
-/// around the block, just before it closes) and the last (the block lifted). An episode that never
-/// descends shows its middle tick as the approach.
-fn render_moments(phases: &[Phase]) -> [(&'static str, usize); 3] {
+/// around the block just before it closes; for push the closed fingers behind the block just before
+/// they push) and the last (the block lifted, pushed in or stacked), named after `task`. An episode
+/// that never gets there shows its middle tick as the approach.
+fn render_moments(task: Task, phases: &[Phase]) -> [(&'static str, usize); 3] {
     let last = phases.len().saturating_sub(1);
     let approach = phases
         .iter()
-        .position(|p| *p == Phase::Close)
+        .position(|p| matches!(p, Phase::Close | Phase::Push))
         .map(|k| k.saturating_sub(1))
         .unwrap_or(last / 2);
-    [("start", 0), ("approach", approach), ("lift", last)]
+    [("start", 0), ("approach", approach), (task.name(), last)]
 }
 
 fn render(args: &RenderArgs) -> Result<()> {
-    let config = EpisodeConfig::with_rps(args.turntable_rps);
+    let config = EpisodeConfig::with_task(args.task, args.turntable_rps);
     config.validate().context("invalid task settings")?;
     let views = [
         CameraView::front(args.size, args.size),
@@ -599,8 +625,9 @@ fn render(args: &RenderArgs) -> Result<()> {
         tracing::warn!(seed = args.seed, end = ?outcome.report.end, "expert episode failed");
     }
     let scene_views = episode_views(&config.scene, &outcome.steps);
+    let objects = episode_task_objects(&config.scene, &outcome.steps);
     let phases: Vec<Phase> = outcome.steps.iter().map(|s| s.phase).collect();
-    let moments = render_moments(&phases);
+    let moments = render_moments(args.task, &phases);
     std::fs::create_dir_all(&args.out)
         .with_context(|| format!("creating {}", args.out.display()))?;
     let mut renderer = Renderer::new(&config.scene, PiperKinematics::piper());
@@ -610,9 +637,10 @@ fn render(args: &RenderArgs) -> Result<()> {
             let scene = scene_views
                 .get(tick)
                 .ok_or_else(|| anyhow!("the episode has no tick {tick}"))?;
+            let task_objects = objects.get(tick).copied().unwrap_or_default();
             let mut rgb = Vec::new();
             renderer
-                .render(view, scene, &mut rgb)
+                .render_task(view, scene, &task_objects, &mut rgb)
                 .with_context(|| format!("rendering {} at {moment}", view.name))?;
             let path = args.out.join(format!("{}_{moment}.png", view.name));
             save_png(&path, &rgb, args.size, args.size)?;
@@ -643,11 +671,12 @@ fn render(args: &RenderArgs) -> Result<()> {
         times.join(", ")
     );
     println!(
-        "wrote {} views of {}x{} px to {} (rows: front, side; columns: start, approach, lift in {})",
+        "wrote {} views of {}x{} px to {} (rows: front, side; columns: start, approach, {} in {})",
         frames.len(),
         args.size,
         args.size,
         args.out.display(),
+        args.task,
         strip.display()
     );
     Ok(())
