@@ -251,3 +251,39 @@ def test_select_observations_keeps_only_the_named_cameras_and_extras(tmp_path: P
         eps.select_observations(None, ["velocity"])
     with pytest.raises(DatasetError, match=r"cameras \['wrist'\] are not in the recording"):
         eps.select_observations(["wrist"], None)
+
+
+def test_sim_reader_reads_every_extra_meta_lists(tmp_path: Path) -> None:
+    """A push recording as `abp-sim record --task push` writes it: `block` and `target` listed in meta.json,
+    their columns `extra.block.0..5` then `extra.target.0..5` (the stack task's `base` is written the same
+    way); the reader needs nothing task-specific."""
+    root = tmp_path / "push"
+    root.mkdir()
+    names = ["j1", "j2", "j3", "j4", "j5", "j6", "gripper"]
+    meta = {
+        "format": "abp-sim-episodes",
+        "version": 1,
+        "state_names": names,
+        "action_names": names,
+        "extras": [{"name": "block", "shape": [6]}, {"name": "target", "shape": [6]}],
+        "rate_hz": 30.0,
+        "task": {"name": "push"},
+    }
+    (root / "meta.json").write_text(json.dumps(meta))
+    header = ["time_s", *(f"state.{i}" for i in range(7)), *(f"action.{i}" for i in range(7))]
+    header += [*(f"extra.block.{i}" for i in range(6)), *(f"extra.target.{i}" for i in range(6))]
+    header += ["phase", "held", "success"]
+    rows = []
+    for k in range(4):
+        block = [0.3 + 0.01 * k, -0.02, -0.02, 0.01, 0.0, 0.0]
+        target = [0.25, 0.05 + 0.001 * k, -0.04, -0.03, 0.0, 0.0]
+        rows.append([k / 30, *[0.1 * k] * 7, *[0.2 * k] * 7, *block, *target, 6, 0, int(k == 3)])
+    lines = [",".join(header)] + [",".join(repr(float(v)) for v in r) for r in rows]
+    (root / "episode_000000.csv").write_text("\n".join(lines) + "\n")
+    eps = load_episodes(root)
+    assert eps.extras == {"block": (6,), "target": (6,)}
+    ep = eps.episodes[0]
+    np.testing.assert_array_equal(ep.extras["block"], np.array([r[15:21] for r in rows]))
+    np.testing.assert_array_equal(ep.extras["target"], np.array([r[21:27] for r in rows]))
+    np.testing.assert_array_equal(ep.state, np.array([r[1:8] for r in rows]))
+    assert list(eps.select_observations(None, ["target"]).extras) == ["target"]
