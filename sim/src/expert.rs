@@ -15,10 +15,10 @@
 //!
 //! The phases above are the lift task's. The scene's task ([`SceneConfig::task`]) picks the phases
 //! the expert runs; the IK, the limits and the tracking are shared:
-//! - [`push`]: approach a point behind the block with closed fingers, descend, **push** it into the
-//!   zone, hold;
-//! - [`stack`]: pick as in lift, then **carry** it above the base block, **place** it, **release**
-//!   it, hold.
+//! - `push` ([`PushExpertConfig`]): approach a point behind the block with closed fingers, descend,
+//!   **push** it into the zone, hold;
+//! - `stack` ([`StackExpertConfig`]): pick as in lift, then **carry** it above the base block,
+//!   **place** it, **release** it, hold.
 
 mod push;
 mod stack;

@@ -1,26 +1,37 @@
-//! The turntable simulator: the simulated Piper picking a block off a turntable, a scripted expert that
-//! solves the task, and recordings of its episodes for `train/`.
+//! The turntable simulator: the simulated Piper lifting, pushing or stacking a block on a turntable, a
+//! scripted expert per task that solves it, and recordings of its episodes for `train/`.
 //!
 //! The scene follows the paper's dynamic tasks: a 40 mm block on a turntable 27 cm in front of the arm,
 //! turning at one revolution per 10 s ([`scene::DYNAMIC_TURNTABLE_RPS`]), or standing still for the
-//! static tasks. Success is lifting the block 5 cm ([`scene::LIFT_SUCCESS_M`]) within 15 s
-//! ([`episode::EPISODE_TIMEOUT_S`]); the completion time is the scene time of the first tick at which
-//! it holds.
+//! static tasks. Three tasks ([`task::Task`]), each dynamic or static, each failing on a collision or
+//! after 15 s ([`episode::EPISODE_TIMEOUT_S`]):
+//! - **lift**: success is lifting the block 5 cm ([`scene::LIFT_SUCCESS_M`]);
+//! - **push**: push the block with the closed fingers into a target zone, a 3 cm disc fixed on the
+//!   platform ([`scene::push`]); success is the block's centre within the zone;
+//! - **stack**: place the block on a second block fixed on the platform ([`scene::stack`]); success is
+//!   the block released resting on it (centres within 1.5 cm).
+//!
+//! The completion time is the scene time of the first tick at which success holds. Measured expert
+//! success on seeds 0..99 (`abp-sim record --task T --episodes 100 --turntable-rps R --out DIR`):
+//! 100/100 for every task in both variants (README, "Tasks").
 //!
 //! Modules, one job each:
+//! - [`task`]: the [`task::Task`] enum (lift, push, stack), its names and its goal extra;
 //! - [`kinematics`]: Piper forward kinematics (modified DH) and damped-least-squares IK with the tool
 //!   pointing down;
 //! - [`scene`]: the block and turntable in closed form, grasp, release, collision and success, stepped
-//!   from the measured joints;
-//! - [`expert`]: the scripted expert (approach, descend, close, lift) within the joint, velocity and
-//!   acceleration limits of [`abp_robot::RobotProfile::piper`];
+//!   from the measured joints; the push task's zone and contact model and the stack task's base block
+//!   and landing rule in its submodules, the objects' random starts in [`scene::layout`];
+//! - [`expert`]: the scripted expert (approach, descend, close, lift; push; pick, carry, place,
+//!   release) within the joint, velocity and acceleration limits of
+//!   [`abp_robot::RobotProfile::piper`];
 //! - [`episode`]: one episode on the simulated arm ([`abp_robot::sim::SimArm`]) at a fixed rate,
 //!   and the summary over many;
 //! - [`recording`]: `meta.json` + `episode_*.csv` in the format `abp_train.data.load_sim_recordings`
 //!   reads; the `abp-sim` binary writes them;
 //! - [`robot`]: [`robot::TurntableRobot`], any arm driver with the scene stepped on each state read,
 //!   and its lock-free [`robot::SceneMonitor`], for running the task under the real control loop;
-//! - [`eval`]: a served policy on the task through the real client session, episode after episode,
+//! - [`eval`]: a served policy on the lift task through the real client session, episode after episode,
 //!   with the task figures (success rate, completion time) and the run figures (round trip, boundary
 //!   jump, ZCR, acceleration p95); `abp-sim eval` and `make demo` run it;
 //! - [`plot`]: a PNG of a run's joint trajectories with the chunk switches marked;
@@ -37,7 +48,9 @@
 //! the action is the commanded 6 joints and aperture; the block reaches the policy as the extra tensor
 //! `block` of shape `[6]` ([`scene::BLOCK_EXTRA_NAME`]): position x, y, z in metres then velocity in m/s,
 //! in the arm base frame. The velocity is there because a state history alone cannot tell the policy
-//! where a turning block is going (extras carry one time step, not a history).
+//! where a turning block is going (extras carry one time step, not a history). Push and stack add their
+//! goal in the same layout: `target` (the zone's centre) and `base` (the base block's centre), shape
+//! `[6]` ([`task::Task::goal_extra_name`], [`scene::TurntableScene::goal_extra`]).
 //!
 //! # Driving the scene from the control loop (policy evaluation)
 //! The scene needs nothing but the measured state and the loop's clock, so `abp-client` with a trained
