@@ -194,3 +194,21 @@ fn task_experts_refuse_bad_measurements_and_settings() {
         assert!(matches!(made, Err(ExpertError::Config(_))));
     }
 }
+
+#[test]
+fn task_experts_cope_with_a_slower_noisier_arm() {
+    // Not tuned to the default arm: half the tracking bandwidth, five times the measurement noise
+    // and no acceleration headroom still succeed on the dynamic tasks.
+    for task in [Task::Push, Task::Stack] {
+        let mut config = EpisodeConfig::with_task(task, DYNAMIC_TURNTABLE_RPS);
+        config.arm.natural_frequency_hz = 2.0;
+        config.arm.joint_noise_rad *= 5.0;
+        config.arm.gripper_noise *= 5.0;
+        config.arm.acceleration_headroom = 1.0;
+        for seed in 0..8 {
+            let o = run_expert_episode(&config, seed).unwrap();
+            assert!(o.report.success(), "{task} seed {seed}: {:?}", o.report);
+            check_limits(&o);
+        }
+    }
+}

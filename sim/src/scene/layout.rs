@@ -22,8 +22,9 @@ pub const TASK_REGION_SIDE_M: f64 = 0.20;
 pub const TASK_RADIUS_MAX_M: f64 = 0.09;
 /// Smallest distance between the block's and the second object's start centres, metres.
 pub const MIN_OBJECT_SEPARATION_M: f64 = 0.08;
-/// Draws tried before giving up on the rejection sampling (never reached with valid settings: a
-/// draw is accepted with probability above 0.3), after which a fixed layout is used.
+/// Draws of both objects tried before giving up on the rejection sampling, after which a fixed layout
+/// is used (never reached with the default settings: a draw is accepted with probability 0.2, so all
+/// 10,000 fail with probability 0.8^10000).
 const MAX_LAYOUT_DRAWS: usize = 10_000;
 
 /// Where an episode's objects start: polar coordinates about the turntable's centre at t = 0.
@@ -38,7 +39,8 @@ pub struct TaskLayout {
 
 impl TaskLayout {
     /// The layout of `config`'s task drawn from `seed` (see the module documentation). For lift it is
-    /// [`BlockStart::random`] with no goal.
+    /// [`BlockStart::random`] with no goal. Settings no draw can meet (a region of no size, say) give
+    /// a fixed layout (the block and the goal on opposite sides of the centre) rather than a loop.
     pub fn random(config: &SceneConfig, seed: u64) -> Self {
         if config.task == Task::Lift {
             return Self {
@@ -46,20 +48,24 @@ impl TaskLayout {
                 goal: None,
             };
         }
-        let mut rng = ChaCha8Rng::seed_from_u64(seed);
         let half = 0.5 * config.task_region_side_m;
         let r_max = config.task_radius_max_m;
-        let draw = |rng: &mut ChaCha8Rng| loop {
-            let x = rng.random_range(-half..=half);
-            let y = rng.random_range(-half..=half);
-            if x.hypot(y) <= r_max {
-                return [x, y];
-            }
-        };
+        if !(half.is_finite() && half > 0.0 && r_max.is_finite() && r_max > 0.0) {
+            return Self::fallback(config);
+        }
+        let mut rng = ChaCha8Rng::seed_from_u64(seed);
         for _ in 0..MAX_LAYOUT_DRAWS {
-            let block = draw(&mut rng);
-            let goal = draw(&mut rng);
-            if (block[0] - goal[0]).hypot(block[1] - goal[1]) >= config.min_separation_m {
+            let block = [
+                rng.random_range(-half..=half),
+                rng.random_range(-half..=half),
+            ];
+            let goal = [
+                rng.random_range(-half..=half),
+                rng.random_range(-half..=half),
+            ];
+            let on_platform = |p: [f64; 2]| p[0].hypot(p[1]) <= r_max;
+            let apart = (block[0] - goal[0]).hypot(block[1] - goal[1]) >= config.min_separation_m;
+            if on_platform(block) && on_platform(goal) && apart {
                 return Self {
                     block: polar(block),
                     goal: Some(polar(goal)),
@@ -143,5 +149,19 @@ mod tests {
         let l = TaskLayout::random(&tight, 3);
         assert_eq!(l, TaskLayout::fallback(&tight));
         assert_eq!(l.goal.unwrap().radius_m, TASK_RADIUS_MAX_M);
+        // Settings no draw can meet neither loop nor panic (the scene refuses them when built).
+        for (side, r_max) in [
+            (0.0, 0.09),
+            (f64::NAN, 0.09),
+            (-0.2, 0.09),
+            (0.2, 0.0),
+            (0.2, 1e-12),
+        ] {
+            let mut odd = SceneConfig::for_task(Task::Stack, 0.0);
+            odd.task_region_side_m = side;
+            odd.task_radius_max_m = r_max;
+            let l = TaskLayout::random(&odd, 1);
+            assert_eq!(l, TaskLayout::fallback(&odd), "side {side}, r_max {r_max}");
+        }
     }
 }
