@@ -26,9 +26,11 @@ use super::episode::{
     DEFAULT_RATE_HZ, EPISODE_TIMEOUT_S, EpisodeConfig, EpisodeEnd, EpisodeReport, Summary,
     derive_seed, episode_scene,
 };
+use super::extras::SceneExtras;
 use super::latency::LatencyModel;
 use super::robot::{SceneMonitor, TurntableRobot};
-use super::scene::{BLOCK_EXTRA_NAME, Outcome, SceneConfig, SceneError};
+use super::scene::{Outcome, SceneConfig, SceneError};
+use super::task::Task;
 use super::virtual_eval::{VirtualEpisode, run_virtual_episode};
 use abp_client::OpenedCamera;
 use abp_client::control::ExecutionMode;
@@ -111,6 +113,8 @@ pub struct EvalConfig {
     pub server: String,
     /// Episodes to run.
     pub episodes: usize,
+    /// The task (lift, push, stack).
+    pub task: Task,
     /// Turntable speed, rev/s (0.1 dynamic, 0 static).
     pub turntable_rps: f64,
     /// Seed of the first episode; episode i uses `seed + i` (the expert's block starts for those seeds).
@@ -150,6 +154,7 @@ impl EvalConfig {
         Self {
             server: server.to_owned(),
             episodes,
+            task: Task::Lift,
             turntable_rps,
             seed: 0,
             rate_hz: DEFAULT_RATE_HZ,
@@ -174,7 +179,7 @@ impl EvalConfig {
         if self.episodes == 0 {
             return Err(EvalError::Config("episodes must be at least 1".to_owned()));
         }
-        let mut config = EpisodeConfig::with_rps(self.turntable_rps);
+        let mut config = EpisodeConfig::with_task(self.task, self.turntable_rps);
         config.rate_hz = self.rate_hz;
         config.timeout_s = self.timeout_s;
         config
@@ -516,7 +521,7 @@ pub struct EvalReport {
 fn session_config(
     config: &EvalConfig,
     seed: u64,
-    block: Option<&[f32]>,
+    extras: Extras,
     csv: Option<PathBuf>,
     frames: Option<PathBuf>,
 ) -> SessionConfig {
@@ -527,12 +532,7 @@ fn session_config(
         merge: config.merge.clone(),
         // The loop ends by itself at the task timeout; success or a collision stops it earlier.
         duration: Some(Duration::from_secs_f64(config.timeout_s)),
-        extras: ExtrasSchedule::new(
-            block
-                .map(|b| Extras::from([(BLOCK_EXTRA_NAME.to_owned(), b.to_vec())]))
-                .unwrap_or_default(),
-            vec![],
-        ),
+        extras: ExtrasSchedule::new(extras, vec![]),
         record_csv: csv,
         record_frames: frames,
         execute_horizon: config.execute_horizon,
@@ -566,12 +566,11 @@ pub async fn run_episode(
     arm_config.seed = derive_seed(seed, EVAL_ARM_NOISE_SEED_STREAM);
     let arm = SimArm::piper(arm_config)?;
     let (robot, monitor) = TurntableRobot::new(arm, episode_scene(&task, seed)?);
-    let start_block = monitor.latest().block;
-    // What the model sees decides what the episode gives it: the privileged `block` extra, the
-    // rendered cameras, or both.
+    // What the model sees decides what the episode gives it: the privileged scene extras (`block`,
+    // the task's goal), the rendered cameras, or both.
     let servers = Arc::new(ServerPool::plaintext(&config.server).map_err(ClientError::from)?);
     let (spec, _) = fetch_spec_with_retry(&servers, config.startup_timeout).await?;
-    let takes_block = spec.extras.iter().any(|e| e.name == BLOCK_EXTRA_NAME);
+    let scene_extras = SceneExtras::for_model(&spec, config.task);
     let cameras = sim_cameras(
         &spec,
         &monitor,
@@ -582,7 +581,7 @@ pub async fn run_episode(
     let session_config = session_config(
         config,
         seed,
-        takes_block.then_some(&start_block[..]),
+        scene_extras.values(&monitor.latest()),
         csv.clone(),
         frames,
     );
@@ -595,7 +594,7 @@ pub async fn run_episode(
                 monitor: monitor.clone(),
                 cameras,
                 camera_fps: config.camera_fps,
-                takes_block,
+                scene_extras,
                 max_ticks: (task.timeout_s * task.rate_hz).round() as u64,
                 network_seed: derive_seed(seed, EVAL_NETWORK_SEED_STREAM),
                 request_interval: config.request_interval.unwrap_or(Duration::ZERO),
@@ -621,9 +620,7 @@ pub async fn run_episode(
             session.stop();
             break;
         }
-        if takes_block {
-            session.set_extra(BLOCK_EXTRA_NAME, scene.block.to_vec())?;
-        }
+        scene_extras.refresh(&scene, |name, values| session.set_extra(name, values))?;
     }
     let run = session.finish().await?;
     Ok(episode_of(seed, &monitor, csv, run))

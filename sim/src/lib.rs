@@ -31,9 +31,12 @@
 //!   reads; the `abp-sim` binary writes them;
 //! - [`robot`]: [`robot::TurntableRobot`], any arm driver with the scene stepped on each state read,
 //!   and its lock-free [`robot::SceneMonitor`], for running the task under the real control loop;
-//! - [`eval`]: a served policy on the lift task through the real client session, episode after episode,
-//!   with the task figures (success rate, completion time) and the run figures (round trip, boundary
-//!   jump, ZCR, acceleration p95); `abp-sim eval` and `make demo` run it;
+//! - [`eval`]: a served policy on a task through the real client session, episode after episode, in
+//!   real or virtual time ([`virtual_eval`], [`latency`]), with the task figures (success rate and its
+//!   interval, [`confidence`], completion time) and the run figures (round trip, boundary jump, ZCR,
+//!   acceleration p95); `abp-sim eval` and `make demo` run it, [`sweep`] against round trips;
+//! - [`extras`]: the scene extras a served policy takes (`block`, `target`, `base`), refreshed per tick;
+//! - [`paper`]: `abp-sim paper` (`make paper`), the paper's closed-loop tables and figures;
 //! - [`plot`]: a PNG of a run's joint trajectories with the chunk switches marked;
 //! - [`render`]: a deterministic software renderer of the scene (table, turntable, block, arm and
 //!   gripper) as the task's two fixed third-person cameras see it, RGB8 on the CPU; `abp-sim render`
@@ -78,6 +81,7 @@ pub mod confidence;
 pub mod episode;
 pub mod eval;
 pub mod expert;
+pub mod extras;
 pub mod frame_strip;
 pub mod frames;
 pub mod kinematics;

@@ -13,7 +13,8 @@
 //!   start, approach and end as PNGs (`DIR/{front,side}_{start,approach,<task's end>}.png`, the end
 //!   named `lift`, `push` or `stack`) and all six in one grid, `DIR/views.png`.
 //!
-//! `eval` and `sweep` run the lift task only (the policy session is given the `block` extra alone).
+//! `eval` and `sweep` give the policy the task's scene extras its spec names (`block`, and `target` or
+//! `base`; `abp_sim::extras`).
 //!
 //! - `abp-sim paper --server abpolicy=URL --server abpolicy-p0=URL --server raw-action=URL [--out DIR]
 //!   [--compare docs/paper-results.json]` runs every closed-loop table and figure of the paper in
@@ -375,21 +376,10 @@ fn run_cli(cli: Cli) -> Result<()> {
     Ok(())
 }
 
-/// Refuses a task other than lift for the policy commands (their session sends `block` only).
-fn lift_only(task: &TaskArgs, command: &str) -> Result<()> {
-    if task.task != Task::Lift {
-        bail!(
-            "{command} runs the lift task only (--task {} is for record, expert and render)",
-            task.task
-        );
-    }
-    Ok(())
-}
-
 fn sweep(args: &SweepArgs) -> Result<()> {
-    lift_only(&args.task, "sweep")?;
     args.task.config()?;
     let mut config = EvalConfig::new(&args.server, args.task.episodes, args.task.turntable_rps);
+    config.task = args.task.task;
     config.seed = args.task.seed;
     config.rate_hz = args.task.rate;
     config.timeout_s = args.task.timeout_s;
@@ -466,7 +456,6 @@ fn eval_csv_path(args: &EvalArgs, index: usize, seed: u64) -> Option<PathBuf> {
 
 fn eval(args: &EvalArgs) -> Result<()> {
     // Checks the task flags (rate, timeout, episodes) the same way record does.
-    lift_only(&args.task, "eval")?;
     args.task.config()?;
     if !(args.startup_timeout_s.is_finite() && args.startup_timeout_s > 0.0) {
         bail!("--startup-timeout-s must be a positive number of seconds");
@@ -474,6 +463,7 @@ fn eval(args: &EvalArgs) -> Result<()> {
     let config = EvalConfig {
         server: args.server.clone(),
         episodes: args.task.episodes,
+        task: args.task.task,
         turntable_rps: args.task.turntable_rps,
         seed: args.task.seed,
         rate_hz: args.task.rate,

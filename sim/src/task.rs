@@ -22,7 +22,19 @@ pub const BASE_EXTRA_NAME: &str = "base";
 pub const GOAL_EXTRA_DIM: usize = 6;
 
 /// One of the simulator's tasks. Parsed from and displayed as `lift`, `push`, `stack`.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Default, serde::Serialize)]
+#[derive(
+    Debug,
+    Clone,
+    Copy,
+    PartialEq,
+    Eq,
+    Hash,
+    PartialOrd,
+    Ord,
+    Default,
+    serde::Serialize,
+    serde::Deserialize,
+)]
 #[serde(rename_all = "snake_case")]
 pub enum Task {
     /// Pick the block up and raise it (the original task).

@@ -26,9 +26,10 @@ use abp_proto::v1::policy_service_client::PolicyServiceClient;
 use abp_robot::Robot;
 
 use super::eval::EvalError;
+use super::extras::SceneExtras;
 use super::latency::LatencyModel;
 use super::robot::SceneMonitor;
-use super::scene::{BLOCK_EXTRA_NAME, Outcome};
+use super::scene::Outcome;
 
 /// The parts of one virtual-time episode.
 pub(crate) struct VirtualEpisode {
@@ -44,8 +45,8 @@ pub(crate) struct VirtualEpisode {
     pub cameras: Vec<OpenedCamera>,
     /// Camera rate, frames per second.
     pub camera_fps: f64,
-    /// Whether the model takes the `block` extra.
-    pub takes_block: bool,
+    /// The scene extras the model takes.
+    pub scene_extras: SceneExtras,
     /// Ticks before the timeout.
     pub max_ticks: u64,
     /// Seed of the network's draws.
@@ -70,7 +71,7 @@ pub(crate) async fn run_virtual_episode(
         monitor,
         cameras,
         camera_fps,
-        takes_block,
+        scene_extras,
         max_ticks,
         network_seed,
         request_interval,
@@ -113,9 +114,7 @@ pub(crate) async fn run_virtual_episode(
         if scene.outcome != Outcome::Running {
             break;
         }
-        if takes_block {
-            session.set_extra(BLOCK_EXTRA_NAME, scene.block.to_vec())?;
-        }
+        scene_extras.refresh(&scene, |name, values| session.set_extra(name, values))?;
         if in_flight.is_none()
             && t >= quiet_until
             && t >= next_request
