@@ -13,10 +13,11 @@ use anyhow::{Context, Result, bail};
 use indicatif::{ProgressBar, ProgressStyle};
 
 use super::drift::compare;
-use super::plan::{DEFAULT_SEED, Group, PlanSettings, Policy, plan, policies_of};
+use super::plan::{DEFAULT_SEED, Group, PlanSettings, packages_of, plan};
 use super::report::write_report;
 use super::run::{PaperResults, run_cells};
 use super::write_figures;
+use crate::task::Task;
 
 /// The folder of the figures beside `report.md` (and beside `docs/paper-results.md`).
 pub const FIGURES_DIR: &str = "paper-figures";
@@ -28,10 +29,11 @@ pub const REPORT_MD: &str = "report.md";
 /// Settings of `abp-sim paper`.
 #[derive(Debug, clap::Args)]
 pub struct PaperArgs {
-    /// The server of each policy the plan needs, NAME=URL (names: abpolicy, abpolicy-p0,
-    /// raw-action); repeat the flag.
+    /// The server of each model package the plan needs, PACKAGE=URL, the package named by its folder
+    /// under models/ (turntable, turntable-p0, turntable-raw, push, push-raw, stack, stack-raw);
+    /// repeat the flag.
     #[arg(long = "server", value_parser = parse_server, required = true)]
-    servers: Vec<(Policy, String)>,
+    servers: Vec<(String, String)>,
     /// Output folder: report.md, results.json, paper-figures/, ticks/.
     #[arg(long, default_value = "out/paper")]
     out: PathBuf,
@@ -39,7 +41,7 @@ pub struct PaperArgs {
     #[arg(long, default_value_t = 100)]
     episodes: usize,
     /// Episodes of each figure point.
-    #[arg(long, default_value_t = 40)]
+    #[arg(long, default_value_t = 100)]
     figure_episodes: usize,
     /// First seed of every cell.
     #[arg(long, default_value_t = DEFAULT_SEED)]
@@ -47,6 +49,9 @@ pub struct PaperArgs {
     /// Only these groups, comma-separated (table1, table4, fusion, latency, inference-rate).
     #[arg(long, value_delimiter = ',')]
     only: Vec<Group>,
+    /// The tasks of Table 1, comma-separated (lift, push, stack).
+    #[arg(long, value_delimiter = ',', default_values_t = Task::ALL)]
+    tasks: Vec<Task>,
     /// Cells run at once.
     #[arg(long, default_value_t = 2)]
     jobs: usize,
@@ -56,15 +61,20 @@ pub struct PaperArgs {
     compare: Option<PathBuf>,
 }
 
-/// `NAME=URL`.
-fn parse_server(text: &str) -> Result<(Policy, String), String> {
+/// `PACKAGE=URL`.
+fn parse_server(text: &str) -> Result<(String, String), String> {
     let (name, url) = text
         .split_once('=')
-        .ok_or_else(|| format!("`{text}` is not NAME=URL"))?;
+        .ok_or_else(|| format!("`{text}` is not PACKAGE=URL"))?;
+    if name.is_empty() || name.contains('/') {
+        return Err(format!(
+            "`{text}`: the package is its folder name under models/"
+        ));
+    }
     if url.is_empty() {
         return Err(format!("`{text}` has no URL"));
     }
-    Ok((name.parse()?, url.to_owned()))
+    Ok((name.to_owned(), url.to_owned()))
 }
 
 /// Runs the command.
@@ -81,6 +91,7 @@ pub fn run(args: &PaperArgs) -> Result<()> {
         } else {
             args.only.clone()
         },
+        tasks: args.tasks.clone(),
     };
     if settings.table_episodes == 0 || settings.figure_episodes == 0 {
         bail!("--episodes and --figure-episodes must be at least 1");
@@ -95,13 +106,10 @@ pub fn run(args: &PaperArgs) -> Result<()> {
         })
         .transpose()?;
     let cells = plan(&settings);
-    let servers: BTreeMap<Policy, String> = args.servers.iter().cloned().collect();
-    for policy in policies_of(&cells) {
-        if !servers.contains_key(&policy) {
-            bail!(
-                "the plan needs a server for `{policy}` ({}): add --server {policy}=URL",
-                policy.package()
-            );
+    let servers: BTreeMap<String, String> = args.servers.iter().cloned().collect();
+    for package in packages_of(&cells) {
+        if !servers.contains_key(&package) {
+            bail!("the plan needs a server for models/{package}: add --server {package}=URL");
         }
     }
     let figures_dir = args.out.join(FIGURES_DIR);
@@ -139,16 +147,19 @@ pub fn run(args: &PaperArgs) -> Result<()> {
             args.jobs,
             move |_| episode_bar.inc(1),
             |c| {
-                cell_bar.println(format!(
-                    "  {}: {}/{} ({:.0}-{:.0} %), {:.0} s simulated in {:.0} s",
-                    c.id,
-                    c.summary.successes,
-                    c.summary.episodes,
-                    100.0 * c.summary.success_ci95.0,
-                    100.0 * c.summary.success_ci95.1,
-                    c.simulated_s,
-                    c.wall_s
-                ));
+                // Printed above the bar on a terminal, as plain lines in a log.
+                cell_bar.suspend(|| {
+                    println!(
+                        "  {}: {}/{} ({:.0}-{:.0} %), {:.0} s simulated in {:.0} s",
+                        c.id,
+                        c.summary.successes,
+                        c.summary.episodes,
+                        100.0 * c.summary.success_ci95.0,
+                        100.0 * c.summary.success_ci95.1,
+                        c.simulated_s,
+                        c.wall_s
+                    )
+                });
                 cell_bar.set_message(c.id.clone());
             },
         ))
@@ -200,7 +211,7 @@ pub fn run(args: &PaperArgs) -> Result<()> {
         if moved > 0 {
             bail!(
                 "{moved} cells moved outside the committed 95 % interval ({}); if the change is meant, \
-                 commit the new results (scripts/paper.sh --update-docs)",
+                 rerun without the check to replace them (COMPARE=0 make paper)",
                 args.compare
                     .as_ref()
                     .map_or(String::new(), |p| p.display().to_string())
@@ -215,17 +226,21 @@ mod tests {
     use super::*;
 
     #[test]
-    fn servers_parse_as_name_equals_url() {
+    fn servers_parse_as_package_equals_url() {
         assert_eq!(
-            parse_server("raw-action=http://127.0.0.1:5").unwrap(),
-            (Policy::RawAction, "http://127.0.0.1:5".to_owned())
+            parse_server("push-raw=http://127.0.0.1:5").unwrap(),
+            ("push-raw".to_owned(), "http://127.0.0.1:5".to_owned())
         );
-        assert!(parse_server("abpolicy").unwrap_err().contains("NAME=URL"));
-        assert!(parse_server("abpolicy=").unwrap_err().contains("no URL"));
         assert!(
-            parse_server("dp=http://x")
+            parse_server("turntable")
                 .unwrap_err()
-                .contains("unknown policy")
+                .contains("PACKAGE=URL")
+        );
+        assert!(parse_server("turntable=").unwrap_err().contains("no URL"));
+        assert!(
+            parse_server("models/push=http://x")
+                .unwrap_err()
+                .contains("folder name")
         );
     }
 }

@@ -7,7 +7,7 @@
 //!   and the results (`results.json`);
 //! - [`boundary`]: acceleration around chunk boundaries from recorded ticks (Figure 3);
 //! - [`figures`]: the PNGs;
-//! - [`report`]: `report.md`;
+//! - [`report`]: the Markdown report (`report.md`);
 //! - [`drift`]: the check against the committed results (`docs/paper-results.json`);
 //! - [`command`]: the `abp-sim paper` command that runs it all.
 

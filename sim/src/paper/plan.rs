@@ -2,17 +2,16 @@
 //! (a policy, a task variant, an execution and a merge mode, a simulated network, seeds).
 //!
 //! The settings of each group, and why:
-//! - **Table 1** (and Table 3, computed from the same episodes): every policy way of the paper's Table 1
-//!   on the dynamic and the static turntable, round trip 15 ms (the loopback median of the real-time
+//! - **Table 1** (and Table 3, computed from the same episodes): the three ways of the paper's Table 1
+//!   on each task (lift, push, stack), dynamic and static turntable, round trip 15 ms (the loopback median of the real-time
 //!   runs), so the result is about how chunks are executed, not about the network.
-//! - **Table 4**, **Figure 3** and **Figure 4**: async on the dynamic turntable with a 150 ms round trip,
+//! - **Table 4**, **Figure 3** and **Figure 4** (the lift task): async on the dynamic turntable with a 150 ms round trip,
 //!   so that a chunk runs about 4.5 ticks before the next one takes over: the boundaries lie apart and the
 //!   history a new chunk must continue is several ticks long. At 15 ms every tick is a boundary.
-//! - **Latency** and **inference rate** (beyond the paper): the ABPolicy package, async and sync, on the
+//! - **Latency** and **inference rate** (beyond the paper): the lift ABPolicy, async and sync, on the
 //!   dynamic turntable, against a fixed round trip 0..600 ms, and against the most chunks per second the
 //!   policy answers (round trip 15 ms).
 
-use std::collections::BTreeMap;
 use std::fmt;
 use std::str::FromStr;
 
@@ -22,6 +21,7 @@ use abp_client::merge::{MergeMode, MergeSettings};
 use serde::{Deserialize, Serialize};
 
 use crate::scene::DYNAMIC_TURNTABLE_RPS;
+use crate::task::Task;
 
 /// Round trip of Table 1, ms (the loopback median of the real-time runs in the README).
 pub const TABLE1_ROUND_TRIP_MS: f64 = 15.0;
@@ -66,13 +66,20 @@ impl Policy {
         }
     }
 
-    /// The committed model package, relative to the repository root.
-    pub fn package(self) -> &'static str {
-        match self {
-            Self::Abpolicy => "models/turntable",
-            Self::AbpolicyP0 => "models/turntable-p0",
-            Self::RawAction => "models/turntable-raw",
-        }
+    /// The committed model package of this policy for `task`, its folder under `models/`:
+    /// `turntable` (the lift task keeps the demo's name), `push`, `stack`, with `-p0` or `-raw` after.
+    pub fn package(self, task: Task) -> String {
+        let stem = match task {
+            Task::Lift => "turntable",
+            Task::Push => "push",
+            Task::Stack => "stack",
+        };
+        let suffix = match self {
+            Self::Abpolicy => "",
+            Self::AbpolicyP0 => "-p0",
+            Self::RawAction => "-raw",
+        };
+        format!("{stem}{suffix}")
     }
 }
 
@@ -155,6 +162,8 @@ pub struct Cell {
     pub id: String,
     /// Its table or figure.
     pub group: Group,
+    /// The task.
+    pub task: Task,
     /// The policy.
     pub policy: Policy,
     /// Turntable speed, rev/s.
@@ -185,6 +194,11 @@ impl Cell {
         }
     }
 
+    /// The model package it evaluates (its folder under `models/`, the key of its server).
+    pub fn package(&self) -> String {
+        self.policy.package(self.task)
+    }
+
     /// The fusion window, for a fusion cell.
     pub fn fusion_window_steps(&self) -> Option<f64> {
         match &self.merge {
@@ -205,15 +219,18 @@ pub struct PlanSettings {
     pub seed: u64,
     /// The groups to run (all by default).
     pub groups: Vec<Group>,
+    /// The tasks of Table 1 (all by default; the other groups run the lift task).
+    pub tasks: Vec<Task>,
 }
 
 impl Default for PlanSettings {
     fn default() -> Self {
         Self {
             table_episodes: 100,
-            figure_episodes: 40,
+            figure_episodes: 100,
             seed: DEFAULT_SEED,
             groups: Group::ALL.to_vec(),
+            tasks: Task::ALL.to_vec(),
         }
     }
 }
@@ -231,6 +248,7 @@ pub fn plan(settings: &PlanSettings) -> Vec<Cell> {
     let raw = MergeSettings::defaults_for(MergeMode::Raw);
     let mut cells = Vec::new();
     let mut add = |group: Group,
+                   task: Task,
                    policy: Policy,
                    rps: f64,
                    mode: ExecutionMode,
@@ -244,7 +262,7 @@ pub fn plan(settings: &PlanSettings) -> Vec<Cell> {
         };
         let variant = if rps == 0.0 { "static" } else { "dynamic" };
         let mut id = format!(
-            "{}/{variant}/{policy}/{}/{}",
+            "{}/{task}/{variant}/{policy}/{}/{}",
             group.name(),
             mode.as_str(),
             merge_name(&merge)
@@ -259,6 +277,7 @@ pub fn plan(settings: &PlanSettings) -> Vec<Cell> {
         cells.push(Cell {
             id,
             group,
+            task,
             policy,
             turntable_rps: rps,
             mode,
@@ -273,7 +292,11 @@ pub fn plan(settings: &PlanSettings) -> Vec<Cell> {
     for &group in &settings.groups {
         match group {
             Group::Table1 => {
-                for rps in [DYNAMIC_TURNTABLE_RPS, 0.0] {
+                for (&task, rps) in settings
+                    .tasks
+                    .iter()
+                    .flat_map(|t| [(t, DYNAMIC_TURNTABLE_RPS), (t, 0.0)])
+                {
                     for (policy, mode, merge) in [
                         (Policy::RawAction, ExecutionMode::Sync, &raw),
                         (Policy::Abpolicy, ExecutionMode::Sync, &ccr),
@@ -281,6 +304,7 @@ pub fn plan(settings: &PlanSettings) -> Vec<Cell> {
                     ] {
                         add(
                             group,
+                            task,
                             policy,
                             rps,
                             mode,
@@ -297,6 +321,7 @@ pub fn plan(settings: &PlanSettings) -> Vec<Cell> {
                     for merge in [&raw, &ccr] {
                         add(
                             group,
+                            Task::Lift,
                             policy,
                             DYNAMIC_TURNTABLE_RPS,
                             ExecutionMode::Async,
@@ -312,6 +337,7 @@ pub fn plan(settings: &PlanSettings) -> Vec<Cell> {
                 for window_steps in FUSION_WINDOWS_STEPS {
                     add(
                         group,
+                        Task::Lift,
                         Policy::Abpolicy,
                         DYNAMIC_TURNTABLE_RPS,
                         ExecutionMode::Async,
@@ -323,6 +349,7 @@ pub fn plan(settings: &PlanSettings) -> Vec<Cell> {
                 }
                 add(
                     group,
+                    Task::Lift,
                     Policy::Abpolicy,
                     DYNAMIC_TURNTABLE_RPS,
                     ExecutionMode::Async,
@@ -337,6 +364,7 @@ pub fn plan(settings: &PlanSettings) -> Vec<Cell> {
                     for ms in LATENCY_SWEEP_MS {
                         add(
                             group,
+                            Task::Lift,
                             Policy::Abpolicy,
                             DYNAMIC_TURNTABLE_RPS,
                             mode,
@@ -353,6 +381,7 @@ pub fn plan(settings: &PlanSettings) -> Vec<Cell> {
                     for hz in INFERENCE_RATES_HZ {
                         add(
                             group,
+                            Task::Lift,
                             Policy::Abpolicy,
                             DYNAMIC_TURNTABLE_RPS,
                             mode,
@@ -369,13 +398,12 @@ pub fn plan(settings: &PlanSettings) -> Vec<Cell> {
     cells
 }
 
-/// The policies `cells` need, each once.
-pub fn policies_of(cells: &[Cell]) -> Vec<Policy> {
-    let mut seen: BTreeMap<Policy, ()> = BTreeMap::new();
-    for c in cells {
-        seen.insert(c.policy, ());
-    }
-    seen.into_keys().collect()
+/// The model packages `cells` need, each once, in name order.
+pub fn packages_of(cells: &[Cell]) -> Vec<String> {
+    let mut names: Vec<String> = cells.iter().map(Cell::package).collect();
+    names.sort_unstable();
+    names.dedup();
+    names
 }
 
 #[cfg(test)]
@@ -385,29 +413,37 @@ mod tests {
     #[test]
     fn the_full_plan_has_every_cell_once() {
         let cells = plan(&PlanSettings::default());
-        // Table 1: 2 variants x 3 ways; Table 4: 2 policies x 2 merges; fusion: 4 windows + CCR;
+        // Table 1: 3 tasks x 2 variants x 3 ways; Table 4: 2 policies x 2 merges; fusion: 4 windows + CCR;
         // latency and inference rate: 2 modes x 7 points each.
-        assert_eq!(cells.len(), 6 + 4 + 5 + 14 + 14);
+        assert_eq!(cells.len(), 18 + 4 + 5 + 14 + 14);
         let mut ids: Vec<&str> = cells.iter().map(|c| c.id.as_str()).collect();
         ids.sort_unstable();
         ids.dedup();
         assert_eq!(ids.len(), cells.len(), "ids are unique");
-        assert!(ids.contains(&"table1/static/raw-action/sync/raw"));
-        assert!(ids.contains(&"table4/dynamic/abpolicy-p0/async/ccr"));
-        assert!(ids.contains(&"fusion/dynamic/abpolicy/async/fusion16"));
-        assert!(ids.contains(&"latency/dynamic/abpolicy/sync/600ms"));
-        assert!(ids.contains(&"inference-rate/dynamic/abpolicy/async/1hz"));
+        assert!(ids.contains(&"table1/stack/static/raw-action/sync/raw"));
+        assert!(ids.contains(&"table4/lift/dynamic/abpolicy-p0/async/ccr"));
+        assert!(ids.contains(&"fusion/lift/dynamic/abpolicy/async/fusion16"));
+        assert!(ids.contains(&"latency/lift/dynamic/abpolicy/sync/ccr/600ms"));
+        assert!(ids.contains(&"inference-rate/lift/dynamic/abpolicy/async/ccr/1hz"));
         let episodes = |g: Group| cells.iter().find(|c| c.group == g).unwrap().episodes;
         assert_eq!(episodes(Group::Table1), 100);
-        assert_eq!(episodes(Group::Latency), 40);
+        assert_eq!(episodes(Group::Latency), 100);
         assert!(cells.iter().all(|c| c.seed == DEFAULT_SEED));
         assert_eq!(
             cells.iter().map(|c| c.recorded_episodes).sum::<usize>(),
             4 * RECORDED_EPISODES
         );
         assert_eq!(
-            policies_of(&cells),
-            [Policy::Abpolicy, Policy::AbpolicyP0, Policy::RawAction]
+            packages_of(&cells),
+            [
+                "push",
+                "push-raw",
+                "stack",
+                "stack-raw",
+                "turntable",
+                "turntable-p0",
+                "turntable-raw"
+            ]
         );
     }
 
@@ -444,6 +480,8 @@ mod tests {
             assert_eq!(g.name().parse::<Group>(), Ok(g));
         }
         assert!("dp".parse::<Policy>().unwrap_err().contains("raw-action"));
+        assert_eq!(Policy::AbpolicyP0.package(Task::Lift), "turntable-p0");
+        assert_eq!(Policy::RawAction.package(Task::Stack), "stack-raw");
         assert!("table2".parse::<Group>().unwrap_err().contains("table4"));
     }
 }

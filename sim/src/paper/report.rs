@@ -18,6 +18,7 @@ use super::plan::{
 };
 use super::run::{CellResult, PaperResults};
 use crate::episode::DEFAULT_RATE_HZ;
+use crate::task::Task;
 
 /// File names of the figures, in the figure folder.
 pub const FIGURE3_PNG: &str = "fig3_boundary_acceleration.png";
@@ -136,8 +137,10 @@ pub fn write_report(results: &PaperResults, figures: &str, drift: Option<&Drift>
          model package (sim/README.md, \"Real time or virtual time\"). Same settings, same numbers: the run \
          is deterministic. {} episodes per table cell, {} per figure point, seeds from {} (block starts the \
          training data never used). The interval after each success count is its 95 % Wilson interval. \
-         Task: pick the block off the turntable (lift 5 cm within 15 s); dynamic = 0.1 rev/s, static = \
-         still. This run took {:.0} s of wall time.\n",
+         Tasks (15 s each): *lift* the block 5 cm off the turntable, *push* it into a 3 cm target zone on \
+         the platform, *stack* it on a second block; dynamic = 0.1 rev/s, static = still, the objects drawn \
+         in the paper's 20 x 20 cm region (lift: on its 3-8 cm ring of the turntable). Table 4 and the \
+         figures run the lift task. This run took {:.0} s of wall time.\n",
         r.table_episodes,
         r.figure_episodes,
         r.cells.first().map_or(0, |c| c.seed),
@@ -147,9 +150,9 @@ pub fn write_report(results: &PaperResults, figures: &str, drift: Option<&Drift>
         out,
         "The policies (each package's README has its training command and time):\n\n\
          | policy | package | chunk | trained on |\n|---|---|---|---|\n\
-         | ABPolicy | `models/turntable` | cubic B-spline, 8 control points, P = 8 history + H = 32 steps (BiAP) | 400 expert episodes, state + block pose |\n\
+         | ABPolicy | `models/turntable`, `models/push`, `models/stack` | cubic B-spline, 8 control points, P = 8 history + H = 32 steps (BiAP) | 400 expert episodes of the task (200 dynamic, 200 static), joint state + the objects' poses |\n\
          | ABPolicy P = 0 | `models/turntable-p0` | the same, no history in the targets (P = 0, H = 32) | the same episodes, config, seed |\n\
-         | DP-style raw actions | `models/turntable-raw` | 40 raw actions (a degree-1 spline with one point per step), P = 8 + H = 32 | the same episodes, config, seed |\n\n\
+         | DP-style raw actions | `models/turntable-raw`, `models/push-raw`, `models/stack-raw` | 40 raw actions (a degree-1 spline with one point per step), P = 8 + H = 32 | the same episodes, config, seed |\n\n\
          All three share the encoder, the flow-matching DiT, the data and the schedule; they differ only in the \
          chunk's representation. The raw-action policy runs its chunks as they come (`--merge raw`): no \
          refitting.\n"
@@ -161,12 +164,13 @@ pub fn write_report(results: &PaperResults, figures: &str, drift: Option<&Drift>
         "## Table 1: success and completion time\n\nRound trip {TABLE1_ROUND_TRIP_MS} ms (the loopback \
          median of the real-time runs). Sync executes 16 steps (half the horizon) and then waits for the next \
          chunk; async keeps moving and switches to each chunk when it arrives.\n\n\
-         | turntable | method | success | completion time mean / p95 | chunk switches | sync waits (ticks) |\n|---|---|---|---|---|---|"
+         | task | turntable | method | success | completion time mean / p95 | chunk switches | sync waits (ticks) |\n|---|---|---|---|---|---|---|"
     );
     for c in cells(Group::Table1) {
         let _ = writeln!(
             out,
-            "| {} | {} | {} | {} / {} | {} | {} |",
+            "| {} | {} | {} | {} | {} / {} | {} | {} |",
+            c.task,
             c.variant,
             method_name(c),
             success(c),
@@ -176,48 +180,54 @@ pub fn write_report(results: &PaperResults, figures: &str, drift: Option<&Drift>
             c.summary.sync_wait_ticks
         );
     }
-    let t1 = |variant: &str, policy: &str, mode: &str, merge: &str| {
-        find(&format!("table1/{variant}/{policy}/{mode}/{merge}"))
+    let mut tasks: Vec<Task> = cells(Group::Table1).map(|c| c.task).collect();
+    tasks.dedup();
+    let t1 = |task: Task, variant: &str, policy: &str, mode: &str, merge: &str| {
+        find(&format!("table1/{task}/{variant}/{policy}/{mode}/{merge}"))
     };
     let mut claims = String::new();
-    if let (Some(a), Some(s)) = (
-        t1("dynamic", "abpolicy", "async", "ccr"),
-        t1("dynamic", "abpolicy", "sync", "ccr"),
-    ) {
-        let _ = writeln!(
-            claims,
-            "- *Async beats sync on the moving table* (the paper's main claim): {} vs {}: {}.",
-            success(a),
-            success(s),
-            verdict_more_success(a, s)
-        );
-    }
-    if let (Some(a), Some(d)) = (
-        t1("dynamic", "abpolicy", "sync", "ccr"),
-        t1("dynamic", "raw-action", "sync", "raw"),
-    ) {
-        let _ = writeln!(
-            claims,
-            "- *ABPolicy beats the DP-style baseline, both sync* (dynamic): {} vs {}: {}.",
-            success(a),
-            success(d),
-            verdict_more_success(a, d)
-        );
-    }
-    if let (Some(a), Some(s)) = (
-        t1("static", "abpolicy", "async", "ccr"),
-        t1("static", "abpolicy", "sync", "ccr"),
-    ) {
-        let _ = writeln!(
-            claims,
-            "- *Async finishes the static task sooner*: completion time {} async vs {} sync: {}.",
-            secs(a.summary.completion_time_mean_s),
-            secs(s.summary.completion_time_mean_s),
-            verdict_lower(
-                a.summary.completion_time_mean_s.unwrap_or(f64::NAN),
-                s.summary.completion_time_mean_s.unwrap_or(f64::NAN)
-            )
-        );
+    for &task in &tasks {
+        if let (Some(a), Some(s)) = (
+            t1(task, "dynamic", "abpolicy", "async", "ccr"),
+            t1(task, "dynamic", "abpolicy", "sync", "ccr"),
+        ) {
+            let _ = writeln!(
+                claims,
+                "- {task}: *async beats sync on the moving table* (the paper's main claim): {} vs {}: {}.",
+                success(a),
+                success(s),
+                verdict_more_success(a, s)
+            );
+        }
+        for variant in ["dynamic", "static"] {
+            if let (Some(a), Some(d)) = (
+                t1(task, variant, "abpolicy", "sync", "ccr"),
+                t1(task, variant, "raw-action", "sync", "raw"),
+            ) {
+                let _ = writeln!(
+                    claims,
+                    "- {task}: *ABPolicy beats the DP-style baseline, both sync* ({variant}): {} vs {}: {}.",
+                    success(a),
+                    success(d),
+                    verdict_more_success(a, d)
+                );
+            }
+        }
+        if let (Some(a), Some(s)) = (
+            t1(task, "static", "abpolicy", "async", "ccr"),
+            t1(task, "static", "abpolicy", "sync", "ccr"),
+        ) {
+            let _ = writeln!(
+                claims,
+                "- {task}: *async finishes the static task sooner*: completion time {} async vs {} sync: {}.",
+                secs(a.summary.completion_time_mean_s),
+                secs(s.summary.completion_time_mean_s),
+                verdict_lower(
+                    a.summary.completion_time_mean_s.unwrap_or(f64::NAN),
+                    s.summary.completion_time_mean_s.unwrap_or(f64::NAN)
+                )
+            );
+        }
     }
     if !claims.is_empty() {
         let _ = writeln!(out, "\nAgainst the paper:\n\n{claims}");
@@ -230,13 +240,14 @@ pub fn write_report(results: &PaperResults, figures: &str, drift: Option<&Drift>
          trajectories of the Table 1 episodes (after the safety layer): velocity zero-crossing rate \
          (share of ticks at which a joint's velocity changes sign) and 95th percentile |acceleration| \
          (rad/s²), mean over episodes, per joint.\n\n\
-         | turntable | method | ZCR j1 | j2 | j3 | j4 | j5 | j6 | mean | p95 \\|a\\| j1 | j2 | j3 | j4 | j5 | j6 | mean |\n\
-         |---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|"
+         | task | turntable | method | ZCR j1 | j2 | j3 | j4 | j5 | j6 | mean | p95 \\|a\\| j1 | j2 | j3 | j4 | j5 | j6 | mean |\n\
+         |---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|"
     );
     for c in cells(Group::Table1) {
         let _ = writeln!(
             out,
-            "| {} | {} | {} | {:.3} | {} | {:.2} |",
+            "| {} | {} | {} | {} | {:.3} | {} | {:.2} |",
+            c.task,
             c.variant,
             method_name(c),
             joints_row(&c.summary.velocity_zcr, 3),
@@ -246,14 +257,14 @@ pub fn write_report(results: &PaperResults, figures: &str, drift: Option<&Drift>
         );
     }
     let mut claims = String::new();
-    for variant in ["dynamic", "static"] {
+    for (&task, variant) in tasks.iter().flat_map(|t| [(t, "dynamic"), (t, "static")]) {
         if let (Some(b), Some(d)) = (
-            t1(variant, "abpolicy", "sync", "ccr"),
-            t1(variant, "raw-action", "sync", "raw"),
+            t1(task, variant, "abpolicy", "sync", "ccr"),
+            t1(task, variant, "raw-action", "sync", "raw"),
         ) {
             let _ = writeln!(
                 claims,
-                "- *The B-spline policy moves more smoothly than the raw-action one* ({variant}, both sync): \
+                "- {task}: *the B-spline policy moves more smoothly than the raw-action one* ({variant}, both sync): \
                  ZCR {:.3} vs {:.3}: {}; p95 |a| {:.2} vs {:.2} rad/s²: {}.",
                 mean_over_joints(&b.summary.velocity_zcr),
                 mean_over_joints(&d.summary.velocity_zcr),
@@ -292,7 +303,8 @@ pub fn write_report(results: &PaperResults, figures: &str, drift: Option<&Drift>
          | policy | success before refitting | success after refitting | boundary jump before: mean / max (rad/s²) | planned | after: mean / max | planned |\n\
          |---|---|---|---|---|---|---|"
     );
-    let t4 = |policy: &str, merge: &str| find(&format!("table4/dynamic/{policy}/async/{merge}"));
+    let t4 =
+        |policy: &str, merge: &str| find(&format!("table4/lift/dynamic/{policy}/async/{merge}"));
     for (policy, label) in [
         ("abpolicy-p0", "without history (P = 0)"),
         ("abpolicy", "with history (P = 8, BiAP)"),
@@ -557,8 +569,8 @@ mod tests {
     #[test]
     fn the_report_has_every_section_of_the_cells_it_got() {
         let mut cells = vec![
-            result_with("table1/dynamic/abpolicy/async/ccr", 98, 100),
-            result_with("table1/dynamic/abpolicy/sync/ccr", 40, 100),
+            result_with("table1/lift/dynamic/abpolicy/async/ccr", 98, 100),
+            result_with("table1/lift/dynamic/abpolicy/sync/ccr", 40, 100),
         ];
         cells[0].group = Group::Table1;
         cells[1].group = Group::Table1;
@@ -575,7 +587,7 @@ mod tests {
             text.contains("| dynamic | ABPolicy, sync + CCR | 40/100 (31–50 %)"),
             "{text}"
         );
-        assert!(text.contains("*Async beats sync on the moving table*"));
+        assert!(text.contains("lift: *async beats sync on the moving table*"));
         assert!(text.contains("holds (the 95 % intervals are apart)"));
         assert!(
             !text.contains("Success against round-trip"),

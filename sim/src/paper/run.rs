@@ -14,6 +14,7 @@ use super::plan::{Cell, Group, Policy};
 use crate::eval::{EvalConfig, EvalEpisode, EvalError, EvalSummary, run_eval};
 use crate::latency::{LatencyModel, RoundTrip};
 use crate::plot::TickSeries;
+use crate::task::Task;
 
 /// Name of the gripper dimension, left out of the boundary profile.
 const GRIPPER_NAME: &str = "gripper";
@@ -25,6 +26,8 @@ pub struct CellResult {
     pub id: String,
     /// Its table or figure.
     pub group: Group,
+    /// The task.
+    pub task: Task,
     /// The policy.
     pub policy: Policy,
     /// Served model name and version.
@@ -88,6 +91,7 @@ fn ticks_dir_of(ticks_dir: &Path, cell: &Cell) -> PathBuf {
 /// [`EvalError::Config`] for a round trip or rate the simulated network cannot model.
 pub fn eval_config(cell: &Cell, server: &str) -> Result<EvalConfig, EvalError> {
     let mut config = EvalConfig::new(server, cell.episodes, cell.turntable_rps);
+    config.task = cell.task;
     config.seed = cell.seed;
     config.mode = cell.mode;
     config.merge = cell.merge.clone();
@@ -164,6 +168,7 @@ pub async fn run_cell(
     Ok(CellResult {
         id: cell.id.clone(),
         group: cell.group,
+        task: cell.task,
         policy: cell.policy,
         model: report.settings.model.clone(),
         model_version: report.settings.model_version.clone(),
@@ -182,14 +187,15 @@ pub async fn run_cell(
     })
 }
 
-/// Runs every cell against the server of its policy in `servers`, `jobs` cells at a time; `on_episode`
+/// Runs every cell against the server of its model package in `servers` (package name to URL), `jobs`
+/// cells at a time; `on_episode`
 /// sees each finished episode (any cell), `on_cell` each finished cell. The results are in plan order.
 ///
 /// # Errors
-/// [`EvalError::Config`] for a policy without a server or `jobs` of 0; the first failing cell's error.
+/// [`EvalError::Config`] for a package without a server or `jobs` of 0; the first failing cell's error.
 pub async fn run_cells(
     cells: &[Cell],
-    servers: &BTreeMap<Policy, String>,
+    servers: &BTreeMap<String, String>,
     ticks_dir: &Path,
     jobs: usize,
     on_episode: impl FnMut(&EvalEpisode) + Clone + Send + 'static,
@@ -199,13 +205,11 @@ pub async fn run_cells(
         return Err(EvalError::Config("jobs must be at least 1".to_owned()));
     }
     for cell in cells {
-        if !servers.contains_key(&cell.policy) {
+        let package = cell.package();
+        if !servers.contains_key(&package) {
             return Err(EvalError::Config(format!(
-                "cell {} needs a server for policy `{}` (--server {}=URL, serving {})",
-                cell.id,
-                cell.policy,
-                cell.policy,
-                cell.policy.package()
+                "cell {} needs a server for models/{package} (--server {package}=URL)",
+                cell.id
             )));
         }
     }
@@ -215,7 +219,7 @@ pub async fn run_cells(
     loop {
         while running.len() < jobs && next < cells.len() {
             let cell = cells[next].clone();
-            let server = servers[&cell.policy].clone();
+            let server = servers[&cell.package()].clone();
             let dir = ticks_dir.to_owned();
             let on_episode = on_episode.clone();
             let index = next;
@@ -253,6 +257,7 @@ pub(crate) mod tests {
         CellResult {
             id: id.to_owned(),
             group: Group::Table1,
+            task: Task::Lift,
             policy: Policy::Abpolicy,
             model: "turntable".to_owned(),
             model_version: "0.1.0".to_owned(),
@@ -279,6 +284,7 @@ pub(crate) mod tests {
             cells: vec![result_with("a", 3, 4)],
             wall_s: 2.0,
         };
+        // Exact, floats included (serde_json's float_roundtrip).
         let text = serde_json::to_string(&results).unwrap();
         let back: PaperResults = serde_json::from_str(&text).unwrap();
         assert_eq!(back, results);
@@ -290,7 +296,7 @@ pub(crate) mod tests {
             groups: vec![Group::Table4],
             ..Default::default()
         });
-        let servers = BTreeMap::from([(Policy::Abpolicy, "http://127.0.0.1:1".to_owned())]);
+        let servers = BTreeMap::from([("turntable".to_owned(), "http://127.0.0.1:1".to_owned())]);
         let rt = tokio::runtime::Builder::new_current_thread()
             .enable_all()
             .build()
@@ -307,7 +313,7 @@ pub(crate) mod tests {
             .unwrap_err()
             .to_string();
         assert!(
-            e.contains("abpolicy-p0=URL") && e.contains("models/turntable-p0"),
+            e.contains("needs a server for models/turntable-p0 (--server turntable-p0=URL)"),
             "{e}"
         );
     }
