@@ -1,5 +1,7 @@
 //! Export parity through the real server: each committed turntable package (`models/turntable`, the
-//! privileged-state policy, and `models/turntable-vision`, the two-camera policy) served by
+//! privileged-state policy; `models/turntable-vision`, the two-camera policy; and the packages of
+//! `make paper`: the BiAP ablation `turntable-p0`, the raw-action baseline `turntable-raw`, and the
+//! push and stack policies with their raw-action baselines) served by
 //! `abp-server` answers the recorded observations of its `parity_requests.json` with the control
 //! points the PyTorch sampler gave for the same seeds (the server's ChaCha8 noise, reproduced by
 //! `abp_train.noise`), to 1e-4 in normalized action units. `parity_expected.json` is written at export
@@ -157,4 +159,20 @@ async fn served_state_package_matches_the_pytorch_sampler() {
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn served_vision_package_matches_the_pytorch_sampler() {
     served_package_matches_its_pytorch_sampler("turntable-vision").await;
+}
+
+/// The packages of `make paper` besides `models/turntable`: P = 0, a degree-1 raw-action chunk of 40
+/// points, and the push and stack tasks' extra goal tensors all go through the same server path.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn served_paper_packages_match_their_pytorch_samplers() {
+    for name in [
+        "turntable-p0",
+        "turntable-raw",
+        "push",
+        "push-raw",
+        "stack",
+        "stack-raw",
+    ] {
+        served_package_matches_its_pytorch_sampler(name).await;
+    }
 }

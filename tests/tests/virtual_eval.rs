@@ -3,7 +3,8 @@
 //! `abp-server` while simulated time stands still. Deterministic, so the checks are exact: the same
 //! seeds give the same reports bit for bit, the modelled round trip is what the client measures, an
 //! outage is counted and survived, and the committed demo policy's success count on fixed seeds is
-//! pinned (the guard on the README's headline: a policy or runtime change that moves it fails here).
+//! pinned, and so are the push and stack policies' (the guards on the README's headline and on
+//! docs/paper-results.md: a policy or runtime change that moves them fails here).
 
 #![allow(clippy::unwrap_used, clippy::expect_used)] // a failed test should fail loudly
 
@@ -11,6 +12,7 @@ use std::time::Duration;
 
 use abp_sim::eval::{EvalConfig, EvalReport, run_eval};
 use abp_sim::latency::{LatencyModel, Outage, RoundTrip};
+use abp_sim::task::Task;
 use abp_tests::{ServerProcess, repo_root};
 
 async fn evaluate(server: &ServerProcess, episodes: usize, network: LatencyModel) -> EvalReport {
@@ -110,4 +112,41 @@ async fn the_demo_policy_succeeds_as_often_as_when_it_was_committed() {
         assert_eq!(e.run.cameras.len(), 2);
     }
     assert_eq!(report.summary.successes, DEMO_POLICY_SUCCESSES, "{ends:?}");
+}
+
+/// Success counts of the push and stack policies of `make paper` (`models/push`, `models/stack`) on
+/// seeds 5000..5009, async + CCR, dynamic turntable, 15 ms round trips; measured when the packages were
+/// committed (`abp-sim eval --task T --episodes 10 --seed 5000 --virtual-time --latency fixed:15`, the
+/// first ten episodes of their Table 1 async cells in docs/paper-results.md). The push policy is weak:
+/// most of its failures are timeouts short of the zone.
+const PUSH_POLICY_SUCCESSES: usize = 2;
+/// As [`PUSH_POLICY_SUCCESSES`], the stack policy.
+const STACK_POLICY_SUCCESSES: usize = 10;
+
+/// The push and stack policies get their goal extra (`target`, `base`) from the scene each tick and
+/// succeed as often as when they were committed: the guard of the other tasks' Table 1 rows.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn the_push_and_stack_policies_succeed_as_often_as_when_they_were_committed() {
+    for (task, package, expected) in [
+        (Task::Push, "models/push", PUSH_POLICY_SUCCESSES),
+        (Task::Stack, "models/stack", STACK_POLICY_SUCCESSES),
+    ] {
+        let server = ServerProcess::start(&repo_root().join(package), &[])
+            .await
+            .unwrap();
+        let mut config = EvalConfig::new(&server.url(), 10, 0.1);
+        config.task = task;
+        config.seed = 5000;
+        config.network = Some(LatencyModel::new(RoundTrip::Fixed(Duration::from_millis(
+            15,
+        ))));
+        let report = run_eval(&config, |_, _| None, |_| {}).await.unwrap();
+        let ends: Vec<_> = report.episodes.iter().map(|e| (e.seed, e.end)).collect();
+        println!("{task}: {}\n{ends:?}", report.summary);
+        for e in &report.episodes {
+            assert_eq!(e.run.error, None, "{task} seed {}", e.seed);
+            assert_eq!(e.run.limit_violations(), 0, "{task} seed {}", e.seed);
+        }
+        assert_eq!(report.summary.successes, expected, "{task}: {ends:?}");
+    }
 }

@@ -1,4 +1,5 @@
-"""The committed turntable packages (models/turntable, models/turntable-vision) against their PyTorch
+"""The committed turntable packages (models/turntable, models/turntable-vision, and the packages of
+``make paper``: turntable-p0, turntable-raw, push, push-raw, stack, stack-raw) against their PyTorch
 sampler's recorded answers.
 
 ``parity_expected.json`` holds what ``python -m abp_train.sample --checkpoint CKPT`` gave
@@ -21,7 +22,8 @@ from abp_train.sample import load_requests, reference_with_package
 
 from conftest import REPO
 
-PACKAGES = ["turntable", "turntable-vision"]
+PACKAGES = ["turntable", "turntable-vision", "turntable-p0", "turntable-raw", "push", "push-raw", "stack",
+            "stack-raw"]
 
 
 @pytest.mark.parametrize("name", PACKAGES)
