@@ -124,8 +124,8 @@ demo: ort
 	scripts/demo.sh
 
 ## The paper's closed-loop tables (1, 3, 4) and figures (3, 4, success vs latency and inference rate) in
-## virtual time on the committed packages (TRAIN=1 retrains them first, UPDATE_DOCS=1 commits the report
-## to docs/paper-results.md); fails if a cell moved outside the committed 95 % interval. About an hour.
+## virtual time on the committed packages (TRAIN=1 retrains them first); a full run that passes regenerates
+## docs/paper-results.md; fails if a cell moved outside the committed 95 % interval. About 10 min here.
 paper: ort
 	scripts/paper.sh
 

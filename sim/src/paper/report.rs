@@ -49,6 +49,16 @@ fn success(c: &CellResult) -> String {
     )
 }
 
+/// `collisions / timeouts` (and faults, if any).
+fn failures(c: &CellResult) -> String {
+    let s = &c.summary;
+    if s.errors > 0 {
+        format!("{} / {} (+{} faults)", s.collisions, s.timeouts, s.errors)
+    } else {
+        format!("{} / {}", s.collisions, s.timeouts)
+    }
+}
+
 fn rate(c: &CellResult) -> f64 {
     c.summary.successes as f64 / c.summary.episodes.max(1) as f64
 }
@@ -164,16 +174,17 @@ pub fn write_report(results: &PaperResults, figures: &str, drift: Option<&Drift>
         "## Table 1: success and completion time\n\nRound trip {TABLE1_ROUND_TRIP_MS} ms (the loopback \
          median of the real-time runs). Sync executes 16 steps (half the horizon) and then waits for the next \
          chunk; async keeps moving and switches to each chunk when it arrives.\n\n\
-         | task | turntable | method | success | completion time mean / p95 | chunk switches | sync waits (ticks) |\n|---|---|---|---|---|---|---|"
+         | task | turntable | method | success | failures: collision / timeout | completion time mean / p95 | chunk switches | sync waits (ticks) |\n|---|---|---|---|---|---|---|---|"
     );
     for c in cells(Group::Table1) {
         let _ = writeln!(
             out,
-            "| {} | {} | {} | {} | {} / {} | {} | {} |",
+            "| {} | {} | {} | {} | {} | {} / {} | {} | {} |",
             c.task,
             c.variant,
             method_name(c),
             success(c),
+            failures(c),
             secs(c.summary.completion_time_mean_s),
             secs(c.summary.completion_time_p95_s),
             c.summary.chunk_switches,
@@ -300,7 +311,7 @@ pub fn write_report(results: &PaperResults, figures: &str, drift: Option<&Drift>
          the change of the commanded acceleration across a switch (largest joint), as commanded after the \
          safety layer, whose acceleration limit (5 rad/s²) bounds each tick's step; *planned* is the same \
          before the safety layer.\n\n\
-         | policy | success before refitting | success after refitting | boundary jump before: mean / max (rad/s²) | planned | after: mean / max | planned |\n\
+         | policy | success before refitting (collision / timeout) | success after refitting (collision / timeout) | boundary jump before: mean / max (rad/s²) | planned | after: mean / max | planned |\n\
          |---|---|---|---|---|---|---|"
     );
     let t4 =
@@ -312,9 +323,11 @@ pub fn write_report(results: &PaperResults, figures: &str, drift: Option<&Drift>
         if let (Some(before), Some(after)) = (t4(policy, "raw"), t4(policy, "ccr")) {
             let _ = writeln!(
                 out,
-                "| {label} | {} | {} | {:.2} / {:.2} | {:.2} | {:.2} / {:.2} | {:.2} |",
+                "| {label} | {} ({}) | {} ({}) | {:.2} / {:.2} | {:.2} | {:.2} / {:.2} | {:.2} |",
                 success(before),
+                failures(before),
                 success(after),
+                failures(after),
                 per_s2(before.summary.boundary_jump_mean),
                 per_s2(before.summary.boundary_jump_max),
                 per_s2(before.summary.planned_boundary_jump_mean),
@@ -429,17 +442,18 @@ pub fn write_report(results: &PaperResults, figures: &str, drift: Option<&Drift>
          ![boundary acceleration against fusion window]({figures}/{FIGURE4_PNG})\n\n\
          ABPolicy async, dynamic, {BOUNDARY_ROUND_TRIP_MS} ms round trip, {} episodes per point: weighted \
          fusion blends the old chunk into the new over a window of {FUSION_WINDOWS_STEPS:?} steps.\n\n\
-         | merge | window (steps) | success | boundary jump mean / max (rad/s²) | planned mean |\n|---|---|---|---|---|",
+         | merge | window (steps) | success | collision / timeout | boundary jump mean / max (rad/s²) | planned mean |\n|---|---|---|---|---|---|",
         r.figure_episodes
     );
     for c in &fusion {
         let _ = writeln!(
             out,
-            "| {} | {} | {} | {:.2} / {:.2} | {:.2} |",
+            "| {} | {} | {} | {} | {:.2} / {:.2} | {:.2} |",
             c.merge,
             c.fusion_window_steps
                 .map_or("–".to_owned(), |w| format!("{w}")),
             success(c),
+            failures(c),
             per_s2(c.summary.boundary_jump_mean),
             per_s2(c.summary.boundary_jump_max),
             per_s2(c.summary.planned_boundary_jump_mean)
@@ -493,7 +507,7 @@ pub fn write_report(results: &PaperResults, figures: &str, drift: Option<&Drift>
             out,
             "\n## Beyond the paper: {}\n\n![{}]({figures}/{png})\n\n\
              ABPolicy, dynamic turntable, {} episodes per point.{}\n\n\
-             | mode | {x} | success | completion time mean | starved ticks |\n|---|---|---|---|---|",
+             | mode | {x} | success | collision / timeout | completion time mean | starved ticks |\n|---|---|---|---|---|---|",
             title.to_lowercase(),
             title.to_lowercase(),
             r.figure_episodes,
@@ -515,9 +529,10 @@ pub fn write_report(results: &PaperResults, figures: &str, drift: Option<&Drift>
             };
             let _ = writeln!(
                 out,
-                "| {} | {xv} | {} | {} | {} |",
+                "| {} | {xv} | {} | {} | {} | {} |",
                 c.mode,
                 success(c),
+                failures(c),
                 secs(c.summary.completion_time_mean_s),
                 c.summary.starved_ticks
             );
