@@ -242,160 +242,121 @@ fn merge_name(merge: &MergeSettings) -> String {
     }
 }
 
+/// The cell `base` with its id and episode count filled in from `settings`.
+fn finish(mut cell: Cell, settings: &PlanSettings) -> Cell {
+    cell.episodes = match cell.group {
+        Group::Table1 | Group::Table4 => settings.table_episodes,
+        Group::Fusion | Group::Latency | Group::InferenceRate => settings.figure_episodes,
+    };
+    cell.seed = settings.seed;
+    cell.recorded_episodes = cell.recorded_episodes.min(cell.episodes);
+    let mut id = format!(
+        "{}/{}/{}/{}/{}/{}",
+        cell.group.name(),
+        cell.task,
+        cell.variant(),
+        cell.policy,
+        cell.mode.as_str(),
+        merge_name(&cell.merge)
+    );
+    match cell.group {
+        Group::Latency => id.push_str(&format!("/{}ms", cell.round_trip_ms)),
+        Group::InferenceRate => {
+            id.push_str(&format!("/{}hz", cell.inference_rate_hz.unwrap_or(0.0)));
+        }
+        _ => {}
+    }
+    cell.id = id;
+    cell
+}
+
 /// Builds the cells of `settings` (in run order, ids unique).
 pub fn plan(settings: &PlanSettings) -> Vec<Cell> {
     let ccr = MergeSettings::defaults_for(MergeMode::Ccr);
     let raw = MergeSettings::defaults_for(MergeMode::Raw);
-    let mut cells = Vec::new();
-    let mut add = |group: Group,
-                   task: Task,
-                   policy: Policy,
-                   rps: f64,
-                   mode: ExecutionMode,
-                   merge: MergeSettings,
-                   round_trip_ms: f64,
-                   inference_rate_hz: Option<f64>,
-                   recorded_episodes: usize| {
-        let episodes = match group {
-            Group::Table1 | Group::Table4 => settings.table_episodes,
-            Group::Fusion | Group::Latency | Group::InferenceRate => settings.figure_episodes,
-        };
-        let variant = if rps == 0.0 { "static" } else { "dynamic" };
-        let mut id = format!(
-            "{}/{task}/{variant}/{policy}/{}/{}",
-            group.name(),
-            mode.as_str(),
-            merge_name(&merge)
-        );
-        match group {
-            Group::Latency => id.push_str(&format!("/{round_trip_ms}ms")),
-            Group::InferenceRate => {
-                id.push_str(&format!("/{}hz", inference_rate_hz.unwrap_or(0.0)));
-            }
-            _ => {}
-        }
-        cells.push(Cell {
-            id,
-            group,
-            task,
-            policy,
-            turntable_rps: rps,
-            mode,
-            merge,
-            round_trip_ms,
-            inference_rate_hz,
-            episodes,
-            seed: settings.seed,
-            recorded_episodes: recorded_episodes.min(episodes),
-        });
+    // Every group varies this: ABPolicy async + CCR on the dynamic lift task.
+    let base = |group: Group, round_trip_ms: f64| Cell {
+        id: String::new(),
+        group,
+        task: Task::Lift,
+        policy: Policy::Abpolicy,
+        turntable_rps: DYNAMIC_TURNTABLE_RPS,
+        mode: ExecutionMode::Async,
+        merge: ccr.clone(),
+        round_trip_ms,
+        inference_rate_hz: None,
+        episodes: 0,
+        seed: 0,
+        recorded_episodes: 0,
     };
+    let mut cells = Vec::new();
     for &group in &settings.groups {
         match group {
             Group::Table1 => {
-                for (&task, rps) in settings
-                    .tasks
-                    .iter()
-                    .flat_map(|t| [(t, DYNAMIC_TURNTABLE_RPS), (t, 0.0)])
-                {
-                    for (policy, mode, merge) in [
-                        (Policy::RawAction, ExecutionMode::Sync, &raw),
-                        (Policy::Abpolicy, ExecutionMode::Sync, &ccr),
-                        (Policy::Abpolicy, ExecutionMode::Async, &ccr),
-                    ] {
-                        add(
-                            group,
-                            task,
-                            policy,
-                            rps,
-                            mode,
-                            merge.clone(),
-                            TABLE1_ROUND_TRIP_MS,
-                            None,
-                            0,
-                        );
+                for &task in &settings.tasks {
+                    for turntable_rps in [DYNAMIC_TURNTABLE_RPS, 0.0] {
+                        for (policy, mode, merge) in [
+                            (Policy::RawAction, ExecutionMode::Sync, &raw),
+                            (Policy::Abpolicy, ExecutionMode::Sync, &ccr),
+                            (Policy::Abpolicy, ExecutionMode::Async, &ccr),
+                        ] {
+                            cells.push(Cell {
+                                task,
+                                policy,
+                                turntable_rps,
+                                mode,
+                                merge: merge.clone(),
+                                ..base(group, TABLE1_ROUND_TRIP_MS)
+                            });
+                        }
                     }
                 }
             }
             Group::Table4 => {
                 for policy in [Policy::AbpolicyP0, Policy::Abpolicy] {
                     for merge in [&raw, &ccr] {
-                        add(
-                            group,
-                            Task::Lift,
+                        cells.push(Cell {
                             policy,
-                            DYNAMIC_TURNTABLE_RPS,
-                            ExecutionMode::Async,
-                            merge.clone(),
-                            BOUNDARY_ROUND_TRIP_MS,
-                            None,
-                            RECORDED_EPISODES,
-                        );
+                            merge: merge.clone(),
+                            recorded_episodes: RECORDED_EPISODES,
+                            ..base(group, BOUNDARY_ROUND_TRIP_MS)
+                        });
                     }
                 }
             }
             Group::Fusion => {
                 for window_steps in FUSION_WINDOWS_STEPS {
-                    add(
-                        group,
-                        Task::Lift,
-                        Policy::Abpolicy,
-                        DYNAMIC_TURNTABLE_RPS,
-                        ExecutionMode::Async,
-                        MergeSettings::Fusion(FusionSettings { window_steps }),
-                        BOUNDARY_ROUND_TRIP_MS,
-                        None,
-                        0,
-                    );
+                    cells.push(Cell {
+                        merge: MergeSettings::Fusion(FusionSettings { window_steps }),
+                        ..base(group, BOUNDARY_ROUND_TRIP_MS)
+                    });
                 }
-                add(
-                    group,
-                    Task::Lift,
-                    Policy::Abpolicy,
-                    DYNAMIC_TURNTABLE_RPS,
-                    ExecutionMode::Async,
-                    ccr.clone(),
-                    BOUNDARY_ROUND_TRIP_MS,
-                    None,
-                    0,
-                );
+                cells.push(base(group, BOUNDARY_ROUND_TRIP_MS));
             }
             Group::Latency => {
                 for mode in [ExecutionMode::Async, ExecutionMode::Sync] {
                     for ms in LATENCY_SWEEP_MS {
-                        add(
-                            group,
-                            Task::Lift,
-                            Policy::Abpolicy,
-                            DYNAMIC_TURNTABLE_RPS,
+                        cells.push(Cell {
                             mode,
-                            ccr.clone(),
-                            ms,
-                            None,
-                            0,
-                        );
+                            ..base(group, ms)
+                        });
                     }
                 }
             }
             Group::InferenceRate => {
                 for mode in [ExecutionMode::Async, ExecutionMode::Sync] {
                     for hz in INFERENCE_RATES_HZ {
-                        add(
-                            group,
-                            Task::Lift,
-                            Policy::Abpolicy,
-                            DYNAMIC_TURNTABLE_RPS,
+                        cells.push(Cell {
                             mode,
-                            ccr.clone(),
-                            TABLE1_ROUND_TRIP_MS,
-                            Some(hz),
-                            0,
-                        );
+                            inference_rate_hz: Some(hz),
+                            ..base(group, TABLE1_ROUND_TRIP_MS)
+                        });
                     }
                 }
             }
         }
     }
-    cells
+    cells.into_iter().map(|c| finish(c, settings)).collect()
 }
 
 /// The model packages `cells` need, each once, in name order.
