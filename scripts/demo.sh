@@ -24,19 +24,14 @@ MERGE="${MERGE:-ccr}"
 SEED="${SEED:-5000}"
 OUT="${OUT:-$ROOT/out}"
 MODEL="${MODEL:-$ROOT/models/turntable-vision}"
-CARGO="${CARGO:-cargo}"
+export CARGO="${CARGO:-cargo}"
 
-if [[ -z "${ORT_DYLIB_PATH:-}" || ! -f "${ORT_DYLIB_PATH}" ]]; then
-    echo "demo: ORT_DYLIB_PATH must name the ONNX Runtime library (run through 'make demo')" >&2
-    exit 1
-fi
 cd "$ROOT"
-echo "demo: building abp-server and abp-sim (release)"
-"$CARGO" build --release --quiet -p abp-server -p abp-sim
-mkdir -p "$OUT"
-SERVER_LOG="$OUT/demo_server.log"
 # shellcheck source=lib/server.sh
 source "$ROOT/scripts/lib/server.sh"
+build_release demo
+mkdir -p "$OUT"
+SERVER_LOG="$OUT/demo_server.log"
 trap stop_servers EXIT
 trap 'exit 130' INT TERM
 start_server "$MODEL" "$SERVER_LOG"

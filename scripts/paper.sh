@@ -24,25 +24,20 @@ EPISODES="${EPISODES:-100}"
 FIGURE_EPISODES="${FIGURE_EPISODES:-100}"
 JOBS="${JOBS:-2}"
 OUT="${OUT:-$ROOT/out/paper}"
-CARGO="${CARGO:-cargo}"
+export CARGO="${CARGO:-cargo}"
 TRAIN="${TRAIN:-0}"
 UPDATE_DOCS="${UPDATE_DOCS:-1}"
 COMPARE="${COMPARE:-1}"
 COMMITTED="$ROOT/docs/paper-results.json"
 
-if [[ -z "${ORT_DYLIB_PATH:-}" || ! -f "${ORT_DYLIB_PATH}" ]]; then
-    echo "paper: ORT_DYLIB_PATH must name the ONNX Runtime library (run through 'make paper')" >&2
-    exit 1
-fi
 cd "$ROOT"
-echo "paper: building abp-server and abp-sim (release)"
-"$CARGO" build --release --quiet -p abp-server -p abp-sim
+# shellcheck source=lib/server.sh
+source "$ROOT/scripts/lib/server.sh"
+build_release paper
 if [[ "$TRAIN" == 1 ]]; then
     scripts/train-paper-policies.sh
 fi
 mkdir -p "$OUT"
-# shellcheck source=lib/server.sh
-source "$ROOT/scripts/lib/server.sh"
 trap stop_servers EXIT
 trap 'exit 130' INT TERM
 SERVERS=()
