@@ -142,6 +142,9 @@ struct EvalArgs {
     /// Merge mode.
     #[arg(long, value_enum, default_value_t = MergeMode::Ccr)]
     merge: MergeMode,
+    /// `--merge fusion`: the cross-fade window, chunk steps (default the client's, 8).
+    #[arg(long)]
+    fusion_window: Option<f64>,
     /// Sync mode: steps executed per chunk (default half the model's horizon).
     #[arg(long)]
     execute_horizon: Option<usize>,
@@ -174,6 +177,10 @@ struct EvalArgs {
     /// answered; repeat for several.
     #[arg(long, requires = "virtual_time")]
     outage: Vec<String>,
+    /// Virtual time: the most chunks per second the policy answers (a request goes out no sooner
+    /// than 1/rate after the previous one), as `make paper`'s inference-rate curve.
+    #[arg(long, requires = "virtual_time")]
+    inference_rate: Option<f64>,
     /// Vision models: record the frames the first episode sent to the policy to DIR (new or empty;
     /// DIR/<camera>/<tick>.jpg and DIR/frames.csv, the client's --record-frames layout).
     #[arg(long)]
@@ -436,6 +443,20 @@ fn sweep(args: &SweepArgs) -> Result<()> {
     Ok(())
 }
 
+/// The merge settings of `--merge` (with `--fusion-window` for fusion only).
+fn merge_of(mode: MergeMode, fusion_window: Option<f64>) -> Result<MergeSettings> {
+    match (mode, fusion_window) {
+        (_, None) => Ok(MergeSettings::defaults_for(mode)),
+        (MergeMode::Fusion, Some(window_steps)) => Ok(MergeSettings::Fusion(
+            abp_client::merge::fusion::FusionSettings { window_steps },
+        )),
+        (other, Some(_)) => bail!(
+            "--fusion-window is for --merge fusion, not {}",
+            other.as_str()
+        ),
+    }
+}
+
 /// The simulated network of `--virtual-time`.
 fn network_of(args: &EvalArgs) -> Result<LatencyModel> {
     let mut network = LatencyModel::new(LatencyModel::parse_round_trip(&args.latency)?);
@@ -469,13 +490,24 @@ fn eval(args: &EvalArgs) -> Result<()> {
         rate_hz: args.task.rate,
         timeout_s: args.task.timeout_s,
         mode: args.mode,
-        merge: MergeSettings::defaults_for(args.merge),
+        merge: merge_of(args.merge, args.fusion_window)?,
         execute_horizon: args.execute_horizon,
         steps: args.steps,
         startup_timeout: std::time::Duration::from_secs_f64(args.startup_timeout_s),
         camera_fps: args.camera_fps,
         network: args.virtual_time.then(|| network_of(args)).transpose()?,
-        request_interval: None,
+        request_interval: args
+            .inference_rate
+            .map(|hz| {
+                if hz.is_finite() && hz > 0.0 {
+                    Ok(std::time::Duration::from_secs_f64(1.0 / hz))
+                } else {
+                    Err(anyhow!(
+                        "--inference-rate {hz} must be a positive number of chunks per second"
+                    ))
+                }
+            })
+            .transpose()?,
         record_frames: args.record_frames.clone().or_else(|| {
             args.frame_strip
                 .as_ref()
