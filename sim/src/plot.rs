@@ -35,8 +35,8 @@ const TIME_COLUMN: &str = "time_s";
 const SWITCH_COLUMN: &str = "switched";
 /// Prefix of the commanded-action columns.
 const COMMAND_PREFIX: &str = "cmd_";
-/// Name of the gripper dimension (plotted in its own panel).
-const GRIPPER_NAME: &str = "gripper";
+/// Name of the gripper dimension (plotted in its own panel; left out of joint-only figures).
+pub(crate) const GRIPPER_NAME: &str = "gripper";
 
 /// Why a plot could not be made.
 #[derive(Debug, thiserror::Error)]

@@ -110,19 +110,12 @@ pub fn write_sweep_csv(path: &Path, points: &[SweepPoint]) -> std::io::Result<()
 /// # Errors
 /// [`PlotError::Draw`] if the image cannot be drawn or written.
 pub fn plot_sweep(path: &Path, points: &[SweepPoint], title: &str) -> Result<(), PlotError> {
-    let mut modes: Vec<&str> = points.iter().map(|p| p.mode.as_str()).collect();
-    modes.dedup();
-    let curves: Vec<SuccessCurve> = modes
-        .iter()
-        .map(|mode| SuccessCurve {
-            label: (*mode).to_owned(),
-            points: points
-                .iter()
-                .filter(|p| p.mode == *mode)
-                .map(|p| (p.round_trip_ms, p.successes, p.episodes, p.success_ci95))
-                .collect(),
-        })
-        .collect();
+    let curves = SuccessCurve::by_label(points.iter().map(|p| {
+        (
+            p.mode.as_str(),
+            (p.round_trip_ms, p.successes, p.episodes, p.success_ci95),
+        )
+    }));
     plot_success_curves(path, title, "round trip (ms)", &curves)
 }
 

@@ -18,8 +18,32 @@ const FIGURE_SIZE_PX: (u32, u32) = (1100, 640);
 pub struct SuccessCurve {
     /// Legend label.
     pub label: String,
-    /// (x, successes, episodes, (low, high) in [0, 1]) per point, in x order.
-    pub points: Vec<(f64, usize, usize, (f64, f64))>,
+    /// The points, in x order.
+    pub points: Vec<SuccessPoint>,
+}
+
+/// A success point: (x, successes, episodes, (low, high) in [0, 1]).
+pub type SuccessPoint = (f64, usize, usize, (f64, f64));
+
+impl SuccessCurve {
+    /// Groups labelled points into one curve per label, in the order the labels first appear and
+    /// each curve's points in the order given.
+    pub fn by_label<L: AsRef<str>>(
+        points: impl IntoIterator<Item = (L, SuccessPoint)>,
+    ) -> Vec<Self> {
+        let mut curves: Vec<SuccessCurve> = Vec::new();
+        for (label, point) in points {
+            let label = label.as_ref();
+            match curves.iter_mut().find(|c| c.label == label) {
+                Some(curve) => curve.points.push(point),
+                None => curves.push(SuccessCurve {
+                    label: label.to_owned(),
+                    points: vec![point],
+                }),
+            }
+        }
+        curves
+    }
 }
 
 /// Line colour number `i`.
@@ -257,6 +281,17 @@ pub fn plot_fusion_windows(
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn points_group_by_label_in_first_seen_order() {
+        let p = |x: f64| (x, 1, 2, (0.1, 0.9));
+        let curves =
+            SuccessCurve::by_label([("sync", p(0.0)), ("async", p(0.0)), ("sync", p(1.0))]);
+        let labels: Vec<&str> = curves.iter().map(|c| c.label.as_str()).collect();
+        assert_eq!(labels, ["sync", "async"]);
+        assert_eq!(curves[0].points, [p(0.0), p(1.0)]);
+        assert_eq!(curves[1].points, [p(0.0)]);
+    }
 
     #[test]
     fn every_figure_is_drawn() {

@@ -30,32 +30,17 @@ use crate::plot::PlotError;
 
 /// Success curves of `group`, one per execution mode, against `x`.
 fn curves(results: &PaperResults, group: Group, x: fn(&CellResult) -> f64) -> Vec<SuccessCurve> {
-    let mut modes: Vec<&str> = results
-        .cells
-        .iter()
-        .filter(|c| c.group == group)
-        .map(|c| c.mode.as_str())
-        .collect();
-    modes.dedup();
-    modes
-        .into_iter()
-        .map(|mode| SuccessCurve {
-            label: format!("{mode} + CCR"),
-            points: results
-                .cells
-                .iter()
-                .filter(|c| c.group == group && c.mode == mode)
-                .map(|c| {
-                    (
-                        x(c),
-                        c.summary.successes,
-                        c.summary.episodes,
-                        c.summary.success_ci95,
-                    )
-                })
-                .collect(),
-        })
-        .collect()
+    SuccessCurve::by_label(results.cells.iter().filter(|c| c.group == group).map(|c| {
+        (
+            format!("{} + CCR", c.mode),
+            (
+                x(c),
+                c.summary.successes,
+                c.summary.episodes,
+                c.summary.success_ci95,
+            ),
+        )
+    }))
 }
 
 /// Draws every figure the results have cells for into `dir`; the files written.

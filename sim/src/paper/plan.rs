@@ -54,9 +54,6 @@ pub enum Policy {
 }
 
 impl Policy {
-    /// Every policy, in report order.
-    pub const ALL: [Policy; 3] = [Policy::RawAction, Policy::Abpolicy, Policy::AbpolicyP0];
-
     /// The name on the command line (`--server NAME=URL`) and in the results.
     pub fn name(self) -> &'static str {
         match self {
@@ -86,20 +83,6 @@ impl Policy {
 impl fmt::Display for Policy {
     fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
         f.write_str(self.name())
-    }
-}
-
-impl FromStr for Policy {
-    type Err = String;
-
-    fn from_str(s: &str) -> Result<Self, Self::Err> {
-        Self::ALL
-            .into_iter()
-            .find(|p| p.name() == s)
-            .ok_or_else(|| {
-                let names: Vec<&str> = Self::ALL.iter().map(|p| p.name()).collect();
-                format!("unknown policy `{s}`; the policies are {names:?}")
-            })
     }
 }
 
@@ -434,13 +417,9 @@ mod tests {
 
     #[test]
     fn names_parse_back_and_unknown_names_are_refused() {
-        for p in Policy::ALL {
-            assert_eq!(p.name().parse::<Policy>(), Ok(p));
-        }
         for g in Group::ALL {
             assert_eq!(g.name().parse::<Group>(), Ok(g));
         }
-        assert!("dp".parse::<Policy>().unwrap_err().contains("raw-action"));
         assert_eq!(Policy::AbpolicyP0.package(Task::Lift), "turntable-p0");
         assert_eq!(Policy::RawAction.package(Task::Stack), "stack-raw");
         assert!("table2".parse::<Group>().unwrap_err().contains("table4"));

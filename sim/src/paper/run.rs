@@ -13,11 +13,8 @@ use super::boundary::{BoundaryProfile, PROFILE_HALF_WINDOW_TICKS, boundary_profi
 use super::plan::{Cell, Group, Policy};
 use crate::eval::{EvalConfig, EvalEpisode, EvalError, EvalSummary, run_eval};
 use crate::latency::{LatencyModel, RoundTrip};
-use crate::plot::TickSeries;
+use crate::plot::{GRIPPER_NAME, TickSeries};
 use crate::task::Task;
-
-/// Name of the gripper dimension, left out of the boundary profile.
-const GRIPPER_NAME: &str = "gripper";
 
 /// What one cell measured.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
