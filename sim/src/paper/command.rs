@@ -243,4 +243,43 @@ mod tests {
                 .contains("folder name")
         );
     }
+
+    fn args(compare: &std::path::Path, out: &std::path::Path) -> PaperArgs {
+        PaperArgs {
+            servers: vec![("turntable".to_owned(), "http://127.0.0.1:1".to_owned())],
+            out: out.to_owned(),
+            episodes: 1,
+            figure_episodes: 1,
+            seed: DEFAULT_SEED,
+            only: vec![Group::Fusion],
+            tasks: vec![Task::Lift],
+            jobs: 1,
+            compare: Some(compare.to_owned()),
+        }
+    }
+
+    #[test]
+    fn a_hostile_committed_results_file_is_refused_before_anything_runs() {
+        let dir = tempfile::tempdir().unwrap();
+        let out = dir.path().join("out");
+        for (name, text) in [
+            ("garbage.json", "\u{0}\u{ff} not json".to_owned()),
+            ("wrong.json", r#"{"cells": "all of them"}"#.to_owned()),
+            (
+                "nan.json",
+                r#"{"table_episodes": 1, "figure_episodes": 1, "cells": [], "wall_s": NaN}"#
+                    .to_owned(),
+            ),
+            ("deep.json", "[".repeat(100_000)),
+        ] {
+            let path = dir.path().join(name);
+            std::fs::write(&path, text).unwrap();
+            let e = format!("{:#}", run(&args(&path, &out)).unwrap_err());
+            assert!(e.contains("parsing") && e.contains(name), "{name}: {e}");
+        }
+        let missing = dir.path().join("missing.json");
+        let e = format!("{:#}", run(&args(&missing, &out)).unwrap_err());
+        assert!(e.contains("reading the committed results"), "{e}");
+        assert!(!out.exists(), "nothing was written before the check");
+    }
 }
