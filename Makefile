@@ -66,8 +66,11 @@ test-rust: ort
 
 ## The oracle model package is generated (train/scripts/make_oracle.py, onnx only) and committed.
 ## So is the camera oracle (train/scripts/make_oracle_vision.py -> models/oracle-vision).
+## models/oracle-fast is models/oracle with the hoisted and unrolled layouts (abp_train.layout).
+ORACLE_FAST = cd train && $(PY) -m abp_train.layout --unrolled-steps 10 --no-check
 oracle: venv
 	$(PY) train/scripts/make_oracle.py --out models/oracle
+	$(ORACLE_FAST) --package ../models/oracle --out ../models/oracle-fast >/dev/null
 	$(PY) train/scripts/make_oracle_vision.py --out models/oracle-vision
 
 check-oracle: venv
@@ -75,6 +78,11 @@ check-oracle: venv
 	  $(PY) train/scripts/make_oracle.py --out "$$tmp/oracle" >/dev/null && \
 	  diff -r "$$tmp/oracle" models/oracle && echo "models/oracle is up to date" || \
 	  { echo "models/oracle is stale: run \`make oracle\` and commit it"; exit 1; }
+	@tmp=$$(mktemp -d) && trap 'rm -rf "$$tmp"' EXIT && \
+	  $(PY) train/scripts/make_oracle.py --out "$$tmp/oracle" >/dev/null && \
+	  ($(ORACLE_FAST) --package "$$tmp/oracle" --out "$$tmp/oracle-fast" >/dev/null) && \
+	  diff -r "$$tmp/oracle-fast" models/oracle-fast && echo "models/oracle-fast is up to date" || \
+	  { echo "models/oracle-fast is stale: run \`make oracle\` and commit it"; exit 1; }
 	@tmp=$$(mktemp -d) && trap 'rm -rf "$$tmp"' EXIT && \
 	  $(PY) train/scripts/make_oracle_vision.py --out "$$tmp/oracle-vision" >/dev/null && \
 	  diff -r "$$tmp/oracle-vision" models/oracle-vision && echo "models/oracle-vision is up to date" || \

@@ -7,6 +7,7 @@
 //! - `ABP_BENCH_STEPS`: denoising steps K (default: the package's);
 //! - `ABP_BENCH_SECONDS`: measuring time per batch size (default 3);
 //! - `ABP_BENCH_THREADS`: ONNX Runtime intra-op threads (default: all cores);
+//! - `ABP_BENCH_LAYOUT`: `auto` (default), `per-step`, `hoisted` or `unrolled` (`abp-server --layout`);
 //! - `ORT_DYLIB_PATH`: the ONNX Runtime library (default: the repository cache).
 
 #![allow(clippy::unwrap_used, clippy::expect_used)] // a benchmark that cannot run should stop loudly
@@ -17,6 +18,7 @@ use std::time::{Duration, Instant};
 
 use abp_server::engine::{BatchExecutor, PolicyRunner};
 use abp_server::package::ModelPackage;
+use abp_server::package::layouts::LayoutChoice;
 use abp_server::runtime::{Device, OrtRuntime, SessionOptions};
 use abp_server::sampler::SeedSource;
 use abp_server::validate::ValidRequest;
@@ -88,11 +90,17 @@ fn main() {
     let runtime = OrtRuntime::init(None).expect("ONNX Runtime (run `make ort`)");
     let pkg = ModelPackage::load(&model, None).expect("model package");
     let steps = env_or("ABP_BENCH_STEPS", pkg.spec.default_steps);
+    let layout = match std::env::var("ABP_BENCH_LAYOUT") {
+        Ok(v) => <LayoutChoice as clap::ValueEnum>::from_str(&v, true)
+            .unwrap_or_else(|e| panic!("ABP_BENCH_LAYOUT={v}: {e}")),
+        Err(_) => LayoutChoice::default(),
+    };
     let opts = SessionOptions {
         device: Device::Cpu,
         tensorrt: false,
         device_id: 0,
         intra_threads: threads,
+        layout,
     };
     let max_batch = batches.iter().copied().max().unwrap_or(1);
     let mut runner = PolicyRunner::new(

@@ -77,6 +77,8 @@ pub struct Prepared {
     pub metrics: Arc<Metrics>,
     /// The ONNX Runtime library in use.
     pub library: std::path::PathBuf,
+    /// The graph layout the workers run and the package's precision, for the start-up lines.
+    pub layout: String,
     /// rustls configuration; `None` serves plaintext (asked for explicitly).
     pub tls: Option<tonic::transport::ServerTlsConfig>,
     /// Accepted bearer tokens; `None`: no token needed.
@@ -126,11 +128,19 @@ pub fn prepare(config: ServerConfig) -> Result<Prepared, ServeError> {
         tensorrt: config.tensorrt,
         device_id: config.device_id,
         intra_threads: config.intra_threads,
+        layout: config.layout,
     };
     let seeds = Arc::new(SeedSource::from_entropy());
     let runners = (0..config.workers)
         .map(|_| PolicyRunner::new(&runtime, &pkg, &opts, config.max_batch, seeds.clone()))
         .collect::<Result<Vec<_>, _>>()?;
+    let layout = format!(
+        "{}, precision {}",
+        runners
+            .first()
+            .map_or_else(String::new, PolicyRunner::layout),
+        pkg.layouts.precision
+    );
     let metrics = Arc::new(Metrics::new());
     let batcher = Batcher::start(
         runners,
@@ -159,6 +169,7 @@ pub fn prepare(config: ServerConfig) -> Result<Prepared, ServeError> {
         batcher: Arc::new(batcher),
         metrics,
         library: runtime.library,
+        layout,
         tls,
         tokens,
         connection_limits,
@@ -211,6 +222,7 @@ pub fn describe(p: &Prepared) -> Vec<String> {
             "abp-server: observation state {}x{}, cameras {cameras}, extras {extras}; default steps {}",
             o.state_history, o.state_dim, s.default_steps
         ),
+        format!("abp-server: graph layout {}", p.layout),
         format!(
             "abp-server: device {}{}, {} workers x {} intra threads, max batch {}, max wait {} ms, queue {}, ONNX Runtime {}",
             c.device,

@@ -11,6 +11,7 @@ use std::net::SocketAddr;
 use std::path::PathBuf;
 use std::time::Duration;
 
+use crate::package::layouts::LayoutChoice;
 use crate::runtime::Device;
 
 mod settings;
@@ -62,6 +63,8 @@ pub struct ServerConfig {
     pub max_wait: Duration,
     /// Default steps override.
     pub steps: Option<u32>,
+    /// Which graph layout the workers run.
+    pub layout: LayoutChoice,
     /// Explicit ONNX Runtime library.
     pub ort_lib: Option<PathBuf>,
     /// Worker threads.
@@ -246,6 +249,7 @@ impl ServerConfig {
             max_batch: s.max_batch,
             max_wait: Duration::from_secs_f64(s.max_wait_ms / 1e3),
             steps: s.steps,
+            layout: s.layout,
             ort_lib: s.ort_lib,
             workers: s.workers,
             queue_capacity: s

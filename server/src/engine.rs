@@ -1,19 +1,28 @@
-//! One worker's model: the encoder and velocity sessions of a package, checked against its
-//! `policy.json`, and the batch run (normalize, encoder once, K velocity steps, denormalize) on
-//! buffers allocated once for the largest batch.
+//! One worker's model: the encoder and denoising sessions of a package, checked against its
+//! `policy.json`, and the batch run (normalize, encoder once, the K Euler steps in the layout chosen
+//! for the step count, denormalize) on buffers allocated once for the largest batch.
+//!
+//! - [`check`]: the graphs' inputs and outputs against `policy.json` and each other;
+//! - [`denoiser`]: what a denoising layout does; [`per_step`], [`hoisted`], [`unrolled`]: the layouts.
+
+pub mod check;
+pub mod denoiser;
+pub mod hoisted;
+pub mod per_step;
+pub mod unrolled;
 
 use std::borrow::Cow;
 use std::time::Instant;
 
 use ort::session::{Session, SessionInputValue};
-use ort::value::{DynValue, Outlet, TensorElementType, TensorRef, ValueType};
+use ort::value::{DynValue, TensorRef};
 
-use crate::package::{
-    IMAGES_INPUT, ModelPackage, PackageError, STATE_INPUT, T_INPUT, V_OUTPUT, X_INPUT,
-};
+use crate::package::layouts::Selected;
+use crate::package::{IMAGES_INPUT, ModelPackage, PackageError, STATE_INPUT};
 use crate::runtime::{OrtRuntime, RuntimeError, SessionOptions};
-use crate::sampler::{MinMax, SeedSource, euler_integrate, fill_noise};
+use crate::sampler::{MinMax, SeedSource, fill_noise};
 use crate::validate::ValidRequest;
+use denoiser::{Denoiser, ort_error};
 
 /// Why a batch could not be run.
 #[derive(Debug, thiserror::Error)]
@@ -56,153 +65,6 @@ pub trait BatchExecutor: Send + 'static {
     ) -> Result<BatchTimings, EngineError>;
 }
 
-/// Names and shapes the sessions were checked to have.
-#[derive(Debug, Clone)]
-pub struct GraphLayout {
-    /// Encoder outputs, passed to the velocity model by name.
-    pub conditions: Vec<String>,
-}
-
-/// Expected (name, shape) of a graph input or output; `None` dims are the batch axis.
-type Expected = (String, Vec<Option<i64>>);
-
-fn dims(shape: &[usize]) -> Vec<Option<i64>> {
-    std::iter::once(None)
-        .chain(shape.iter().map(|&d| i64::try_from(d).ok()))
-        .collect()
-}
-
-/// Compares one graph's outlets with the expected ones; appends every mismatch to `problems`.
-fn compare(
-    kind: &str,
-    outlets: &[Outlet],
-    expected: &[Expected],
-    exact: bool,
-    problems: &mut Vec<String>,
-) {
-    for (name, want) in expected {
-        let Some(outlet) = outlets.iter().find(|o| o.name() == name) else {
-            problems.push(format!("missing {kind} `{name}` {}", show(want)));
-            continue;
-        };
-        match outlet.dtype() {
-            ValueType::Tensor { ty, shape, .. } => {
-                if *ty != TensorElementType::Float32 {
-                    problems.push(format!("{kind} `{name}` is {ty:?}, expected float32"));
-                }
-                let fits = shape.len() == want.len()
-                    && shape
-                        .iter()
-                        .zip(want)
-                        .all(|(&got, w)| got < 0 || w.is_none_or(|w| w == got));
-                if !fits {
-                    problems.push(format!(
-                        "{kind} `{name}` has shape {shape:?}, expected {}",
-                        show(want)
-                    ));
-                }
-            }
-            other => problems.push(format!(
-                "{kind} `{name}` is {other:?}, expected a float32 tensor"
-            )),
-        }
-    }
-    if exact {
-        for o in outlets {
-            if !expected.iter().any(|(n, _)| n == o.name()) {
-                problems.push(format!(
-                    "unexpected {kind} `{}` that policy.json does not declare",
-                    o.name()
-                ));
-            }
-        }
-    }
-}
-
-fn show(dims: &[Option<i64>]) -> String {
-    let parts: Vec<String> = dims
-        .iter()
-        .map(|d| d.map_or("batch".to_owned(), |v| v.to_string()))
-        .collect();
-    format!("[{}]", parts.join(", "))
-}
-
-/// Checks the graphs' inputs and outputs against the package's `policy.json` (DESIGN.md, "Model
-/// package") and returns the encoder outputs the velocity model takes. Every mismatch of a graph
-/// is listed in one message.
-pub fn check_io(
-    pkg: &ModelPackage,
-    encoder: &Session,
-    velocity: &Session,
-) -> Result<GraphLayout, PackageError> {
-    let spec = &pkg.spec;
-    let o = &spec.observation;
-    let mismatch = |file: &'static str, problems: Vec<String>| PackageError::GraphMismatch {
-        dir: pkg.dir.clone(),
-        file,
-        message: problems.join("; "),
-    };
-
-    let mut enc_inputs: Vec<Expected> =
-        vec![(STATE_INPUT.into(), dims(&[o.state_history, o.state_dim]))];
-    if let Some(cam) = o.cameras.first() {
-        enc_inputs.push((
-            IMAGES_INPUT.into(),
-            dims(&[o.cameras.len(), 3, cam.height as usize, cam.width as usize]),
-        ));
-    }
-    enc_inputs.extend(o.extras.iter().map(|e| (e.name.clone(), dims(&e.shape))));
-    let mut problems = Vec::new();
-    compare("input", encoder.inputs(), &enc_inputs, true, &mut problems);
-    let conditions: Vec<String> = encoder
-        .outputs()
-        .iter()
-        .map(|o| o.name().to_owned())
-        .collect();
-    for c in &conditions {
-        if c == X_INPUT || c == T_INPUT {
-            problems.push(format!(
-                "output `{c}` collides with the velocity model's own input `{c}`"
-            ));
-        }
-    }
-    if !problems.is_empty() {
-        return Err(mismatch(crate::package::ENCODER_FILE, problems));
-    }
-
-    let (n, d) = (spec.num_control_points(), spec.action_dim());
-    let mut vel_inputs: Vec<Expected> =
-        vec![(X_INPUT.into(), dims(&[n, d])), (T_INPUT.into(), dims(&[]))];
-    for c in &conditions {
-        let shape = encoder
-            .outputs()
-            .iter()
-            .find(|o| o.name() == c)
-            .and_then(|o| o.dtype().tensor_shape())
-            .map(|s| s.iter().map(|&v| (v >= 0).then_some(v)).collect::<Vec<_>>())
-            .unwrap_or_default();
-        // The batch axis stays free; the rest must agree with what the encoder produces.
-        let shape = shape
-            .into_iter()
-            .enumerate()
-            .map(|(i, v)| if i == 0 { None } else { v })
-            .collect();
-        vel_inputs.push((c.clone(), shape));
-    }
-    compare("input", velocity.inputs(), &vel_inputs, true, &mut problems);
-    compare(
-        "output",
-        velocity.outputs(),
-        &[(V_OUTPUT.into(), dims(&[n, d]))],
-        false,
-        &mut problems,
-    );
-    if !problems.is_empty() {
-        return Err(mismatch(crate::package::VELOCITY_FILE, problems));
-    }
-    Ok(GraphLayout { conditions })
-}
-
 /// Why a runner could not be built.
 #[derive(Debug, thiserror::Error)]
 pub enum RunnerError {
@@ -212,13 +74,23 @@ pub enum RunnerError {
     /// The graphs do not match `policy.json`.
     #[error(transparent)]
     Package(#[from] PackageError),
+    /// The chosen layout is not in the package.
+    #[error("model package {dir}: {message}")]
+    Layout {
+        /// The package directory.
+        dir: std::path::PathBuf,
+        /// What is missing.
+        message: String,
+    },
 }
 
 /// One worker's sessions and buffers for batches of up to `max_batch` requests.
 pub struct PolicyRunner {
     encoder: Session,
-    velocity: Session,
-    layout: GraphLayout,
+    /// Runs any step count: hoisted or per-step.
+    stepper: Box<dyn Denoiser>,
+    /// Runs its own step count in one call, when the package has it and it was chosen.
+    unrolled: Option<unrolled::Unrolled>,
     state_norm: MinMax,
     action_norm: MinMax,
     seeds: std::sync::Arc<SeedSource>,
@@ -234,13 +106,11 @@ pub struct PolicyRunner {
     images: Vec<f32>,
     extras: Vec<Vec<f32>>,
     x: Vec<f32>,
-    v: Vec<f32>,
-    t: Vec<f32>,
 }
 
 impl PolicyRunner {
-    /// Builds both sessions for `pkg`, checks them against `policy.json`, and allocates buffers
-    /// for `max_batch` requests.
+    /// Builds the sessions of the layout `opts.layout` selects for `pkg`, checks them against
+    /// `policy.json` and each other, and allocates buffers for `max_batch` requests.
     pub fn new(
         runtime: &OrtRuntime,
         pkg: &ModelPackage,
@@ -248,12 +118,47 @@ impl PolicyRunner {
         max_batch: usize,
         seeds: std::sync::Arc<SeedSource>,
     ) -> Result<Self, RunnerError> {
+        let selected = pkg
+            .layouts
+            .select(opts.layout)
+            .map_err(|message| RunnerError::Layout {
+                dir: pkg.dir.clone(),
+                message,
+            })?;
         let encoder = runtime.session(&pkg.encoder_path(), opts)?;
-        let velocity = runtime.session(&pkg.velocity_path(), opts)?;
-        let layout = check_io(pkg, &encoder, &velocity)?;
+        let conditions = check::check_encoder(pkg, &encoder)?;
         let spec = &pkg.spec;
         let o = &spec.observation;
         let max_batch = max_batch.max(1);
+        let sample_shape = [spec.num_control_points(), spec.action_dim()];
+        let Selected {
+            hoisted,
+            unrolled_steps,
+        } = selected;
+        let stepper: Box<dyn Denoiser> = if hoisted {
+            let schedule = runtime.session(&pkg.schedule_path(), opts)?;
+            let step = runtime.session(&pkg.step_path(), opts)?;
+            let io = check::check_hoisted(pkg, &schedule, &step, &conditions)?;
+            Box::new(hoisted::Hoisted::new(
+                schedule,
+                step,
+                io,
+                sample_shape,
+                max_batch,
+            ))
+        } else {
+            let velocity = runtime.session(&pkg.velocity_path(), opts)?;
+            check::check_velocity(pkg, &velocity, &conditions)?;
+            Box::new(per_step::PerStep::new(velocity, sample_shape, max_batch))
+        };
+        let unrolled = match unrolled_steps {
+            Some(steps) => {
+                let sample = runtime.session(&pkg.sample_path(), opts)?;
+                let names = check::check_sample(pkg, &sample, &conditions)?;
+                Some(unrolled::Unrolled::new(sample, steps, names, sample_shape))
+            }
+            None => None,
+        };
         let state_len = o.state_history * o.state_dim;
         let image_shape: Vec<usize> = o
             .cameras
@@ -265,11 +170,11 @@ impl PolicyRunner {
         } else {
             image_shape.iter().product()
         };
-        let sample_len = spec.num_control_points() * spec.action_dim();
+        let sample_len = sample_shape[0] * sample_shape[1];
         Ok(PolicyRunner {
             encoder,
-            velocity,
-            layout,
+            stepper,
+            unrolled,
             state_norm: pkg.state_norm.clone(),
             action_norm: pkg.action_norm.clone(),
             seeds,
@@ -283,7 +188,7 @@ impl PolicyRunner {
                 .collect(),
             state_shape: [o.state_history, o.state_dim],
             image_shape,
-            sample_shape: [spec.num_control_points(), spec.action_dim()],
+            sample_shape,
             state: vec![0.0; max_batch * state_len],
             images: vec![0.0; max_batch * image_len],
             extras: o
@@ -292,14 +197,20 @@ impl PolicyRunner {
                 .map(|e| vec![0.0; max_batch * e.num_values()])
                 .collect(),
             x: vec![0.0; max_batch * sample_len],
-            v: vec![0.0; max_batch * sample_len],
-            t: vec![0.0; max_batch],
         })
     }
 
     /// The largest batch the buffers hold.
     pub fn max_batch(&self) -> usize {
         self.max_batch
+    }
+
+    /// The layouts this runner uses: the stepping one, and the unrolled one with its step count.
+    pub fn layout(&self) -> String {
+        match &self.unrolled {
+            Some(u) => format!("{} (unrolled for {} steps)", self.stepper.name(), u.steps()),
+            None => self.stepper.name().to_owned(),
+        }
     }
 
     /// Whether a request's values have the sizes the buffers expect (`validate` ensures it; this
@@ -320,17 +231,14 @@ impl PolicyRunner {
 
     /// Runs the encoder on the first `b` requests' buffers; returns the condition tensors.
     fn encode(&mut self, b: usize) -> Result<Vec<(String, DynValue)>, EngineError> {
-        let ort_err = |e: ort::Error| EngineError::Ort {
-            stage: "encoder",
-            message: e.to_string(),
-        };
+        let ort_err = ort_error("encoder");
         let mut inputs: Vec<(Cow<'_, str>, SessionInputValue<'_>)> =
             Vec::with_capacity(2 + self.extras.len());
         let state_shape = [b, self.state_shape[0], self.state_shape[1]];
         inputs.push((
             Cow::Borrowed(STATE_INPUT),
             TensorRef::from_array_view((state_shape, &self.state[..b * self.state_len]))
-                .map_err(ort_err)?
+                .map_err(&ort_err)?
                 .into(),
         ));
         if self.image_len > 0 {
@@ -340,7 +248,7 @@ impl PolicyRunner {
             inputs.push((
                 Cow::Borrowed(IMAGES_INPUT),
                 TensorRef::from_array_view((shape, &self.images[..b * self.image_len]))
-                    .map_err(ort_err)?
+                    .map_err(&ort_err)?
                     .into(),
             ));
         }
@@ -352,23 +260,15 @@ impl PolicyRunner {
             inputs.push((
                 Cow::Borrowed(name.as_str()),
                 TensorRef::from_array_view((full, &data[..b * per]))
-                    .map_err(ort_err)?
+                    .map_err(&ort_err)?
                     .into(),
             ));
         }
-        let mut outputs = self.encoder.run(inputs).map_err(ort_err)?;
-        self.layout
-            .conditions
-            .iter()
-            .map(|name| {
-                outputs
-                    .remove(name.as_str())
-                    .map(|v| (name.clone(), v))
-                    .ok_or_else(|| {
-                        EngineError::BadOutput(format!("encoder did not return `{name}`"))
-                    })
-            })
-            .collect()
+        let outputs = self.encoder.run(inputs).map_err(&ort_err)?;
+        Ok(outputs
+            .into_iter()
+            .map(|(name, value)| (name.to_owned(), value))
+            .collect())
     }
 }
 
@@ -423,46 +323,11 @@ impl BatchExecutor for PolicyRunner {
         let started = Instant::now();
         let conditions = self.encode(b)?;
         let encoded = Instant::now();
-
-        let sample_shape = [b, self.sample_shape[0], self.sample_shape[1]];
-        let (velocity, t_buf) = (&mut self.velocity, &mut self.t);
-        let (x, v) = (&mut self.x[..b * sample_len], &mut self.v[..b * sample_len]);
-        euler_integrate(x, v, steps, |x, t, v| {
-            let ort_err = |e: ort::Error| EngineError::Ort {
-                stage: "velocity",
-                message: e.to_string(),
-            };
-            t_buf[..b].fill(t);
-            let mut inputs: Vec<(Cow<'_, str>, SessionInputValue<'_>)> =
-                Vec::with_capacity(2 + conditions.len());
-            inputs.push((
-                Cow::Borrowed(X_INPUT),
-                TensorRef::from_array_view((sample_shape, x))
-                    .map_err(ort_err)?
-                    .into(),
-            ));
-            inputs.push((
-                Cow::Borrowed(T_INPUT),
-                TensorRef::from_array_view(([b], &t_buf[..b]))
-                    .map_err(ort_err)?
-                    .into(),
-            ));
-            for (name, value) in &conditions {
-                inputs.push((Cow::Borrowed(name.as_str()), SessionInputValue::from(value)));
-            }
-            let outputs = velocity.run(inputs).map_err(ort_err)?;
-            let value = outputs.get(V_OUTPUT).ok_or_else(|| {
-                EngineError::BadOutput(format!("velocity did not return `{V_OUTPUT}`"))
-            })?;
-            let (shape, data) = value.try_extract_tensor::<f32>().map_err(ort_err)?;
-            if data.len() != v.len() {
-                return Err(EngineError::BadOutput(format!(
-                    "velocity `{V_OUTPUT}` has shape {shape:?}, expected {sample_shape:?}"
-                )));
-            }
-            v.copy_from_slice(data);
-            Ok(())
-        })?;
+        let x = &mut self.x[..b * sample_len];
+        match self.unrolled.as_mut() {
+            Some(u) if u.supports(steps) => u.denoise(x, b, steps, &conditions)?,
+            _ => self.stepper.denoise(x, b, steps, &conditions)?,
+        }
         let denoised = Instant::now();
 
         out.clear();
@@ -481,6 +346,7 @@ impl BatchExecutor for PolicyRunner {
 mod tests {
 
     use super::*;
+    use crate::package::layouts::LayoutChoice;
     use crate::package::tests::oracle_dir;
     use crate::runtime::{Device, tests::runtime};
     use rand::{Rng, SeedableRng};
@@ -491,6 +357,7 @@ mod tests {
             tensorrt: false,
             device_id: 0,
             intra_threads: 1,
+            layout: Default::default(),
         }
     }
 
@@ -531,6 +398,127 @@ mod tests {
             for (got, want) in out.iter().zip(wants.iter().flatten()) {
                 assert!((got - want).abs() <= 1e-5, "{got} vs {want}");
             }
+        }
+    }
+
+    fn oracle_fast_dir() -> std::path::PathBuf {
+        oracle_dir().join("../oracle-fast")
+    }
+
+    fn opts_with(layout: LayoutChoice) -> SessionOptions {
+        SessionOptions { layout, ..opts() }
+    }
+
+    #[test]
+    fn every_layout_of_the_oracle_matches_the_closed_form() {
+        // models/oracle-fast: hoisted + unrolled for 10 steps. Other step counts run hoisted.
+        let pkg = ModelPackage::load(&oracle_fast_dir(), None).unwrap();
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(3);
+        let mut out = Vec::new();
+        for (choice, name) in [
+            (LayoutChoice::Auto, "hoisted (unrolled for 10 steps)"),
+            (LayoutChoice::Unrolled, "hoisted (unrolled for 10 steps)"),
+            (LayoutChoice::Hoisted, "hoisted"),
+            (LayoutChoice::PerStep, "per-step"),
+        ] {
+            let mut runner =
+                PolicyRunner::new(&runtime(), &pkg, &opts_with(choice), 8, Default::default())
+                    .unwrap();
+            assert_eq!(runner.layout(), name);
+            for (b, steps) in [(1, 10), (8, 10), (3, 1), (5, 25)] {
+                let (batch, wants): (Vec<_>, Vec<_>) =
+                    (0..b).map(|i| oracle_request(&mut rng, i, steps)).unzip();
+                runner.execute(&batch, steps, &mut out).unwrap();
+                assert_eq!(out.len(), b as usize * 56);
+                for (got, want) in out.iter().zip(wants.iter().flatten()) {
+                    assert!(
+                        (got - want).abs() <= 1e-5,
+                        "{name} b={b} K={steps}: {got} vs {want}"
+                    );
+                }
+            }
+        }
+    }
+
+    #[test]
+    fn a_layout_the_package_lacks_is_refused_by_name() {
+        let pkg = ModelPackage::load(&oracle_dir(), None).unwrap();
+        for choice in [LayoutChoice::Hoisted, LayoutChoice::Unrolled] {
+            let err =
+                PolicyRunner::new(&runtime(), &pkg, &opts_with(choice), 1, Default::default())
+                    .err()
+                    .unwrap();
+            assert!(
+                err.to_string().contains(&format!(
+                    "--layout {choice}: the package has no {choice} layout"
+                )),
+                "{err}"
+            );
+        }
+    }
+
+    /// Copies models/oracle-fast into a temp dir with one file replaced.
+    fn broken_fast_package(file: &str, bytes: &[u8]) -> tempfile::TempDir {
+        let dir = tempfile::tempdir().unwrap();
+        for entry in std::fs::read_dir(oracle_fast_dir()).unwrap() {
+            let path = entry.unwrap().path();
+            std::fs::copy(&path, dir.path().join(path.file_name().unwrap())).unwrap();
+        }
+        std::fs::write(dir.path().join(file), bytes).unwrap();
+        dir
+    }
+
+    #[test]
+    fn swapped_or_foreign_layout_graphs_are_refused_with_the_file() {
+        let read = |f: &str| std::fs::read(oracle_fast_dir().join(f)).unwrap();
+        let cases = [
+            // The step graph where the schedule belongs: it takes `x`, which no schedule may.
+            (
+                "schedule.onnx",
+                read("step.onnx"),
+                LayoutChoice::Hoisted,
+                "schedule.onnx does not match policy.json: input `x` is neither `t` nor an encoder output",
+            ),
+            // The per-step velocity as the step: it takes `t` and `target` but not the handed tensor.
+            (
+                "step.onnx",
+                read("velocity.onnx"),
+                LayoutChoice::Hoisted,
+                "step.onnx does not match policy.json: missing input",
+            ),
+            // The velocity graph as the sampler: no `z`, no `sample`.
+            (
+                "sample.onnx",
+                read("velocity.onnx"),
+                LayoutChoice::Auto,
+                "sample.onnx does not match policy.json:",
+            ),
+        ];
+        for (file, bytes, choice, want) in cases {
+            let dir = broken_fast_package(file, &bytes);
+            let pkg = ModelPackage::load(dir.path(), None).unwrap();
+            let err =
+                PolicyRunner::new(&runtime(), &pkg, &opts_with(choice), 1, Default::default())
+                    .err()
+                    .unwrap();
+            let msg = err.to_string();
+            assert!(msg.contains(want), "{file}: {msg}");
+            assert!(!msg.contains('\n'));
+        }
+    }
+
+    #[test]
+    fn garbage_layout_graphs_are_session_errors() {
+        for file in ["schedule.onnx", "step.onnx", "sample.onnx"] {
+            let dir = broken_fast_package(file, b"\x08\x07garbage");
+            let pkg = ModelPackage::load(dir.path(), None).unwrap();
+            let err = PolicyRunner::new(&runtime(), &pkg, &opts(), 1, Default::default())
+                .err()
+                .unwrap();
+            assert!(
+                matches!(err, RunnerError::Runtime(RuntimeError::Session { .. })),
+                "{file}: {err}"
+            );
         }
     }
 

@@ -1,6 +1,9 @@
 //! Model packages: a directory with `policy.json`, `encoder.onnx` and `velocity.onnx` (DESIGN.md,
 //! "Model package"). Loading parses and checks `policy.json`; the ONNX graphs are checked against
-//! it when the sessions are built (`engine::check_io`).
+//! it when the sessions are built (`engine::check`). Optional faster layouts of the same network are
+//! in [`layouts`].
+
+pub mod layouts;
 
 use std::path::{Path, PathBuf};
 
@@ -11,6 +14,7 @@ use serde::Deserialize;
 
 use crate::ranges::{ExtraRange, InputRanges, OutputRanges};
 use crate::sampler::MinMax;
+use layouts::{Layouts, LayoutsJson, SAMPLE_FILE, SCHEDULE_FILE, STEP_FILE};
 
 /// File name of the package's description.
 pub const POLICY_FILE: &str = "policy.json";
@@ -65,7 +69,7 @@ pub enum PackageError {
     GraphMismatch {
         /// The package directory.
         dir: PathBuf,
-        /// `encoder.onnx` or `velocity.onnx`.
+        /// The graph file (`encoder.onnx`, `velocity.onnx`, or a layout's).
         file: &'static str,
         /// Every mismatch found, separated by `; `.
         message: String,
@@ -97,6 +101,9 @@ pub struct PolicyJson {
     pub refit_dims: Vec<usize>,
     /// CCR defaults.
     pub ccr: CcrJson,
+    /// Faster layouts of the same network (absent: per-step only).
+    #[serde(default)]
+    pub layouts: Option<LayoutsJson>,
 }
 
 /// `policy.json` `spline`.
@@ -206,6 +213,8 @@ pub struct ModelPackage {
     pub action_norm: MinMax,
     /// Name and recorded `(min, max)` per extra in spec order, where `policy.json` gives one.
     pub extra_ranges: Vec<ExtraRange>,
+    /// The layouts the package holds beyond the per-step graphs.
+    pub layouts: Layouts,
 }
 
 impl ModelPackage {
@@ -380,6 +389,8 @@ impl ModelPackage {
                 ),
             ));
         }
+        let layouts = Layouts::from_json(json.layouts.as_ref(), dir, MAX_STEPS)
+            .map_err(|(field, message)| invalid(&field, message))?;
         let spec = PolicySpec {
             model_name: json.name,
             model_version: json.version,
@@ -429,6 +440,7 @@ impl ModelPackage {
             state_norm,
             action_norm,
             extra_ranges,
+            layouts,
         })
     }
 
@@ -455,6 +467,21 @@ impl ModelPackage {
     /// Path of the velocity graph.
     pub fn velocity_path(&self) -> PathBuf {
         self.dir.join(VELOCITY_FILE)
+    }
+
+    /// Path of the hoisted layout's schedule graph.
+    pub fn schedule_path(&self) -> PathBuf {
+        self.dir.join(SCHEDULE_FILE)
+    }
+
+    /// Path of the hoisted layout's step graph.
+    pub fn step_path(&self) -> PathBuf {
+        self.dir.join(STEP_FILE)
+    }
+
+    /// Path of the unrolled layout's sampler graph.
+    pub fn sample_path(&self) -> PathBuf {
+        self.dir.join(SAMPLE_FILE)
     }
 }
 

@@ -122,6 +122,8 @@ pub struct SessionOptions {
     pub device_id: i32,
     /// Intra-op threads per session (CPU).
     pub intra_threads: usize,
+    /// Which of the package's layouts the workers run.
+    pub layout: crate::package::layouts::LayoutChoice,
 }
 
 /// A loaded ONNX Runtime.
@@ -227,6 +229,7 @@ pub(crate) mod tests {
             tensorrt,
             device_id: 0,
             intra_threads: 1,
+            layout: Default::default(),
         }
     }
 

@@ -10,7 +10,8 @@ Modules, in data-flow order:
 - :mod:`abp_train.train` -- the training CLI (AdamW, cosine schedule, checkpoints, validation);
 - :mod:`abp_train.package` -- policy.json and the ONNX names of the model-package contract (numpy only);
 - :mod:`abp_train.export` -- dynamo ONNX export with dynamic batch and the ONNX Runtime parity check;
+- :mod:`abp_train.layout` -- the hoisted and unrolled package layouts and reduced precision (onnx only);
 - :mod:`abp_train.bench_model` -- the DiT-sized random-weight package for the server benchmarks.
 
-Only ``spline``, ``targets``, ``package`` and ``data`` import without PyTorch.
+Only ``spline``, ``targets``, ``package``, ``layout`` and ``data`` import without PyTorch.
 """

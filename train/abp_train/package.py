@@ -15,6 +15,10 @@ import numpy as np
 POLICY_JSON = "policy.json"
 ENCODER_ONNX = "encoder.onnx"
 VELOCITY_ONNX = "velocity.onnx"
+#: Graphs of the optional layouts (``policy.json`` ``layouts``; :mod:`abp_train.layout`).
+SCHEDULE_ONNX = "schedule.onnx"
+STEP_ONNX = "step.onnx"
+SAMPLE_ONNX = "sample.onnx"
 #: Encoder input names fixed by the contract (extras are named after themselves).
 STATE_INPUT = "state"
 IMAGES_INPUT = "images"
@@ -22,11 +26,49 @@ IMAGES_INPUT = "images"
 X_INPUT = "x"
 T_INPUT = "t"
 V_OUTPUT = "v"
+#: Input (the noise) and output (the normalized sample) of ``sample.onnx``.
+Z_INPUT = "z"
+SAMPLE_OUTPUT = "sample"
+#: Version of the ``layouts`` object this code writes; a server refuses a newer one by name.
+LAYOUTS_VERSION = 2
 #: CCR defaults of DESIGN.md ("Timing and CCR").
 DEFAULT_CCR_N_FREE = 4
 DEFAULT_CCR_LAST_POINT_WEIGHT = 0.05
 #: Default control rate of the client, Hz.
 DEFAULT_CONTROL_RATE_HZ = 30.0
+
+
+@dataclass
+class Layouts:
+    """``policy.json`` ``layouts``: the graphs a package holds beyond encoder.onnx + velocity.onnx.
+
+    Absent, a package is the per-step layout (version 1). ``hoisted``: ``schedule.onnx`` + ``step.onnx``;
+    ``unrolled_steps``: ``sample.onnx`` runs that many Euler steps in one graph; ``precision``: what every
+    graph of the package computes in (``fp32``, ``int8`` weights, or ``fp16``).
+    """
+
+    hoisted: bool = True
+    unrolled_steps: int | None = None
+    precision: str = "fp32"
+    version: int = LAYOUTS_VERSION
+
+    def to_json(self) -> dict:
+        """The ``layouts`` object."""
+        out = {"version": self.version, "hoisted": self.hoisted, "precision": self.precision}
+        if self.unrolled_steps is not None:
+            out["unrolled_steps"] = self.unrolled_steps
+        return out
+
+    @staticmethod
+    def from_json(d: dict) -> "Layouts":
+        """Parse a ``layouts`` object (ValueError for a version this code does not know)."""
+        if d.get("version") != LAYOUTS_VERSION:
+            raise ValueError(f"layouts version {d.get('version')!r} is not {LAYOUTS_VERSION}")
+        return Layouts(
+            hoisted=bool(d.get("hoisted", False)),
+            unrolled_steps=d.get("unrolled_steps"),
+            precision=d.get("precision", "fp32"),
+        )
 
 
 @dataclass
@@ -53,6 +95,7 @@ class PolicySpec:
     refit_dims: list[int] = field(default_factory=list)
     ccr_n_free: int = DEFAULT_CCR_N_FREE
     ccr_last_point_weight: float = DEFAULT_CCR_LAST_POINT_WEIGHT
+    layouts: Layouts | None = None
 
     @property
     def action_dim(self) -> int:
@@ -96,6 +139,7 @@ class PolicySpec:
             "sampler": {"steps": self.sampler_steps},
             "refit_dims": list(self.refit_dims),
             "ccr": {"n_free": self.ccr_n_free, "last_point_weight": self.ccr_last_point_weight},
+            **({"layouts": self.layouts.to_json()} if self.layouts is not None else {}),
         }
 
     @staticmethod
@@ -125,6 +169,7 @@ class PolicySpec:
             refit_dims=list(d["refit_dims"]),
             ccr_n_free=d["ccr"]["n_free"],
             ccr_last_point_weight=d["ccr"]["last_point_weight"],
+            layouts=Layouts.from_json(d["layouts"]) if "layouts" in d else None,
         )
 
     def write(self, directory: Path) -> Path:

@@ -7,6 +7,7 @@ use std::path::PathBuf;
 use clap::Parser;
 use serde::{Deserialize, Serialize};
 
+use crate::package::layouts::LayoutChoice;
 use crate::ranges::DEFAULT_RANGE_MARGIN;
 use crate::runtime::Device;
 
@@ -71,6 +72,8 @@ pub struct Settings {
     /// Default denoising steps; unset: policy.json's `sampler.steps`.
     #[serde(skip_serializing_if = "Option::is_none")]
     pub steps: Option<u32>,
+    /// Which of the package's graph layouts the workers run (docs/model-package.md "Layouts").
+    pub layout: LayoutChoice,
     /// ONNX Runtime library; unset: `ORT_DYLIB_PATH`, else the repository's `.cache`.
     #[serde(skip_serializing_if = "Option::is_none")]
     pub ort_lib: Option<PathBuf>,
@@ -140,6 +143,7 @@ impl Default for Settings {
             max_batch: DEFAULT_MAX_BATCH,
             max_wait_ms: DEFAULT_MAX_WAIT_MS,
             steps: None,
+            layout: LayoutChoice::default(),
             ort_lib: None,
             workers: DEFAULT_WORKERS,
             queue_capacity: None,
@@ -237,6 +241,10 @@ pub struct Cli {
     #[arg(long, value_name = "K")]
     #[serde(skip_serializing_if = "Option::is_none")]
     pub steps: Option<u32>,
+    /// Graph layout: auto (the fastest the package has), per-step, hoisted or unrolled.
+    #[arg(long, value_enum)]
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub layout: Option<LayoutChoice>,
     /// ONNX Runtime shared library (else ORT_DYLIB_PATH, else the repository's .cache).
     #[arg(long, value_name = "FILE")]
     #[serde(skip_serializing_if = "Option::is_none")]

@@ -1,0 +1,48 @@
+//! What the denoising layouts have in common: the K Euler steps of a batch, from the noise to the
+//! normalized sample, given the encoder's outputs. One file per layout implements it.
+
+use ort::value::DynValue;
+
+use super::EngineError;
+
+/// The encoder's outputs of one batch, by name.
+pub type Conditions = [(String, DynValue)];
+
+/// One way of running the K Euler steps of DESIGN.md's sampler on a batch.
+pub trait Denoiser: Send {
+    /// The layout's name, for logs.
+    fn name(&self) -> &'static str;
+
+    /// Whether it runs batches of `steps` steps.
+    fn supports(&self, steps: u32) -> bool;
+
+    /// Integrates `x` (`b` samples, row-major `[b, N, D]`: the noise on entry, the normalized sample on
+    /// exit) with `steps` Euler steps on the grid `t_i = i / K`.
+    fn denoise(
+        &mut self,
+        x: &mut [f32],
+        b: usize,
+        steps: u32,
+        conditions: &Conditions,
+    ) -> Result<(), EngineError>;
+}
+
+/// The ONNX Runtime error of a stage as an [`EngineError`].
+pub(crate) fn ort_error(stage: &'static str) -> impl Fn(ort::Error) -> EngineError {
+    move |e| EngineError::Ort {
+        stage,
+        message: e.to_string(),
+    }
+}
+
+/// The value of the encoder output `name`.
+pub(crate) fn condition<'a>(
+    conditions: &'a Conditions,
+    name: &str,
+) -> Result<&'a DynValue, EngineError> {
+    conditions
+        .iter()
+        .find(|(n, _)| n == name)
+        .map(|(_, v)| v)
+        .ok_or_else(|| EngineError::BadOutput(format!("encoder did not return `{name}`")))
+}
