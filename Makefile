@@ -16,12 +16,13 @@ DATA          ?= $(CURDIR)/../shared/data/g1_arm_real
 
 export ORT_DYLIB_PATH := $(ORT_LIB)
 
-.PHONY: help demo paper test ort venv venv-torch build lint test-rust test-python bench repr fixtures clean oracle check-oracle deploy-check
+.PHONY: help demo paper test ort venv venv-torch build lint test-rust test-python bench bench-sampling repr fixtures clean oracle check-oracle deploy-check
 
 help:
 	@echo "make demo   - the vision turntable policy on loopback: 20 episodes async+ccr, out/demo.png"
 	@echo "make test   - run every check and test"
 	@echo "make bench  - run the benchmarks (batch latency, image decode, camera preprocessing, camera round trip, tick)"
+	@echo "make bench-sampling - the DiT-sized chunk per graph layout and precision against PyTorch eager"
 	@echo "make oracle - regenerate models/oracle and models/oracle-vision (checked by make test)"
 	@echo "make repr   - the representation tables (paper Tables 2 and 3) on $(DATA)"
 	@echo "make paper  - every closed-loop table and figure of the paper in virtual time: out/paper/report.md"
@@ -116,6 +117,10 @@ deploy-check: ort venv $(DEPLOY_PY)/.ok
 
 test: ort venv lint check-oracle deploy-check test-rust test-python
 	@echo "make test: all checks passed"
+
+## The DiT-sized chunk per layout and precision against PyTorch eager (README "Server"; ~10 minutes).
+bench-sampling: ort venv-torch
+	scripts/bench-sampling.sh
 
 bench: ort venv
 	$(CARGO) build --workspace --release --bins

@@ -74,8 +74,9 @@ fn images(dir: &Path, policy: &serde_json::Value, req: &serde_json::Value) -> Ve
         .collect()
 }
 
-/// Every parity request of the package in `models/<name>` through a fresh server, checked to 1e-4.
-async fn served_package_matches_its_pytorch_sampler(name: &str) {
+/// Every parity request of the package in `models/<name>` through a fresh server running `layout`
+/// (`abp-server --layout`), checked to 1e-4.
+async fn served_package_matches_its_pytorch_sampler(name: &str, layout: &str) {
     let dir = repo_root().join("models").join(name);
     let policy = read_json(&dir, "policy.json");
     let requests = read_json(&dir, "parity_requests.json")["requests"]
@@ -109,7 +110,9 @@ async fn served_package_matches_its_pytorch_sampler(name: &str) {
         })
         .collect();
 
-    let server = ServerProcess::start(&dir, &[]).await.unwrap();
+    let server = ServerProcess::start(&dir, &["--layout", layout])
+        .await
+        .unwrap();
     let mut client = server.client().await.unwrap();
     for (i, (req, want)) in requests.iter().zip(&expected).enumerate() {
         let seed = req["seed"].as_u64().unwrap();
@@ -144,7 +147,7 @@ async fn served_package_matches_its_pytorch_sampler(name: &str) {
             let diff = (f64::from(*got) - want).abs() / (hi[d] - lo[d]);
             assert!(
                 diff <= PARITY_TOLERANCE,
-                "request {i} ({}), value {k}: served {got}, PyTorch {want}, {diff:.2e} normalized",
+                "{layout}: request {i} ({}), value {k}: served {got}, PyTorch {want}, {diff:.2e} normalized",
                 req["source"]
             );
         }
@@ -153,12 +156,15 @@ async fn served_package_matches_its_pytorch_sampler(name: &str) {
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn served_state_package_matches_the_pytorch_sampler() {
-    served_package_matches_its_pytorch_sampler("turntable").await;
+    served_package_matches_its_pytorch_sampler("turntable", "auto").await;
 }
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn served_vision_package_matches_the_pytorch_sampler() {
-    served_package_matches_its_pytorch_sampler("turntable-vision").await;
+    // The demo policy carries every layout (abp_train.layout): each must give PyTorch's points.
+    for layout in ["per-step", "hoisted", "unrolled"] {
+        served_package_matches_its_pytorch_sampler("turntable-vision", layout).await;
+    }
 }
 
 /// The packages of `make paper` besides `models/turntable`: P = 0, a degree-1 raw-action chunk of 40
@@ -173,6 +179,6 @@ async fn served_paper_packages_match_their_pytorch_samplers() {
         "stack",
         "stack-raw",
     ] {
-        served_package_matches_its_pytorch_sampler(name).await;
+        served_package_matches_its_pytorch_sampler(name, "auto").await;
     }
 }
