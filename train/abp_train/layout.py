@@ -66,6 +66,8 @@ PROBE_BATCHES = (2, 3)
 BATCH_DIM = "batch"
 #: Largest K an unrolled graph is built for (each step copies the step graph's nodes).
 MAX_UNROLLED_STEPS = 64
+#: Suffix of the schedule's node names inside the unrolled graph.
+SCHEDULE_SUFFIX = "@schedule"
 #: Oldest ONNX opset the unrolled graph is built for (``Shape`` with ``start``/``end``).
 MIN_UNROLL_OPSET = 15
 #: Tolerance of the fp32 layouts against the per-step graph (absolute, normalized units).
@@ -313,7 +315,7 @@ def unroll(split: Split, velocity: onnx.ModelProto, steps: int) -> onnx.ModelPro
         reps = np.array([steps] + [1] * (rank - 1), dtype=np.int64)
         rename[name] = b.add("Tile", [name, b.const(f"unroll/reps/{name}", reps)], f"unroll/tiled/{name}")
     sched_keep = set(inits)
-    b.copy(list(sched.node), rename, "@schedule", sched_keep)
+    b.copy(list(sched.node), rename, SCHEDULE_SUFFIX, sched_keep)
     # K slices of B rows each (the `split` input form, opset 13 on).
     lengths = b.add("Expand", ["unroll/batch", k_vec], "unroll/lengths")
     per_step = {}
@@ -347,16 +349,30 @@ def unroll(split: Split, velocity: onnx.ModelProto, steps: int) -> onnx.ModelPro
 
 
 def _quantize_int8(src: Path, dst: Path) -> None:
-    """Dynamic int8 quantization of the weights of MatMul (and Conv) nodes; activations stay float."""
+    """Dynamic int8 quantization of the weights of the linear layers (MatMul); activations, and the
+    convolutions of a camera backbone, stay float."""
     from onnxruntime.quantization import QuantType, quantize_dynamic
 
     model = onnx.load(str(src))
     # The exporter's shape hints can disagree with the quantizer's own inference; they are only hints.
     del model.graph.value_info[:]
+    # The schedule's part of the unrolled graph runs once per chunk: int8 there saves no weight traffic
+    # worth its error (the modulation scales every block).
+    keep_float = [n.name for n in model.graph.node if n.name.endswith(SCHEDULE_SUFFIX)]
     with tempfile.TemporaryDirectory() as tmp:
         pre = Path(tmp) / "pre.onnx"
         onnx.save(model, str(pre))
-        quantize_dynamic(str(pre), str(dst), weight_type=QuantType.QInt8, op_types_to_quantize=["MatMul", "Conv"])
+        quantize_dynamic(
+            str(pre),
+            str(dst),
+            weight_type=QuantType.QInt8,
+            # Per output channel, and 7-bit weights: on x86 without VNNI the u8 x s8 products of full 8-bit
+            # weights saturate (measured on the demo policy: 0.17 max error against 0.010 with these).
+            per_channel=True,
+            reduce_range=True,
+            op_types_to_quantize=["MatMul"],
+            nodes_to_exclude=keep_float,
+        )
 
 
 def _convert_fp16(src: Path, dst: Path) -> None:
@@ -410,7 +426,9 @@ def write_layouts(
         onnx.save(sample, str(out / SAMPLE_ONNX))
     graphs = [ENCODER_ONNX, VELOCITY_ONNX, SCHEDULE_ONNX, STEP_ONNX] + ([SAMPLE_ONNX] if sample is not None else [])
     for name in graphs:
-        reduce_precision(out / name, precision)
+        # int8: the schedule runs once per chunk (see _quantize_int8); fp16 converts everything.
+        if not (precision == "int8" and name == SCHEDULE_ONNX):
+            reduce_precision(out / name, precision)
     spec.layouts = Layouts(hoisted=True, unrolled_steps=steps, precision=precision)
     spec.write(out)
     _note_in_readme(out / "README.md", spec.layouts, package)
