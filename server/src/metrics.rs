@@ -1,5 +1,9 @@
 //! Prometheus metrics (prometheus-client) and the small HTTP server that serves them at `/metrics`
 //! on their own port, apart from gRPC.
+//!
+//! Besides the `abp_` families, every scrape reads the process's CPU time (`getrusage`, all threads)
+//! as the conventional `process_cpu_seconds_total`, and `abp_cpu_cores` says how many cores the process
+//! may run on: a load tester turns the two into "cores busy" over a run.
 
 use std::net::SocketAddr;
 use std::sync::Arc;
@@ -8,7 +12,9 @@ use axum::Router;
 use axum::http::{StatusCode, header};
 use axum::response::IntoResponse;
 use axum::routing::get;
-use prometheus_client::encoding::EncodeLabelSet;
+use prometheus_client::collector::Collector;
+use prometheus_client::encoding::{DescriptorEncoder, EncodeLabelSet, EncodeMetric};
+use prometheus_client::metrics::counter::ConstCounter;
 use prometheus_client::metrics::counter::Counter;
 use prometheus_client::metrics::family::Family;
 use prometheus_client::metrics::gauge::Gauge;
@@ -26,6 +32,40 @@ const LATENCY_BUCKET_START_S: f64 = 50e-6;
 const LATENCY_BUCKET_FACTOR: f64 = 2.0;
 /// Number of latency buckets: 50 µs .. about 1.6 s.
 const LATENCY_BUCKETS: u16 = 16;
+
+/// Name of the process CPU time counter (the name every Prometheus client library uses), without the
+/// `_total` suffix the encoder adds.
+pub const PROCESS_CPU_SECONDS: &str = "process_cpu_seconds";
+
+/// Reads the process's user + system CPU time at each scrape.
+#[derive(Debug, Clone, Copy, Default)]
+pub struct ProcessCpuCollector;
+
+/// User + system CPU seconds of this process so far, all threads (`getrusage(RUSAGE_SELF)`); `None`
+/// if the call fails.
+pub fn process_cpu_seconds() -> Option<f64> {
+    use nix::sys::resource::{UsageWho, getrusage};
+    let usage = getrusage(UsageWho::RUSAGE_SELF).ok()?;
+    let secs = |t: nix::sys::time::TimeVal| t.tv_sec() as f64 + t.tv_usec() as f64 / 1e6;
+    Some(secs(usage.user_time()) + secs(usage.system_time()))
+}
+
+impl Collector for ProcessCpuCollector {
+    fn encode(&self, mut encoder: DescriptorEncoder) -> Result<(), std::fmt::Error> {
+        // A failed call leaves the series out of this scrape rather than reporting a wrong value.
+        let Some(seconds) = process_cpu_seconds() else {
+            return Ok(());
+        };
+        let counter = ConstCounter::new(seconds);
+        let metric = encoder.encode_descriptor(
+            PROCESS_CPU_SECONDS,
+            "Total user and system CPU time spent in seconds",
+            None,
+            counter.metric_type(),
+        )?;
+        counter.encode(metric)
+    }
+}
 
 /// Labels of a request counter.
 #[derive(Debug, Clone, Hash, PartialEq, Eq, EncodeLabelSet)]
@@ -84,6 +124,8 @@ pub struct Metrics {
     pub streams_in_flight: Gauge,
     /// Requests admitted to the queue and not answered yet.
     pub requests_in_flight: Gauge,
+    /// Cores this process may run on (set once at start-up).
+    pub cpu_cores: Gauge,
 }
 
 fn latency_histogram() -> Histogram {
@@ -115,7 +157,10 @@ impl Metrics {
             latency_histogram(),
         );
         let (streams_in_flight, requests_in_flight) = (Gauge::default(), Gauge::default());
-        let mut registry = Registry::with_prefix("abp");
+        // The `abp_` families in a prefixed sub-registry; the process collector at the root, so that
+        // its series keep their conventional unprefixed name.
+        let mut root = Registry::default();
+        let registry = root.sub_registry_with_prefix("abp");
         registry.register("requests", "Requests received, by method", requests.clone());
         registry.register(
             "errors",
@@ -167,8 +212,17 @@ impl Metrics {
             "Requests admitted and not answered yet",
             requests_in_flight.clone(),
         );
+        let cpu_cores = Gauge::default();
+        cpu_cores.set(std::thread::available_parallelism().map_or(1, |n| n.get() as i64));
+        registry.register(
+            "cpu_cores",
+            "Cores this process may run on (affinity and quota), for CPU use as a fraction",
+            cpu_cores.clone(),
+        );
+        root.register_collector(Box::new(ProcessCpuCollector));
         let metrics = Metrics {
-            registry,
+            registry: root,
+            cpu_cores,
             requests,
             errors,
             rejected,
@@ -328,6 +382,31 @@ mod tests {
         // Sixteen non-OK codes for each of the two methods, nothing for OK.
         assert_eq!(text.matches("abp_errors_total{").count(), 32, "{text}");
         assert!(!text.contains("code=\"ok\""), "{text}");
+    }
+
+    #[test]
+    fn process_cpu_time_and_cores_are_exported() {
+        let text = Metrics::new().encode();
+        let value = |name: &str| {
+            text.lines()
+                .find_map(|l| l.strip_prefix(name)?.strip_prefix(' ')?.parse::<f64>().ok())
+                .unwrap_or_else(|| panic!("{name} missing from\n{text}"))
+        };
+        assert!(
+            text.contains("# TYPE process_cpu_seconds counter"),
+            "{text}"
+        );
+        assert!(value("process_cpu_seconds_total") >= 0.0);
+        let cores = std::thread::available_parallelism().map_or(1, |n| n.get());
+        assert_eq!(value("abp_cpu_cores"), cores as f64);
+        // CPU time only grows: burn some and scrape again.
+        let first = process_cpu_seconds().unwrap();
+        let mut x = 0u64;
+        for i in 0..20_000_000u64 {
+            x = x.wrapping_mul(31).wrapping_add(i);
+        }
+        std::hint::black_box(x);
+        assert!(process_cpu_seconds().unwrap() >= first);
     }
 
     #[test]
