@@ -169,6 +169,9 @@ pub struct LinkCounters {
     pub failovers: AtomicU64,
     /// Errors by gRPC status code (index = code): failed calls, broken streams and in-band refusals.
     pub grpc_errors: [AtomicU64; GRPC_CODES],
+    /// Chunks taken over whose round trip was within [`LinkShared::on_time_limit`] (all of them when
+    /// no limit is set): what a load test counts as served.
+    pub plans_on_time: AtomicU64,
 }
 
 impl LinkCounters {
@@ -195,6 +198,8 @@ pub struct LinkShared {
     pub batch_sizes: Mutex<Histogram<u64>>,
     /// Why the last session ended or the last connection failed (for the report's error).
     pub last_break: Mutex<Option<String>>,
+    /// Longest round trip of a chunk counted in `plans_on_time`, µs (`u64::MAX`: no limit).
+    on_time_limit_us: AtomicU64,
 }
 
 impl LinkShared {
@@ -216,6 +221,24 @@ impl LinkShared {
             handoff_ns: Mutex::new(handoff),
             batch_sizes: Mutex::new(batches),
             last_break: Mutex::new(None),
+            on_time_limit_us: AtomicU64::new(u64::MAX),
+        }
+    }
+
+    /// Fresh counters that count a chunk in `plans_on_time` only when its round trip is at most
+    /// `limit` (a load test's round-trip budget).
+    pub fn with_on_time_limit(limit: Duration) -> Self {
+        let shared = Self::new();
+        let us = u64::try_from(limit.as_micros()).unwrap_or(u64::MAX);
+        shared.on_time_limit_us.store(us, Ordering::Relaxed);
+        shared
+    }
+
+    /// The round trip a chunk must not exceed to count in `plans_on_time` (`None`: no limit).
+    pub fn on_time_limit(&self) -> Option<Duration> {
+        match self.on_time_limit_us.load(Ordering::Relaxed) {
+            u64::MAX => None,
+            us => Some(Duration::from_micros(us)),
         }
     }
 
@@ -864,10 +887,10 @@ impl Link {
         let shared = Arc::clone(&self.ctx.shared);
         let counters = &shared.counters;
         let arrival = self.ctx.clock.now();
+        let round_trip_us = arrival.saturating_sub(sent.t_sent).as_micros() as u64;
         if let Ok(mut h) = shared.round_trip_us.lock() {
-            let us = arrival.saturating_sub(sent.t_sent).as_micros() as u64;
             // Saturates at the histogram's bound instead of failing.
-            h.saturating_record(us.clamp(1, RTT_HISTOGRAM_MAX_US));
+            h.saturating_record(round_trip_us.clamp(1, RTT_HISTOGRAM_MAX_US));
         }
         if let Some(timings) = &response.timings
             && let Ok(mut h) = shared.batch_sizes.lock()
@@ -931,6 +954,9 @@ impl Link {
         }
         let predicted = DMatrix::from_row_iterator(n, d, points.data.iter().map(|&v| f64::from(v)));
         let placed = self.place(predicted, sent);
+        if placed && round_trip_us <= shared.on_time_limit_us.load(Ordering::Relaxed) {
+            counters.plans_on_time.fetch_add(1, Ordering::Relaxed);
+        }
         if placed && let Ok(mut h) = shared.handoff_ns.lock() {
             let ns = self.ctx.clock.now().saturating_sub(arrival).as_nanos() as u64;
             h.saturating_record(ns.clamp(1, HANDOFF_HISTOGRAM_MAX_NS));

@@ -274,3 +274,43 @@ fn fusion_fades_from_the_plan_the_tick_runs_not_from_a_superseded_one() {
         "C fades from A, not from the superseded B"
     );
 }
+
+#[test]
+fn counts_a_chunk_on_time_only_within_the_limit() {
+    let (mut link, _plans, history) = link(MergeMode::Raw, ExecutionMode::Async);
+    let now = tick_time(20);
+    link.ctx.clock = Arc::new(ManualClock::new(now));
+    link.ctx.shared = Arc::new(LinkShared::with_on_time_limit(Duration::from_millis(100)));
+    assert_eq!(
+        link.ctx.shared.on_time_limit(),
+        Some(Duration::from_millis(100))
+    );
+    assert_eq!(LinkShared::new().on_time_limit(), None);
+    run_ticks(&history, 0..20, 0.0);
+    let response = |id| {
+        v1::PredictResponse::from(abp_proto::domain::Chunk {
+            request_id: id,
+            control_points: abp_proto::domain::ControlPoints {
+                num_points: 8,
+                action_dim: 7,
+                data: vec![0.0; 56],
+            },
+            model_version: "t".into(),
+            timings: Default::default(),
+        })
+    };
+    let sent_at = |id, ago: Duration| InFlight {
+        id,
+        t_obs: now - ago,
+        t_sent: now - ago,
+        sync_request: 0,
+    };
+    // A round trip of exactly the limit is on time; 1 µs more is taken over but late.
+    let on_time = link.handle_response(response(1), sent_at(1, Duration::from_millis(100)));
+    assert!(matches!(on_time, Ok(Served::Plan)));
+    let late = link.handle_response(response(2), sent_at(2, Duration::from_micros(100_001)));
+    assert!(matches!(late, Ok(Served::Plan)));
+    let c = &link.ctx.shared.counters;
+    assert_eq!(c.inferences.load(Ordering::Relaxed), 2);
+    assert_eq!(c.plans_on_time.load(Ordering::Relaxed), 1);
+}
