@@ -9,7 +9,8 @@ use std::time::Duration;
 use clap::Args;
 
 use super::report::{CapacityStep, LoadReport};
-use super::{LiveView, LoadConfig, MAX_ROBOTS, find_capacity, run_load};
+use super::scrape::MetricsUrl;
+use super::{DEFAULT_WARMUP, LiveView, LoadConfig, MAX_ROBOTS, find_capacity, run_load};
 use abp_client::ClientError;
 use abp_client::link::extras::{Extras, parse_named, parse_values};
 use abp_client::link::transport_flags::TransportArgs;
@@ -30,9 +31,17 @@ pub struct LoadtestArgs {
     /// Mock robots (with --find-capacity: the first count tried).
     #[arg(long, default_value_t = 8)]
     pub robots: usize,
-    /// Run length after the ramp, s (with --find-capacity: of each step).
+    /// Length of the measured window, s, after the ramp and the warm-up (with --find-capacity: of
+    /// each step).
     #[arg(long = "duration", default_value_t = DEFAULT_DURATION_S)]
     pub duration_s: f64,
+    /// Time between the ramp's end and the measured window, s (sessions up, first chunks in).
+    #[arg(long = "warmup", default_value_t = DEFAULT_WARMUP.as_secs_f64())]
+    pub warmup_s: f64,
+    /// The server's Prometheus endpoint (`http://HOST:PORT[/metrics]` or `HOST:PORT`), read at the
+    /// window's start and end for the server's CPU use; without it the CPU is reported as unknown.
+    #[arg(long)]
+    pub metrics: Option<String>,
     /// Tick rate of every robot, Hz.
     #[arg(long = "rate", default_value_t = abp_client::config::DEFAULT_RATE_HZ)]
     pub rate_hz: f64,
@@ -51,7 +60,8 @@ pub struct LoadtestArgs {
     /// Write the report (or the capacity search) to this JSON file.
     #[arg(long)]
     pub report: Option<PathBuf>,
-    /// Ramp the robot count until the round trip p99 exceeds the budget; report the largest that holds.
+    /// Ramp the robot count until a run no longer holds (99 % of the demanded requests served within
+    /// the budget, no robot starved longer than one chunk); report the largest that holds.
     #[arg(long)]
     pub find_capacity: bool,
     /// Round-trip budget, ms (default: (H - 1) / rate / 2 from the served spec: a chunk lasts two
@@ -113,6 +123,13 @@ impl LoadtestArgs {
             extras,
             budget,
             startup_timeout: seconds("--startup-timeout", self.startup_timeout_s)?,
+            warmup: seconds("--warmup", self.warmup_s)?,
+            metrics: self
+                .metrics
+                .as_deref()
+                .map(MetricsUrl::parse)
+                .transpose()
+                .map_err(|e| ClientError::Config(format!("--metrics: {e}")))?,
         })
     }
 }
@@ -142,8 +159,8 @@ fn progress_bar() -> indicatif::ProgressBar {
 fn show(bar: &indicatif::ProgressBar, v: &LiveView) {
     bar.set_position((1000.0 * v.elapsed_s / v.total_s.max(1e-9)).min(1000.0) as u64);
     bar.set_message(format!(
-        "{:5.1}/{:.0} s  robots {:4} up {:4}  requests {:7}  rtt p99 {:7.1} ms  errors {}  failovers {}  starved {}",
-        v.elapsed_s, v.total_s, v.robots_started, v.connected, v.requests, v.round_trip_p99_ms, v.errors, v.failovers, v.starved_ticks
+        "{:5.1}/{:.0} s {} robots {:4} up {:4}  requests {:7}  rtt p99 {:7.1} ms  errors {}  failovers {}  starved {}",
+        v.elapsed_s, v.total_s, if v.measuring { "measuring" } else { "warming up" }, v.robots_started, v.connected, v.requests, v.round_trip_p99_ms, v.errors, v.failovers, v.starved_ticks
     ));
 }
 
@@ -170,18 +187,7 @@ pub fn run_command(args: &LoadtestArgs) -> Result<std::process::ExitCode, Loadte
             args.max_robots,
             &mut on_progress,
             |s: &CapacityStep| {
-                let line = format!(
-                    "{:5} robots: rtt p99 {:8.2} ms, {:8.1} requests/s, mean batch {:5.2}: {}",
-                    s.robots,
-                    s.round_trip_p99_ms,
-                    s.requests_per_s,
-                    s.batch_size_mean,
-                    if s.holds {
-                        "holds".to_owned()
-                    } else {
-                        format!("does not hold ({})", s.failed_because.join("; "))
-                    }
-                );
+                let line = s.line();
                 // A hidden bar (stderr is not a terminal) prints nothing.
                 if bar.is_hidden() {
                     eprintln!("{line}");
@@ -194,10 +200,20 @@ pub fn run_command(args: &LoadtestArgs) -> Result<std::process::ExitCode, Loadte
         if let Some(best) = &capacity.best {
             println!("{}", best.table());
         }
+        println!("{}", capacity.steps_table());
+        let first_limit = match (capacity.first_limit, capacity.first_limit_at_robots) {
+            (Some(limit), Some(n)) => {
+                format!("; first limit reached: {} at {n} robots", limit.name())
+            }
+            _ => String::new(),
+        };
         println!(
-            "capacity: {} robots hold a round trip p99 within {:.1} ms{}",
+            "capacity: {} robots served at {} % or more of their {} Hz demand within {:.1} ms{}{}",
             capacity.capacity_robots,
+            super::rule::MIN_SERVED_PERCENT,
+            config.rate_hz,
             capacity.budget_ms,
+            first_limit,
             if capacity.capped {
                 " (the largest count tried; raise --max-robots)"
             } else {

@@ -3,9 +3,15 @@
 //! flight, always the newest observation), to measure what a server (or a set of replicas) sustains.
 //!
 //! - [`mock`]: one mock robot (tick task + link task on the tokio runtime);
+//! - [`rule`]: when a run holds (99 % of the demanded requests served within the budget, no robot
+//!   starved longer than one chunk) and which limit it reached (queue, CPU, budget, latency);
+//! - [`scrape`]: the server's CPU time from its `/metrics`, bounded in time and size;
 //! - [`report`]: the figures, as JSON and as a table;
 //! - [`args`]: the command-line flags and the command itself (progress display, capacity search);
 //! - this module: one run ([`run_load`]) and the capacity search ([`find_capacity`]).
+//!
+//! A run is the ramp, a warm-up, then the measured window of `duration`: the rule and the CPU figures
+//! look at the window only (the whole-run totals are reported beside them).
 //!
 //! The robots run on a multi-thread tokio runtime and tick on tokio intervals: they are not real-time
 //! arms (a late tick is late, an overrun one skipped), which costs nothing when the runtime keeps up and
@@ -14,6 +20,8 @@
 pub mod args;
 pub mod mock;
 pub mod report;
+pub mod rule;
+pub mod scrape;
 
 use std::collections::BTreeMap;
 use std::sync::Arc;
@@ -34,6 +42,8 @@ use abp_robot::RobotProfile;
 use abp_robot::clock::{Clock, MonotonicClock};
 use mock::{MockRobot, RobotSettings};
 use report::{CapacityReport, CapacityStep, LoadReport, Quantiles, RobotFigures};
+use rule::{CpuUse, WindowCounts};
+use scrape::{CpuSample, MetricsUrl, ScrapeError};
 
 /// Most robots one load test runs.
 pub const MAX_ROBOTS: usize = 4096;
@@ -44,13 +54,15 @@ pub const EXECUTE_MARGIN_STEPS: usize = 1;
 pub const DEFAULT_GOAL: [f32; 7] = [0.4, 0.8, -0.6, 0.3, 0.2, -0.3, 0.5];
 /// Longest `--find-capacity` search, steps.
 pub const MAX_CAPACITY_STEPS: usize = 16;
+/// Default time between the ramp's end and the measured window: sessions up, first chunks in.
+pub const DEFAULT_WARMUP: Duration = Duration::from_secs(1);
 
 /// Settings of one load test run.
 #[derive(Debug, Clone, PartialEq)]
 pub struct LoadConfig {
     /// Robots to run.
     pub robots: usize,
-    /// Run length after the ramp.
+    /// Length of the measured window (after the ramp and the warm-up).
     pub duration: Duration,
     /// Tick rate per robot, Hz.
     pub rate_hz: f64,
@@ -64,6 +76,10 @@ pub struct LoadConfig {
     pub budget: Option<Duration>,
     /// How long to wait for the servers at start-up.
     pub startup_timeout: Duration,
+    /// Between the ramp's end and the measured window (at least one tick period is used).
+    pub warmup: Duration,
+    /// The server's `/metrics`, for its CPU use (`None`: CPU reported as unknown).
+    pub metrics: Option<MetricsUrl>,
 }
 
 /// The default round-trip budget: the round trip the trajectory horizon allows before the arm starves,
@@ -129,6 +145,8 @@ pub struct LiveView {
     pub failovers: u64,
     /// Starved ticks so far.
     pub starved_ticks: u64,
+    /// Whether the measured window has begun.
+    pub measuring: bool,
 }
 
 /// Fetches the spec from any replica and checks it fits the mock robot and the extras.
@@ -171,6 +189,7 @@ where
         servers: Arc::clone(&servers),
         extras,
         rate_hz: config.rate_hz,
+        budget,
         merge: config.merge,
         backoff_initial: abp_client::link::BACKOFF_INITIAL,
         backoff_max: abp_client::link::BACKOFF_MAX,
@@ -190,28 +209,158 @@ where
             &shutdown,
         )?);
     }
-    let total = config.ramp + config.duration;
+    // Every robot has started (the last one within a tick period of the ramp's end) before the window.
+    let window_at = config.ramp + config.warmup.max(period);
+    let total = window_at + config.duration;
     let started = clock.now();
     let run = async {
         let mut ticker = tokio::time::interval(PROGRESS_INTERVAL);
-        let deadline = tokio::time::sleep(total);
-        tokio::pin!(deadline);
-        loop {
-            tokio::select! {
-                () = &mut deadline => break,
-                _ = ticker.tick() => progress(&live_view(&robots, clock.now() - started, total, config)),
+        let mut measuring = false;
+        let show = |progress: &mut (dyn FnMut(&LiveView) + Send), measuring: bool| {
+            let mut view = live_view(&robots, clock.now() - started, total);
+            view.measuring = measuring;
+            progress(&view);
+        };
+        let mut opened = None;
+        for (until, phase_ends_window) in [(window_at, false), (total, true)] {
+            let deadline = tokio::time::sleep(until.saturating_sub(clock.now() - started));
+            tokio::pin!(deadline);
+            loop {
+                tokio::select! {
+                    () = &mut deadline => break,
+                    _ = ticker.tick() => show(&mut *progress, measuring),
+                }
             }
+            if phase_ends_window {
+                break;
+            }
+            opened = Some(open_window(&robots, &*clock, config.metrics.as_ref()).await);
+            measuring = true;
         }
+        let closed = open_window(&robots, &*clock, config.metrics.as_ref()).await;
+        (opened, closed)
     };
-    tokio::join!(run, during);
+    let ((opened, closed), ()) = tokio::join!(run, during);
     let elapsed = clock.now() - started;
     shutdown.cancel();
     for robot in &mut robots {
         robot.join().await;
     }
+    let window = opened.map(|o| (o, closed));
     Ok(build_report(
-        &robots, &servers, &spec, config, budget, elapsed,
+        &robots,
+        &servers,
+        &spec,
+        config,
+        budget,
+        elapsed,
+        window.as_ref(),
     ))
+}
+
+/// Counters of one robot at one edge of the measured window.
+#[derive(Debug, Clone, Copy, Default, PartialEq)]
+struct RobotMark {
+    on_time: u64,
+    inferences: u64,
+    refused: u64,
+}
+
+/// What is read at each edge of the measured window.
+#[derive(Debug, Clone)]
+struct WindowMark {
+    /// Client time of the robots' counters.
+    at: Duration,
+    robots: Vec<RobotMark>,
+    /// The load tester's own CPU seconds at `at`.
+    own_cpu_s: Option<f64>,
+    /// The host's `(busy, total)` CPU ticks at `at`.
+    host_ticks: Option<(u64, u64)>,
+    /// The server's CPU, and the client time halfway through the scrape.
+    server: Result<(CpuSample, Duration), ScrapeError>,
+    /// Whether a server CPU figure was asked for.
+    scraped: bool,
+}
+
+/// Reads every robot's counters (and, at the window's start, resets its longest unserved run), then
+/// the server's CPU.
+async fn open_window(
+    robots: &[MockRobot],
+    clock: &dyn Clock,
+    metrics: Option<&MetricsUrl>,
+) -> WindowMark {
+    let at = clock.now();
+    let marks = robots
+        .iter()
+        .map(|r| {
+            r.ticks
+                .window_longest_unserved_run_ticks
+                .store(0, Ordering::Relaxed);
+            let c = &r.link.counters;
+            RobotMark {
+                on_time: c.plans_on_time.load(Ordering::Relaxed),
+                inferences: c.inferences.load(Ordering::Relaxed),
+                refused: c.grpc_errors[tonic::Code::ResourceExhausted as usize]
+                    .load(Ordering::Relaxed),
+            }
+        })
+        .collect();
+    let own_cpu_s = scrape::own_cpu_seconds();
+    let host_ticks = scrape::host_cpu_ticks();
+    let server = match metrics {
+        None => Err(ScrapeError::BadUrl {
+            url: String::new(),
+            reason: "no --metrics".to_owned(),
+        }),
+        Some(url) => {
+            let before = clock.now();
+            let sample = scrape::scrape_cpu(url).await;
+            let mid = before + (clock.now() - before) / 2;
+            sample.map(|s| (s, mid))
+        }
+    };
+    WindowMark {
+        at,
+        robots: marks,
+        own_cpu_s,
+        host_ticks,
+        server,
+        scraped: metrics.is_some(),
+    }
+}
+
+/// CPU use between two marks, or why it is unknown.
+fn cpu_use(opened: &WindowMark, closed: &WindowMark, shared_host: bool) -> Result<CpuUse, String> {
+    if !opened.scraped {
+        return Err("no --metrics address".to_owned());
+    }
+    let ((first, t0), (last, t1)) = match (&opened.server, &closed.server) {
+        (Ok(a), Ok(b)) => (a, b),
+        (Err(e), _) | (_, Err(e)) => return Err(e.to_string()),
+    };
+    let wall_s = t1.saturating_sub(*t0).as_secs_f64();
+    if wall_s <= 0.0 || last.cpu_seconds < first.cpu_seconds {
+        return Err("the server's CPU counter went backwards (restarted?)".to_owned());
+    }
+    let own_wall_s = closed.at.saturating_sub(opened.at).as_secs_f64().max(1e-9);
+    let loadtest_cores_busy = match (opened.own_cpu_s, closed.own_cpu_s) {
+        (Some(a), Some(b)) => (b - a).max(0.0) / own_wall_s,
+        _ => 0.0,
+    };
+    let host_busy_fraction = match (opened.host_ticks, closed.host_ticks) {
+        (Some((b0, t0)), Some((b1, t1))) if t1 > t0 && b1 >= b0 => {
+            Some((b1 - b0) as f64 / (t1 - t0) as f64)
+        }
+        _ => None,
+    };
+    Ok(CpuUse {
+        host_busy_fraction,
+        server_cores_busy: (last.cpu_seconds - first.cpu_seconds) / wall_s,
+        server_cores: last.cores,
+        loadtest_cores_busy,
+        shared_host,
+        host_cores: std::thread::available_parallelism().map_or(1, |n| n.get()) as f64,
+    })
 }
 
 fn validate(config: &LoadConfig) -> Result<(), ClientError> {
@@ -228,18 +377,18 @@ fn validate(config: &LoadConfig) -> Result<(), ClientError> {
     if config.duration.is_zero() {
         return Err(ClientError::Config("--duration must be > 0".to_owned()));
     }
+    if config.duration.as_secs_f64() * config.rate_hz < 1.0 {
+        return Err(ClientError::Config(
+            "--duration must last at least one tick period".to_owned(),
+        ));
+    }
     if config.budget.is_some_and(|b| b.is_zero()) {
         return Err(ClientError::Config("--budget-ms must be > 0".to_owned()));
     }
     Ok(())
 }
 
-fn live_view(
-    robots: &[MockRobot],
-    elapsed: Duration,
-    total: Duration,
-    config: &LoadConfig,
-) -> LiveView {
+fn live_view(robots: &[MockRobot], elapsed: Duration, total: Duration) -> LiveView {
     let mut rtt = empty_histogram(RTT_HISTOGRAM_MAX_US);
     let mut view = LiveView {
         elapsed_s: elapsed.as_secs_f64(),
@@ -264,7 +413,6 @@ fn live_view(
             let _ = rtt.add(&*h);
         }
     }
-    let _ = config;
     view.round_trip_p99_ms = Quantiles::of(&rtt, 1e3).p99;
     view
 }
@@ -295,8 +443,15 @@ fn build_report(
     config: &LoadConfig,
     budget: Duration,
     elapsed: Duration,
+    window: Option<&(WindowMark, WindowMark)>,
 ) -> LoadReport {
     let period_ms = 1e3 / config.rate_hz;
+    let window_s = window.map_or(0.0, |(o, c)| c.at.saturating_sub(o.at).as_secs_f64());
+    let demand_each = rule::demanded_per_robot(window_s, config.rate_hz);
+    let mut counts = WindowCounts {
+        max_starved_ticks: rule::chunk_ticks(spec.horizon_steps, spec.step_s(), config.rate_hz),
+        ..WindowCounts::default()
+    };
     let budget_ms = budget.as_secs_f64() * 1e3;
     let mut rtt = empty_histogram(RTT_HISTOGRAM_MAX_US);
     let mut batches = empty_histogram(BATCH_HISTOGRAM_MAX);
@@ -326,8 +481,29 @@ fn build_report(
         for (total, count) in codes.iter_mut().zip(c.grpc_errors.iter()) {
             *total += load(count);
         }
+        let (demanded, served) = match window {
+            Some((opened, closed)) => {
+                let (a, b) = (
+                    opened.robots.get(index).copied().unwrap_or_default(),
+                    closed.robots.get(index).copied().unwrap_or_default(),
+                );
+                let on_time = b.on_time.saturating_sub(a.on_time);
+                let taken = b.inferences.saturating_sub(a.inferences);
+                counts.refused += b.refused.saturating_sub(a.refused);
+                counts.over_budget += taken.saturating_sub(on_time);
+                counts.longest_starved_ticks = counts
+                    .longest_starved_ticks
+                    .max(load(&r.ticks.window_longest_unserved_run_ticks));
+                (demand_each, on_time.min(demand_each))
+            }
+            None => (0, 0),
+        };
+        counts.demanded += demanded;
+        counts.served += served;
         let figures = RobotFigures {
             robot: index,
+            demanded,
+            served,
             ticks: load(&r.live.ticks),
             requests: load(&c.requests),
             inferences: load(&c.inferences),
@@ -362,44 +538,35 @@ fn build_report(
     report.requests_per_s = report.requests as f64 / elapsed.as_secs_f64().max(1e-9);
     report.round_trip_ms = Quantiles::of(&rtt, 1e3);
     report.batch_size = Quantiles::of(&batches, 1.0);
-    let mut failed = Vec::new();
-    if report.round_trip_ms.count == 0 {
-        failed.push("no response".to_owned());
-    } else if report.round_trip_ms.p99 > budget_ms {
-        failed.push(format!(
-            "round trip p99 {:.1} ms > budget {budget_ms:.1} ms",
-            report.round_trip_ms.p99
-        ));
+    let shared_host = config.metrics.as_ref().is_some_and(MetricsUrl::is_loopback);
+    match window.map(|(o, c)| cpu_use(o, c, shared_host)) {
+        Some(Ok(cpu)) => counts.cpu = Some(cpu),
+        Some(Err(why)) => report.cpu_unknown_because = Some(why),
+        None => report.cpu_unknown_because = Some("no measured window".to_owned()),
     }
-    if report.robots_starved_beyond_budget > 0 {
-        failed.push(format!(
-            "{} robots starved beyond the budget",
-            report.robots_starved_beyond_budget
-        ));
-    }
-    if report.robots_never_served > 0 {
-        failed.push(format!(
-            "{} robots never served",
-            report.robots_never_served
-        ));
-    }
-    if !report.errors_by_code.is_empty() {
-        let errors: Vec<String> = report
-            .errors_by_code
-            .iter()
-            .map(|(code, n)| format!("{code} {n}"))
-            .collect();
-        failed.push(format!("errors {}", errors.join(", ")));
-    }
-    report.holds = failed.is_empty();
-    report.failed_because = failed;
+    let verdict = rule::judge(&counts);
+    report.window_s = window_s;
+    report.demanded = counts.demanded;
+    report.served = counts.served;
+    report.served_percent = rule::percent(counts.served, counts.demanded);
+    report.refused = counts.refused;
+    report.over_budget = counts.over_budget;
+    report.longest_unserved_ticks = counts.longest_starved_ticks;
+    report.longest_unserved_ms = counts.longest_starved_ticks as f64 * period_ms;
+    report.chunk_ticks = counts.max_starved_ticks;
+    report.cpu = counts.cpu;
+    report.limit = verdict.limits.first().copied();
+    report.limits = verdict.limits;
+    report.holds = verdict.holds;
+    report.failed_because = verdict.failed_because;
     report
 }
 
-/// Ramps the robot count until a run no longer holds (round trip p99 over the budget, a robot starved
-/// beyond it, or errors): doubles from `config.robots` while runs hold, then bisects between the last
-/// count that held and the first that did not, to within 10 % (at most [`MAX_CAPACITY_STEPS`] runs, and
-/// never more than `max_robots`). Reports the largest count that held.
+/// Ramps the robot count until a run no longer holds ([`rule`]: under 99 % of the demanded requests
+/// served within the budget, or a robot starved longer than one chunk): doubles from `config.robots`
+/// while runs hold, then bisects between the last count that held and the first that did not, to
+/// within 10 % (at most [`MAX_CAPACITY_STEPS`] runs, and never more than `max_robots`). Reports the
+/// largest count that held, and the first limit reached: that of the smallest count that did not.
 ///
 /// # Errors
 /// As [`run_load`].
@@ -423,14 +590,7 @@ pub async fn find_capacity(
         };
         let report = run_load(Arc::clone(&servers), &run, &mut *progress, async {}).await?;
         budget_ms = report.budget_ms;
-        let step = CapacityStep {
-            robots: n,
-            round_trip_p99_ms: report.round_trip_ms.p99,
-            requests_per_s: report.requests_per_s,
-            batch_size_mean: report.batch_size.mean,
-            holds: report.holds,
-            failed_because: report.failed_because.clone(),
-        };
+        let step = CapacityStep::of(&report);
         on_step(&step);
         steps.push(step);
         let held = best.as_ref().map_or(0, |b| b.robots);
@@ -456,8 +616,14 @@ pub async fn find_capacity(
         n = next;
     }
     let capacity = best.as_ref().map_or(0, |b| b.robots);
+    let first_failure = steps
+        .iter()
+        .filter(|s: &&CapacityStep| !s.holds)
+        .min_by_key(|s| s.robots);
     Ok(CapacityReport {
         budget_ms,
+        first_limit: first_failure.and_then(|s| s.limit),
+        first_limit_at_robots: first_failure.map(|s| s.robots),
         capacity_robots: capacity,
         capped: failed_at.is_none() && capacity >= max_robots,
         steps,

@@ -92,6 +92,9 @@ pub struct TickStats {
     pub longest_starved_run_ticks: AtomicU64,
     /// Client time of the last tick that saw a new chunk arrive, µs (0: none yet).
     pub last_inference_us: AtomicU64,
+    /// Longest run of consecutive ticks with no usable chunk (the plan ran out, or none came yet)
+    /// since the load test last reset it to 0 (at the start of its measured window).
+    pub window_longest_unserved_run_ticks: AtomicU64,
 }
 
 /// A running mock robot.
@@ -116,6 +119,8 @@ pub struct RobotSettings {
     pub extras: Extras,
     /// Tick rate, Hz.
     pub rate_hz: f64,
+    /// Round-trip budget: a chunk counts as served (`plans_on_time`) only within it.
+    pub budget: Duration,
     /// Merge mode.
     pub merge: MergeMode,
     /// Link settings template (the server name, backoff).
@@ -144,12 +149,13 @@ impl MockRobot {
         let chunk_span_s = spec.chunk_len() as f64 * spec.step_s();
         let capacity = MIN_HISTORY_CAPACITY.max((4.0 * chunk_span_s / period_s).ceil() as usize);
         let plans = Arc::new(ArcSwapOption::empty());
+        let plan_probe = Arc::clone(&plans);
         let history = Arc::new(ExecutedHistory::new(capacity, dof));
         let (obs_tx, obs_rx) =
             watch::channel(Observation::empty(spec.state_history, spec.state_dim));
         let (_overrides_tx, overrides_rx) = watch::channel(Extras::new());
         let live = Arc::new(LiveStats::default());
-        let link_shared = Arc::new(LinkShared::new());
+        let link_shared = Arc::new(LinkShared::with_on_time_limit(settings.budget));
         let arm = MockArm::new(profile.clone(), &[0.0; 7]);
         let mut controller = Controller::new(
             Box::new(arm),
@@ -214,6 +220,7 @@ impl MockRobot {
             let mut last_k: Option<u64> = None;
             let mut prev_wake: Option<Duration> = None;
             let mut run: u64 = 0;
+            let mut unserved_run: u64 = 0;
             let mut seen_inferences = 0;
             loop {
                 tokio::select! {
@@ -235,13 +242,22 @@ impl MockRobot {
                 }
                 last_k = Some(k);
                 prev_wake = Some(now);
-                if tick_live.starved_ticks.load(Ordering::Relaxed) > starved_before {
+                let starved = tick_live.starved_ticks.load(Ordering::Relaxed) > starved_before;
+                if starved {
                     run += 1;
                     stats
                         .longest_starved_run_ticks
                         .fetch_max(run, Ordering::Relaxed);
                 } else {
                     run = 0;
+                }
+                if starved || plan_probe.load().is_none() {
+                    unserved_run += 1;
+                    stats
+                        .window_longest_unserved_run_ticks
+                        .fetch_max(unserved_run, Ordering::Relaxed);
+                } else {
+                    unserved_run = 0;
                 }
                 let inferences = tick_link.counters.inferences.load(Ordering::Relaxed);
                 if inferences != seen_inferences {

@@ -1,11 +1,15 @@
-//! The load test's results: totals, round-trip and batch-size quantiles (HdrHistogram), errors by gRPC
-//! code, failovers, and stale and starved counts per robot; as JSON and as a table.
+//! The load test's results: the measured window's demand, service, refusals, starvation and CPU use
+//! with the verdict of [`crate::rule`]; whole-run totals, round-trip and batch-size quantiles
+//! (HdrHistogram), errors by gRPC code, failovers, and stale and starved counts per robot; as JSON and
+//! as a table.
 
 use std::collections::BTreeMap;
 use std::fmt::Write as _;
 
 use hdrhistogram::Histogram;
 use serde::Serialize;
+
+use crate::rule::{CpuUse, Limit, MIN_SERVED_PERCENT};
 
 /// Quantiles of a histogram.
 #[derive(Debug, Clone, Copy, Default, PartialEq, Serialize)]
@@ -46,6 +50,10 @@ impl Quantiles {
 pub struct RobotFigures {
     /// Robot index.
     pub robot: usize,
+    /// Requests demanded in the measured window (one per tick period).
+    pub demanded: u64,
+    /// Of those, served: chunks taken over within the budget (capped at `demanded`).
+    pub served: u64,
     /// Ticks run.
     pub ticks: u64,
     /// Requests sent.
@@ -77,13 +85,39 @@ pub struct LoadReport {
     pub model: String,
     /// Robots run.
     pub robots: usize,
-    /// Run length, s.
+    /// Run length including the ramp and the warm-up, s.
     pub duration_s: f64,
+    /// Length of the measured window, s.
+    pub window_s: f64,
     /// Tick rate per robot, Hz.
     pub rate_hz: f64,
     /// Round-trip budget, ms.
     pub budget_ms: f64,
-    /// Requests sent by all robots.
+    /// Requests demanded in the window: one per robot per tick period ([`crate::rule`]).
+    pub demanded: u64,
+    /// Requests served in the window: chunks taken over within the budget.
+    pub served: u64,
+    /// `served / demanded`, per cent.
+    pub served_percent: f64,
+    /// Requests refused with RESOURCE_EXHAUSTED in the window (the server's queue was full).
+    pub refused: u64,
+    /// Chunks taken over in the window with a round trip over the budget.
+    pub over_budget: u64,
+    /// Longest run of ticks with no usable chunk of any robot in the window, ticks.
+    pub longest_unserved_ticks: u64,
+    /// The same, ms.
+    pub longest_unserved_ms: f64,
+    /// One chunk's horizon in ticks: the longest run of unserved ticks allowed.
+    pub chunk_ticks: u64,
+    /// CPU use over the window (`None`: unknown, see `cpu_unknown_because`).
+    pub cpu: Option<CpuUse>,
+    /// Why the CPU use is unknown.
+    pub cpu_unknown_because: Option<String>,
+    /// The first limit reached (`None` when the run held).
+    pub limit: Option<Limit>,
+    /// Every limit reached, in order.
+    pub limits: Vec<Limit>,
+    /// Requests sent by all robots (whole run).
     pub requests: u64,
     /// Chunks taken over by all robots.
     pub inferences: u64,
@@ -115,7 +149,8 @@ pub struct LoadReport {
     pub robots_starved_beyond_budget: usize,
     /// Robots that took over no chunk at all.
     pub robots_never_served: usize,
-    /// Whether the run held: round trip p99 within the budget, no robot starved beyond it, no errors.
+    /// Whether the run held: at least 99 % of the demanded requests served, no robot starved longer
+    /// than one chunk (in the window).
     pub holds: bool,
     /// Why it did not hold (empty when it did).
     pub failed_because: Vec<String>,
@@ -135,6 +170,32 @@ impl LoadReport {
             self.robots, self.rate_hz, self.duration_s, self.servers, self.model
         );
         let _ = writeln!(t, "| figure | value |\n|---|---|");
+        let _ = writeln!(
+            t,
+            "| served / demanded (window {:.1} s) | {} / {} = **{:.2} %** (holds from {MIN_SERVED_PERCENT} %; {} refused, {} over the budget) |",
+            self.window_s,
+            self.served,
+            self.demanded,
+            self.served_percent,
+            self.refused,
+            self.over_budget
+        );
+        let _ = writeln!(
+            t,
+            "| longest unserved run (window) | {} ticks = {:.0} ms (one chunk: {} ticks) |",
+            self.longest_unserved_ticks, self.longest_unserved_ms, self.chunk_ticks
+        );
+        let _ = writeln!(t, "| CPU (window) | {} |", self.cpu_text());
+        let limits = if self.limits.is_empty() {
+            "none".to_owned()
+        } else {
+            self.limits
+                .iter()
+                .map(|l| l.name())
+                .collect::<Vec<_>>()
+                .join(", ")
+        };
+        let _ = writeln!(t, "| limits reached | {limits} |");
         let _ = writeln!(
             t,
             "| requests/s | {:.1} ({} requests, {} chunks taken over) |",
@@ -218,13 +279,68 @@ impl LoadReport {
     }
 }
 
+impl LoadReport {
+    /// CPU use in words: the server's cores busy (and as a share of its cores), the load tester's.
+    pub fn cpu_text(&self) -> String {
+        match &self.cpu {
+            Some(c) => cpu_words(c),
+            None => format!(
+                "unknown ({})",
+                self.cpu_unknown_because
+                    .as_deref()
+                    .unwrap_or("not measured")
+            ),
+        }
+    }
+}
+
+fn cpu_words(c: &CpuUse) -> String {
+    let share = c.server_fraction().map_or(String::new(), |f| {
+        format!(
+            " = {:.0} % of its {:.0}",
+            100.0 * f,
+            c.server_cores.unwrap_or(0.0)
+        )
+    });
+    let all = c.host_busy_fraction.map_or(String::new(), |f| {
+        format!(", host {:.0} % busy with every process", 100.0 * f)
+    });
+    let host = if c.shared_host {
+        format!(
+            "; load tester {:.2} on the same {:.0}-core host ({:.0} % together{all})",
+            c.loadtest_cores_busy,
+            c.host_cores,
+            100.0 * (c.server_cores_busy + c.loadtest_cores_busy) / c.host_cores.max(1.0)
+        )
+    } else {
+        format!("; load tester {:.2}{all}", c.loadtest_cores_busy)
+    };
+    format!("server {:.2} cores busy{share}{host}", c.server_cores_busy)
+}
+
 /// One step of `--find-capacity`.
 #[derive(Debug, Clone, PartialEq, Serialize)]
 pub struct CapacityStep {
     /// Robots run.
     pub robots: usize,
+    /// Requests demanded in the window.
+    pub demanded: u64,
+    /// Requests served in the window.
+    pub served: u64,
+    /// `served / demanded`, per cent.
+    pub served_percent: f64,
+    /// Round trip p50, ms.
+    pub round_trip_p50_ms: f64,
     /// Round trip p99, ms.
     pub round_trip_p99_ms: f64,
+    /// CPU use over the window (`None`: unknown).
+    pub cpu: Option<CpuUse>,
+    /// Requests refused with RESOURCE_EXHAUSTED in the window.
+    pub refused: u64,
+    /// Longest run of unserved ticks of any robot in the window, ms.
+    pub longest_unserved_ms: f64,
+    /// The first limit reached (`None` when it held).
+    pub limit: Option<Limit>,
     /// Requests per second.
     pub requests_per_s: f64,
     /// Mean server batch size.
@@ -235,11 +351,79 @@ pub struct CapacityStep {
     pub failed_because: Vec<String>,
 }
 
+impl CapacityStep {
+    /// The step's figures from its run.
+    pub fn of(r: &LoadReport) -> Self {
+        Self {
+            robots: r.robots,
+            demanded: r.demanded,
+            served: r.served,
+            served_percent: r.served_percent,
+            round_trip_p50_ms: r.round_trip_ms.p50,
+            round_trip_p99_ms: r.round_trip_ms.p99,
+            cpu: r.cpu,
+            refused: r.refused,
+            longest_unserved_ms: r.longest_unserved_ms,
+            limit: r.limit,
+            requests_per_s: r.requests_per_s,
+            batch_size_mean: r.batch_size.mean,
+            holds: r.holds,
+            failed_because: r.failed_because.clone(),
+        }
+    }
+
+    /// The server's CPU as `cores busy (share %)`, or `unknown`.
+    pub fn cpu_cell(&self) -> String {
+        match &self.cpu {
+            None => "unknown".to_owned(),
+            Some(c) => {
+                let share = c
+                    .server_fraction()
+                    .map_or(String::new(), |f| format!(" ({:.0} %)", 100.0 * f));
+                let host = match (c.shared_host, c.host_busy_fraction) {
+                    (true, Some(f)) => format!("; host {:.0} %", 100.0 * f),
+                    _ => String::new(),
+                };
+                format!("{:.2}{share}{host}", c.server_cores_busy)
+            }
+        }
+    }
+
+    /// One line of the progress output.
+    pub fn line(&self) -> String {
+        format!(
+            "{:5} robots: served {}/{} = {:6.2} %, rtt p50/p99 {:.2}/{:.2} ms, server CPU {}, refused {}, longest unserved {:.0} ms: {}",
+            self.robots,
+            self.served,
+            self.demanded,
+            self.served_percent,
+            self.round_trip_p50_ms,
+            self.round_trip_p99_ms,
+            self.cpu_cell(),
+            self.refused,
+            self.longest_unserved_ms,
+            if self.holds {
+                "holds".to_owned()
+            } else {
+                format!(
+                    "does not hold ({}; limit {})",
+                    self.failed_because.join("; "),
+                    self.limit.map_or("none", Limit::name)
+                )
+            }
+        )
+    }
+}
+
 /// The result of `--find-capacity`.
 #[derive(Debug, Clone, PartialEq, Serialize)]
 pub struct CapacityReport {
     /// The round-trip budget, ms.
     pub budget_ms: f64,
+    /// The first limit reached: that of the smallest robot count that did not hold.
+    pub first_limit: Option<Limit>,
+    /// That robot count.
+    pub first_limit_at_robots: Option<usize>,
     /// The largest robot count that held (0: not even the first step).
     pub capacity_robots: usize,
     /// Whether the search hit the largest count allowed without failing.
@@ -248,4 +432,33 @@ pub struct CapacityReport {
     pub steps: Vec<CapacityStep>,
     /// The report of the largest count that held.
     pub best: Option<LoadReport>,
+}
+
+impl CapacityReport {
+    /// Every step as a Markdown table, by robot count.
+    pub fn steps_table(&self) -> String {
+        let mut steps: Vec<&CapacityStep> = self.steps.iter().collect();
+        steps.sort_by_key(|s| s.robots);
+        let mut t = String::from(
+            "| robots | served / demanded | rtt p50 / p99 ms | server CPU cores (share; shared host busy) | refused | longest unserved ms | holds | limit |\n|---:|---:|---:|---:|---:|---:|---|---|\n",
+        );
+        for s in steps {
+            let _ = writeln!(
+                t,
+                "| {} | {} / {} = {:.2} % | {:.2} / {:.2} | {} | {} | {:.0} | {} | {} |",
+                s.robots,
+                s.served,
+                s.demanded,
+                s.served_percent,
+                s.round_trip_p50_ms,
+                s.round_trip_p99_ms,
+                s.cpu_cell(),
+                s.refused,
+                s.longest_unserved_ms,
+                if s.holds { "yes" } else { "no" },
+                s.limit.map_or("—", Limit::name)
+            );
+        }
+        t
+    }
 }

@@ -42,6 +42,8 @@ async fn robots_fail_over_when_a_replica_dies() {
         extras: Default::default(),
         budget: None,
         startup_timeout: Duration::from_secs(10),
+        warmup: abp_loadtest::DEFAULT_WARMUP,
+        metrics: None,
     };
     let pid = Pid::from_raw(i32::try_from(a.pid().unwrap()).unwrap());
     let killer = async move {
