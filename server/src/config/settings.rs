@@ -24,8 +24,20 @@ pub const DEFAULT_MAX_BATCH: usize = 16;
 pub const DEFAULT_MAX_WAIT_MS: f64 = 0.0;
 /// Default number of worker threads (session pairs).
 pub const DEFAULT_WORKERS: usize = 2;
-/// Default queue capacity in batches: `max_batch * workers * this` requests may wait.
-pub const QUEUE_BATCHES_PER_WORKER: usize = 4;
+/// Default queue capacity in batches: `max_batch * workers * this` requests may wait (1024 with the
+/// defaults).
+///
+/// Sized so that a fleet the CPU can serve is never refused: each robot has at most one request in
+/// flight, so a queue at least as long as the fleet never fills. Measured on the oracle (release
+/// builds, server and load tester on one 2-core VM, `abp-loadtest --find-capacity` at 30 Hz, README
+/// "Sizing"): with the former 4 batches (128 requests) refusals began at 256 robots and were the
+/// first limit at 320, with the server at 21 % of its cores; with room for 512, 768 robots held with
+/// nothing refused and the CPU was the limit at 832 robots (host 99 % busy, 71 refusals as the queue
+/// filled behind it). 1024 is the next power of two above that saturated fleet, and a full queue
+/// drains in about 1024 / 22,000 requests per s = 47 ms, far inside the 517 ms round-trip budget:
+/// it does not turn refusals into answers too late to use. With this default and the host also busy
+/// with other work, 320 robots held and the CPU, not the queue, was the limit at 352 (0 refused).
+pub const QUEUE_BATCHES_PER_WORKER: usize = 32;
 /// Default largest request, in bytes (room for a few camera frames).
 pub const DEFAULT_MAX_REQUEST_BYTES: usize = 16 * 1024 * 1024;
 /// Default time to finish in-flight requests after SIGTERM, in seconds.
@@ -76,7 +88,7 @@ pub struct Settings {
     pub ort_lib: Option<PathBuf>,
     /// Worker threads, each with its own session pair.
     pub workers: usize,
-    /// Requests that may wait before RESOURCE_EXHAUSTED; unset: `max_batch * workers * 4`.
+    /// Requests that may wait before RESOURCE_EXHAUSTED; unset: `max_batch * workers * 32`.
     #[serde(skip_serializing_if = "Option::is_none")]
     pub queue_capacity: Option<usize>,
     /// ONNX Runtime intra-op threads per session; unset: cores / workers.
