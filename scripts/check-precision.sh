@@ -5,6 +5,8 @@
 # dynamic turntable task in virtual time (deterministic: the same seeds, scene and modelled round trip;
 # only the policy's answers differ), and the candidate is accepted when its success rate lies inside the
 # Wilson 95 % interval of the reference's. Prints both results and exits 1, naming the gap, otherwise.
+# An accepted candidate gets CANDIDATE/precision_check.json (both results and the settings), which
+# abp-server reports at start-up; a refusal removes a stale one.
 #
 # Settings (environment): EPISODES (100), SEED (5000), RPS (0.1), TASK (lift), LATENCY (fixed:100),
 # OUT (out/check-precision).
@@ -42,9 +44,12 @@ for which in reference candidate; do
         --report "$OUT/$which.json" >"$OUT/$which-eval.log"
     stop_servers
 done
-python3 - "$OUT/reference.json" "$OUT/candidate.json" <<'PY'
+rm -f "$CANDIDATE/precision_check.json"
+python3 - "$OUT/reference.json" "$OUT/candidate.json" "$CANDIDATE/precision_check.json" "$REFERENCE" \
+    "$TASK" "$SEED" "$RPS" "$LATENCY" <<'PY'
 import json, sys
 ref, cand = (json.load(open(p))["summary"] for p in sys.argv[1:3])
+record, reference, task, seed, rps, latency = sys.argv[3:9]
 low, high = ref["success_ci95"]
 line = lambda s: f"{s['successes']}/{s['episodes']} ({100 * s['success_rate']:.1f} %)"
 print(f"check-precision: reference {line(ref)}, Wilson 95 % [{100 * low:.1f} %, {100 * high:.1f} %]; candidate {line(cand)}")
@@ -53,5 +58,10 @@ if cand["episodes"] != ref["episodes"]:
 if not low <= cand["success_rate"] <= high:
     side = "below" if cand["success_rate"] < low else "above"
     sys.exit(f"error: the candidate's success rate is {side} the reference's 95 % interval: refused")
-print("check-precision: accepted (inside the reference's 95 % interval)")
+json.dump({
+    "reference": reference, "episodes": ref["episodes"], "reference_successes": ref["successes"],
+    "reference_ci95": [low, high], "candidate_successes": cand["successes"], "task": task, "seed": int(seed),
+    "turntable_rps": float(rps), "latency": latency, "virtual_time": True,
+}, open(record, "w"), indent=2)
+print(f"check-precision: accepted (inside the reference's 95 % interval); recorded in {record}")
 PY

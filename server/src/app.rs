@@ -20,6 +20,7 @@ use crate::config::{ConnectionSettings, ServerConfig};
 use crate::connections::{self, ConnectionLimits, ConnectionTable};
 use crate::engine::{PolicyRunner, RunnerError};
 use crate::metrics::{self, Metrics};
+use crate::package::layouts::Precision;
 use crate::package::{ModelPackage, PackageError};
 use crate::ranges::InputRanges;
 use crate::runtime::{OrtRuntime, RuntimeError, SessionOptions};
@@ -139,8 +140,14 @@ pub fn prepare(config: ServerConfig) -> Result<Prepared, ServeError> {
         runners
             .first()
             .map_or_else(String::new, PolicyRunner::layout),
-        pkg.layouts.precision
+        pkg.layouts.precision_note()
     );
+    if pkg.layouts.precision != Precision::Fp32 && !pkg.layouts.precision_checked {
+        tracing::warn!(
+            precision = %pkg.layouts.precision,
+            "serving a reduced-precision package that has not passed scripts/check-precision.sh"
+        );
+    }
     let metrics = Arc::new(Metrics::new());
     let batcher = Batcher::start(
         runners,

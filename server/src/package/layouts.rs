@@ -20,6 +20,9 @@ pub const SCHEDULE_FILE: &str = "schedule.onnx";
 pub const STEP_FILE: &str = "step.onnx";
 /// File name of the one-call K-step sampler (unrolled layout).
 pub const SAMPLE_FILE: &str = "sample.onnx";
+/// Written into a reduced-precision package by `scripts/check-precision.sh` when it passed the
+/// closed-loop check.
+pub const PRECISION_CHECK_FILE: &str = "precision_check.json";
 /// `sample.onnx` input: the noise.
 pub const Z_INPUT: &str = "z";
 /// `sample.onnx` output: the normalized sample.
@@ -74,6 +77,21 @@ pub struct Layouts {
     pub unrolled_steps: Option<u32>,
     /// What the graphs compute in.
     pub precision: Precision,
+    /// A reduced precision's closed-loop acceptance ([`PRECISION_CHECK_FILE`]) is in the package.
+    pub precision_checked: bool,
+}
+
+impl Layouts {
+    /// The start-up words for the precision: a reduced one says whether it passed the closed-loop check.
+    pub fn precision_note(&self) -> String {
+        match (self.precision, self.precision_checked) {
+            (Precision::Fp32, _) => "fp32".to_owned(),
+            (p, true) => format!("{p} (closed-loop check passed: {PRECISION_CHECK_FILE})"),
+            (p, false) => format!(
+                "{p} WITHOUT a closed-loop check (no {PRECISION_CHECK_FILE}: run scripts/check-precision.sh)"
+            ),
+        }
+    }
 }
 
 impl Layouts {
@@ -124,6 +142,7 @@ impl Layouts {
             hoisted: json.hoisted,
             unrolled_steps: json.unrolled_steps,
             precision: json.precision,
+            precision_checked: dir.join(PRECISION_CHECK_FILE).is_file(),
         })
     }
 }
@@ -312,6 +331,24 @@ mod tests {
             assert_eq!(f, field);
             assert!(m.starts_with(message), "{m}");
         }
+    }
+
+    #[test]
+    fn a_reduced_precision_says_whether_it_passed_the_closed_loop_check() {
+        let dir = dir_with(&[]);
+        let j = json(serde_json::json!({"version": 2, "precision": "int8"}));
+        let l = Layouts::from_json(Some(&j), dir.path(), 1000).unwrap();
+        assert_eq!(
+            l.precision_note(),
+            "int8 WITHOUT a closed-loop check (no precision_check.json: run scripts/check-precision.sh)"
+        );
+        std::fs::write(dir.path().join(PRECISION_CHECK_FILE), b"{}").unwrap();
+        let l = Layouts::from_json(Some(&j), dir.path(), 1000).unwrap();
+        assert_eq!(
+            l.precision_note(),
+            "int8 (closed-loop check passed: precision_check.json)"
+        );
+        assert_eq!(Layouts::default().precision_note(), "fp32");
     }
 
     #[test]
