@@ -1,6 +1,7 @@
 //! What the denoising layouts have in common: the K Euler steps of a batch, from the noise to the
 //! normalized sample, given the encoder's outputs. One file per layout implements it.
 
+use ort::session::SessionOutputs;
 use ort::value::DynValue;
 
 use super::EngineError;
@@ -45,4 +46,28 @@ pub(crate) fn condition<'a>(
         .find(|(n, _)| n == name)
         .map(|(_, v)| v)
         .ok_or_else(|| EngineError::BadOutput(format!("encoder did not return `{name}`")))
+}
+
+/// Copies the float output `name` of a run into `into`, refusing a missing output or one of another
+/// size than `into` (`shape` is what was expected, for the message).
+pub(crate) fn copy_output(
+    outputs: &SessionOutputs<'_>,
+    stage: &'static str,
+    name: &str,
+    shape: &[usize],
+    into: &mut [f32],
+) -> Result<(), EngineError> {
+    let value = outputs
+        .get(name)
+        .ok_or_else(|| EngineError::BadOutput(format!("{stage} did not return `{name}`")))?;
+    let (got, data) = value
+        .try_extract_tensor::<f32>()
+        .map_err(ort_error(stage))?;
+    if data.len() != into.len() {
+        return Err(EngineError::BadOutput(format!(
+            "{stage} `{name}` has shape {got:?}, expected {shape:?}"
+        )));
+    }
+    into.copy_from_slice(data);
+    Ok(())
 }

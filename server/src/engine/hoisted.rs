@@ -10,7 +10,7 @@ use ort::value::{DynValue, TensorRef};
 
 use super::EngineError;
 use super::check::HoistedIo;
-use super::denoiser::{Conditions, Denoiser, condition, ort_error};
+use super::denoiser::{Conditions, Denoiser, condition, copy_output, ort_error};
 use crate::package::{T_INPUT, V_OUTPUT, X_INPUT};
 use crate::sampler::flow_times;
 
@@ -189,16 +189,7 @@ impl Denoiser for Hoisted {
                 ));
             }
             let outputs = self.step.run(inputs).map_err(&ort_err)?;
-            let value = outputs.get(V_OUTPUT).ok_or_else(|| {
-                EngineError::BadOutput(format!("step did not return `{V_OUTPUT}`"))
-            })?;
-            let (shape, data) = value.try_extract_tensor::<f32>().map_err(&ort_err)?;
-            if data.len() != v.len() {
-                return Err(EngineError::BadOutput(format!(
-                    "step `{V_OUTPUT}` has shape {shape:?}, expected {sample_shape:?}"
-                )));
-            }
-            v.copy_from_slice(data);
+            copy_output(&outputs, "step", V_OUTPUT, &sample_shape, v)?;
             for (xi, vi) in x.iter_mut().zip(v.iter()) {
                 *xi += dt * vi;
             }

@@ -7,7 +7,7 @@ use ort::session::{Session, SessionInputValue};
 use ort::value::TensorRef;
 
 use super::EngineError;
-use super::denoiser::{Conditions, Denoiser, ort_error};
+use super::denoiser::{Conditions, Denoiser, copy_output, ort_error};
 use crate::package::{T_INPUT, V_OUTPUT, X_INPUT};
 use crate::sampler::euler_integrate;
 
@@ -73,17 +73,7 @@ impl Denoiser for PerStep {
                 inputs.push((Cow::Borrowed(name.as_str()), SessionInputValue::from(value)));
             }
             let outputs = velocity.run(inputs).map_err(&ort_err)?;
-            let value = outputs.get(V_OUTPUT).ok_or_else(|| {
-                EngineError::BadOutput(format!("velocity did not return `{V_OUTPUT}`"))
-            })?;
-            let (shape, data) = value.try_extract_tensor::<f32>().map_err(&ort_err)?;
-            if data.len() != v.len() {
-                return Err(EngineError::BadOutput(format!(
-                    "velocity `{V_OUTPUT}` has shape {shape:?}, expected {sample_shape:?}"
-                )));
-            }
-            v.copy_from_slice(data);
-            Ok(())
+            copy_output(&outputs, "velocity", V_OUTPUT, &sample_shape, v)
         })
     }
 }

@@ -7,7 +7,7 @@ use ort::session::{Session, SessionInputValue};
 use ort::value::TensorRef;
 
 use super::EngineError;
-use super::denoiser::{Conditions, Denoiser, condition, ort_error};
+use super::denoiser::{Conditions, Denoiser, condition, copy_output, ort_error};
 use crate::package::layouts::{SAMPLE_OUTPUT, Z_INPUT};
 
 /// `sample.onnx` once, for its own step count only.
@@ -83,16 +83,6 @@ impl Denoiser for Unrolled {
             ));
         }
         let outputs = self.sample.run(inputs).map_err(&ort_err)?;
-        let value = outputs.get(SAMPLE_OUTPUT).ok_or_else(|| {
-            EngineError::BadOutput(format!("sample did not return `{SAMPLE_OUTPUT}`"))
-        })?;
-        let (shape, data) = value.try_extract_tensor::<f32>().map_err(&ort_err)?;
-        if data.len() != x.len() {
-            return Err(EngineError::BadOutput(format!(
-                "sample `{SAMPLE_OUTPUT}` has shape {shape:?}, expected {sample_shape:?}"
-            )));
-        }
-        x.copy_from_slice(data);
-        Ok(())
+        copy_output(&outputs, "sample", SAMPLE_OUTPUT, &sample_shape, x)
     }
 }
