@@ -457,15 +457,20 @@ mod tests {
         }
     }
 
-    /// Copies models/oracle-fast into a temp dir with one file replaced.
-    fn broken_fast_package(file: &str, bytes: &[u8]) -> tempfile::TempDir {
+    /// Copies every file of the package `src` into a temp dir, with `file` replaced by `bytes`.
+    fn broken_copy(src: &std::path::Path, file: &str, bytes: &[u8]) -> tempfile::TempDir {
         let dir = tempfile::tempdir().unwrap();
-        for entry in std::fs::read_dir(oracle_fast_dir()).unwrap() {
+        for entry in std::fs::read_dir(src).unwrap() {
             let path = entry.unwrap().path();
             std::fs::copy(&path, dir.path().join(path.file_name().unwrap())).unwrap();
         }
         std::fs::write(dir.path().join(file), bytes).unwrap();
         dir
+    }
+
+    /// The oracle package with one file replaced.
+    fn broken_package(file: &str, bytes: &[u8]) -> tempfile::TempDir {
+        broken_copy(&oracle_dir(), file, bytes)
     }
 
     #[test]
@@ -495,7 +500,7 @@ mod tests {
             ),
         ];
         for (file, bytes, choice, want) in cases {
-            let dir = broken_fast_package(file, &bytes);
+            let dir = broken_copy(&oracle_fast_dir(), file, &bytes);
             let pkg = ModelPackage::load(dir.path(), None).unwrap();
             let err =
                 PolicyRunner::new(&runtime(), &pkg, &opts_with(choice), 1, Default::default())
@@ -504,21 +509,6 @@ mod tests {
             let msg = err.to_string();
             assert!(msg.contains(want), "{file}: {msg}");
             assert!(!msg.contains('\n'));
-        }
-    }
-
-    #[test]
-    fn garbage_layout_graphs_are_session_errors() {
-        for file in ["schedule.onnx", "step.onnx", "sample.onnx"] {
-            let dir = broken_fast_package(file, b"\x08\x07garbage");
-            let pkg = ModelPackage::load(dir.path(), None).unwrap();
-            let err = PolicyRunner::new(&runtime(), &pkg, &opts(), 1, Default::default())
-                .err()
-                .unwrap();
-            assert!(
-                matches!(err, RunnerError::Runtime(RuntimeError::Session { .. })),
-                "{file}: {err}"
-            );
         }
     }
 
@@ -543,16 +533,6 @@ mod tests {
             runner.execute(&[short], 10, &mut Vec::new()),
             Err(EngineError::BadBatch(_))
         ));
-    }
-
-    /// Copies the oracle package into a temp dir with one file replaced.
-    fn broken_package(file: &str, bytes: &[u8]) -> tempfile::TempDir {
-        let dir = tempfile::tempdir().unwrap();
-        for f in ["policy.json", "encoder.onnx", "velocity.onnx"] {
-            std::fs::copy(oracle_dir().join(f), dir.path().join(f)).unwrap();
-        }
-        std::fs::write(dir.path().join(file), bytes).unwrap();
-        dir
     }
 
     #[test]
@@ -595,15 +575,23 @@ mod tests {
     }
 
     #[test]
-    fn garbage_graph_is_a_session_error() {
-        let dir = broken_package("velocity.onnx", b"not an onnx file");
-        let pkg = ModelPackage::load(dir.path(), None).unwrap();
-        let err = PolicyRunner::new(&runtime(), &pkg, &opts(), 1, Default::default())
-            .err()
-            .unwrap();
-        assert!(
-            matches!(err, RunnerError::Runtime(RuntimeError::Session { .. })),
-            "{err}"
-        );
+    fn garbage_graphs_are_session_errors() {
+        let fast = oracle_fast_dir();
+        for (src, file, bytes) in [
+            (oracle_dir(), "velocity.onnx", &b"not an onnx file"[..]),
+            (fast.clone(), "schedule.onnx", &b"\x08\x07garbage"[..]),
+            (fast.clone(), "step.onnx", &b"\x08\x07garbage"[..]),
+            (fast, "sample.onnx", &b"\x08\x07garbage"[..]),
+        ] {
+            let dir = broken_copy(&src, file, bytes);
+            let pkg = ModelPackage::load(dir.path(), None).unwrap();
+            let err = PolicyRunner::new(&runtime(), &pkg, &opts(), 1, Default::default())
+                .err()
+                .unwrap();
+            assert!(
+                matches!(err, RunnerError::Runtime(RuntimeError::Session { .. })),
+                "{file}: {err}"
+            );
+        }
     }
 }

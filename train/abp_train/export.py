@@ -27,6 +27,7 @@ import torch
 from torch import nn
 
 from .flow import euler_sample
+from .layout import per_step_sample, sessions
 from .model import ABPolicyModel, Condition, condition_names
 from .package import (
     ENCODER_ONNX,
@@ -183,29 +184,15 @@ class ParityReport:
 
 def load_sessions(package_dir: Path, threads: int = 1):
     """ONNX Runtime CPU sessions (encoder, velocity) of a package."""
-    import onnxruntime as ort
-
-    opts = ort.SessionOptions()
-    opts.intra_op_num_threads = threads
-    opts.inter_op_num_threads = 1
-    providers = ["CPUExecutionProvider"]
-    enc = ort.InferenceSession(str(Path(package_dir) / ENCODER_ONNX), opts, providers=providers)
-    vel = ort.InferenceSession(str(Path(package_dir) / VELOCITY_ONNX), opts, providers=providers)
-    return enc, vel
+    found = sessions(Path(package_dir), [ENCODER_ONNX, VELOCITY_ONNX], threads)
+    return found[ENCODER_ONNX], found[VELOCITY_ONNX]
 
 
 def onnx_sample_normalized(enc, vel, spec: PolicySpec, inputs: list[np.ndarray], z: np.ndarray, steps: int) -> np.ndarray:
     """The server's sampler on ONNX Runtime sessions: encoder once, K Euler steps (normalized units)."""
-    feeds = dict(zip(spec.encoder_input_names(), inputs))
-    outs = enc.run(None, feeds)
+    outs = enc.run(None, dict(zip(spec.encoder_input_names(), inputs)))
     condition = {o.name: v for o, v in zip(enc.get_outputs(), outs)}
-    x = z.astype(np.float32)
-    b = x.shape[0]
-    for i in range(steps):
-        t = np.full((b,), i / steps, dtype=np.float32)
-        v = vel.run([V_OUTPUT], {X_INPUT: x, T_INPUT: t, **condition})[0]
-        x = x + np.float32(1.0 / steps) * v
-    return x
+    return per_step_sample(vel, condition, z, steps)
 
 
 def onnx_sample(enc, vel, spec: PolicySpec, inputs: list[np.ndarray], z: np.ndarray, steps: int) -> np.ndarray:

@@ -413,7 +413,7 @@ def write_layouts(
         raise LayoutError(f"{package} is already {spec.layouts.precision}: start from the fp32 package")
     velocity = onnx.load(str(package / VELOCITY_ONNX))
     split = split_velocity(velocity)
-    steps = unrolled_steps if unrolled_steps is not None else None
+    steps = unrolled_steps
     sample = unroll(split, velocity, steps) if steps else None
     if out != package:
         if out.exists():
@@ -473,7 +473,8 @@ class LayoutParity:
         return max(self.hoisted_max_abs, self.unrolled_max_abs or 0.0) <= tol
 
 
-def _sessions(package: Path, names: list[str], threads: int = 1) -> dict:
+def sessions(package: Path, names: list[str], threads: int = 1) -> dict:
+    """ONNX Runtime CPU sessions of the named graphs of a package, by file name."""
     import onnxruntime as ort
 
     opts = ort.SessionOptions()
@@ -555,9 +556,9 @@ def check_layouts(reference: Path, candidate: Path | None = None, batch_sizes=(1
     spec = PolicySpec.read(candidate)
     if spec.layouts is None:
         raise LayoutError(f"{candidate}/policy.json has no layouts")
-    ref = _sessions(reference, [ENCODER_ONNX, VELOCITY_ONNX])
+    ref = sessions(reference, [ENCODER_ONNX, VELOCITY_ONNX])
     names = [ENCODER_ONNX, SCHEDULE_ONNX, STEP_ONNX] + ([SAMPLE_ONNX] if spec.layouts.unrolled_steps else [])
-    cand = _sessions(candidate, names)
+    cand = sessions(candidate, names)
     steps = spec.layouts.unrolled_steps or spec.sampler_steps
     rng = np.random.default_rng(seed)
 

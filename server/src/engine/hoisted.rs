@@ -156,7 +156,6 @@ impl Denoiser for Hoisted {
         let dt = 1.0 / steps as f32;
         let v = &mut self.v[..x.len()];
         for (i, t) in flow_times(steps).enumerate() {
-            self.t[..b].fill(t);
             let mut inputs: Vec<(Cow<'_, str>, SessionInputValue<'_>)> =
                 Vec::with_capacity(2 + views.len() + self.io.step_conditions.len());
             inputs.push((
@@ -166,6 +165,7 @@ impl Denoiser for Hoisted {
                     .into(),
             ));
             if self.io.step_takes_t {
+                self.t[..b].fill(t);
                 inputs.push((
                     Cow::Borrowed(T_INPUT),
                     TensorRef::from_array_view(([b], &self.t[..b]))
@@ -177,7 +177,7 @@ impl Denoiser for Hoisted {
                 let rows = &data[i * len..(i + 1) * len];
                 inputs.push((
                     Cow::Borrowed(name.as_str()),
-                    TensorRef::from_array_view((shape.clone(), rows))
+                    TensorRef::from_array_view((shape.as_slice(), rows))
                         .map_err(&ort_err)?
                         .into(),
                 ));
