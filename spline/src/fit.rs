@@ -147,6 +147,66 @@ impl ChunkFitter {
         Ok(())
     }
 
+    /// Fits a chunk stored row-major (T x `dims`, row k = action at step k, as on the wire and in numpy)
+    /// into a row-major N x `dims` buffer; allocates nothing and copies nothing. The same least-squares
+    /// solution as [`ChunkFitter::fit`], for callers whose data is not a column-major matrix (the Python
+    /// bindings fit numpy batches in place).
+    ///
+    /// # Errors
+    /// [`SplineError::ShapeMismatch`] if `dims` is 0, `chunk` does not hold T x `dims` values or `out`
+    /// does not hold N x `dims`; [`SplineError::NonFinite`] if the chunk holds NaN or an infinity (`out`
+    /// is then unspecified).
+    pub fn fit_row_major_into(
+        &self,
+        chunk: &[f64],
+        dims: usize,
+        out: &mut [f64],
+    ) -> Result<(), SplineError> {
+        let n = self.basis.num_control_points();
+        if dims == 0 {
+            return Err(SplineError::ShapeMismatch {
+                what: "action dimensions (at least)",
+                expected: 1,
+                actual: 0,
+            });
+        }
+        let checks = [
+            (
+                "row-major chunk values (steps x dims)",
+                self.chunk_len * dims,
+                chunk.len(),
+            ),
+            (
+                "row-major output values (control points x dims)",
+                n * dims,
+                out.len(),
+            ),
+        ];
+        for (what, expected, actual) in checks {
+            if expected != actual {
+                return Err(SplineError::ShapeMismatch {
+                    what,
+                    expected,
+                    actual,
+                });
+            }
+        }
+        // out[i, :] = Σ_t pinv[i, t] · y[t, :]; pinv column t holds sample t's weights on every point.
+        out.fill(0.0);
+        let pinv = self.pseudo_inverse.as_slice();
+        for (weights, y_t) in pinv.chunks_exact(n).zip(chunk.chunks_exact(dims)) {
+            for (w, out_row) in weights.iter().zip(out.chunks_exact_mut(dims)) {
+                for (c, y) in out_row.iter_mut().zip(y_t) {
+                    *c += w * y;
+                }
+            }
+        }
+        if out.iter().any(|v| !v.is_finite()) {
+            return Err(SplineError::NonFinite { what: "chunk" });
+        }
+        Ok(())
+    }
+
     /// Fits a chunk and wraps the result as a [`Spline`].
     ///
     /// # Errors

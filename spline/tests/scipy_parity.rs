@@ -88,6 +88,29 @@ fn fit_matches_make_lsq_spline() {
 }
 
 #[test]
+fn row_major_fit_matches_make_lsq_spline() {
+    for case in load() {
+        let fitter = ChunkFitter::new(basis(&case), case.chunk_len).unwrap();
+        let dims = case.data[0].len();
+        let chunk: Vec<f64> = case.data.iter().flatten().copied().collect();
+        let mut out = vec![f64::NAN; case.num_control_points * dims];
+        fitter.fit_row_major_into(&chunk, dims, &mut out).unwrap();
+        let fitted = DMatrix::from_row_slice(case.num_control_points, dims, &out);
+        let what = format!(
+            "row-major fit p={} N={} T={}",
+            case.degree, case.num_control_points, case.chunk_len
+        );
+        assert_close(&what, &fitted, &matrix(&case.control_points));
+        assert!(
+            fitter
+                .fit_row_major_into(&chunk[1..], dims, &mut out)
+                .is_err()
+        );
+        assert!(fitter.fit_row_major_into(&chunk, 0, &mut out).is_err());
+    }
+}
+
+#[test]
 fn design_matrix_matches_bspline_design_matrix() {
     for case in load() {
         let design = basis(&case).design_matrix(&case.eval_u);
