@@ -52,3 +52,7 @@ __all__ = [
     "velocity_sign_changes",
     "velocity_zcr",
 ]
+
+from .trajectory import ChunkTiming, Trajectory  # noqa: E402  (needs the native module above)
+
+__all__ += ["ChunkTiming", "Trajectory"]

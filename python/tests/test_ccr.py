@@ -7,28 +7,10 @@ import pytest
 from scipy.interpolate import BSpline
 
 import abpolicy
+from reference import knots_for, reference_ccr
 
-
-def reference_ccr(knots, degree, predicted, u, executed, n_free, weight, refit_dims):
-    """argmin_c ||B_free c - (x - B_fixed c_pred,fixed)||^2 + w (c_last_free - c_pred,last_free)^2.
-
-    Solved as the stacked least-squares problem [B_free; sqrt(w) e^T] c = [x - B_fixed c_fixed; sqrt(w) c_pred]
-    with numpy's SVD-based lstsq, the design matrix from scipy.
-    """
-    design = BSpline.design_matrix(u, knots, degree).toarray()
-    free, fixed = design[:, :n_free], design[:, n_free:]
-    out = predicted.copy()
-    e = np.zeros(n_free)
-    e[-1] = np.sqrt(weight)
-    a = np.vstack([free, e])
-    for d in refit_dims:
-        b = np.r_[executed[:, d] - fixed @ predicted[n_free:, d], np.sqrt(weight) * predicted[n_free - 1, d]]
-        out[:n_free, d] = np.linalg.lstsq(a, b, rcond=None)[0]
-    return out
-
-
-def knots_for(degree, n, domain_end):
-    return np.r_[[0.0] * degree, np.linspace(0.0, domain_end, n - degree + 1), [domain_end] * degree]
+#: The DESIGN.md chunk basis (p = 3, N = 8, T = 40), built independently.
+KNOTS = knots_for(3, 8, 39.0)
 
 
 @pytest.mark.parametrize("n_free,weight", [(4, 0.05), (4, 0.0), (2, 0.05), (6, 1.0), (3, 10.0)])
@@ -44,14 +26,14 @@ def test_ccr_matches_the_numpy_objective(n_free: int, weight: float, samples: in
     result = abpolicy.ccr_refit(
         basis, predicted, u, executed, n_free=n_free, last_point_weight=weight, refit_dims=refit_dims
     )
-    expected = reference_ccr(basis.knots, 3, predicted, u, executed, n_free, weight, refit_dims)
+    expected = reference_ccr(KNOTS, 3, predicted, u, executed, n_free, weight, refit_dims)
     # 1e-9 of the largest point: a poorly covered free point (n_free = 6 on 8 samples) can be ~1e4, and the
     # normal equations square the conditioning that lstsq sees (measured: up to 9e-14 relative).
     scale = max(1.0, np.abs(expected).max())
     np.testing.assert_allclose(result.control_points, expected, rtol=0, atol=1e-9 * scale)
     # Dimensions outside refit_dims keep the prediction bit for bit.
     np.testing.assert_array_equal(result.control_points[:, [4, 6]], predicted[:, [4, 6]])
-    fitted = BSpline(basis.knots, result.control_points, 3)(u)[:, refit_dims]
+    fitted = BSpline(KNOTS, result.control_points, 3)(u)[:, refit_dims]
     residual = fitted - executed[:, refit_dims]
     assert result.rms_residual == pytest.approx(np.sqrt(np.mean(residual**2)), rel=1e-9, abs=1e-12)
     assert result.max_abs_residual == pytest.approx(np.abs(residual).max(), rel=1e-9, abs=1e-12)
@@ -73,5 +55,5 @@ def test_defaults_are_the_design_values_and_all_dims_refit() -> None:
     basis = abpolicy.Basis.for_chunk(3, 8, 40)
     predicted, u, executed = rng.normal(size=(8, 2)), np.arange(9.0), rng.normal(size=(9, 2))
     result = abpolicy.ccr_refit(basis, predicted, u, executed)
-    expected = reference_ccr(basis.knots, 3, predicted, u, executed, 4, 0.05, [0, 1])
+    expected = reference_ccr(KNOTS, 3, predicted, u, executed, 4, 0.05, [0, 1])
     np.testing.assert_allclose(result.control_points, expected, rtol=0, atol=1e-9)

@@ -7,21 +7,16 @@ import pytest
 from scipy.interpolate import BSpline, make_lsq_spline
 
 import abpolicy
+from reference import knots_for
 
 #: (degree, control points, chunk length) cases: the DESIGN.md default and the edges of the range.
 CASES = [(3, 8, 40), (3, 4, 4), (2, 6, 17), (5, 12, 60), (1, 3, 9), (3, 16, 48), (7, 9, 30)]
 
 
-def scipy_knots(degree: int, n: int, domain_end: float) -> np.ndarray:
-    """DESIGN.md's knot vector, built the way the paper's reference code gives it to scipy."""
-    inner = np.linspace(0.0, domain_end, n - degree + 1)
-    return np.r_[[0.0] * degree, inner, [domain_end] * degree]
-
-
 @pytest.mark.parametrize("degree,n,chunk_len", CASES)
 def test_knots_match_the_scipy_reference(degree: int, n: int, chunk_len: int) -> None:
     basis = abpolicy.Basis.for_chunk(degree, n, chunk_len)
-    np.testing.assert_allclose(basis.knots, scipy_knots(degree, n, chunk_len - 1), rtol=0, atol=1e-12)
+    np.testing.assert_allclose(basis.knots, knots_for(degree, n, chunk_len - 1), rtol=0, atol=1e-12)
     assert (basis.degree, basis.num_control_points, basis.domain_end) == (degree, n, chunk_len - 1)
 
 
@@ -29,7 +24,7 @@ def test_knots_match_the_scipy_reference(degree: int, n: int, chunk_len: int) ->
 def test_fit_matches_make_lsq_spline(degree: int, n: int, chunk_len: int) -> None:
     rng = np.random.default_rng(degree * 100 + n)
     y = np.cumsum(rng.normal(size=(chunk_len, 5)), axis=0)
-    knots = scipy_knots(degree, n, chunk_len - 1)
+    knots = knots_for(degree, n, chunk_len - 1)
     expected = make_lsq_spline(np.arange(chunk_len, dtype=float), y, knots, k=degree).c
     fitter = abpolicy.ChunkFitter(abpolicy.Basis.for_chunk(degree, n, chunk_len), chunk_len)
     np.testing.assert_allclose(fitter.fit(y), expected, rtol=0, atol=1e-9 * max(1.0, np.abs(y).max()))
@@ -41,7 +36,7 @@ def test_batched_fit_equals_one_fit_per_chunk_for_any_layout() -> None:
     fitter = abpolicy.ChunkFitter.for_chunk(3, 8, 40)
     batched = fitter.fit(chunks)
     assert batched.shape == (3, 4, 8, 6)
-    knots = scipy_knots(3, 8, 39.0)
+    knots = knots_for(3, 8, 39.0)
     for i in range(3):
         for j in range(4):
             single = make_lsq_spline(np.arange(40.0), chunks[i, j], knots, k=3).c
@@ -60,7 +55,7 @@ def test_values_and_derivatives_match_bspline_at_real_u(degree: int, n: int, chu
     rng = np.random.default_rng(n)
     points = rng.normal(size=(n, 3))
     domain_end = chunk_len - 1.0
-    knots = scipy_knots(degree, n, domain_end)
+    knots = knots_for(degree, n, domain_end)
     u = np.concatenate([rng.uniform(0.0, domain_end, 200), np.unique(knots), [0.0, domain_end]])
     spline = abpolicy.Spline(abpolicy.Basis.for_chunk(degree, n, chunk_len), points)
     reference = BSpline(knots, points, degree)
@@ -72,7 +67,7 @@ def test_values_and_derivatives_match_bspline_at_real_u(degree: int, n: int, chu
 
 
 def test_basis_values_match_the_scipy_design_matrix() -> None:
-    knots = scipy_knots(3, 8, 39.0)
+    knots = knots_for(3, 8, 39.0)
     u = np.linspace(0.0, 39.0, 157)
     expected = BSpline.design_matrix(u, knots, 3).toarray()
     basis = abpolicy.Basis.for_chunk(3, 8, 40)
