@@ -1,4 +1,5 @@
-"""Knots, basis and least-squares fit: parity with scipy, directly and through abp-spline's shared fixture."""
+"""train/'s chunk spline (abpolicy, the Rust abp-spline): parity with scipy, abp-spline's shared fixture and the
+numpy implementation train/ used before, so the move did not change the training targets."""
 
 from __future__ import annotations
 
@@ -8,7 +9,11 @@ import numpy as np
 import pytest
 from scipy.interpolate import BSpline, make_lsq_spline
 
-from abp_train.spline import ChunkFitter, ChunkSpline, basis_matrix, clamped_uniform_knots
+import abpolicy
+from abp_train.spline import ChunkFitter, ChunkSpline
+
+import numpy_spline
+from numpy_spline import basis_matrix, clamped_uniform_knots
 
 from conftest import SPLINE_FIXTURE
 
@@ -37,7 +42,7 @@ def test_fit_parity_with_abp_spline_fixture(case: dict) -> None:
 
 
 def test_default_knots_match_design() -> None:
-    knots = clamped_uniform_knots(3, 8, 39.0)
+    knots = ChunkSpline(3, 8, 40).knots
     expected = [0, 0, 0, 0, 7.8, 15.6, 23.4, 31.2, 39, 39, 39, 39]
     np.testing.assert_allclose(knots, expected, rtol=0, atol=1e-12)
 
@@ -55,9 +60,9 @@ def test_basis_and_fit_match_scipy(degree: int, n: int, chunk_len: int) -> None:
 
 
 def test_basis_is_a_partition_of_unity_and_clamps_outside() -> None:
-    knots = clamped_uniform_knots(3, 8, 39.0)
     u = np.linspace(-5.0, 45.0, 1001)
-    basis = basis_matrix(knots, 3, u)
+    basis = ChunkSpline(3, 8, 40).design_matrix(u)
+    np.testing.assert_allclose(basis, basis_matrix(clamped_uniform_knots(3, 8, 39.0), 3, u), rtol=0, atol=1e-13)
     np.testing.assert_allclose(basis.sum(axis=1), 1.0, rtol=0, atol=1e-14)
     assert np.all(basis >= 0.0)
     np.testing.assert_array_equal(basis[u <= 0.0], np.eye(8)[[0]].repeat((u <= 0).sum(), 0))
@@ -75,9 +80,17 @@ def test_batched_fit_equals_one_by_one() -> None:
 
 
 def test_invalid_sizes_are_refused() -> None:
-    with pytest.raises(ValueError, match="must exceed the degree"):
-        clamped_uniform_knots(3, 3, 10.0)
+    with pytest.raises(abpolicy.SplineError, match="too few for degree 3"):
+        ChunkSpline(3, 3, 10)
     with pytest.raises(ValueError, match="chunk_len"):
         ChunkSpline(3, 8, 7)
     with pytest.raises(ValueError, match=r"\[..., 40, D\]"):
         ChunkFitter(ChunkSpline(3, 8, 40)).fit(np.zeros((39, 2)))
+
+
+@pytest.mark.parametrize("degree,n,chunk_len", [(3, 8, 40), (3, 6, 24), (2, 10, 48)])
+def test_targets_equal_the_former_numpy_fit(degree: int, n: int, chunk_len: int) -> None:
+    chunks = np.cumsum(np.random.default_rng(n).normal(size=(6, chunk_len, 14)), axis=1)
+    native = ChunkFitter(ChunkSpline(degree, n, chunk_len)).fit(chunks)
+    former = numpy_spline.fit(clamped_uniform_knots(degree, n, chunk_len - 1.0), degree, chunks)
+    np.testing.assert_allclose(native, former, rtol=0, atol=1e-10 * np.abs(chunks).max())
