@@ -1,0 +1,1 @@
+"""ABPolicy Python package (placeholder until the package's own __init__ lands; see abpolicy.client)."""
