@@ -3,8 +3,10 @@
 - The spline math is the Rust ``abp-spline`` crate the server, the robot client and the simulator run
   (``abpolicy._native``): :class:`Basis`, :class:`ChunkFitter`, :class:`Spline`, :func:`ccr_refit` and the
   trajectory metrics, on numpy ``float64`` arrays (control points N x D, row = point, as on the wire).
+- :class:`PolicyClient` speaks the ``abpolicy.v1`` gRPC contract (stubs in :mod:`abpolicy.v1`): ``spec()``,
+  ``predict()`` and ``stream()`` for the one-in-flight pattern; refusals raise :class:`PolicyError`.
 - :class:`Trajectory` places a chunk's control points on the robot's clock (DESIGN.md "Timing and CCR"):
-  positions at any time, and CCR against what the arm really executed.
+  actions at any time, and CCR against what the arm really executed.
 
 Every spline failure raises :class:`SplineError` (a ``ValueError``) with the Rust message.
 """
@@ -30,6 +32,21 @@ from ._native import (
     velocity_sign_changes,
     velocity_zcr,
 )
+from .client import (
+    CameraSpec,
+    CcrDefaults,
+    ExtraSpec,
+    ObservationSpec,
+    PolicyClient,
+    PolicyError,
+    PolicySpec,
+    PolicyStream,
+    Prediction,
+    ServerTimings,
+    SplineSpec,
+    TlsConfig,
+)
+from .trajectory import ChunkTiming, Trajectory
 
 __all__ = [
     "ACCELERATION_PERCENTILE",
@@ -39,10 +56,24 @@ __all__ = [
     "MAX_DEGREE",
     "RANK_RTOL",
     "Basis",
+    "CameraSpec",
+    "CcrDefaults",
     "CcrResult",
     "ChunkFitter",
+    "ChunkTiming",
+    "ExtraSpec",
+    "ObservationSpec",
+    "PolicyClient",
+    "PolicyError",
+    "PolicySpec",
+    "PolicyStream",
+    "Prediction",
+    "ServerTimings",
     "Spline",
     "SplineError",
+    "SplineSpec",
+    "TlsConfig",
+    "Trajectory",
     "acceleration_p95",
     "boundary_jump",
     "ccr_refit",
@@ -52,7 +83,3 @@ __all__ = [
     "velocity_sign_changes",
     "velocity_zcr",
 ]
-
-from .trajectory import ChunkTiming, Trajectory  # noqa: E402  (needs the native module above)
-
-__all__ += ["ChunkTiming", "Trajectory"]
