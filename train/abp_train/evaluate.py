@@ -40,14 +40,14 @@ def evaluate(checkpoint: Path, data: Path | None = None, stride: int = 4, seed: 
     """Sampled-chunk error of a checkpoint on the validation episodes of its own training split."""
     model, spec, ckpt = load_checkpoint(checkpoint)
     cfg = TrainConfig(**ckpt["train_config"])
-    episodes = load_episodes(Path(data or cfg.data), cfg.format).select_columns(
+    if spec.cameras:
+        raise ValueError("evaluate supports policies without cameras")
+    episodes = load_episodes(Path(data or cfg.data), cfg.format, cameras=[]).select_columns(
         parse_columns(cfg.state_cols), parse_columns(cfg.action_cols)
-    ).select_observations(cfg.cameras, cfg.extras)
+    ).select_observations([], cfg.extras)
     _, val = split_episodes(episodes, cfg.val_fraction, cfg.seed)
     if val is None:
         raise ValueError("the run has no validation episodes (val_fraction = 0)")
-    if spec.cameras:
-        raise ValueError("evaluate supports policies without cameras")
     state_norm = MinMax(spec.state_min, spec.state_max)
     action_norm = MinMax(spec.action_min, spec.action_max)
     chunk = make_spline(spec.num_control_points, spec.history_steps, spec.horizon_steps, spec.degree)

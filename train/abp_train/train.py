@@ -312,7 +312,9 @@ def train(cfg: TrainConfig, progress: bool = True) -> dict:
     torch.manual_seed(cfg.seed)
     out = Path(cfg.out)
     out.mkdir(parents=True, exist_ok=True)
-    episodes = load_episodes(Path(cfg.data), cfg.format).select_columns(
+    # Video frames (LeRobot) are decoded at load time: at the model's camera size when the config gives it.
+    decode_size = (cfg.image_width, cfg.image_height) if cfg.image_width and cfg.image_height else None
+    episodes = load_episodes(Path(cfg.data), cfg.format, decode_size, cfg.cameras).select_columns(
         parse_columns(cfg.state_cols), parse_columns(cfg.action_cols)
     ).select_observations(cfg.cameras, cfg.extras)
     train_eps, val_eps = split_episodes(episodes, cfg.val_fraction, cfg.seed)
