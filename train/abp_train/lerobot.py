@@ -150,11 +150,10 @@ def read_video_frames(
                     break
                 prev = (t_s, frame)
             if k < len(query):  # times after the last frame: the last frame is the nearest
-                q = float(query[order[k]])
-                if prev is None or q - prev[0] > tolerance_s:
+                if prev is None or float(query[order[-1]]) - prev[0] > tolerance_s:
                     ends = f"ends at {last_s:.6f} s after {decoded} decoded frames" if decoded else "has no frames"
                     raise DatasetError(
-                        f"{where}{path} {ends} from {first_s:.6f} s, but rows need frames up to"
+                        f"{where}{path} {ends}, but the rows need frames from {first_s:.6f} to"
                         f" {float(query.max()):.6f} s (fewer frames than rows, or timestamps past the video)"
                     )
                 for j in order[k:]:
