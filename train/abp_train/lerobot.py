@@ -158,7 +158,7 @@ def read_video_frames(
                     )
                 for j in order[k:]:
                     frames[j] = _take(prev[1], prev[0], float(query[j]), tolerance_s, size, path, where)
-    except av.FFmpegError as err:
+    except av.error.FFmpegError as err:
         raise DatasetError(f"{where}cannot decode video {path}: {err}") from err
     return np.stack(frames)
 
