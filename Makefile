@@ -16,12 +16,14 @@ DATA          ?= $(CURDIR)/../shared/data/g1_arm_real
 
 export ORT_DYLIB_PATH := $(ORT_LIB)
 
-.PHONY: help demo paper test ort venv venv-torch build lint test-rust test-python bench bench-sampling repr fixtures clean oracle check-oracle deploy-check
+.PHONY: help demo paper test ort venv venv-torch wheel build lint test-rust test-python test-wheel bench bench-python bench-sampling repr fixtures clean oracle check-oracle deploy-check
 
 help:
 	@echo "make demo   - the vision turntable policy on loopback: 20 episodes async+ccr, out/demo.png"
 	@echo "make test   - run every check and test"
 	@echo "make bench  - run the benchmarks (batch latency, image decode, camera preprocessing, camera round trip, tick)"
+	@echo "make wheel  - build the abpolicy Python package (python/) and install it into train/.venv"
+	@echo "make bench-python - abpolicy calls per second from Python against scipy and numpy"
 	@echo "make bench-sampling - the DiT-sized chunk per graph layout and precision against PyTorch eager"
 	@echo "make oracle - regenerate models/oracle and models/oracle-vision (checked by make test)"
 	@echo "make repr   - the representation tables (paper Tables 2 and 3) on $(DATA)"
@@ -50,6 +52,19 @@ $(VENV)/.ok: train/requirements.txt
 venv-torch: $(VENV)/.torch-ok
 $(VENV)/.torch-ok: train/requirements-torch.txt $(VENV)/.ok
 	$(PY) -m pip install --quiet -r train/requirements-torch.txt
+	@touch $@
+
+## abpolicy (python/): the Rust spline math (PyO3, abi3) + the typed gRPC client as one wheel, installed
+## into the venv exactly as the README says (`pip install ./python`: pip fetches maturin from PyPI and
+## maturin builds the extension with cargo); train/ fits its targets with it. Its runtime dependencies
+## come from python/requirements.txt first, so the package itself installs without touching numpy.
+## Rebuilt only when its sources (or abp-spline's) change.
+WHEEL_SRC := $(shell find python/src python/abpolicy spline/src -name '*.rs' -o -name '*.py' -o -name '*.pyi') \
+  python/Cargo.toml python/pyproject.toml spline/Cargo.toml Cargo.lock
+wheel: $(VENV)/.abpolicy-ok
+$(VENV)/.abpolicy-ok: $(WHEEL_SRC) python/requirements-dev.txt python/requirements.txt | $(VENV)/.ok
+	$(PY) -m pip install --quiet -r python/requirements-dev.txt
+	$(PY) -m pip install --quiet --no-deps --force-reinstall ./python
 	@touch $@
 
 build: ort
@@ -89,8 +104,15 @@ check-oracle: venv
 	  diff -r "$$tmp/oracle-vision" models/oracle-vision && echo "models/oracle-vision is up to date" || \
 	  { echo "models/oracle-vision is stale: run \`make oracle\` and commit it"; exit 1; }
 
-test-python: venv-torch
+test-python: venv-torch wheel
 	cd train && $(PY) -m pytest -q
+
+## The abpolicy package: its stubs match the proto, then its tests (parity with scipy and a numpy CCR,
+## the client against real abp-server processes, the example on a fresh abp-sim recording).
+test-wheel: ort wheel
+	$(CARGO) build --workspace --bins --quiet
+	$(PY) python/scripts/gen_proto.py --check
+	$(PY) -m pytest -q python/tests
 
 ## Deployment manifests (deploy/): Helm is not installable here, so the chart is rendered by a small Go
 ## program on text/template (the engine Helm uses); pytest then checks every rendered manifest, the
@@ -115,12 +137,16 @@ deploy-check: ort venv $(DEPLOY_PY)/.ok
 	  && $(GOENV_DEPLOY) $(GO) build -o $(HELM_RENDER) .
 	ABP_HELM_RENDER=$(HELM_RENDER) PYTHONPATH=$(DEPLOY_PY) $(PY) -m pytest -q deploy/tests
 
-test: ort venv lint check-oracle deploy-check test-rust test-python
+test: ort venv lint check-oracle deploy-check test-rust test-python test-wheel
 	@echo "make test: all checks passed"
 
 ## The DiT-sized chunk per layout and precision against PyTorch eager (README "Server"; ~10 minutes).
 bench-sampling: ort venv-torch
 	scripts/bench-sampling.sh
+
+## abpolicy from Python against scipy/numpy (README "Python"): a markdown table on stdout.
+bench-python: wheel
+	$(PY) python/bench/bench_spline.py
 
 bench: ort venv
 	$(CARGO) build --workspace --release --bins
@@ -139,7 +165,7 @@ demo: ort
 ## The paper's closed-loop tables (1, 3, 4) and figures (3, 4, success vs latency and inference rate) in
 ## virtual time on the committed packages (TRAIN=1 retrains them first); a full run that passes regenerates
 ## docs/paper-results.md; fails if a cell moved outside the committed 95 % interval. About 10 min here.
-paper: ort
+paper: ort $(if $(filter 1,$(TRAIN)),wheel venv-torch)
 	scripts/paper.sh
 
 clean:
