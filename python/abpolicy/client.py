@@ -80,6 +80,8 @@ AUTH_SCHEME: Final[str] = "Bearer "
 RGB_CHANNELS: Final[int] = 3
 #: The first two bytes of every JPEG file (start-of-image marker).
 JPEG_SOI: Final[bytes] = b"\xff\xd8"
+#: The highest spline degree the runtime's spline math supports (abp-spline's MAX_DEGREE).
+MAX_SPLINE_DEGREE: Final[int] = 7
 #: Largest value of the proto's uint32 / uint64 fields.
 _U32_MAX: Final[int] = 2**32 - 1
 _U64_MAX: Final[int] = 2**64 - 1
@@ -264,7 +266,14 @@ class PolicySpec(_ArrayFieldsEq):
 
     @classmethod
     def from_proto(cls, msg: policy_pb2.PolicySpec) -> PolicySpec:
-        """Converts the wire message into the domain type."""
+        """Converts the wire message into the domain type.
+
+        Raises PolicyError (DATA_LOSS) when the spec contradicts itself (see `_spec_problem`): a client
+        must not shape requests or read answers by a spec no runtime could serve.
+        """
+        problem = _spec_problem(msg)
+        if problem is not None:
+            raise PolicyError(grpc.StatusCode.DATA_LOSS, f"malformed policy spec: {problem}")
         obs = msg.observation
         return cls(
             model_name=msg.model_name,
@@ -292,6 +301,33 @@ class PolicySpec(_ArrayFieldsEq):
             action_max=_frozen_array(msg.action_max),
             max_request_bytes=msg.max_request_bytes,
         )
+
+
+def _spec_problem(msg: policy_pb2.PolicySpec) -> str | None:
+    """What is inconsistent in a served spec (None when nothing is): sizes, the knot vector, the rate,
+    the refit dimensions, the bounds and the CCR defaults, as DESIGN.md defines them."""
+    sp, obs, d = msg.spline, msg.observation, msg.action_dim
+    n, p = sp.num_control_points, sp.degree
+    knots = np.asarray(msg.spline.knots, dtype=np.float64)
+    checks = [
+        (d >= 1, f"action_dim {d}"),
+        (len(msg.action_names) == d, f"{len(msg.action_names)} action names for action_dim {d}"),
+        (1 <= p <= MAX_SPLINE_DEGREE, f"spline degree {p} outside 1..={MAX_SPLINE_DEGREE}"),
+        (n >= p + 1, f"{n} control points for degree {p}"),
+        (sp.horizon_steps >= 1 and sp.history_steps + sp.horizon_steps >= n,
+         f"chunk of {sp.history_steps} + {sp.horizon_steps} steps for {n} control points"),
+        (len(knots) == n + p + 1 and bool(np.all(np.isfinite(knots))) and bool(np.all(np.diff(knots) >= 0)),
+         f"knot vector of {len(knots)} values (expected {n + p + 1}, finite, non-decreasing)"),
+        (np.isfinite(msg.control_rate_hz) and msg.control_rate_hz > 0, f"control rate {msg.control_rate_hz} Hz"),
+        (obs.state_dim >= 1 and obs.state_history >= 1, f"state {obs.state_history} x {obs.state_dim}"),
+        (all(c.width >= 1 and c.height >= 1 and c.name for c in obs.cameras), "a camera without a name or size"),
+        (all(r < d for r in msg.refit_dims), f"refit_dims {list(msg.refit_dims)} for {d} dimensions"),
+        (len(msg.action_min) in (0, d) and len(msg.action_max) == len(msg.action_min),
+         f"action bounds of {len(msg.action_min)} / {len(msg.action_max)} values for {d} dimensions"),
+        (1 <= msg.ccr.n_free <= n and np.isfinite(msg.ccr.last_point_weight) and msg.ccr.last_point_weight >= 0,
+         f"CCR n_free {msg.ccr.n_free}, weight {msg.ccr.last_point_weight}"),
+    ]
+    return next((what for ok, what in checks if not ok), None)
 
 
 @dataclass(frozen=True)
@@ -526,6 +562,12 @@ def _prediction(
             resp.request_id,
         )
     points = np.array(cp.data, dtype=np.float64).reshape(want)
+    if not np.all(np.isfinite(points)):
+        raise PolicyError(
+            grpc.StatusCode.DATA_LOSS,
+            f"malformed response to request {resp.request_id}: non-finite control points",
+            resp.request_id,
+        )
     points.flags.writeable = False
     t = resp.timings
     return Prediction(
