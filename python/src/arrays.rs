@@ -58,3 +58,22 @@ pub fn from_vec<'py>(
         .map(|array| array.into_pyarray(py))
         .map_err(|err| shape_error(format!("result shape {shape:?}: {err}")))
 }
+
+/// Applies `row(u, out)` at every `u` of `us` (any shape), each writing `width` values, and returns the
+/// results as an array of shape `us.shape + (width,)`: the shared form of the basis and spline
+/// evaluations.
+pub fn map_u<'py>(
+    py: Python<'py>,
+    us: &FloatsN<'py>,
+    width: usize,
+    mut row: impl FnMut(f64, &mut [f64]) -> PyResult<()>,
+) -> PyResult<Bound<'py, PyArrayDyn<f64>>> {
+    let mut shape = us.shape().to_vec();
+    let values = slice_c(us);
+    let mut out = vec![0.0; values.len() * width];
+    for (slot, &u) in out.chunks_exact_mut(width).zip(values.iter()) {
+        row(u, slot)?;
+    }
+    shape.push(width);
+    from_vec(py, shape, out)
+}

@@ -2,10 +2,10 @@
 //! values and derivatives of its basis functions at any real `u`.
 
 use abp_spline::BSplineBasis;
-use numpy::{IntoPyArray, PyArray1, PyArrayDyn, PyUntypedArrayMethods};
+use numpy::{IntoPyArray, PyArray1, PyArrayDyn};
 use pyo3::prelude::*;
 
-use crate::arrays::{FloatsN, from_vec, slice_c};
+use crate::arrays::{FloatsN, map_u};
 use crate::error::to_py;
 
 /// A clamped uniform B-spline basis of `degree` with `num_control_points` functions on
@@ -72,17 +72,12 @@ impl Basis {
         u: FloatsN<'py>,
         order: usize,
     ) -> PyResult<Bound<'py, PyArrayDyn<f64>>> {
-        let n = self.inner.num_control_points();
-        let mut shape = u.shape().to_vec();
-        let us = slice_c(&u);
-        let mut out = vec![0.0; us.len() * n];
-        for (row, &u) in out.chunks_exact_mut(n).zip(us.iter()) {
+        let terms = self.inner.degree() + 1;
+        map_u(py, &u, self.inner.num_control_points(), |u, row| {
             let values = self.inner.evaluate(u, order).map_err(to_py)?;
-            let terms = self.inner.degree() + 1;
             row[values.first..values.first + terms].copy_from_slice(&values.values[..terms]);
-        }
-        shape.push(n);
-        from_vec(py, shape, out)
+            Ok(())
+        })
     }
 
     fn __repr__(&self) -> String {

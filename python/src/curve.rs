@@ -1,10 +1,10 @@
 //! `Spline`: N x D control points on a basis, evaluated with derivatives at any real `u`.
 
 use abp_spline::Spline as RustSpline;
-use numpy::{PyArray2, PyArrayDyn, PyUntypedArrayMethods};
+use numpy::{PyArray2, PyArrayDyn};
 use pyo3::prelude::*;
 
-use crate::arrays::{Floats2, FloatsN, from_matrix, from_vec, matrix, slice_c};
+use crate::arrays::{Floats2, FloatsN, from_matrix, map_u, matrix};
 use crate::basis::Basis;
 use crate::error::to_py;
 
@@ -58,15 +58,9 @@ impl Spline {
         u: FloatsN<'py>,
         order: usize,
     ) -> PyResult<Bound<'py, PyArrayDyn<f64>>> {
-        let d = self.inner.dim();
-        let mut shape = u.shape().to_vec();
-        let us = slice_c(&u);
-        let mut out = vec![0.0; us.len() * d];
-        for (row, &u) in out.chunks_exact_mut(d).zip(us.iter()) {
-            self.inner.derivative_into(u, order, row).map_err(to_py)?;
-        }
-        shape.push(d);
-        from_vec(py, shape, out)
+        map_u(py, &u, self.inner.dim(), |u, row| {
+            self.inner.derivative_into(u, order, row).map_err(to_py)
+        })
     }
 
     /// `evaluate(u, order)`: a spline is called like a function of `u`.

@@ -488,16 +488,7 @@ fn validate_shapes(
             out.ncols(),
         ),
     ];
-    for (what, expected, actual) in checks {
-        if expected != actual {
-            return Err(SplineError::ShapeMismatch {
-                what,
-                expected,
-                actual,
-            });
-        }
-    }
-    Ok(())
+    SplineError::check_sizes(&checks)
 }
 
 /// Overwrites the lower triangle of the row-major `size x size` matrix `a` with its Cholesky factor L

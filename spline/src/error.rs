@@ -117,3 +117,21 @@ pub enum SplineError {
         reason: &'static str,
     },
 }
+
+impl SplineError {
+    /// The first `(what, expected, actual)` size check that fails, as [`SplineError::ShapeMismatch`]:
+    /// the one shape validation of every operation that takes several buffers.
+    pub(crate) fn check_sizes(checks: &[(&'static str, usize, usize)]) -> Result<(), SplineError> {
+        match checks
+            .iter()
+            .find(|(_, expected, actual)| expected != actual)
+        {
+            Some(&(what, expected, actual)) => Err(SplineError::ShapeMismatch {
+                what,
+                expected,
+                actual,
+            }),
+            None => Ok(()),
+        }
+    }
+}

@@ -182,15 +182,7 @@ impl ChunkFitter {
                 out.len(),
             ),
         ];
-        for (what, expected, actual) in checks {
-            if expected != actual {
-                return Err(SplineError::ShapeMismatch {
-                    what,
-                    expected,
-                    actual,
-                });
-            }
-        }
+        SplineError::check_sizes(&checks)?;
         // out[i, :] = Σ_t pinv[i, t] · y[t, :]; pinv column t holds sample t's weights on every point.
         out.fill(0.0);
         let pinv = self.pseudo_inverse.as_slice();
