@@ -20,6 +20,8 @@
 //!   token, failover across replicas);
 //! - [`recorder`]: per-tick CSV and the series the report needs;
 //! - [`report`]: the JSON run report;
+//! - [`telemetry`]: a Rerun recording of the run (`--rerun`, the `rerun` cargo feature), logged off
+//!   the control path from what the recorder and the link hand it;
 //! - [`session`]: the library entry point that runs all of the above;
 //! - [`virtual_session`]: the same parts stepped by the caller on a simulated clock (evaluation in
 //!   virtual time: deterministic, faster than real time);
@@ -39,6 +41,7 @@ pub mod recorder;
 pub mod report;
 pub mod safety;
 pub mod session;
+pub mod telemetry;
 pub mod trajectory;
 pub mod virtual_session;
 
