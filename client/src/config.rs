@@ -234,6 +234,16 @@ pub struct RunArgs {
     #[arg(long, value_name = "DIR")]
     #[serde(skip_serializing_if = "Option::is_none")]
     pub record_frames: Option<PathBuf>,
+    /// Write a Rerun recording of the run (joints, plans, chunks before and after CCR, events,
+    /// camera frames) to this .rrd file; needs a build with `--features rerun`.
+    #[arg(long, value_name = "FILE.rrd")]
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub rerun: Option<PathBuf>,
+    /// Stream the Rerun recording live to a viewer, e.g. rerun+http://127.0.0.1:9876/proxy (`rerun`
+    /// started first); needs a build with `--features rerun`.
+    #[arg(long, value_name = "URL")]
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub rerun_connect: Option<String>,
     /// Write the run report to this JSON file.
     #[arg(long, value_name = "FILE")]
     #[serde(skip_serializing_if = "Option::is_none")]

@@ -110,6 +110,8 @@ pub struct RecorderConfig {
     pub names: Vec<String>,
     /// The loop's nominal period, s.
     pub period_s: f64,
+    /// Where each record is also forwarded (the Rerun logger), without waiting.
+    pub telemetry: Option<crate::telemetry::TelemetryTx>,
 }
 
 /// Spawns the recorder thread. It drains `records` until `stop` is set and the ring is empty.
@@ -148,6 +150,9 @@ pub fn spawn_recorder(
                 let finishing = stop.load(Ordering::Acquire);
                 while let Ok(rec) = records.pop() {
                     recording.add(&rec, config.period_s);
+                    if let Some(telemetry) = &config.telemetry {
+                        telemetry.tick(&rec);
+                    }
                     if let Some((w, path)) = writer.as_mut() {
                         fill_row(&rec, &mut row);
                         w.write_record(&row).map_err(|source| RecorderError::Csv {
@@ -232,6 +237,7 @@ mod tests {
                 csv: Some(path.clone()),
                 names,
                 period_s: 0.1,
+                telemetry: None,
             },
             Arc::clone(&stop),
         )

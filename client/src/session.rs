@@ -33,6 +33,7 @@ use crate::merge::MergeSettings;
 use crate::observation::Observation;
 use crate::recorder::{RecorderConfig, RecorderError, spawn_recorder};
 use crate::report::{ReportInputs, ReportSettings, RunReport, build_report};
+use crate::telemetry::{Opened, RerunConfig, RunLayout, Telemetry, TelemetryError};
 use abp_robot::clock::{Clock, MonotonicClock};
 use abp_robot::{Robot, RobotError};
 
@@ -68,6 +69,9 @@ pub enum ClientError {
     /// The recorder failed.
     #[error(transparent)]
     Recorder(#[from] RecorderError),
+    /// The Rerun recording could not be opened or finished.
+    #[error(transparent)]
+    Telemetry(#[from] TelemetryError),
     /// A thread could not be created or died.
     #[error("thread: {0}")]
     Thread(String),
@@ -176,6 +180,8 @@ pub struct SessionConfig {
     pub max_image_age: Duration,
     /// Directory the frames sent are written to, by tick.
     pub record_frames: Option<PathBuf>,
+    /// The Rerun recording of the run (none by default; needs the `rerun` cargo feature).
+    pub rerun: RerunConfig,
 }
 
 impl Default for SessionConfig {
@@ -206,6 +212,7 @@ impl Default for SessionConfig {
             },
             max_image_age: DEFAULT_MAX_IMAGE_AGE,
             record_frames: None,
+            rerun: RerunConfig::default(),
         }
     }
 }
@@ -282,6 +289,7 @@ pub struct Session {
     control_thread: Option<std::thread::JoinHandle<()>>,
     recorder: Option<RecorderThread>,
     link_task: Option<tokio::task::JoinHandle<()>>,
+    telemetry: Option<Telemetry>,
 }
 
 impl Session {
@@ -350,6 +358,7 @@ impl Session {
         cameras: Vec<OpenedCamera>,
     ) -> Result<Self, ClientError> {
         validate(&config)?;
+        let rerun = crate::telemetry::open_async(&config.rerun).await?;
         let (spec, channel) = fetch_spec_with_retry(&servers, config.startup_timeout).await?;
         spec.check_cameras(cameras.iter().map(|c| c.name.as_str()))?;
         let clock: Arc<dyn Clock> = Arc::new(MonotonicClock::new());
@@ -361,6 +370,7 @@ impl Session {
             cameras,
             &clock,
             servers,
+            rerun,
             |name, source, pre| {
                 spawn_camera(name, source, pre, Arc::clone(&clock))
                     .map_err(|e| ClientError::Thread(format!("camera {name}: {e}")))
@@ -376,6 +386,7 @@ impl Session {
             overrides,
             profile,
             images,
+            telemetry,
         } = parts;
         let link_shutdown = CancellationToken::new();
         let link_task = tokio::spawn(link.run(Some(channel), link_shutdown.clone()));
@@ -423,6 +434,7 @@ impl Session {
             control_thread: Some(control_thread),
             recorder: Some(recorder),
             link_task: Some(link_task),
+            telemetry,
         })
     }
 
@@ -507,6 +519,7 @@ impl Session {
                 .map_err(|_| ClientError::Thread("the recorder thread panicked".to_owned()))??,
             None => return Err(ClientError::Thread("recorder already joined".to_owned())),
         };
+        finish_telemetry(self.telemetry.take(), &self.config.rerun)?;
         let outcome = outcome.map(|o| (o.realtime, o.result));
         Ok(session_report(
             &self.config,
@@ -528,6 +541,34 @@ impl Drop for Session {
         self.link_shutdown.cancel();
         self.stop_recorder.store(true, Ordering::Release);
     }
+}
+
+/// Ends the session's Rerun recording, if any, once the recorder and the link are done.
+///
+/// # Errors
+/// [`ClientError::Telemetry`] if the recording could not be completed.
+pub(crate) fn finish_telemetry(
+    telemetry: Option<Telemetry>,
+    config: &RerunConfig,
+) -> Result<(), ClientError> {
+    let Some(telemetry) = telemetry else {
+        return Ok(());
+    };
+    let stats = telemetry.finish()?;
+    let to = [
+        config.file.as_ref().map(|f| f.display().to_string()),
+        config.connect.clone(),
+    ]
+    .into_iter()
+    .flatten()
+    .collect::<Vec<_>>()
+    .join(" and ");
+    tracing::info!(
+        "rerun: {} events written to {to}, {} dropped",
+        stats.logged,
+        stats.dropped
+    );
+    Ok(())
 }
 
 /// Why a run that ended on time still failed because of the link: no plan ever executed, or the arm
@@ -615,6 +656,10 @@ pub(crate) fn validate(config: &SessionConfig) -> Result<(), ClientError> {
             )));
         }
     }
+    config
+        .rerun
+        .check_available()
+        .map_err(ClientError::Config)?;
     if config.backoff_initial.is_zero() || config.backoff_max < config.backoff_initial {
         return Err(ClientError::Config(
             "backoff_initial must be > 0 and backoff_max >= backoff_initial".to_owned(),
@@ -728,6 +773,7 @@ pub(crate) struct Assembled {
     pub(crate) overrides: watch::Sender<Extras>,
     pub(crate) profile: abp_robot::RobotProfile,
     pub(crate) images: Arc<ImageTelemetry>,
+    pub(crate) telemetry: Option<Telemetry>,
 }
 
 /// The recorder thread, which returns what it wrote.
@@ -744,6 +790,7 @@ pub(crate) fn assemble(
     cameras: Vec<OpenedCamera>,
     clock: &Arc<dyn Clock>,
     servers: Arc<ServerPool>,
+    rerun: Option<Opened>,
     start_camera: impl FnMut(
         &str,
         Box<dyn CameraSource>,
@@ -785,6 +832,15 @@ pub(crate) fn assemble(
     let (producer, consumer) = rtrb::RingBuffer::new(RECORD_RING_CAPACITY);
     let live = Arc::new(LiveStats::default());
     let link_shared = Arc::new(LinkShared::new());
+    let telemetry = rerun
+        .map(|opened| {
+            opened.start(RunLayout {
+                joint_names: profile.joint_names.clone(),
+                spec: spec.clone(),
+                period_s,
+            })
+        })
+        .transpose()?;
 
     let controller = Controller::new(
         robot,
@@ -810,12 +866,13 @@ pub(crate) fn assemble(
             csv: config.record_csv.clone(),
             names: profile.joint_names.clone(),
             period_s,
+            telemetry: telemetry.as_ref().map(Telemetry::sender),
         },
         Arc::clone(&stop_recorder),
     )
     .map_err(|e| ClientError::Thread(format!("recorder: {e}")))?;
 
-    let link = Link::new(
+    let mut link = Link::new(
         LinkConfig {
             server: config.server.clone(),
             mode: config.mode,
@@ -840,6 +897,9 @@ pub(crate) fn assemble(
             servers,
         },
     )?;
+    if let Some(t) = &telemetry {
+        link.set_telemetry(t.sender());
+    }
     Ok(Assembled {
         controller,
         link,
@@ -850,6 +910,7 @@ pub(crate) fn assemble(
         overrides,
         profile,
         images,
+        telemetry,
     })
 }
 

@@ -26,7 +26,7 @@ use crate::link::transport::ServerPool;
 use crate::report::RunReport;
 use crate::session::{
     Assembled, ClientError, OpenedCamera, SessionConfig, assemble, fetch_spec_with_retry,
-    session_report, set_extra_override, validate,
+    finish_telemetry, session_report, set_extra_override, validate,
 };
 
 /// A session the caller steps on a simulated clock.
@@ -66,6 +66,7 @@ impl VirtualSession {
         cameras: Vec<OpenedCamera>,
     ) -> Result<Self, ClientError> {
         validate(&config)?;
+        let rerun = crate::telemetry::open_async(&config.rerun).await?;
         let (spec, _channel) = fetch_spec_with_retry(&servers, config.startup_timeout).await?;
         spec.check_cameras(cameras.iter().map(|c| c.name.as_str()))?;
         let clock = Arc::new(ManualClock::new(Duration::ZERO));
@@ -79,6 +80,7 @@ impl VirtualSession {
             cameras,
             &session_clock,
             servers,
+            rerun,
             |name, source, pre| {
                 let (handle, camera) = manual_camera(name, source, pre);
                 manual.push(camera);
@@ -224,6 +226,7 @@ impl VirtualSession {
             .recorder
             .join()
             .map_err(|_| ClientError::Thread("the recorder thread panicked".to_owned()))??;
+        finish_telemetry(self.parts.telemetry.take(), &self.config.rerun)?;
         Ok(session_report(
             &self.config,
             &self.spec,

@@ -12,6 +12,7 @@ use crate::link::extras::{ExtrasSchedule, ScheduledExtras};
 use crate::link::transport_flags::TransportArgs;
 use crate::session::CameraConfig;
 use crate::session::SessionConfig;
+use crate::telemetry::RerunConfig;
 use abp_piper::sim::SimConfig as PiperSimConfig;
 use abp_piper::{PiperConfig, PiperRobot};
 use abp_robot::clock::Clock;
@@ -117,7 +118,16 @@ pub fn resolve(s: &RunSettings) -> Result<RunPlan, ConfigError> {
         image_encoding: encoding("image_encoding", s.image_encoding, s.jpeg_quality)?,
         max_image_age: Duration::from_millis(s.max_image_age_ms),
         record_frames: s.record_frames.clone(),
+        rerun: RerunConfig {
+            file: s.rerun.clone(),
+            connect: s.rerun_connect.clone(),
+            ..RerunConfig::default()
+        },
     };
+    session
+        .rerun
+        .check_available()
+        .map_err(ConfigError::Invalid)?;
     let robot = match s.robot {
         RobotKind::Sim => RobotChoice::Sim(s.sim.clone()),
         RobotKind::Piper => {

@@ -215,6 +215,13 @@ pub struct RunSettings {
     /// Directory the frames sent to the policy are written to, by tick.
     #[serde(skip_serializing_if = "Option::is_none")]
     pub record_frames: Option<PathBuf>,
+    /// Rerun recording (`.rrd`) of the run (needs the `rerun` cargo feature).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub rerun: Option<PathBuf>,
+    /// Rerun viewer to stream the run to, e.g. `rerun+http://127.0.0.1:9876/proxy` (needs the
+    /// `rerun` cargo feature).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub rerun_connect: Option<String>,
     /// `[merge]`: `mode = "<name>"` plus that mode's keys (see `--merge-set`).
     pub merge: MergeSettings,
     /// `[extras]`: extra tensors by name, flattened row-major (lowest precedence).
@@ -265,6 +272,8 @@ impl Default for RunSettings {
             jpeg_quality: DEFAULT_JPEG_QUALITY,
             max_image_age_ms: millis(DEFAULT_MAX_IMAGE_AGE),
             record_frames: None,
+            rerun: None,
+            rerun_connect: None,
             merge: MergeSettings::default(),
             extras: BTreeMap::new(),
             schedule: Vec::new(),

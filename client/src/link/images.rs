@@ -93,6 +93,8 @@ pub struct ImageFeed {
     /// Whether an observation with images has been sent (before it, waiting for the cameras' first
     /// frames is start-up, not a fault).
     started: bool,
+    /// Where the frames sent also go (the Rerun logger), without waiting.
+    rerun_log: Option<crate::telemetry::TelemetryTx>,
 }
 
 /// Ticks the start-up may wait for the cameras' first frames before the wait is a warning (1 s at
@@ -137,7 +139,13 @@ impl ImageFeed {
             holding: false,
             held_in_spell: 0,
             started: false,
+            rerun_log: None,
         }
+    }
+
+    /// Also hands every frame sent to `telemetry` (never waiting on it).
+    pub fn set_telemetry(&mut self, telemetry: crate::telemetry::TelemetryTx) {
+        self.rerun_log = Some(telemetry);
     }
 
     /// The figures, for the report.
@@ -226,6 +234,19 @@ impl ImageFeed {
                 .fetch_add(frame.data.len() as u64, Ordering::Relaxed);
             if let Some(recorder) = &self.recorder {
                 recorder.record(tick, t_obs, k, frame);
+            }
+            if let Some(rerun_log) = &self.rerun_log {
+                rerun_log.send(crate::telemetry::Event::Frame(Box::new(
+                    crate::telemetry::FrameEvent {
+                        tick,
+                        capture_time: frame.capture_time,
+                        camera: name.clone(),
+                        width: frame.width,
+                        height: frame.height,
+                        encoding: frame.encoding,
+                        data: frame.data.clone(),
+                    },
+                )));
             }
             out.push(CameraImage {
                 name,

@@ -36,6 +36,7 @@ use crate::merge::{
     ExecutedWindow, MergeOutcome, MergeSettings, Merger, ModelMergeDefaults, Placement,
 };
 use crate::observation::Observation;
+use crate::telemetry::{ChunkEvent, Event, NoteLevel, TelemetryTx};
 use crate::trajectory::{Plan, chunk_u, is_stale};
 use abp_proto::domain::CameraImage;
 use abp_robot::clock::Clock;
@@ -480,6 +481,8 @@ pub struct Link {
     action_bounds: Vec<(f64, f64)>,
     /// The images of the observation [`Link::next_observation`] returned last.
     images: Vec<CameraImage>,
+    /// Where new chunks and link events also go (the Rerun logger), without waiting.
+    telemetry: Option<TelemetryTx>,
 }
 
 impl Link {
@@ -510,7 +513,21 @@ impl Link {
             last_sync_request: 0,
             last_target: None,
             images: Vec::new(),
+            telemetry: None,
         })
+    }
+
+    /// Also hands every new chunk, frame sent and link event to `telemetry` (never waiting on it).
+    pub fn set_telemetry(&mut self, telemetry: TelemetryTx) {
+        self.ctx.images.set_telemetry(telemetry.clone());
+        self.telemetry = Some(telemetry);
+    }
+
+    /// A line for the telemetry's event log, if there is one.
+    fn note(&self, level: NoteLevel, text: impl FnOnce() -> String) {
+        if let Some(t) = &self.telemetry {
+            t.note(self.ctx.clock.now(), level, text());
+        }
     }
 
     /// Runs until `shutdown`, or until the control loop drops its observation channel.
@@ -554,6 +571,10 @@ impl Link {
                         backoff = self.config.backoff_initial;
                     }
                     if matches!(end, SessionEnd::Broken) {
+                        self.note(NoteLevel::Warn, || {
+                            let cause = self.ctx.shared.last_break().unwrap_or_default();
+                            format!("policy link broke ({cause}); holding and reconnecting")
+                        });
                         // Let the next session try the other replicas first.
                         self.ctx.servers.mark_down(&url);
                         fail_over_now = served && self.ctx.servers.targets().len() > 1;
@@ -919,6 +940,9 @@ impl Link {
             Err(e) => {
                 counters.error_responses.fetch_add(1, Ordering::Relaxed);
                 tracing::warn!("server refused request {}: {e}", sent.id);
+                self.note(NoteLevel::Warn, || {
+                    format!("server refused request {}: {e}", sent.id)
+                });
                 return Ok(Served::Refused);
             }
         };
@@ -953,7 +977,7 @@ impl Link {
             )));
         }
         let predicted = DMatrix::from_row_iterator(n, d, points.data.iter().map(|&v| f64::from(v)));
-        let placed = self.place(predicted, sent);
+        let placed = self.place(predicted, sent, arrival);
         if placed && round_trip_us <= shared.on_time_limit_us.load(Ordering::Relaxed) {
             counters.plans_on_time.fetch_add(1, Ordering::Relaxed);
         }
@@ -969,7 +993,7 @@ impl Link {
     }
 
     /// Picks the switch tick, checks staleness, merges and publishes; `false` if no plan was published.
-    fn place(&mut self, predicted: DMatrix<f64>, sent: InFlight) -> bool {
+    fn place(&mut self, predicted: DMatrix<f64>, sent: InFlight, arrival: Duration) -> bool {
         let shared = Arc::clone(&self.ctx.shared);
         let counters = &shared.counters;
         let p = self.spec.history_steps as f64;
@@ -998,6 +1022,12 @@ impl Link {
                     "response {} stale: u_sw = {u_sw:.2} > {domain_end}",
                     sent.id
                 );
+                self.note(NoteLevel::Warn, || {
+                    format!(
+                        "response {} stale: u_sw = {u_sw:.2} > {domain_end}, dropped",
+                        sent.id
+                    )
+                });
                 return false;
             }
             let window = self.executed_window(t_ref, u_sw, period);
@@ -1057,6 +1087,19 @@ impl Link {
                     }
                 }
                 MergeOutcome::Predicted => {}
+            }
+            if let Some(t) = &self.telemetry {
+                t.send(Event::Chunk(Box::new(ChunkEvent {
+                    id: sent.id,
+                    arrival,
+                    round_trip: arrival.saturating_sub(sent.t_sent),
+                    start_tick,
+                    switch_u: u_sw,
+                    predicted,
+                    trajectory: Arc::clone(&plan.trajectory),
+                    outcome,
+                    executed: window,
+                })));
             }
             self.publish(plan, base);
             counters.inferences.fetch_add(1, Ordering::Relaxed);
