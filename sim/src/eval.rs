@@ -41,6 +41,7 @@ use abp_client::merge::{MergeMode, MergeSettings};
 use abp_client::report::{JumpStats, RunReport};
 use abp_client::session::fetch_spec_with_retry;
 use abp_client::session::{ClientError, DEFAULT_STARTUP_TIMEOUT, Session, SessionConfig};
+use abp_client::telemetry::RerunConfig;
 use abp_robot::RobotError;
 use abp_robot::sim::SimArm;
 
@@ -145,6 +146,32 @@ pub struct EvalConfig {
     /// `1 / interval` chunks per second however short the round trip (`None`: a request goes out as
     /// soon as the previous answer is in).
     pub request_interval: Option<Duration>,
+    /// The Rerun recording of each episode (the client's `rerun` feature): with several episodes,
+    /// each episode's file gets its seed ([`episode_rerun`]).
+    pub rerun: RerunConfig,
+}
+
+/// The Rerun application id evaluations are filed under.
+pub const RERUN_APPLICATION_ID: &str = "abp-sim";
+
+/// Episode `seed`'s Rerun recording: `config` as given for a one-episode evaluation, else its file
+/// with the seed before the extension (`run.rrd` -> `run_seed7.rrd`); a viewer gets every episode as
+/// a recording of its own.
+pub fn episode_rerun(config: &RerunConfig, episodes: usize, seed: u64) -> RerunConfig {
+    let mut out = config.clone();
+    if episodes > 1
+        && let Some(file) = &config.file
+    {
+        let stem = file
+            .file_stem()
+            .map(|s| s.to_string_lossy().into_owned())
+            .unwrap_or_default();
+        let ext = file
+            .extension()
+            .map_or_else(|| "rrd".to_owned(), |e| e.to_string_lossy().into_owned());
+        out.file = Some(file.with_file_name(format!("{stem}_seed{seed}.{ext}")));
+    }
+    out
 }
 
 impl EvalConfig {
@@ -168,6 +195,10 @@ impl EvalConfig {
             camera_fps: DEFAULT_SIM_CAMERA_FPS,
             record_frames: None,
             network: None,
+            rerun: RerunConfig {
+                application_id: RERUN_APPLICATION_ID.to_owned(),
+                ..RerunConfig::default()
+            },
         }
     }
 
@@ -545,6 +576,7 @@ fn session_config(
         startup_timeout: config.startup_timeout,
         action_range_margin: abp_client::link::DEFAULT_ACTION_RANGE_MARGIN,
         max_link_down_share: abp_client::session::DEFAULT_MAX_LINK_DOWN_SHARE,
+        rerun: episode_rerun(&config.rerun, config.episodes, seed),
         ..SessionConfig::default()
     }
 }

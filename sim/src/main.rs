@@ -27,6 +27,7 @@ use std::process::ExitCode;
 
 use abp_client::control::ExecutionMode;
 use abp_client::merge::{MergeMode, MergeSettings};
+use abp_client::telemetry::RerunConfig;
 use abp_robot::RobotProfile;
 use abp_sim::episode::{
     DEFAULT_RATE_HZ, EPISODE_TIMEOUT_S, EpisodeConfig, EpisodeReport, Summary, run_expert_episode,
@@ -193,6 +194,14 @@ struct EvalArgs {
     /// is recorded, next to the PNG).
     #[arg(long)]
     record_dir: Option<PathBuf>,
+    /// Write a Rerun recording of each episode to this .rrd file (several episodes: FILE_seedSEED.rrd
+    /// each), on the session clock (virtual with --virtual-time); needs `--features rerun`.
+    #[arg(long, value_name = "FILE.rrd")]
+    rerun: Option<PathBuf>,
+    /// Stream each episode live to a Rerun viewer, e.g. rerun+http://127.0.0.1:9876/proxy; needs
+    /// `--features rerun`.
+    #[arg(long, value_name = "URL")]
+    rerun_connect: Option<String>,
 }
 
 #[derive(Debug, Args)]
@@ -513,7 +522,14 @@ fn eval(args: &EvalArgs) -> Result<()> {
                 .as_ref()
                 .map(|png| png.with_extension("frames"))
         }),
+        rerun: RerunConfig {
+            file: args.rerun.clone(),
+            connect: args.rerun_connect.clone(),
+            application_id: abp_sim::eval::RERUN_APPLICATION_ID.to_owned(),
+        },
     };
+    // Before any server is contacted.
+    config.rerun.check_available().map_err(|e| anyhow!(e))?;
     if let Some(dir) = &args.record_dir {
         std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
     }
