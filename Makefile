@@ -16,7 +16,7 @@ DATA          ?= $(CURDIR)/../shared/data/g1_arm_real
 
 export ORT_DYLIB_PATH := $(ORT_LIB)
 
-.PHONY: help demo paper test ort venv venv-torch wheel build lint test-rust test-python test-wheel bench bench-python bench-sampling repr fixtures clean oracle check-oracle deploy-check
+.PHONY: help demo paper test ort venv venv-torch wheel build lint test-rust test-rerun test-python test-wheel bench bench-python bench-sampling repr fixtures clean oracle check-oracle deploy-check
 
 help:
 	@echo "make demo   - the vision turntable policy on loopback: 20 episodes async+ccr, out/demo.png"
@@ -70,15 +70,33 @@ $(VENV)/.abpolicy-ok: $(WHEEL_SRC) python/requirements-dev.txt python/requiremen
 build: ort
 	$(CARGO) build --workspace --release --bins
 
+# The client's optional `rerun` feature (and abp-sim's, which forwards it) is linted and documented too.
+RERUN_FEATURES := -p abp-client -p abp-sim --features abp-client/rerun,abp-sim/rerun
 lint:
 	$(CARGO) fmt --all --check
 	$(CARGO) clippy --workspace --all-targets --quiet -- -D warnings
+	$(CARGO) clippy $(RERUN_FEATURES) --all-targets --quiet -- -D warnings
 	RUSTDOCFLAGS="-D warnings" $(CARGO) doc --workspace --no-deps --quiet
+	RUSTDOCFLAGS="-D warnings" $(CARGO) doc -p abp-client --features rerun --no-deps --quiet
 
 # The end-to-end tests run the real binaries from target/debug: build them first.
 test-rust: ort
 	$(CARGO) build --workspace --bins --quiet
 	$(CARGO) test --workspace --quiet
+
+## Rerun recordings (abp-client's `rerun` feature, off by default so the robot binary stays lean): the
+## client's tests with the feature, then a real `abp-client run --rerun` against a real
+## server read back with the rerun-sdk dataframe API (tests/rerun/). The feature's client binary is built
+## for that test only; the lean default is put back in target/debug afterwards.
+$(VENV)/.rerun-ok: tests/rerun/requirements.txt | $(VENV)/.ok
+	$(PY) -m pip install --quiet -r tests/rerun/requirements.txt
+	@touch $@
+test-rerun: ort $(VENV)/.rerun-ok
+	$(CARGO) test -p abp-client --features rerun --quiet
+	$(CARGO) build -p abp-server --bins --quiet
+	$(CARGO) build -p abp-client --features rerun --bins --quiet
+	$(PY) -m pytest -q tests/rerun
+	$(CARGO) build -p abp-client --bins --quiet
 
 ## The oracle model package is generated (train/scripts/make_oracle.py, onnx only) and committed.
 ## So is the camera oracle (train/scripts/make_oracle_vision.py -> models/oracle-vision).
@@ -137,7 +155,7 @@ deploy-check: ort venv $(DEPLOY_PY)/.ok
 	  && $(GOENV_DEPLOY) $(GO) build -o $(HELM_RENDER) .
 	ABP_HELM_RENDER=$(HELM_RENDER) PYTHONPATH=$(DEPLOY_PY) $(PY) -m pytest -q deploy/tests
 
-test: ort venv lint check-oracle deploy-check test-rust test-python test-wheel
+test: ort venv lint check-oracle deploy-check test-rust test-rerun test-python test-wheel
 	@echo "make test: all checks passed"
 
 ## The DiT-sized chunk per layout and precision against PyTorch eager (README "Server"; ~10 minutes).
