@@ -783,6 +783,7 @@ pub(crate) type RecorderThread =
 /// Checks that `spec` fits the robot and every extras state of the schedule, starts the model's
 /// cameras with `start_camera` (a capture thread, or a camera the caller steps) and wires the tick,
 /// the link and the recorder (the recorder thread is started; nothing else runs yet).
+#[allow(clippy::too_many_arguments)] // the parts of one session, each from its own start-up step
 pub(crate) fn assemble(
     config: &SessionConfig,
     spec: &ModelSpec,

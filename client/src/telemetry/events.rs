@@ -79,6 +79,7 @@ pub struct Note {
 
 /// One item on the queue to the logger.
 #[derive(Debug, Clone)]
+#[allow(clippy::large_enum_variant)] // ticks, the common case, stay inline: forwarded without allocating
 pub enum Event {
     /// A control tick, as the recorder received it.
     Tick(TickRecord),
