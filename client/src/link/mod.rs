@@ -977,7 +977,7 @@ impl Link {
             )));
         }
         let predicted = DMatrix::from_row_iterator(n, d, points.data.iter().map(|&v| f64::from(v)));
-        let placed = self.place(predicted, sent, arrival);
+        let placed = self.place_at(predicted, sent, arrival);
         if placed && round_trip_us <= shared.on_time_limit_us.load(Ordering::Relaxed) {
             counters.plans_on_time.fetch_add(1, Ordering::Relaxed);
         }
@@ -992,8 +992,16 @@ impl Link {
         })
     }
 
-    /// Picks the switch tick, checks staleness, merges and publishes; `false` if no plan was published.
-    fn place(&mut self, predicted: DMatrix<f64>, sent: InFlight, arrival: Duration) -> bool {
+    /// [`Link::place_at`] for a response arriving now (the unit tests' way in).
+    #[cfg(test)]
+    fn place(&mut self, predicted: DMatrix<f64>, sent: InFlight) -> bool {
+        let now = self.ctx.clock.now();
+        self.place_at(predicted, sent, now)
+    }
+
+    /// Picks the switch tick, checks staleness, merges and publishes a response that arrived at
+    /// `arrival`; `false` if no plan was published.
+    fn place_at(&mut self, predicted: DMatrix<f64>, sent: InFlight, arrival: Duration) -> bool {
         let shared = Arc::clone(&self.ctx.shared);
         let counters = &shared.counters;
         let p = self.spec.history_steps as f64;
