@@ -81,7 +81,7 @@ enum Command {
     /// Run expert episodes and print the success rate and completion times only.
     Expert(TaskArgs),
     /// Run a served policy on the task through the real client and report task and run figures.
-    Eval(EvalArgs),
+    Eval(Box<EvalArgs>),
     /// Render both cameras at three moments of one expert episode (start, approach, lift) to PNGs.
     Render(RenderArgs),
     /// Success against round-trip latency in virtual time, per execution mode: a CSV and a PNG.
