@@ -5,7 +5,7 @@
 //! The tick never sees any of it: the recorder thread forwards the tick records it already drains
 //! from the tick's wait-free ring, and the link forwards its chunks, frames and events, each through
 //! [`TelemetryTx`], a bounded channel whose `try_send` never waits (a full queue drops the event and
-//! counts it). The Rerun side, the only code that needs the `rerun` cargo feature, is [`rerun`]
+//! counts it). The Rerun side, the only code that needs the `rerun` cargo feature, is `telemetry/rerun.rs`
 //! (entity paths in client/README.md).
 //!
 //! - [`events`]: what is handed over, and the sender;
