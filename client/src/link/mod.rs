@@ -137,6 +137,15 @@ pub struct LinkConfig {
 pub struct LinkCounters {
     /// Requests sent.
     pub requests: AtomicU64,
+    /// Responses received on a stream, whatever they carried (a chunk, a stale chunk, an in-band
+    /// error, a protocol violation): with `abandoned_requests` and the request in flight, every
+    /// request sent is accounted for (`requests = responses + abandoned_requests + in flight`).
+    pub responses: AtomicU64,
+    /// Requests in flight when their session ended without their response (the stream broke, the
+    /// server closed it, no response in time, or the link shut down).
+    pub abandoned_requests: AtomicU64,
+    /// Session-clock time at which the request now in flight was sent, µs plus 1 (0: none in flight).
+    pub in_flight_since_us: AtomicU64,
     /// Chunks received and handed to the tick (inferences).
     pub inferences: AtomicU64,
     /// Chunks dropped because u_sw was past their end.
@@ -175,6 +184,19 @@ pub struct LinkCounters {
 }
 
 impl LinkCounters {
+    /// Marks `t_sent` (session clock) as the send time of the request now in flight.
+    fn sent(&self, t_sent: Duration) {
+        let us = u64::try_from(t_sent.as_micros()).unwrap_or(u64::MAX - 1);
+        self.in_flight_since_us.store(us + 1, Ordering::Relaxed);
+    }
+
+    /// The request in flight is over without a response: counted as abandoned (nothing if none was).
+    fn abandon(&self) {
+        if self.in_flight_since_us.swap(0, Ordering::Relaxed) != 0 {
+            self.abandoned_requests.fetch_add(1, Ordering::Relaxed);
+        }
+    }
+
     /// Counts an error with gRPC status `code` (out-of-range codes count as UNKNOWN).
     pub fn count_grpc_error(&self, code: i32) {
         let index = usize::try_from(code)
@@ -598,6 +620,7 @@ impl Link {
     }
 
     fn wind_down(&mut self) {
+        self.ctx.shared.counters.abandon();
         self.ctx.plans.store(None);
         self.current = None;
         self.retired.clear();
@@ -700,9 +723,11 @@ impl Link {
             }
         };
         counters.requests.fetch_add(1, Ordering::Relaxed);
+        counters.sent(in_flight.t_sent);
         let mut served = false;
         let broken = |cause: &str, served: bool| {
             counters.stream_breaks.fetch_add(1, Ordering::Relaxed);
+            counters.abandon();
             tracing::warn!("policy stream to {server} broke: {cause}; holding and reconnecting");
             shared.record_break(format!("stream to {server}: {cause}"));
             (SessionEnd::Broken, served)
@@ -750,6 +775,7 @@ impl Link {
                 return broken("the request stream closed", served);
             }
             counters.requests.fetch_add(1, Ordering::Relaxed);
+            counters.sent(in_flight.t_sent);
         }
     }
 
@@ -820,6 +846,7 @@ impl Link {
             .counters
             .requests
             .fetch_add(1, Ordering::Relaxed);
+        self.ctx.shared.counters.sent(sent.t_sent);
         Some((request, SentRequest(sent)))
     }
 
@@ -849,6 +876,7 @@ impl Link {
         let counters = &self.ctx.shared.counters;
         counters.response_timeouts.fetch_add(1, Ordering::Relaxed);
         counters.stream_breaks.fetch_add(1, Ordering::Relaxed);
+        counters.abandon();
         self.forget_sync_request(sent.0);
     }
 
@@ -887,6 +915,8 @@ impl Link {
         let shared = Arc::clone(&self.ctx.shared);
         let counters = &shared.counters;
         let arrival = self.ctx.clock.now();
+        counters.responses.fetch_add(1, Ordering::Relaxed);
+        counters.in_flight_since_us.store(0, Ordering::Relaxed);
         let round_trip_us = arrival.saturating_sub(sent.t_sent).as_micros() as u64;
         if let Ok(mut h) = shared.round_trip_us.lock() {
             // Saturates at the histogram's bound instead of failing.

@@ -314,3 +314,44 @@ fn counts_a_chunk_on_time_only_within_the_limit() {
     assert_eq!(c.inferences.load(Ordering::Relaxed), 2);
     assert_eq!(c.plans_on_time.load(Ordering::Relaxed), 1);
 }
+
+#[test]
+fn every_request_is_answered_abandoned_or_in_flight() {
+    let (mut link, _plans, history) = link(MergeMode::Ccr, ExecutionMode::Async);
+    run_ticks(&history, 0..20, 0.0);
+    let counters = &Arc::clone(&link.ctx.shared).counters;
+    let in_flight = |c: &LinkCounters| c.in_flight_since_us.load(Ordering::Relaxed);
+    let load = |a: &AtomicU64| a.load(Ordering::Relaxed);
+    // Sent at 0.5 s, answered with an in-band refusal: a response, nothing in flight.
+    counters.sent(Duration::from_millis(500));
+    assert_eq!(in_flight(counters), 500_001);
+    let refusal = v1::PredictResponse {
+        request_id: 1,
+        result: Some(v1::predict_response::Result::Error(v1::PredictError {
+            code: tonic::Code::ResourceExhausted as i32,
+            message: "queue full".into(),
+        })),
+        ..Default::default()
+    };
+    assert!(matches!(
+        link.handle_response(refusal, sent(1, Duration::from_millis(500))),
+        Ok(Served::Refused)
+    ));
+    assert_eq!((load(&counters.responses), in_flight(counters)), (1, 0));
+    // Nothing in flight: ending the session abandons nothing.
+    counters.abandon();
+    assert_eq!(load(&counters.abandoned_requests), 0);
+    // Sent, then the session ends first: abandoned once, not twice.
+    counters.sent(Duration::ZERO);
+    assert_eq!(
+        in_flight(counters),
+        1,
+        "a request sent at time 0 is still in flight"
+    );
+    counters.abandon();
+    counters.abandon();
+    assert_eq!(
+        (load(&counters.abandoned_requests), in_flight(counters)),
+        (1, 0)
+    );
+}
