@@ -1,7 +1,7 @@
 //! The flags of `abp-loadtest` (the TLS and token flags are `abp-client run`'s own), and the command
 //! itself: resolve the flags, start the runtime, show progress, print the table, write the JSON.
 
-use std::io::IsTerminal;
+use std::io::{IsTerminal, Write};
 use std::path::PathBuf;
 use std::sync::Arc;
 use std::time::Duration;
@@ -10,7 +10,11 @@ use clap::Args;
 
 use super::report::{CapacityStep, LoadReport};
 use super::scrape::MetricsUrl;
-use super::{DEFAULT_WARMUP, LiveView, LoadConfig, MAX_ROBOTS, find_capacity, run_load};
+use super::snapshot::Snapshot;
+use super::{
+    DEFAULT_WARMUP, LiveView, LoadConfig, MAX_ROBOTS, SnapshotSink, find_capacity,
+    run_load_with_snapshots,
+};
 use abp_client::ClientError;
 use abp_client::link::extras::{Extras, parse_named, parse_values};
 use abp_client::link::transport_flags::TransportArgs;
@@ -19,6 +23,8 @@ use abp_client::session::DEFAULT_STARTUP_TIMEOUT;
 
 /// Default run length of one load test (or of each capacity step), s.
 pub const DEFAULT_DURATION_S: f64 = 10.0;
+/// Default period of `--snapshots`, s.
+pub const DEFAULT_SNAPSHOT_EVERY_S: f64 = 10.0;
 /// Default largest robot count `--find-capacity` tries.
 pub const DEFAULT_MAX_ROBOTS: usize = 1024;
 
@@ -60,6 +66,14 @@ pub struct LoadtestArgs {
     /// Write the report (or the capacity search) to this JSON file.
     #[arg(long)]
     pub report: Option<PathBuf>,
+    /// Append a JSON line of the robots' counters (requests, responses, abandoned, in flight, breaks,
+    /// timeouts, starved ticks, errors) and of the round trips since the previous line to this file
+    /// every --snapshot-every seconds (a single run only).
+    #[arg(long)]
+    pub snapshots: Option<PathBuf>,
+    /// Period of --snapshots, s.
+    #[arg(long = "snapshot-every", default_value_t = DEFAULT_SNAPSHOT_EVERY_S)]
+    pub snapshot_every_s: f64,
     /// Ramp the robot count until a run no longer holds (99 % of the demanded requests served within
     /// the budget, no robot starved longer than one chunk); report the largest that holds.
     #[arg(long)]
@@ -222,8 +236,46 @@ pub fn run_command(args: &LoadtestArgs) -> Result<std::process::ExitCode, Loadte
         );
         (serde_json::to_string_pretty(&capacity), true)
     } else {
-        let report: LoadReport =
-            runtime.block_on(run_load(servers, &config, &mut on_progress, async {}))?;
+        let mut writer = match &args.snapshots {
+            Some(path) => Some(std::io::BufWriter::new(
+                std::fs::File::create(path)
+                    .map_err(|e| LoadtestError::Io(format!("creating {}: {e}", path.display())))?,
+            )),
+            None => None,
+        };
+        let every = seconds("--snapshot-every", args.snapshot_every_s)?;
+        if writer.is_some() && every.is_zero() {
+            return Err(ClientError::Config("--snapshot-every must be > 0".to_owned()).into());
+        }
+        let mut write_error: Option<String> = None;
+        let mut on_snapshot = |s: &Snapshot| {
+            if let Some(w) = writer.as_mut() {
+                let written = serde_json::to_string(s)
+                    .map_err(|e| e.to_string())
+                    .and_then(|line| writeln!(w, "{line}").map_err(|e| e.to_string()))
+                    .and_then(|()| w.flush().map_err(|e| e.to_string()));
+                if let Err(e) = written {
+                    write_error.get_or_insert(e);
+                }
+            }
+        };
+        let sink = args
+            .snapshots
+            .is_some()
+            .then_some((every, &mut on_snapshot as SnapshotSink<'_>));
+        let report: LoadReport = runtime.block_on(run_load_with_snapshots(
+            servers,
+            &config,
+            &mut on_progress,
+            async {},
+            sink,
+        ))?;
+        if let (Some(path), Some(e)) = (&args.snapshots, write_error) {
+            return Err(LoadtestError::Io(format!(
+                "writing {}: {e}",
+                path.display()
+            )));
+        }
         bar.finish_and_clear();
         println!("{}", report.table());
         (serde_json::to_string_pretty(&report), report.holds)

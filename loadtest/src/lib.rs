@@ -7,6 +7,7 @@
 //!   starved longer than one chunk) and which limit it reached (queue, CPU, budget, latency);
 //! - [`scrape`]: the server's CPU time from its `/metrics`, bounded in time and size;
 //! - [`report`]: the figures, as JSON and as a table;
+//! - [`snapshot`]: the run as a time series (cumulative counters, each window's round trips), for soaks;
 //! - [`args`]: the command-line flags and the command itself (progress display, capacity search);
 //! - this module: one run ([`run_load`]) and the capacity search ([`find_capacity`]).
 //!
@@ -22,6 +23,7 @@ pub mod mock;
 pub mod report;
 pub mod rule;
 pub mod scrape;
+pub mod snapshot;
 
 use std::collections::BTreeMap;
 use std::sync::Arc;
@@ -121,6 +123,9 @@ pub fn extras_for(spec: &ModelSpec, given: &Extras) -> Extras {
 /// Called about every `PROGRESS_INTERVAL` while a run goes, with a live view.
 pub type Progress<'a> = &'a mut (dyn FnMut(&LiveView) + Send);
 
+/// Called every snapshot period with a [`snapshot::Snapshot`] of the robots.
+pub type SnapshotSink<'a> = &'a mut (dyn FnMut(&snapshot::Snapshot) + Send);
+
 /// How often the progress callback runs.
 pub const PROGRESS_INTERVAL: Duration = Duration::from_millis(500);
 
@@ -180,6 +185,24 @@ pub async fn run_load<F>(
 where
     F: std::future::Future<Output = ()>,
 {
+    run_load_with_snapshots(servers, config, progress, during, None).await
+}
+
+/// [`run_load`], handing `snapshots`' sink a [`snapshot::Snapshot`] every period (the first one period
+/// after the start, and one at the end of the run).
+///
+/// # Errors
+/// As [`run_load`].
+pub async fn run_load_with_snapshots<F>(
+    servers: Arc<ServerPool>,
+    config: &LoadConfig,
+    progress: Progress<'_>,
+    during: F,
+    mut snapshots: Option<(Duration, SnapshotSink<'_>)>,
+) -> Result<LoadReport, ClientError>
+where
+    F: std::future::Future<Output = ()>,
+{
     validate(config)?;
     let (spec, extras) = connect(&servers, config).await?;
     let budget = config.budget.unwrap_or_else(|| default_budget(&spec));
@@ -221,14 +244,36 @@ where
             view.measuring = measuring;
             progress(&view);
         };
+        let mut snapshotter = snapshot::Snapshotter::new();
+        let mut snap_ticker = snapshots.as_ref().map(|(every, _)| {
+            let mut t = tokio::time::interval_at(tokio::time::Instant::now() + *every, *every);
+            t.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Delay);
+            t
+        });
+        let mut snap = |snapshotter: &mut snapshot::Snapshotter| {
+            if let Some((_, sink)) = snapshots.as_mut() {
+                let now = clock.now();
+                let s = snapshotter.take(&robots, now, (now - started).as_secs_f64());
+                sink(&s);
+            }
+        };
         let mut opened = None;
         for (until, phase_ends_window) in [(window_at, false), (total, true)] {
             let deadline = tokio::time::sleep(until.saturating_sub(clock.now() - started));
             tokio::pin!(deadline);
             loop {
+                let next_snapshot = async {
+                    match snap_ticker.as_mut() {
+                        Some(t) => {
+                            t.tick().await;
+                        }
+                        None => std::future::pending::<()>().await,
+                    }
+                };
                 tokio::select! {
                     () = &mut deadline => break,
                     _ = ticker.tick() => show(&mut *progress, measuring),
+                    () = next_snapshot => snap(&mut snapshotter),
                 }
             }
             if phase_ends_window {
@@ -238,6 +283,7 @@ where
             measuring = true;
         }
         let closed = open_window(&robots, &*clock, config.metrics.as_ref()).await;
+        snap(&mut snapshotter);
         (opened, closed)
     };
     let ((opened, closed), ()) = tokio::join!(run, during);
@@ -417,7 +463,7 @@ fn live_view(robots: &[MockRobot], elapsed: Duration, total: Duration) -> LiveVi
     view
 }
 
-fn empty_histogram(max: u64) -> Histogram<u64> {
+pub(crate) fn empty_histogram(max: u64) -> Histogram<u64> {
     #[allow(clippy::expect_used)] // constant bounds (1 <= 2 <= max, 3 digits) that cannot fail
     Histogram::new_with_bounds(1, max, 3).expect("valid histogram bounds")
 }
@@ -515,6 +561,8 @@ fn build_report(
             failovers: load(&c.failovers),
             round_trip_p99_ms: robot_rtt_p99,
         };
+        report.responses += load(&c.responses);
+        report.abandoned_requests += load(&c.abandoned_requests);
         report.requests += figures.requests;
         report.inferences += figures.inferences;
         report.stale += figures.stale;
@@ -535,6 +583,10 @@ fn build_report(
         .filter(|(_, n)| **n > 0)
         .map(|(code, n)| (code_name(code), *n))
         .collect::<BTreeMap<_, _>>();
+    // After the robots stopped nothing is in flight: what is neither answered nor abandoned is lost.
+    report.lost_requests = report
+        .requests
+        .saturating_sub(report.responses + report.abandoned_requests);
     report.requests_per_s = report.requests as f64 / elapsed.as_secs_f64().max(1e-9);
     report.round_trip_ms = Quantiles::of(&rtt, 1e3);
     report.batch_size = Quantiles::of(&batches, 1.0);

@@ -119,6 +119,12 @@ pub struct LoadReport {
     pub limits: Vec<Limit>,
     /// Requests sent by all robots (whole run).
     pub requests: u64,
+    /// Responses received, whatever they carried (chunks, stale chunks, in-band errors, violations).
+    pub responses: u64,
+    /// Requests whose session ended before their response (broken stream, timeout, shutdown).
+    pub abandoned_requests: u64,
+    /// Requests neither answered nor abandoned once the robots stopped (must be 0).
+    pub lost_requests: u64,
     /// Chunks taken over by all robots.
     pub inferences: u64,
     /// Requests per second over the run.
