@@ -139,7 +139,26 @@ impl FaultProxy {
     /// # Errors
     /// If the listener cannot be bound.
     pub async fn start(upstream: SocketAddr, latency: Latency, seed: u64) -> std::io::Result<Self> {
-        let listener = TcpListener::bind("127.0.0.1:0").await?;
+        Self::start_on(
+            SocketAddr::from(([127, 0, 0, 1], 0)),
+            upstream,
+            latency,
+            seed,
+        )
+        .await
+    }
+
+    /// As [`FaultProxy::start`], listening on `listen` (port 0: any free port).
+    ///
+    /// # Errors
+    /// If the listener cannot be bound.
+    pub async fn start_on(
+        listen: SocketAddr,
+        upstream: SocketAddr,
+        latency: Latency,
+        seed: u64,
+    ) -> std::io::Result<Self> {
+        let listener = TcpListener::bind(listen).await?;
         let addr = listener.local_addr()?;
         let (outage, _) = watch::channel(Outage::Off);
         let shared = Arc::new(Shared {
