@@ -16,7 +16,7 @@ DATA          ?= $(CURDIR)/../shared/data/g1_arm_real
 
 export ORT_DYLIB_PATH := $(ORT_LIB)
 
-.PHONY: help demo paper test ort venv venv-torch wheel build lint test-rust test-python test-wheel bench bench-python bench-sampling repr fixtures clean oracle check-oracle deploy-check
+.PHONY: help demo paper test ort venv venv-torch wheel build lint test-rust test-python test-wheel bench bench-python bench-sampling repr fixtures clean oracle check-oracle deploy-check soak test-soak
 
 help:
 	@echo "make demo   - the vision turntable policy on loopback: 20 episodes async+ccr, out/demo.png"
@@ -28,6 +28,7 @@ help:
 	@echo "make oracle - regenerate models/oracle and models/oracle-vision (checked by make test)"
 	@echo "make repr   - the representation tables (paper Tables 2 and 3) on $(DATA)"
 	@echo "make paper  - every closed-loop table and figure of the paper in virtual time: out/paper/report.md"
+	@echo "make soak   - 30 min: server restarts, network outages, 64 mock robots + abp-client; out/soak/ (SOAK_ARGS=\"--duration 180 --restart-every 60\")"
 
 ## ONNX Runtime shared library, unpacked from the official wheel (the build downloads nothing else).
 ort: $(ORT_LIB)
@@ -137,7 +138,7 @@ deploy-check: ort venv $(DEPLOY_PY)/.ok
 	  && $(GOENV_DEPLOY) $(GO) build -o $(HELM_RENDER) .
 	ABP_HELM_RENDER=$(HELM_RENDER) PYTHONPATH=$(DEPLOY_PY) $(PY) -m pytest -q deploy/tests
 
-test: ort venv lint check-oracle deploy-check test-rust test-python test-wheel
+test: ort venv lint check-oracle deploy-check test-rust test-python test-wheel test-soak
 	@echo "make test: all checks passed"
 
 ## The DiT-sized chunk per layout and precision against PyTorch eager (README "Server"; ~10 minutes).
@@ -167,6 +168,23 @@ demo: ort
 ## docs/paper-results.md; fails if a cell moved outside the committed 95 % interval. About 10 min here.
 paper: ort $(if $(filter 1,$(TRAIN)),wheel venv-torch)
 	scripts/paper.sh
+
+## Soak (not part of `make test`): release abp-server (restarted every 5 min), abp-proxy (latency, two
+## outages), 64 abp-loadtest mock robots and one abp-client for 30 minutes; fails on growth of RSS, fds,
+## threads or streams, on lost requests and on client limits. out/soak/{report.json,samples.csv,soak.png}.
+## Options go in SOAK_ARGS (scripts/soak.py --help); CARGO_TARGET_DIR is honoured.
+SOAK_BIN  := $(or $(CARGO_TARGET_DIR),$(CURDIR)/target)/release
+SOAK_ARGS ?=
+$(VENV)/.soak-ok: scripts/soak-requirements.txt $(VENV)/.ok
+	$(PY) -m pip install --quiet -r scripts/soak-requirements.txt
+	@touch $@
+soak: ort $(VENV)/.soak-ok
+	$(CARGO) build --release --quiet -p abp-server -p abp-client -p abp-loadtest -p abp-tests --bins
+	$(PY) scripts/soak.py --bin-dir $(SOAK_BIN) $(SOAK_ARGS)
+
+## The soak harness's own rules (leak slope, request accounting): fast, no processes.
+test-soak: $(VENV)/.ok
+	$(PY) -m pytest -q scripts/tests
 
 clean:
 	$(CARGO) clean
