@@ -238,6 +238,11 @@ pub struct RunArgs {
     #[arg(long, value_name = "FILE")]
     #[serde(skip_serializing_if = "Option::is_none")]
     pub report: Option<PathBuf>,
+    /// Serve Prometheus metrics of the run at http://ADDR/metrics (e.g. 127.0.0.1:9465; port 0
+    /// picks one, announced on stdout).
+    #[arg(long, value_name = "ADDR")]
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub metrics: Option<std::net::SocketAddr>,
     /// Sync mode: steps executed per chunk (default: half the model's horizon).
     #[arg(long, value_name = "N")]
     #[serde(skip_serializing_if = "Option::is_none")]

@@ -20,6 +20,8 @@
 //!   token, failover across replicas);
 //! - [`recorder`]: per-tick CSV and the series the report needs;
 //! - [`report`]: the JSON run report;
+//! - [`metrics`]: Prometheus metrics of the run (`--metrics ADDR`), read off the threads' own
+//!   counters and served by a bounded HTTP endpoint on its own thread;
 //! - [`session`]: the library entry point that runs all of the above;
 //! - [`virtual_session`]: the same parts stepped by the caller on a simulated clock (evaluation in
 //!   virtual time: deterministic, faster than real time);
@@ -34,6 +36,7 @@ pub mod control;
 pub mod history;
 pub mod link;
 pub mod merge;
+pub mod metrics;
 pub mod observation;
 pub mod recorder;
 pub mod report;

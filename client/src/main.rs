@@ -45,6 +45,11 @@ fn run(args: &RunArgs) -> anyhow::Result<std::process::ExitCode> {
         return Ok(std::process::ExitCode::SUCCESS);
     }
     let plan = resolve(&settings)?;
+    // Bound first: a taken port fails the run before the server is contacted or the arm moves.
+    let metrics_listener = plan
+        .metrics
+        .map(abp_client::metrics::serve::bind)
+        .transpose()?;
     // Two workers: the link and the gRPC transport; the control loop has its own thread.
     let runtime = tokio::runtime::Builder::new_multi_thread()
         .worker_threads(2)
@@ -55,10 +60,15 @@ fn run(args: &RunArgs) -> anyhow::Result<std::process::ExitCode> {
     let report = runtime.block_on(async {
         // The robot opens on the session's clock (the control loop's) once the server has answered.
         let servers = std::sync::Arc::new(plan.transport.pool(&plan.session.server)?);
-        let session = Session::start_with_opening(plan.session.clone(), servers, |clock| {
+        let mut session = Session::start_with_opening(plan.session.clone(), servers, |clock| {
             plan.robot.open(clock)
         })
         .await?;
+        if let Some(listener) = metrics_listener {
+            let addr = session.serve_metrics(listener)?;
+            println!("{}{addr}", abp_client::metrics::METRICS_ADDR_LINE);
+            let _ = std::io::stdout().flush();
+        }
         let spec = session.spec();
         eprintln!(
             "abp-client: {} {} from {} (D = {}, N = {}, P = {}, H = {}, {} Hz), {} {}",

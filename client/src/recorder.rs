@@ -3,17 +3,21 @@
 //! (timing histograms, the commanded series, the switch ticks).
 //!
 //! It runs on its own OS thread and polls the wait-free ring, so file I/O never reaches the tick.
+//! It also keeps the live tick figures that the metrics endpoint reads while the run goes on
+//! ([`TickTelemetry`]: the period error histogram and the safety interventions per joint and kind),
+//! so that nothing of the metrics runs on the tick itself.
 
 use std::fs::File;
 use std::io::BufWriter;
 use std::path::PathBuf;
 use std::sync::Arc;
-use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 use std::time::Duration;
 
 use hdrhistogram::Histogram;
 
-use crate::control::record::TickRecord;
+use crate::control::record::{MAX_DOF, TickRecord};
+use crate::safety::SafetyKind;
 
 /// How often the recorder drains the ring.
 pub const RECORDER_POLL: Duration = Duration::from_millis(10);
@@ -101,6 +105,53 @@ impl Recording {
     }
 }
 
+/// What the recorder keeps live, for the metrics endpoint and the report: written only by the
+/// recorder thread, readable from anywhere while the run goes on.
+#[derive(Debug)]
+pub struct TickTelemetry {
+    /// |tick interval - nominal period|, s (every record but the first).
+    pub period_error_seconds: prometheus_client::metrics::histogram::Histogram,
+    /// Ticks on which each kind of safety limit acted on each joint: `[joint][kind index]`.
+    pub safety_interventions: [[AtomicU64; SafetyKind::COUNT]; MAX_DOF],
+}
+
+impl Default for TickTelemetry {
+    fn default() -> Self {
+        Self {
+            period_error_seconds: crate::metrics::buckets::period_error(),
+            safety_interventions: std::array::from_fn(|_| {
+                std::array::from_fn(|_| AtomicU64::new(0))
+            }),
+        }
+    }
+}
+
+impl TickTelemetry {
+    /// Counts what `rec` says (one call per record, on the recorder thread).
+    pub fn observe(&self, rec: &TickRecord, nominal_period_s: f64) {
+        if rec.period_s.is_finite() {
+            self.period_error_seconds
+                .observe((rec.period_s - nominal_period_s).abs());
+        }
+        if rec.flags.safety.any() {
+            for kind in SafetyKind::ALL {
+                for (joint, counts) in self.safety_interventions.iter().enumerate() {
+                    if rec.flags.safety.hit(kind, joint) {
+                        counts[kind.index()].fetch_add(1, Ordering::Relaxed);
+                    }
+                }
+            }
+        }
+    }
+
+    /// Interventions of `kind` on `joint` so far.
+    pub fn interventions(&self, joint: usize, kind: SafetyKind) -> u64 {
+        self.safety_interventions
+            .get(joint)
+            .map_or(0, |k| k[kind.index()].load(Ordering::Relaxed))
+    }
+}
+
 /// Settings of the recorder.
 #[derive(Debug, Clone)]
 pub struct RecorderConfig {
@@ -110,6 +161,8 @@ pub struct RecorderConfig {
     pub names: Vec<String>,
     /// The loop's nominal period, s.
     pub period_s: f64,
+    /// The live figures the recorder updates.
+    pub telemetry: Arc<TickTelemetry>,
 }
 
 /// Spawns the recorder thread. It drains `records` until `stop` is set and the ring is empty.
@@ -148,6 +201,7 @@ pub fn spawn_recorder(
                 let finishing = stop.load(Ordering::Acquire);
                 while let Ok(rec) = records.pop() {
                     recording.add(&rec, config.period_s);
+                    config.telemetry.observe(&rec, config.period_s);
                     if let Some((w, path)) = writer.as_mut() {
                         fill_row(&rec, &mut row);
                         w.write_record(&row).map_err(|source| RecorderError::Csv {
@@ -226,12 +280,14 @@ mod tests {
         let (mut producer, consumer) = rtrb::RingBuffer::new(64);
         let stop = Arc::new(AtomicBool::new(false));
         let names = vec!["j1".to_owned(), "gripper".to_owned()];
+        let telemetry = Arc::new(TickTelemetry::default());
         let handle = spawn_recorder(
             consumer,
             RecorderConfig {
                 csv: Some(path.clone()),
                 names,
                 period_s: 0.1,
+                telemetry: Arc::clone(&telemetry),
             },
             Arc::clone(&stop),
         )
@@ -250,6 +306,10 @@ mod tests {
             };
             rec.commanded[0] = k as f64;
             rec.measured[0] = k as f64 - 0.5;
+            if k >= 3 {
+                rec.flags.limited = true;
+                rec.flags.safety.set(SafetyKind::Velocity, 1);
+            }
             producer.push(rec).unwrap();
         }
         stop.store(true, Ordering::Release);
@@ -260,6 +320,14 @@ mod tests {
         assert_eq!(rec.period_error_ns.len(), 4);
         // 10, 20, 30, 40 µs errors.
         assert!((rec.period_error_ns.max() as f64 - 40_000.0).abs() < 50.0);
+        // The live figures saw the same records.
+        assert_eq!(telemetry.interventions(1, SafetyKind::Velocity), 2);
+        assert_eq!(telemetry.interventions(0, SafetyKind::Velocity), 0);
+        let mut text = String::new();
+        let mut registry = prometheus_client::registry::Registry::default();
+        registry.register("e", "", telemetry.period_error_seconds.clone());
+        prometheus_client::encoding::text::encode(&mut text, &registry).unwrap();
+        assert!(text.contains("e_count 4"), "{text}");
         let text = std::fs::read_to_string(&path).unwrap();
         let lines: Vec<&str> = text.lines().collect();
         assert_eq!(lines.len(), 6);

@@ -10,7 +10,8 @@ use serde::{Deserialize, Serialize};
 use crate::control::{LiveStats, RealtimeStatus};
 use crate::link::LinkShared;
 use crate::link::images::ImageTelemetry;
-use crate::recorder::Recording;
+use crate::recorder::{Recording, TickTelemetry};
+use crate::safety::SafetyKind;
 use abp_robot::RobotProfile;
 
 /// Relative slack when checking recorded commands against the profile's limits (float rounding).
@@ -183,6 +184,10 @@ pub struct RunReport {
     pub acceleration_limit_violations: u64,
     /// Ticks whose command a safety limit changed.
     pub limited_ticks: u64,
+    /// Ticks on which each kind of safety limit (`position`, `velocity`, `acceleration`, `braking`,
+    /// `non_finite`) changed each joint's command: joint name -> kind -> ticks (every pair listed).
+    #[serde(default)]
+    pub safety_interventions: BTreeMap<String, BTreeMap<String, u64>>,
     /// Ticks whose command equals the previous one exactly (the arm standing still).
     pub still_ticks: u64,
     /// Pauses after the first chunk: runs of 2+ still ticks followed by motion (stop-and-go).
@@ -226,6 +231,8 @@ pub struct ReportInputs<'a> {
     pub profile: &'a RobotProfile,
     /// Recorder output.
     pub recording: &'a Recording,
+    /// The recorder's live figures (safety interventions per joint and kind).
+    pub ticks: &'a TickTelemetry,
     /// Tick counters.
     pub live: &'a LiveStats,
     /// Link counters.
@@ -399,6 +406,17 @@ pub fn build_report(inputs: ReportInputs<'_>) -> RunReport {
         velocity_limit_violations,
         acceleration_limit_violations,
         limited_ticks: load(&inputs.live.limited_ticks),
+        safety_interventions: names
+            .iter()
+            .enumerate()
+            .map(|(d, n)| {
+                let kinds = SafetyKind::ALL
+                    .iter()
+                    .map(|k| (k.as_str().to_owned(), inputs.ticks.interventions(d, *k)))
+                    .collect();
+                (n.clone(), kinds)
+            })
+            .collect(),
         still_ticks: still.iter().filter(|s| **s).count() as u64,
         stop_and_go_pauses: pauses,
         dropped_records: load(&inputs.live.dropped_records),

@@ -77,6 +77,77 @@ pub fn max_stoppable_step(room: f64, a: f64) -> f64 {
     (room + triangle(k)) / (k + 1.0)
 }
 
+/// The kinds of intervention the filter distinguishes, one per [`SafetyFlags`] flag: what the
+/// per-joint counts (report and metrics) are keyed by.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
+pub enum SafetyKind {
+    /// A target outside the joint limits was clamped into them.
+    Position,
+    /// A step was cut to the velocity limit.
+    Velocity,
+    /// A change of step was cut to the acceleration limit.
+    Acceleration,
+    /// A step was cut to leave room to stop before a joint limit.
+    Braking,
+    /// A NaN or infinite target was replaced by braking.
+    NonFinite,
+}
+
+impl SafetyKind {
+    /// Number of kinds.
+    pub const COUNT: usize = 5;
+    /// Every kind, in the order of their indices.
+    pub const ALL: [SafetyKind; Self::COUNT] = [
+        Self::Position,
+        Self::Velocity,
+        Self::Acceleration,
+        Self::Braking,
+        Self::NonFinite,
+    ];
+
+    /// The snake-case name used in the report and as the `kind` metric label.
+    pub fn as_str(self) -> &'static str {
+        match self {
+            Self::Position => "position",
+            Self::Velocity => "velocity",
+            Self::Acceleration => "acceleration",
+            Self::Braking => "braking",
+            Self::NonFinite => "non_finite",
+        }
+    }
+
+    /// Index into per-kind arrays (the position in [`SafetyKind::ALL`]).
+    pub fn index(self) -> usize {
+        self as usize
+    }
+}
+
+/// Which joints each kind of intervention acted on in one command: bit `d` of a kind's mask is
+/// joint `d` (joints 0..8, the control loop's [`crate::control::record::MAX_DOF`]). `Copy` and
+/// five bytes, so the tick hands it to the recorder inside its record without allocating.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
+pub struct JointMasks(pub [u8; SafetyKind::COUNT]);
+
+impl JointMasks {
+    /// Marks joint `joint` as limited by `kind` (joints past the mask's 8 bits are not marked).
+    pub fn set(&mut self, kind: SafetyKind, joint: usize) {
+        if let Some(bit) = 1u8.checked_shl(joint as u32) {
+            self.0[kind.index()] |= bit;
+        }
+    }
+
+    /// Whether `kind` acted on joint `joint`.
+    pub fn hit(self, kind: SafetyKind, joint: usize) -> bool {
+        1u8.checked_shl(joint as u32)
+            .is_some_and(|bit| self.0[kind.index()] & bit != 0)
+    }
+
+    /// Whether any kind acted on any joint.
+    pub fn any(self) -> bool {
+        self.0.iter().any(|m| *m != 0)
+    }
+}
+
 /// Which limits a command hit (all false: passed unchanged).
 #[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
 pub struct SafetyFlags {
@@ -90,6 +161,8 @@ pub struct SafetyFlags {
     pub braking_limited: bool,
     /// A target was NaN or infinite; that dimension held (braking) instead.
     pub non_finite: bool,
+    /// The same, per joint.
+    pub joints: JointMasks,
 }
 
 impl SafetyFlags {
@@ -167,6 +240,7 @@ impl SafetyFilter {
                 self.limited_step(d, x, &mut flags)
             } else {
                 flags.non_finite = true;
+                flags.joints.set(SafetyKind::NonFinite, d);
                 self.braking_step(d)
             };
             out[d] = self.advance(d, step);
@@ -190,6 +264,7 @@ impl SafetyFilter {
         let x = self.last[d];
         let target = if target < lo || target > hi {
             flags.position_clamped = true;
+            flags.joints.set(SafetyKind::Position, d);
             target.clamp(lo, hi)
         } else {
             target
@@ -221,13 +296,14 @@ impl SafetyFilter {
             // Only rounding can get here (the invariant makes braking by `a` always feasible):
             // brake as hard as allowed.
             flags.braking_limited = true;
+            flags.joints.set(SafetyKind::Braking, d);
             return self.braking_step(d);
         }
         if want > upper {
-            upper_kind.flag(flags);
+            upper_kind.flag(flags, d);
             upper
         } else if want < lower {
-            lower_kind.flag(flags);
+            lower_kind.flag(flags, d);
             lower
         } else {
             want
@@ -260,12 +336,22 @@ enum Bound {
 }
 
 impl Bound {
-    fn flag(self, flags: &mut SafetyFlags) {
-        match self {
-            Bound::Acceleration => flags.acceleration_limited = true,
-            Bound::Velocity => flags.velocity_limited = true,
-            Bound::Braking => flags.braking_limited = true,
-        }
+    fn flag(self, flags: &mut SafetyFlags, joint: usize) {
+        let kind = match self {
+            Bound::Acceleration => {
+                flags.acceleration_limited = true;
+                SafetyKind::Acceleration
+            }
+            Bound::Velocity => {
+                flags.velocity_limited = true;
+                SafetyKind::Velocity
+            }
+            Bound::Braking => {
+                flags.braking_limited = true;
+                SafetyKind::Braking
+            }
+        };
+        flags.joints.set(kind, joint);
     }
 }
 
@@ -301,6 +387,52 @@ mod tests {
         let flags = f.limit(&[0.2], &mut out);
         assert_eq!(out, [0.2]);
         assert!(!flags.any());
+    }
+
+    #[test]
+    fn masks_name_the_joint_and_kind_that_was_limited() {
+        // Joint 0 as `limits()`, joint 1 generous: only joint 0 is limited.
+        let two = SafetyLimits {
+            position_min: vec![-1.0, -10.0],
+            position_max: vec![1.0, 10.0],
+            max_step: vec![0.3, 10.0],
+            max_step_change: vec![0.3, 10.0],
+        };
+        let mut f = SafetyFilter::new(two, &[0.0, 0.0]);
+        let mut out = [0.0; 2];
+        let flags = f.limit(&[0.9, 0.1], &mut out);
+        assert!(flags.joints.hit(SafetyKind::Acceleration, 0));
+        assert!(!flags.joints.hit(SafetyKind::Acceleration, 1));
+        assert_eq!(
+            flags.joints.0.iter().map(|m| m.count_ones()).sum::<u32>(),
+            1
+        );
+        let flags = f.limit(&[5.0, f64::NAN], &mut out);
+        assert!(flags.joints.hit(SafetyKind::Position, 0));
+        assert!(flags.joints.hit(SafetyKind::NonFinite, 1));
+        assert!(!flags.joints.hit(SafetyKind::NonFinite, 0));
+        // The kinds' names are the report's keys and the metric's `kind` label.
+        let names: Vec<&str> = SafetyKind::ALL.iter().map(|k| k.as_str()).collect();
+        assert_eq!(
+            names,
+            [
+                "position",
+                "velocity",
+                "acceleration",
+                "braking",
+                "non_finite"
+            ]
+        );
+        assert!(
+            SafetyKind::ALL
+                .iter()
+                .enumerate()
+                .all(|(i, k)| k.index() == i)
+        );
+        // Joints past the mask's width are never marked (and never panic).
+        let mut m = JointMasks::default();
+        m.set(SafetyKind::Velocity, 40);
+        assert!(!m.any() && !m.hit(SafetyKind::Velocity, 40));
     }
 
     #[test]

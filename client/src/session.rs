@@ -30,8 +30,9 @@ use crate::link::spec::{ModelSpec, SpecError};
 use crate::link::transport::ServerPool;
 use crate::link::{Connection, Link, LinkConfig, LinkError, LinkShared, fetch_spec_from};
 use crate::merge::MergeSettings;
+use crate::metrics::{ClientMetrics, MetricsServer, MetricsSources, RunInfo};
 use crate::observation::Observation;
-use crate::recorder::{RecorderConfig, RecorderError, spawn_recorder};
+use crate::recorder::{RecorderConfig, RecorderError, TickTelemetry, spawn_recorder};
 use crate::report::{ReportInputs, ReportSettings, RunReport, build_report};
 use abp_robot::clock::{Clock, MonotonicClock};
 use abp_robot::{Robot, RobotError};
@@ -71,6 +72,9 @@ pub enum ClientError {
     /// A thread could not be created or died.
     #[error("thread: {0}")]
     Thread(String),
+    /// The metrics endpoint could not start.
+    #[error(transparent)]
+    Metrics(#[from] crate::metrics::MetricsError),
     /// A camera could not be opened or set up.
     #[error("camera `{name}`: {cause}")]
     Camera {
@@ -274,6 +278,8 @@ pub struct Session {
     live: Arc<LiveStats>,
     link_shared: Arc<LinkShared>,
     images: Arc<ImageTelemetry>,
+    ticks: Arc<TickTelemetry>,
+    metrics: Option<MetricsServer>,
     overrides: watch::Sender<Extras>,
     stop_loop: Arc<AtomicBool>,
     stop_recorder: Arc<AtomicBool>,
@@ -376,6 +382,7 @@ impl Session {
             overrides,
             profile,
             images,
+            ticks,
         } = parts;
         let link_shutdown = CancellationToken::new();
         let link_task = tokio::spawn(link.run(Some(channel), link_shutdown.clone()));
@@ -415,6 +422,8 @@ impl Session {
             live,
             link_shared,
             images,
+            ticks,
+            metrics: None,
             overrides,
             stop_loop,
             stop_recorder,
@@ -429,6 +438,36 @@ impl Session {
     /// The served model's spec.
     pub fn spec(&self) -> &ModelSpec {
         &self.spec
+    }
+
+    /// Serves this run's Prometheus metrics (`GET /metrics`, see [`crate::metrics`]) on `listener`
+    /// (from [`crate::metrics::serve::bind`]) until the session finishes or is dropped; returns the
+    /// bound address. Every family reads the figures the report is built from.
+    ///
+    /// # Errors
+    /// [`ClientError::Metrics`] if the endpoint's thread cannot start.
+    pub fn serve_metrics(
+        &mut self,
+        listener: std::net::TcpListener,
+    ) -> Result<std::net::SocketAddr, ClientError> {
+        let metrics = ClientMetrics::new(MetricsSources {
+            info: RunInfo {
+                model: self.spec.name.clone(),
+                model_version: self.spec.version.clone(),
+                mode: self.config.mode.as_str().to_owned(),
+                merge: self.config.merge.mode().as_str().to_owned(),
+            },
+            joints: self.profile.joint_names.clone(),
+            live: Arc::clone(&self.live),
+            ticks: Arc::clone(&self.ticks),
+            link: Arc::clone(&self.link_shared),
+            images: Arc::clone(&self.images),
+        });
+        let server = MetricsServer::spawn(listener, Arc::new(metrics))?;
+        let addr = server.local_addr();
+        // A second call replaces (and stops) the first endpoint.
+        self.metrics = Some(server);
+        Ok(addr)
     }
 
     /// The session's clock (time since the start).
@@ -508,6 +547,9 @@ impl Session {
             None => return Err(ClientError::Thread("recorder already joined".to_owned())),
         };
         let outcome = outcome.map(|o| (o.realtime, o.result));
+        if let Some(server) = self.metrics.take() {
+            server.stop();
+        }
         Ok(session_report(
             &self.config,
             &self.spec,
@@ -516,6 +558,7 @@ impl Session {
             &self.live,
             &self.link_shared,
             &self.images,
+            &self.ticks,
             outcome,
         ))
     }
@@ -728,6 +771,7 @@ pub(crate) struct Assembled {
     pub(crate) overrides: watch::Sender<Extras>,
     pub(crate) profile: abp_robot::RobotProfile,
     pub(crate) images: Arc<ImageTelemetry>,
+    pub(crate) ticks: Arc<TickTelemetry>,
 }
 
 /// The recorder thread, which returns what it wrote.
@@ -804,12 +848,14 @@ pub(crate) fn assemble(
         },
     )?;
     let stop_recorder = Arc::new(AtomicBool::new(false));
+    let ticks = Arc::new(TickTelemetry::default());
     let recorder = spawn_recorder(
         consumer,
         RecorderConfig {
             csv: config.record_csv.clone(),
             names: profile.joint_names.clone(),
             period_s,
+            telemetry: Arc::clone(&ticks),
         },
         Arc::clone(&stop_recorder),
     )
@@ -850,6 +896,7 @@ pub(crate) fn assemble(
         overrides,
         profile,
         images,
+        ticks,
     })
 }
 
@@ -865,6 +912,7 @@ pub(crate) fn session_report(
     live: &LiveStats,
     link_shared: &LinkShared,
     images: &ImageTelemetry,
+    ticks: &TickTelemetry,
     outcome: Option<(RealtimeStatus, Result<(), RobotError>)>,
 ) -> RunReport {
     // The robot's error keeps its kind for the report and its causes in the one-line message.
@@ -902,6 +950,7 @@ pub(crate) fn session_report(
         },
         profile,
         recording,
+        ticks,
         live,
         link: link_shared,
         images,

@@ -232,6 +232,7 @@ impl VirtualSession {
             &self.parts.live,
             &self.parts.link_shared,
             &self.parts.images,
+            &self.parts.ticks,
             Some((RealtimeStatus::NotRequested, self.robot_result)),
         ))
     }

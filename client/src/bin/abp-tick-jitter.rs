@@ -172,6 +172,7 @@ fn bare_run(args: &Args, priority: Option<u8>) -> anyhow::Result<Figures> {
             csv: None,
             names: (0..dof).map(|d| format!("d{d}")).collect(),
             period_s: 1.0 / args.rate,
+            telemetry: Arc::default(),
         },
         Arc::clone(&stop_recorder),
     )?;

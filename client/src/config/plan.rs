@@ -60,6 +60,8 @@ pub struct RunPlan {
     pub robot: RobotChoice,
     /// Report file.
     pub report: Option<PathBuf>,
+    /// Prometheus metrics address (`None` = no endpoint).
+    pub metrics: Option<std::net::SocketAddr>,
     /// Live status interval (`None` = off).
     pub status_interval: Option<Duration>,
     /// TLS and bearer-token files of the connection to the servers.
@@ -134,6 +136,7 @@ pub fn resolve(s: &RunSettings) -> Result<RunPlan, ConfigError> {
         session,
         robot,
         report: s.report.clone(),
+        metrics: s.metrics,
         status_interval,
         transport: TransportArgs {
             tls_ca: s.tls_ca.clone(),

@@ -2,6 +2,7 @@
 //! file, the `ABP_CLIENT_*` environment and `--print-config` all speak.
 
 use std::collections::BTreeMap;
+use std::net::SocketAddr;
 use std::path::PathBuf;
 use std::time::Duration;
 
@@ -171,6 +172,9 @@ pub struct RunSettings {
     /// JSON run report file.
     #[serde(skip_serializing_if = "Option::is_none")]
     pub report: Option<PathBuf>,
+    /// Prometheus metrics address (`GET /metrics` during the run); unset: no endpoint.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub metrics: Option<SocketAddr>,
     /// Sync mode: steps per chunk; unset: half the model's horizon.
     #[serde(skip_serializing_if = "Option::is_none")]
     pub execute_horizon: Option<usize>,
@@ -247,6 +251,7 @@ impl Default for RunSettings {
             extras_file: None,
             record: None,
             report: None,
+            metrics: None,
             execute_horizon: None,
             realtime_priority: DEFAULT_REALTIME_PRIORITY,
             seed: None,

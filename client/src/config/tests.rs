@@ -636,3 +636,41 @@ fn refuses_bad_camera_settings_naming_them() {
     let e = err(&["--config", file.to_str().unwrap()]);
     assert!(e.contains("sourse"), "{e}");
 }
+
+#[test]
+fn the_metrics_address_comes_from_the_file_the_environment_and_the_flag() {
+    let none = resolve_args(&parse(&["--server", "http://h:1"])).unwrap();
+    assert_eq!(none.metrics, None);
+    let flag = resolve_args(&parse(&[
+        "--server",
+        "http://h:1",
+        "--metrics",
+        "127.0.0.1:9465",
+    ]))
+    .unwrap();
+    assert_eq!(flag.metrics, Some("127.0.0.1:9465".parse().unwrap()));
+    let dir = tempfile::tempdir().unwrap();
+    let cfg = dir.path().join("c.toml");
+    std::fs::write(
+        &cfg,
+        "server = \"http://h:1\"\nmetrics = \"0.0.0.0:9100\"\n",
+    )
+    .unwrap();
+    let args = parse(&["--config", cfg.to_str().unwrap()]);
+    let file = settings_with_env(&args, &[]).unwrap();
+    assert_eq!(file.metrics, Some("0.0.0.0:9100".parse().unwrap()));
+    let env = settings_with_env(&args, &[("ABP_CLIENT_METRICS", "127.0.0.1:9200")]).unwrap();
+    assert_eq!(env.metrics, Some("127.0.0.1:9200".parse().unwrap()));
+    assert!(parse_err(&[
+        "--server",
+        "http://h:1",
+        "--metrics",
+        "nowhere"
+    ]));
+}
+
+fn parse_err(args: &[&str]) -> bool {
+    let mut full = vec!["abp-client", "run"];
+    full.extend_from_slice(args);
+    Cli::try_parse_documented(full).is_err()
+}

@@ -271,6 +271,7 @@ impl Controller {
             Ok(PlanSample::Active { u }) => {
                 let limited = self.safety.limit(&self.planned, &mut self.commanded);
                 flags.limited = limited.any();
+                flags.safety = limited.joints;
                 u
             }
             Ok(PlanSample::Exhausted { u }) => {

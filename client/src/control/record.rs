@@ -3,6 +3,8 @@
 
 /// Largest number of commanded dimensions a record carries (the Piper has 7).
 pub const MAX_DOF: usize = 8;
+// The per-joint safety masks (`crate::safety::JointMasks`) hold one bit per joint in a `u8`.
+const _: () = assert!(MAX_DOF <= u8::BITS as usize);
 
 /// Flags of a tick record.
 #[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
@@ -19,6 +21,8 @@ pub struct TickFlags {
     pub sync_wait: bool,
     /// A safety limit changed the command.
     pub limited: bool,
+    /// Which joints each kind of safety limit acted on (all clear when `limited` is false).
+    pub safety: crate::safety::JointMasks,
 }
 
 /// One tick as recorded.

@@ -32,6 +32,8 @@ pub struct CameraTelemetry {
     pub capture: Arc<CameraStats>,
     /// Age at its tick of every image sent, µs.
     pub age_us: Mutex<Histogram<u64>>,
+    /// The same ages in seconds, for the metrics endpoint.
+    pub age_seconds: prometheus_client::metrics::histogram::Histogram,
     /// Crop, resize and encode time of every image sent, µs.
     pub encode_us: Mutex<Histogram<u64>>,
     /// Images sent.
@@ -119,6 +121,7 @@ impl ImageFeed {
                     name: c.name().to_owned(),
                     capture: Arc::clone(c.stats()),
                     age_us: Mutex::new(histogram(AGE_HISTOGRAM_MAX_US)),
+                    age_seconds: crate::metrics::buckets::image_age(),
                     encode_us: Mutex::new(histogram(ENCODE_HISTOGRAM_MAX_US)),
                     sent: AtomicU64::new(0),
                     bytes: AtomicU64::new(0),
@@ -220,6 +223,7 @@ impl ImageFeed {
             let t = &self.telemetry.cameras[k];
             let age = t_obs.saturating_sub(frame.capture_time);
             record(&t.age_us, duration_us(age));
+            t.age_seconds.observe(age.as_secs_f64());
             record(&t.encode_us, u64::from(frame.encode_us));
             t.sent.fetch_add(1, Ordering::Relaxed);
             t.bytes

@@ -169,6 +169,9 @@ pub struct LinkCounters {
     pub failovers: AtomicU64,
     /// Errors by gRPC status code (index = code): failed calls, broken streams and in-band refusals.
     pub grpc_errors: [AtomicU64; GRPC_CODES],
+    /// In-band refusals by the server (the `error_responses`), by gRPC status code (index = code;
+    /// out-of-range codes count as UNKNOWN).
+    pub refused_by_code: [AtomicU64; GRPC_CODES],
     /// Chunks taken over whose round trip was within [`LinkShared::on_time_limit`] (all of them when
     /// no limit is set): what a load test counts as served.
     pub plans_on_time: AtomicU64,
@@ -192,6 +195,8 @@ pub struct LinkShared {
     pub counters: LinkCounters,
     /// Round trips, µs (written once per response, read by the status line and report).
     pub round_trip_us: Mutex<Histogram<u64>>,
+    /// The same round trips in seconds, for the metrics endpoint.
+    pub round_trip_seconds: prometheus_client::metrics::histogram::Histogram,
     /// Time from a response's arrival to its plan being published (decode, snapshot, merge, swap), ns.
     pub handoff_ns: Mutex<Histogram<u64>>,
     /// Server batch size of every response that reported its timings.
@@ -218,6 +223,7 @@ impl LinkShared {
         Self {
             counters: LinkCounters::default(),
             round_trip_us: Mutex::new(hist),
+            round_trip_seconds: crate::metrics::buckets::round_trip(),
             handoff_ns: Mutex::new(handoff),
             batch_sizes: Mutex::new(batches),
             last_break: Mutex::new(None),
@@ -887,7 +893,9 @@ impl Link {
         let shared = Arc::clone(&self.ctx.shared);
         let counters = &shared.counters;
         let arrival = self.ctx.clock.now();
-        let round_trip_us = arrival.saturating_sub(sent.t_sent).as_micros() as u64;
+        let round_trip = arrival.saturating_sub(sent.t_sent);
+        let round_trip_us = round_trip.as_micros() as u64;
+        shared.round_trip_seconds.observe(round_trip.as_secs_f64());
         if let Ok(mut h) = shared.round_trip_us.lock() {
             // Saturates at the histogram's bound instead of failing.
             h.saturating_record(round_trip_us.clamp(1, RTT_HISTOGRAM_MAX_US));
@@ -897,9 +905,13 @@ impl Link {
         {
             h.saturating_record(u64::from(timings.batch_size).clamp(1, BATCH_HISTOGRAM_MAX));
         }
-        if let Some(v1::predict_response::Result::Error(e)) = &response.result {
-            counters.count_grpc_error(e.code);
-        }
+        let refusal_code = match &response.result {
+            Some(v1::predict_response::Result::Error(e)) => {
+                counters.count_grpc_error(e.code);
+                Some(e.code)
+            }
+            _ => None,
+        };
         if response.request_id != sent.id {
             counters.invalid_responses.fetch_add(1, Ordering::Relaxed);
             return Err(ProtocolViolation(format!(
@@ -918,6 +930,11 @@ impl Link {
             }
             Err(e) => {
                 counters.error_responses.fetch_add(1, Ordering::Relaxed);
+                let code = refusal_code
+                    .and_then(|c| usize::try_from(c).ok())
+                    .filter(|&c| c < GRPC_CODES)
+                    .unwrap_or(tonic::Code::Unknown as usize);
+                counters.refused_by_code[code].fetch_add(1, Ordering::Relaxed);
                 tracing::warn!("server refused request {}: {e}", sent.id);
                 return Ok(Served::Refused);
             }
