@@ -35,14 +35,21 @@ const DROPPED: [&str; 3] = ["stale", "refused", "invalid"];
 /// How often the test scrapes.
 const SCRAPE_EVERY: Duration = Duration::from_millis(250);
 
-/// Starts `abp-client run` against `url` with `--metrics 127.0.0.1:0` and returns it with the
-/// address it announced on stdout (the rest of stdout is drained by a thread).
-fn start_client(url: &str, duration_s: f64, report: &std::path::Path) -> (KillOnDrop, SocketAddr) {
+/// Starts `abp-client run` against `url` with `--metrics 127.0.0.1:0` (control thread at
+/// `SCHED_FIFO` `priority`, 0 = normal) and returns it with the address it announced on stdout (the
+/// rest of stdout is drained by a thread).
+fn start_client(
+    url: &str,
+    duration_s: f64,
+    priority: u8,
+    report: &std::path::Path,
+) -> (KillOnDrop, SocketAddr) {
     let mut child = Command::new(client_binary())
         .args(["run", "--server", url, "--robot", "sim", "--sim-seed", "5"])
         .args(["--duration", &duration_s.to_string()])
         .args(["--goal", &goal_arg(&GOAL_A)])
-        .args(["--realtime-priority", "0", "--status-interval", "0"])
+        .args(["--realtime-priority", &priority.to_string()])
+        .args(["--status-interval", "0"])
         .args(["--metrics", "127.0.0.1:0"])
         .arg("--report")
         .arg(report)
@@ -165,7 +172,7 @@ async fn metrics_follow_a_run_through_an_outage_and_end_at_the_report() {
         .unwrap();
     let dir = tempfile::tempdir().unwrap();
     let report_path = dir.path().join("run.json");
-    let (mut child, addr) = start_client(&proxy.url(), DURATION_S, &report_path);
+    let (mut child, addr) = start_client(&proxy.url(), DURATION_S, 0, &report_path);
     let started = Instant::now();
 
     // The first scrape, as soon as the address is announced.
@@ -386,6 +393,61 @@ fn attack(addr: SocketAddr, until: Instant) -> (u64, u64) {
     (opened, rounds)
 }
 
+/// The cumulative buckets `(le, count)` of the tick period error histogram in a scrape.
+fn period_error_buckets(text: &str) -> Vec<(f64, f64)> {
+    text.lines()
+        .filter_map(|l| l.strip_prefix("abp_client_tick_period_error_seconds_bucket{le=\""))
+        .filter_map(|rest| {
+            let (le, count) = rest.split_once("\"} ")?;
+            let le = if le == "+Inf" {
+                f64::INFINITY
+            } else {
+                le.parse().ok()?
+            };
+            Some((le, count.parse().ok()?))
+        })
+        .collect()
+}
+
+/// The tick period error over the ticks between two scrapes: (ticks, the smallest bucket bound
+/// holding 99 % of them, ticks above 5 ms).
+fn period_error_between(from: &str, to: &str) -> (f64, f64, f64) {
+    let (a, b) = (period_error_buckets(from), period_error_buckets(to));
+    let delta: Vec<(f64, f64)> = a.iter().zip(&b).map(|(x, y)| (y.0, y.1 - x.1)).collect();
+    let total = delta.last().map_or(0.0, |d| d.1);
+    let p99 = delta
+        .iter()
+        .find(|(_, n)| *n >= 0.99 * total)
+        .map_or(f64::NAN, |d| d.0);
+    let within_5ms = delta
+        .iter()
+        .rfind(|(le, _)| *le <= 5.2e-3)
+        .map_or(0.0, |d| d.1);
+    (total, p99, total - within_5ms)
+}
+
+/// CPU seconds (user + system) the thread named `name` of process `pid` has used.
+fn thread_cpu_s(pid: u32, name: &str) -> f64 {
+    let Ok(tasks) = std::fs::read_dir(format!("/proc/{pid}/task")) else {
+        return f64::NAN;
+    };
+    for task in tasks.flatten() {
+        let comm = std::fs::read_to_string(task.path().join("comm")).unwrap_or_default();
+        if comm.trim() == name {
+            let stat = std::fs::read_to_string(task.path().join("stat")).unwrap_or_default();
+            // Fields after the parenthesised name: state is field 3, utime 14, stime 15.
+            let rest = stat.rsplit_once(')').map_or("", |r| r.1);
+            let f: Vec<f64> = rest
+                .split_whitespace()
+                .filter_map(|x| x.parse().ok())
+                .collect();
+            // `rest` starts at field 3 (the state, not a number), so utime is f[10], stime f[11].
+            return (f.get(10).copied().unwrap_or(0.0) + f.get(11).copied().unwrap_or(0.0)) / 100.0;
+        }
+    }
+    f64::NAN
+}
+
 /// Open file descriptors of process `pid`.
 fn open_fds(pid: u32) -> usize {
     std::fs::read_dir(format!("/proc/{pid}/fd")).map_or(0, |d| d.count())
@@ -393,24 +455,49 @@ fn open_fds(pid: u32) -> usize {
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn a_hostile_peer_neither_stops_the_scrape_nor_delays_the_tick() {
-    const DURATION_S: f64 = 10.0;
-    const ATTACK: Duration = Duration::from_secs(5);
+    const DURATION_S: f64 = 18.0;
+    const QUIET: Duration = Duration::from_secs(3);
+    const ATTACK: Duration = Duration::from_secs(4);
     let server = ServerProcess::start(&oracle_model_dir(), &[])
         .await
         .unwrap();
     let dir = tempfile::tempdir().unwrap();
     let report_path = dir.path().join("run.json");
-    let (mut child, addr) = start_client(&server.url(), DURATION_S, &report_path);
+    // As deployed: the control thread under SCHED_FIFO (where the host refuses, the client says so
+    // and runs at normal priority; nothing below asserts timing).
+    let (mut child, addr) = start_client(&server.url(), DURATION_S, 80, &report_path);
     let pid = child.0.as_ref().unwrap().id();
     let baseline_fds = open_fds(pid);
+    // A quiet stretch first, to compare the tick's timing with and without the attack.
     tokio::time::sleep(Duration::from_secs(1)).await;
+    let quiet_start = scrape(addr).unwrap();
+    tokio::time::sleep(QUIET).await;
+    let quiet_end = scrape(addr).unwrap();
+    // The control: the same attack on another port of this machine (a sink that accepts and
+    // closes), so the cost of the flood itself (the attacker, the kernel's loopback TCP work) is
+    // told apart from what the endpoint adds.
+    let sink = std::net::TcpListener::bind("127.0.0.1:0").unwrap();
+    let sink_addr = sink.local_addr().unwrap();
+    std::thread::spawn(move || {
+        for stream in sink.incoming() {
+            drop(stream);
+        }
+    });
+    let sink_start = scrape(addr).unwrap();
+    let (sink_opened, _) =
+        tokio::task::spawn_blocking(move || attack(sink_addr, Instant::now() + ATTACK))
+            .await
+            .unwrap();
+    let sink_end = scrape(addr).unwrap();
 
     let until = Instant::now() + ATTACK;
+    let metrics_cpu_before = thread_cpu_s(pid, "abp-metrics");
     let attacker = std::thread::spawn(move || attack(addr, until));
     // Scrape through the attack: answers keep coming, ticks keep growing at the loop rate, and the
     // client's open files stay bounded by the connection cap.
     let (mut ok, mut tried, mut max_fds) = (0u32, 0u32, 0usize);
     let mut ticks: Vec<(Instant, f64)> = Vec::new();
+    let mut attacked: Vec<String> = Vec::new();
     while Instant::now() < until {
         tried += 1;
         if let Some(text) = tokio::task::spawn_blocking(move || scrape(addr))
@@ -419,11 +506,17 @@ async fn a_hostile_peer_neither_stops_the_scrape_nor_delays_the_tick() {
         {
             ok += 1;
             ticks.push((Instant::now(), value(&text, "abp_client_ticks_total")));
+            attacked.push(text);
         }
         max_fds = max_fds.max(open_fds(pid));
         tokio::time::sleep(SCRAPE_EVERY).await;
     }
     let (opened, rounds) = attacker.join().unwrap();
+    let metrics_cpu = thread_cpu_s(pid, "abp-metrics") - metrics_cpu_before;
+    println!(
+        "the endpoint's thread used {metrics_cpu:.2} CPU s over the {:.0} s attack",
+        ATTACK.as_secs_f64()
+    );
     println!(
         "attack: {opened} connections in {rounds} rounds; scrapes answered {ok} of {tried}; \
          client fds {baseline_fds} at the start, at most {max_fds} during the attack"
@@ -443,6 +536,25 @@ async fn a_hostile_peer_neither_stops_the_scrape_nor_delays_the_tick() {
     let (a, b) = (ticks.first().unwrap(), ticks.last().unwrap());
     let rate = (b.1 - a.1) / b.0.duration_since(a.0).as_secs_f64();
     println!("tick rate during the attack {rate:.2} Hz");
+    // The tick's timing with and without the attack, from the endpoint's own histogram (printed,
+    // not asserted: timing targets live in benchmarks; on a shared 2-core VM the attacker, the
+    // server and the client compete for the cores).
+    let (n, p99, over) = period_error_between(&quiet_start, &quiet_end);
+    println!(
+        "period error, quiet: {n} ticks, p99 <= {:.2} ms, {over} above 5 ms",
+        p99 * 1e3
+    );
+    let (n, p99, over) = period_error_between(&sink_start, &sink_end);
+    println!(
+        "period error, the same flood ({sink_opened} connections) on another port: {n} ticks, \
+         p99 <= {:.2} ms, {over} above 5 ms",
+        p99 * 1e3
+    );
+    let (n, p99, over) = period_error_between(attacked.first().unwrap(), attacked.last().unwrap());
+    println!(
+        "period error, attacked: {n} ticks, p99 <= {:.2} ms, {over} above 5 ms",
+        p99 * 1e3
+    );
     assert!((rate - RATE_HZ).abs() < 0.1 * RATE_HZ, "tick rate {rate}");
     // Unfinished requests are closed after the header timeout.
     let mut slow = TcpStream::connect(addr).unwrap();

@@ -95,6 +95,7 @@ impl MetricsServer {
         let thread = std::thread::Builder::new()
             .name("abp-metrics".to_owned())
             .spawn(move || {
+                lower_priority();
                 runtime.block_on(async move {
                     match tokio::net::TcpListener::from_std(listener) {
                         Ok(listener) => serve(listener, metrics, token).await,
@@ -133,6 +134,24 @@ impl MetricsServer {
 impl Drop for MetricsServer {
     fn drop(&mut self) {
         self.shutdown_and_join();
+    }
+}
+
+/// Puts the calling (metrics) thread at the lowest normal priority (nice 19): under load the
+/// scheduler then gives the cores to the control loop (when it runs without `SCHED_FIFO`), the link
+/// and the cameras first, and a flood of connections costs them as little as possible. Best effort:
+/// a host that refuses leaves the thread where it was, which is only logged.
+fn lower_priority() {
+    use thread_priority::unix::{
+        NormalThreadSchedulePolicy, ThreadSchedulePolicy, set_thread_priority_and_policy,
+        thread_native_id,
+    };
+    if let Err(e) = set_thread_priority_and_policy(
+        thread_native_id(),
+        thread_priority::ThreadPriority::Min,
+        ThreadSchedulePolicy::Normal(NormalThreadSchedulePolicy::Other),
+    ) {
+        tracing::debug!("metrics thread keeps its priority: {e:?}");
     }
 }
 
