@@ -270,17 +270,31 @@ async fn metrics_follow_a_run_through_an_outage_and_end_at_the_report() {
     assert!(value(last, "abp_client_reconnects_total") >= 1.0);
     assert_eq!(value(last, "abp_client_link_up"), 1.0);
 
-    // The last scrape against the report: what both count is the same figure.
+    // The last scrape against the report: what both count is the same figure. The last scrape may
+    // precede the run's last few ticks, each of which adds at most one to a tick-level counter: those
+    // must lie within that many of the report (equal when the scrape saw every tick); the link's
+    // counters stop moving once the network is healthy and must be equal.
+    let behind = report.ticks as f64 - value(last, "abp_client_ticks_total");
+    assert!((0.0..=RATE_HZ).contains(&behind), "ticks behind {behind}");
+    let tick_level = |series: &str, expected: u64| {
+        let got = value(last, series);
+        let gap = expected as f64 - got;
+        assert!(
+            (0.0..=behind).contains(&gap),
+            "{series}: scraped {got}, report {expected}, {behind} ticks after the scrape"
+        );
+    };
+    tick_level(&starved, report.starved_ticks);
+    tick_level(
+        &labelled("abp_client_held_ticks_total", "reason", "first_plan"),
+        report.startup_hold_ticks,
+    );
+    tick_level(
+        &labelled("abp_client_held_ticks_total", "reason", "sync_wait"),
+        report.sync_wait_ticks,
+    );
+    tick_level("abp_client_limited_ticks_total", report.limited_ticks);
     let same = [
-        (starved.clone(), report.starved_ticks),
-        (
-            labelled("abp_client_held_ticks_total", "reason", "first_plan"),
-            report.startup_hold_ticks,
-        ),
-        (
-            labelled("abp_client_held_ticks_total", "reason", "sync_wait"),
-            report.sync_wait_ticks,
-        ),
         ("abp_client_reconnects_total".to_owned(), report.reconnects),
         (
             "abp_client_stream_breaks_total".to_owned(),
@@ -310,10 +324,6 @@ async fn metrics_follow_a_run_through_an_outage_and_end_at_the_report() {
             "abp_client_ccr_fallbacks_total".to_owned(),
             report.ccr_fallbacks,
         ),
-        (
-            "abp_client_limited_ticks_total".to_owned(),
-            report.limited_ticks,
-        ),
     ];
     for (series, expected) in &same {
         assert_eq!(value(last, series), *expected as f64, "{series}");
@@ -323,11 +333,7 @@ async fn metrics_follow_a_run_through_an_outage_and_end_at_the_report() {
         for kind in KINDS {
             let expected = report.safety_interventions[joint][kind];
             interventions += expected;
-            assert_eq!(
-                value(last, &intervention(joint, kind)),
-                expected as f64,
-                "{joint} {kind}"
-            );
+            tick_level(&intervention(joint, kind), expected);
         }
     }
     println!(
