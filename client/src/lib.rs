@@ -22,6 +22,8 @@
 //! - [`report`]: the JSON run report;
 //! - [`telemetry`]: a Rerun recording of the run (`--rerun`, the `rerun` cargo feature), logged off
 //!   the control path from what the recorder and the link hand it;
+//! - [`metrics`]: Prometheus metrics of the run (`--metrics ADDR`), read off the threads' own
+//!   counters and served by a bounded HTTP endpoint on its own thread;
 //! - [`session`]: the library entry point that runs all of the above;
 //! - [`virtual_session`]: the same parts stepped by the caller on a simulated clock (evaluation in
 //!   virtual time: deterministic, faster than real time);
@@ -36,6 +38,7 @@ pub mod control;
 pub mod history;
 pub mod link;
 pub mod merge;
+pub mod metrics;
 pub mod observation;
 pub mod recorder;
 pub mod report;

@@ -173,6 +173,7 @@ fn bare_run(args: &Args, priority: Option<u8>) -> anyhow::Result<Figures> {
             names: (0..dof).map(|d| format!("d{d}")).collect(),
             period_s: 1.0 / args.rate,
             telemetry: None,
+            metrics: Arc::default(),
         },
         Arc::clone(&stop_recorder),
     )?;
