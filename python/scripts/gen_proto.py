@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import argparse
 import filecmp
+import re
 import shutil
 import sys
 import tempfile
@@ -63,6 +64,25 @@ def generate(out_root: Path) -> None:
     code = protoc.main(args)
     if code != 0:
         sys.exit(f"gen_proto: protoc failed with exit code {code}")
+    for path in out_root.rglob("*_pb2_grpc.py"):
+        keep_client_only(path)
+
+
+#: Where the server-side half of a generated `*_pb2_grpc.py` begins (the servicer base class).
+SERVICER_START = re.compile(r"^class \w+Servicer:", re.MULTILINE)
+
+
+def keep_client_only(path: Path) -> None:
+    """Cut a generated `*_pb2_grpc.py` down to its version check and client stubs.
+
+    abpolicy is a client package. The servicer base class that grpcio-tools writes next to the
+    stubs has placeholder methods that only raise NotImplementedError, and its registration helper
+    serves no client, so both are left out. The tests' fake server registers its own handlers.
+    """
+    text = path.read_text()
+    start = SERVICER_START.search(text)
+    if start is not None:
+        path.write_text(text[: start.start()].rstrip() + "\n")
 
 
 def check() -> int:

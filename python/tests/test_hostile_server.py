@@ -17,7 +17,7 @@ import numpy as np
 import pytest
 
 from abpolicy import PolicyClient, PolicyError
-from abpolicy.v1 import policy_pb2, policy_pb2_grpc
+from abpolicy.v1 import policy_pb2
 
 N, D, P, H = 8, 7, 8, 32
 
@@ -52,7 +52,7 @@ def answer(request_id: int, data: list[float] | None = None, n: int = N, d: int 
     )
 
 
-class Fake(policy_pb2_grpc.PolicyServiceServicer):
+class Fake:
     """A scripted server: `spec` is served as is; `reply(request)` makes each unary or stream answer
     (None: send nothing for this request; a callable may sleep or raise)."""
 
@@ -61,13 +61,13 @@ class Fake(policy_pb2_grpc.PolicyServiceServicer):
         self.reply: Callable[[policy_pb2.PredictRequest], policy_pb2.PredictResponse | None] = lambda r: answer(r.request_id)
         self.end_stream_after = -1  # end the stream (OK status) after this many requests; -1 never
 
-    def GetPolicySpec(self, request, context):  # noqa: N802 (generated name)
+    def spec_call(self, request, context):
         return self.spec
 
-    def Predict(self, request, context):  # noqa: N802
+    def predict_call(self, request, context):
         return self.reply(request)
 
-    def StreamPredict(self, request_iterator, context):  # noqa: N802
+    def stream_call(self, request_iterator, context):
         for i, request in enumerate(request_iterator):
             if i == self.end_stream_after:
                 return
@@ -76,11 +76,32 @@ class Fake(policy_pb2_grpc.PolicyServiceServicer):
                 yield response
 
 
+def handlers(fake: Fake) -> grpc.GenericRpcHandler:
+    """The `abpolicy.v1.PolicyService` methods served by `fake` (the package ships client stubs only)."""
+    request, response = policy_pb2.PredictRequest, policy_pb2.PredictResponse
+    return grpc.method_handlers_generic_handler(
+        "abpolicy.v1.PolicyService",
+        {
+            "GetPolicySpec": grpc.unary_unary_rpc_method_handler(
+                fake.spec_call,
+                request_deserializer=policy_pb2.GetPolicySpecRequest.FromString,
+                response_serializer=policy_pb2.PolicySpec.SerializeToString,
+            ),
+            "Predict": grpc.unary_unary_rpc_method_handler(
+                fake.predict_call, request_deserializer=request.FromString, response_serializer=response.SerializeToString
+            ),
+            "StreamPredict": grpc.stream_stream_rpc_method_handler(
+                fake.stream_call, request_deserializer=request.FromString, response_serializer=response.SerializeToString
+            ),
+        },
+    )
+
+
 @pytest.fixture
 def fake() -> Iterator[tuple[Fake, str]]:
     servicer = Fake()
     server = grpc.server(futures.ThreadPoolExecutor(max_workers=4))
-    policy_pb2_grpc.add_PolicyServiceServicer_to_server(servicer, server)
+    server.add_generic_rpc_handlers((handlers(servicer),))
     port = server.add_insecure_port("127.0.0.1:0")
     server.start()
     yield servicer, f"http://127.0.0.1:{port}"
