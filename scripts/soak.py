@@ -42,8 +42,8 @@ high-water mark: +4 MiB for the server after a 20 s outage on the development ma
 is not growth. A process that lives through the whole run (client, load tester, proxy) must in
 addition not grow from its first stretch to its last by more than the limit per minute (steps that
 add up at every event are a leak per reconnect). Limits, per minute: RSS 0.5 MiB, fds 0.5, threads
-0.5, streams and connections 0.5; the real client's RSS gets 0.30 MiB/min more, the growth it has by
-design (`CLIENT_SERIES_MIB_PER_MIN`: its report series are kept in memory). A leak of
+0.5, streams and connections 0.5; the real client's RSS 0.1 (`CLIENT_RSS_LIMIT_MIB_PER_MIN`: it lives on
+the robot PC for days, in fixed memory by design). A leak of
 1 MiB/min gives b = 1 MiB/min with a standard error of a few KiB/min over 30 min of 10 s samples: caught;
 a flat series with noise gives |b| of the order of its standard error: not caught. A short run (3 min)
 has few samples per lifetime; the rule then only reports, it cannot prove much either way.
@@ -100,10 +100,11 @@ ROOT = Path(__file__).resolve().parent.parent
 LOST_AFTER_MS = 5000.0
 #: Leak limits per minute, by kind of series.
 LEAK_LIMITS_PER_MIN = {"rss_mib": 0.5, "fds": 0.5, "threads": 0.5, "streams": 0.5, "connections": 0.5}
-#: What the real client's RSS grows by design, MiB/min: its recorder keeps the commanded, planned and
-#: measured series (7 joints each) and the tick times in memory for the end-of-run report, 8 bytes
-#: each, 30 ticks a second (`client/src/recorder.rs`, `Recording`). Added to the client's RSS limit.
-CLIENT_SERIES_MIB_PER_MIN = 8 * (3 * 7 + 1) * 30 * 60 / 2**20
+#: The real client's RSS limit, MiB/min, tighter than the others': it runs on the robot PC for days
+#: and holds a fixed amount of memory by design (its run report accumulates figures, not series,
+#: `client/src/motion.rs`); the only thing that fills is the 10-minute acceleration window, about
+#: 1 MiB once. The series it kept before grew 0.34 MiB/min, which this limit catches.
+CLIENT_RSS_LIMIT_MIB_PER_MIN = 0.1
 #: Acceleration limit of the simulated Piper (rad/s^2) and the control rate (Hz): the boundary jump cap.
 A_MAX_RAD_S2 = 5.0
 RATE_HZ = 30.0
@@ -255,13 +256,11 @@ def leak_verdict(
     excluded: list[Window],
     life_starts: dict[object, float] | None = None,
     life_warmup_s: float = 0.0,
-    allowance_per_min: float = 0.0,
     across_events: bool = False,
 ) -> LeakVerdict:
     """The leak rule of the module docstring on one series sampled at `ts` (s) with values `ys`:
     `lives` names each sample's process lifetime, and the samples are split further into segments
-    at every restart or outage window in `excluded` (`segment_keys`). `allowance_per_min` is growth
-    the process has by design, added to the limit. With `across_events` (a process that lives through
+    at every restart or outage window in `excluded` (`segment_keys`). With `across_events` (a process that lives through
     the whole run) the net growth from the first segment to the last must stay under the limit too."""
     keep_t, keep_y, keep_g = [], [], []
     for t, y, g in zip(ts, ys, lives):
@@ -275,7 +274,7 @@ def leak_verdict(
     keys = segment_keys(keep_t, keep_g, excluded)
     b, se, n = pooled_slope(keep_t, keep_y, keys)
     b_min, se_min = b * 60.0, se * 60.0
-    limit = limit_per_min + allowance_per_min
+    limit = limit_per_min
     leaks = bool(math.isfinite(b_min) and b_min > limit and b_min > 2.0 * se_min)
     net = net_growth_per_min(keep_t, keep_y, keys) if across_events else math.nan
     if math.isfinite(net) and net > limit:
@@ -765,9 +764,9 @@ class Soak:
             starts = self.life_starts if proc == "server" else None
             for k, kind, scale in (("rss_kib", "rss_mib", 1 / 1024), ("fds", "fds", 1), ("threads", "threads", 1)):
                 ys = [s.get(f"{proc}_{k}", math.nan) * scale for s in self.samples]
-                allowance = CLIENT_SERIES_MIB_PER_MIN if (proc, kind) == ("client", "rss_mib") else 0.0
-                verdicts.append(leak_verdict(f"{proc} {kind.replace('_mib', ' MiB')}", t, ys, lives, LEAK_LIMITS_PER_MIN[kind],
-                                             windows, starts, a.life_warmup_s, allowance, across_events=proc != "server"))
+                limit = CLIENT_RSS_LIMIT_MIB_PER_MIN if (proc, kind) == ("client", "rss_mib") else LEAK_LIMITS_PER_MIN[kind]
+                verdicts.append(leak_verdict(f"{proc} {kind.replace('_mib', ' MiB')}", t, ys, lives, limit,
+                                             windows, starts, a.life_warmup_s, across_events=proc != "server"))
         lives = [s["server_life"] for s in self.samples]
         for k in ("streams", "connections"):
             ys = [s.get(k, math.nan) for s in self.samples]

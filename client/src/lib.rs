@@ -18,7 +18,9 @@
 //! - [`safety`]: joint position, velocity and acceleration limits on every command;
 //! - [`link`]: the tokio policy link (spec check, one request in flight, reconnect with backoff, TLS,
 //!   token, failover across replicas);
-//! - [`recorder`]: per-tick CSV and the series the report needs;
+//! - [`recorder`]: per-tick CSV and the figures the report needs;
+//! - [`motion`]: the run's motion figures (smoothness, limit checks, boundary jumps), accumulated
+//!   tick by tick in fixed memory;
 //! - [`report`]: the JSON run report;
 //! - [`telemetry`]: a Rerun recording of the run (`--rerun`, the `rerun` cargo feature), logged off
 //!   the control path from what the recorder and the link hand it;
@@ -39,6 +41,7 @@ pub mod history;
 pub mod link;
 pub mod merge;
 pub mod metrics;
+pub mod motion;
 pub mod observation;
 pub mod recorder;
 pub mod report;

@@ -1,6 +1,7 @@
 //! The recorder thread: drains the tick records, writes every tick to CSV (time, u, trajectory id,
 //! flags, commanded action, measured state, planned action) and keeps what the run report needs
-//! (timing histograms, the commanded series, the switch ticks).
+//! (timing histograms and the running motion figures, [`MotionStats`]: a fixed amount of memory
+//! however long the run).
 //!
 //! It runs on its own OS thread and polls the wait-free ring, so file I/O never reaches the tick.
 //! It also keeps the live tick figures that the metrics endpoint reads while the run goes on
@@ -17,6 +18,7 @@ use std::time::Duration;
 use hdrhistogram::Histogram;
 
 use crate::control::record::{MAX_DOF, TickRecord};
+use crate::motion::MotionStats;
 use crate::safety::SafetyKind;
 
 /// How often the recorder drains the ring.
@@ -48,20 +50,12 @@ pub struct Recording {
     pub wake_late_ns: Histogram<u64>,
     /// Work time per tick, ns.
     pub compute_ns: Histogram<u64>,
-    /// Commanded series, one `Vec` per dimension.
-    pub commanded: Vec<Vec<f64>>,
-    /// Planned (pre-safety) series, one `Vec` per dimension.
-    pub planned: Vec<Vec<f64>>,
-    /// Measured series, one `Vec` per dimension.
-    pub measured: Vec<Vec<f64>>,
-    /// Record indices (into the series) of the ticks where a new plan took over.
-    pub switch_indices: Vec<usize>,
-    /// Time of each record, s.
-    pub time_s: Vec<f64>,
+    /// The motion figures (smoothness, limit checks, boundary jumps, pauses).
+    pub motion: MotionStats,
 }
 
 impl Recording {
-    fn new(dim: usize) -> Self {
+    fn new(motion: MotionStats) -> Self {
         #[allow(clippy::expect_used)]
         // constant bounds (1 <= 2 * 1 <= max, 3 digits) that cannot fail
         let hist = || {
@@ -73,11 +67,7 @@ impl Recording {
             period_error_ns: hist(),
             wake_late_ns: hist(),
             compute_ns: hist(),
-            commanded: vec![Vec::new(); dim],
-            planned: vec![Vec::new(); dim],
-            measured: vec![Vec::new(); dim],
-            switch_indices: Vec::new(),
-            time_s: Vec::new(),
+            motion,
         }
     }
 
@@ -91,16 +81,7 @@ impl Recording {
         if rec.prev_compute_s.is_finite() {
             self.compute_ns.saturating_record(ns(rec.prev_compute_s));
         }
-        let index = self.time_s.len();
-        if rec.flags.switched {
-            self.switch_indices.push(index);
-        }
-        self.time_s.push(rec.time_s);
-        for d in 0..rec.dim.min(self.commanded.len()) {
-            self.commanded[d].push(rec.commanded[d]);
-            self.planned[d].push(rec.planned[d]);
-            self.measured[d].push(rec.measured[d]);
-        }
+        self.motion.add(rec);
         self.ticks += 1;
     }
 }
@@ -165,6 +146,8 @@ pub struct RecorderConfig {
     pub telemetry: Option<crate::telemetry::TelemetryTx>,
     /// The live figures the recorder updates (the client's Prometheus metrics).
     pub metrics: Arc<TickTelemetry>,
+    /// The motion figures to accumulate (fresh, with the robot's limits and the jump dimensions).
+    pub motion: MotionStats,
 }
 
 /// Spawns the recorder thread. It drains `records` until `stop` is set and the ring is empty.
@@ -179,8 +162,7 @@ pub fn spawn_recorder(
     std::thread::Builder::new()
         .name("abp-recorder".to_owned())
         .spawn(move || {
-            let dim = config.names.len();
-            let mut recording = Recording::new(dim);
+            let mut recording = Recording::new(config.motion);
             let mut writer = match &config.csv {
                 Some(path) => {
                     let mut w = csv::Writer::from_writer(BufWriter::new(
@@ -294,6 +276,7 @@ mod tests {
                 period_s: 0.1,
                 telemetry: None,
                 metrics: Arc::clone(&telemetry),
+                motion: MotionStats::new(&crate::motion::MotionLimits::none(2), &[0], 10.0),
             },
             Arc::clone(&stop),
         )
@@ -321,8 +304,13 @@ mod tests {
         stop.store(true, Ordering::Release);
         let rec = handle.join().unwrap().unwrap();
         assert_eq!(rec.ticks, 5);
-        assert_eq!(rec.switch_indices, vec![2]);
-        assert_eq!(rec.commanded[0], vec![0.0, 1.0, 2.0, 3.0, 4.0]);
+        // The motion figures saw every record: the switch at tick 2 (a straight line, no jump) and
+        // the last command.
+        let motion = rec.motion.figures();
+        assert_eq!(motion.boundary_jump.count, 1);
+        assert_eq!(motion.boundary_jump.max, 0.0);
+        assert_eq!(motion.final_commanded, vec![4.0, 0.0]);
+        assert_eq!(motion.max_velocity[0], Some(10.0));
         assert_eq!(rec.period_error_ns.len(), 4);
         // 10, 20, 30, 40 µs errors.
         assert!((rec.period_error_ns.max() as f64 - 40_000.0).abs() < 50.0);

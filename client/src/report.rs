@@ -1,5 +1,5 @@
 //! The JSON run report: every figure of a run in one place (timing, link, queue, smoothness, safety),
-//! computed after the run from the recorder's series, the tick counters and the link counters.
+//! computed after the run from the recorder's figures, the tick counters and the link counters.
 
 use std::collections::BTreeMap;
 use std::sync::atomic::Ordering;
@@ -170,7 +170,8 @@ pub struct RunReport {
     pub boundary_jump_max: BTreeMap<String, f64>,
     /// Velocity zero-crossing rate of the commanded actions, per dimension.
     pub velocity_zcr: BTreeMap<String, f64>,
-    /// 95th percentile |acceleration| of the commanded actions, units per s², per dimension.
+    /// 95th percentile |acceleration| of the commanded actions, units per s², per dimension (over the
+    /// last [`crate::motion::ACCELERATION_WINDOW_TICKS`] accelerations of a longer run).
     pub acceleration_p95: BTreeMap<String, f64>,
     /// Largest |velocity| commanded, units per s, per dimension.
     pub max_velocity: BTreeMap<String, f64>,
@@ -239,8 +240,6 @@ pub struct ReportInputs<'a> {
     pub link: &'a LinkShared,
     /// Real-time status.
     pub realtime: RealtimeStatus,
-    /// Dimensions the boundary-jump figures cover (the refit dimensions).
-    pub jump_dims: &'a [usize],
     /// Early-end reason.
     pub error: Option<String>,
     /// The robot error's kind, when the robot ended the run.
@@ -249,95 +248,19 @@ pub struct ReportInputs<'a> {
     pub images: &'a ImageTelemetry,
 }
 
-fn jumps(series: &[Vec<f64>], dims: &[usize], switches: &[usize]) -> JumpStats {
-    let mut values = Vec::with_capacity(switches.len());
-    for &s in switches {
-        let jump = dims
-            .iter()
-            .filter_map(|&d| series.get(d))
-            .filter_map(|x| abp_spline::metrics::boundary_jump(x, s).ok())
-            .fold(None, |m: Option<f64>, j| Some(m.map_or(j, |m| m.max(j))));
-        if let Some(j) = jump {
-            values.push(j);
-        }
-    }
-    if values.is_empty() {
-        return JumpStats::default();
-    }
-    JumpStats {
-        count: values.len(),
-        mean: values.iter().sum::<f64>() / values.len() as f64,
-        max: values.iter().copied().fold(0.0, f64::max),
-    }
-}
-
 /// Builds the report.
 pub fn build_report(inputs: ReportInputs<'_>) -> RunReport {
     let rec = inputs.recording;
     let profile = inputs.profile;
     let names = &profile.joint_names;
-    let rate = inputs.settings.rate_hz;
     let counters = &inputs.link.counters;
     let load = |a: &std::sync::atomic::AtomicU64| a.load(Ordering::Relaxed);
-    let per_dim = |f: &dyn Fn(&[f64]) -> Option<f64>| -> BTreeMap<String, f64> {
+    let motion = rec.motion.figures();
+    let per_dim = |values: &[Option<f64>]| -> BTreeMap<String, f64> {
         names
             .iter()
-            .zip(&rec.commanded)
-            .filter_map(|(n, x)| f(x).map(|v| (n.clone(), v)))
-            .collect()
-    };
-    let velocity_zcr = per_dim(&|x| abp_spline::metrics::velocity_zcr(x).ok());
-    let acceleration_p95 = per_dim(&|x| abp_spline::metrics::acceleration_p95(x, rate).ok());
-    let max_velocity = per_dim(&|x| {
-        (x.len() >= 2).then(|| {
-            x.windows(2)
-                .map(|w| (w[1] - w[0]).abs() * rate)
-                .fold(0.0, f64::max)
-        })
-    });
-    let max_acceleration = per_dim(&|x| {
-        (x.len() >= 3).then(|| {
-            x.windows(3)
-                .map(|w| (w[2] - 2.0 * w[1] + w[0]).abs() * rate * rate)
-                .fold(0.0, f64::max)
-        })
-    });
-    let mut position_limit_violations = 0;
-    let mut velocity_limit_violations = 0;
-    let mut acceleration_limit_violations = 0;
-    for (d, x) in rec.commanded.iter().enumerate() {
-        let (lo, hi) = (profile.position_min[d], profile.position_max[d]);
-        position_limit_violations += x.iter().filter(|v| **v < lo || **v > hi).count() as u64;
-        let v_max = profile.max_velocity[d] / rate * (1.0 + LIMIT_CHECK_SLACK);
-        velocity_limit_violations +=
-            x.windows(2).filter(|w| (w[1] - w[0]).abs() > v_max).count() as u64;
-        let a_max = profile.max_acceleration[d] / (rate * rate) * (1.0 + LIMIT_CHECK_SLACK);
-        acceleration_limit_violations += x
-            .windows(3)
-            .filter(|w| (w[2] - 2.0 * w[1] + w[0]).abs() > a_max)
-            .count() as u64;
-    }
-    let n = rec.time_s.len();
-    let still: Vec<bool> = (0..n)
-        .map(|i| i > 0 && rec.commanded.iter().all(|x| x[i] == x[i - 1]))
-        .collect();
-    let first_switch = rec.switch_indices.first().copied().unwrap_or(n);
-    let mut pauses = 0;
-    let mut run = 0usize;
-    for (i, s) in still.iter().enumerate() {
-        if *s {
-            run += 1;
-        } else {
-            if run >= 2 && i > first_switch {
-                pauses += 1;
-            }
-            run = 0;
-        }
-    }
-    let last = |series: &[Vec<f64>]| {
-        series
-            .iter()
-            .map(|x| x.last().copied().unwrap_or(f64::NAN))
+            .zip(values)
+            .filter_map(|(n, v)| v.map(|v| (n.clone(), v)))
             .collect()
     };
     let round_trip_ms = inputs
@@ -352,10 +275,7 @@ pub fn build_report(inputs: ReportInputs<'_>) -> RunReport {
         image_bytes_per_observation: images.bytes_per_observation(),
         recorded_frames: images.recording.as_ref().map_or(0, |r| load(&r.written)),
         dropped_frame_records: images.recording.as_ref().map_or(0, |r| load(&r.dropped)),
-        duration_s: match (rec.time_s.first(), rec.time_s.last()) {
-            (Some(a), Some(b)) => b - a + 1.0 / rate,
-            _ => 0.0,
-        },
+        duration_s: motion.duration_s,
         realtime: inputs.realtime,
         ticks: load(&inputs.live.ticks),
         missed_deadlines: load(&inputs.live.missed_deadlines),
@@ -386,25 +306,20 @@ pub fn build_report(inputs: ReportInputs<'_>) -> RunReport {
         late_switches: load(&inputs.live.late_switches),
         ccr_fallbacks: load(&counters.ccr_fallbacks),
         ccr_max_residual: f64::from_bits(load(&counters.ccr_max_residual_bits)),
-        boundary_jump: jumps(&rec.commanded, inputs.jump_dims, &rec.switch_indices),
-        planned_boundary_jump: jumps(&rec.planned, inputs.jump_dims, &rec.switch_indices),
+        boundary_jump: motion.boundary_jump,
+        planned_boundary_jump: motion.planned_boundary_jump,
         boundary_jump_max: names
             .iter()
-            .enumerate()
-            .map(|(d, n)| {
-                (
-                    n.clone(),
-                    jumps(&rec.commanded, &[d], &rec.switch_indices).max,
-                )
-            })
+            .cloned()
+            .zip(motion.boundary_jump_max.iter().copied())
             .collect(),
-        velocity_zcr,
-        acceleration_p95,
-        max_velocity,
-        max_acceleration,
-        position_limit_violations,
-        velocity_limit_violations,
-        acceleration_limit_violations,
+        velocity_zcr: per_dim(&motion.velocity_zcr),
+        acceleration_p95: per_dim(&motion.acceleration_p95),
+        max_velocity: per_dim(&motion.max_velocity),
+        max_acceleration: per_dim(&motion.max_acceleration),
+        position_limit_violations: motion.position_limit_violations,
+        velocity_limit_violations: motion.velocity_limit_violations,
+        acceleration_limit_violations: motion.acceleration_limit_violations,
         limited_ticks: load(&inputs.live.limited_ticks),
         safety_interventions: names
             .iter()
@@ -417,12 +332,12 @@ pub fn build_report(inputs: ReportInputs<'_>) -> RunReport {
                 (n.clone(), kinds)
             })
             .collect(),
-        still_ticks: still.iter().filter(|s| **s).count() as u64,
-        stop_and_go_pauses: pauses,
+        still_ticks: motion.still_ticks,
+        stop_and_go_pauses: motion.stop_and_go_pauses,
         dropped_records: load(&inputs.live.dropped_records),
         eval_errors: load(&inputs.live.eval_errors),
-        final_measured: last(&rec.measured),
-        final_commanded: last(&rec.commanded),
+        final_measured: motion.final_measured,
+        final_commanded: motion.final_commanded,
         error: inputs.error,
         robot_error_kind: inputs.robot_error_kind,
         settings: inputs.settings,

@@ -31,6 +31,7 @@ use crate::link::transport::ServerPool;
 use crate::link::{Connection, Link, LinkConfig, LinkError, LinkShared, fetch_spec_from};
 use crate::merge::MergeSettings;
 use crate::metrics::{ClientMetrics, MetricsServer, MetricsSources, RunInfo};
+use crate::motion::{MotionLimits, MotionStats};
 use crate::observation::Observation;
 use crate::recorder::{RecorderConfig, RecorderError, TickTelemetry, spawn_recorder};
 use crate::report::{ReportInputs, ReportSettings, RunReport, build_report};
@@ -914,6 +915,11 @@ pub(crate) fn assemble(
             period_s,
             telemetry: telemetry.as_ref().map(Telemetry::sender),
             metrics: Arc::clone(&ticks),
+            motion: MotionStats::new(
+                &MotionLimits::of(&profile),
+                &spec.refit_dims,
+                config.rate_hz,
+            ),
         },
         Arc::clone(&stop_recorder),
     )
@@ -1017,7 +1023,6 @@ pub(crate) fn session_report(
         link: link_shared,
         images,
         realtime,
-        jump_dims: &spec.refit_dims,
         error,
         robot_error_kind,
     })

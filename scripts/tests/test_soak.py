@@ -113,14 +113,19 @@ def test_an_rss_step_at_each_event_is_a_level_but_steps_that_add_up_are_a_leak()
     assert v.leaks and abs(v.slope_per_min) < 1e-9 and v.net_per_min > 0.5, v.line()
 
 
-def test_the_clients_designed_growth_is_allowed_and_more_is_not():
+def test_the_clients_tighter_limit_catches_the_growth_of_a_kept_series():
     rng = random.Random(4)
-    designed = soak.CLIENT_SERIES_MIB_PER_MIN
-    assert abs(designed - 0.302) < 0.001
-    ys = [10 + designed * t / 60 + rng.gauss(0, 0.05) for t in T]
-    assert not leak_verdict("client", T, ys, [0] * len(T), 0.5, WARMUP, allowance_per_min=designed, across_events=True).leaks
-    ys = [10 + (designed + 1.0) * t / 60 + rng.gauss(0, 0.05) for t in T]
-    assert leak_verdict("client", T, ys, [0] * len(T), 0.5, WARMUP, allowance_per_min=designed, across_events=True).leaks
+    limit = soak.CLIENT_RSS_LIMIT_MIB_PER_MIN
+    # What the client grew when its report kept every tick's series: 3 series x 7 joints + the
+    # times, 8 bytes each, 30 ticks a second.
+    series = 8 * (3 * 7 + 1) * 30 * 60 / 2**20
+    ys = [10 + series * t / 60 + rng.gauss(0, 0.05) for t in T]
+    assert leak_verdict("client", T, ys, [0] * len(T), limit, WARMUP, across_events=True).leaks
+    # Its 10-minute acceleration window filling once (7 joints x 18000 values x 8 bytes), then flat.
+    window = 7 * 18000 * 8 / 2**20
+    ys = [10 + window * min(t, 600.0) / 600.0 + rng.gauss(0, 0.05) for t in T]
+    v = leak_verdict("client", T, ys, [0] * len(T), limit, WARMUP, across_events=True)
+    assert not v.leaks, v.line()
 
 
 def test_outages_fall_between_restarts():

@@ -17,6 +17,7 @@ use abp_client::control::{
 };
 use abp_client::history::ExecutedHistory;
 use abp_client::link::extras::{Extras, ExtrasSchedule, ScheduledExtras};
+use abp_client::motion::{MotionLimits, MotionStats};
 use abp_client::observation::Observation;
 use abp_client::recorder::{RecorderConfig, spawn_recorder};
 use abp_client::report::Percentiles;
@@ -174,6 +175,7 @@ fn bare_run(args: &Args, priority: Option<u8>) -> anyhow::Result<Figures> {
             period_s: 1.0 / args.rate,
             telemetry: None,
             metrics: Arc::default(),
+            motion: MotionStats::new(&MotionLimits::none(dof), &[], args.rate),
         },
         Arc::clone(&stop_recorder),
     )?;
