@@ -18,43 +18,9 @@ use crate::report::{JumpStats, LIMIT_CHECK_SLACK};
 /// 10 minutes at 30 Hz.
 pub const ACCELERATION_WINDOW_TICKS: usize = 18_000;
 
-/// The limits the commanded series is checked against, per dimension.
-#[derive(Debug, Clone, PartialEq)]
-pub struct MotionLimits {
-    /// Lowest position.
-    pub position_min: Vec<f64>,
-    /// Highest position.
-    pub position_max: Vec<f64>,
-    /// Largest |velocity|, units per s.
-    pub max_velocity: Vec<f64>,
-    /// Largest |acceleration|, units per s².
-    pub max_acceleration: Vec<f64>,
-}
-
-impl MotionLimits {
-    /// The robot's limits.
-    pub fn of(profile: &RobotProfile) -> Self {
-        Self {
-            position_min: profile.position_min.clone(),
-            position_max: profile.position_max.clone(),
-            max_velocity: profile.max_velocity.clone(),
-            max_acceleration: profile.max_acceleration.clone(),
-        }
-    }
-
-    /// No limits on `dim` dimensions (a loop measured for timing only).
-    pub fn none(dim: usize) -> Self {
-        Self {
-            position_min: vec![f64::NEG_INFINITY; dim],
-            position_max: vec![f64::INFINITY; dim],
-            max_velocity: vec![f64::INFINITY; dim],
-            max_acceleration: vec![f64::INFINITY; dim],
-        }
-    }
-
-    fn get(values: &[f64], d: usize, default: f64) -> f64 {
-        values.get(d).copied().unwrap_or(default)
-    }
+/// A limit of `values` at `d`, or `default` (no limit) past its end.
+fn limit(values: &[f64], d: usize, default: f64) -> f64 {
+    values.get(d).copied().unwrap_or(default)
 }
 
 /// `|c - 2 b + a|` for the samples `[a, b]` then `c`, when all three are finite.
@@ -182,20 +148,21 @@ pub struct MotionFigures {
 }
 
 impl MotionStats {
-    /// Figures for `limits.position_min.len()` dimensions at `rate_hz`, with boundary jumps taken over
-    /// `jump_dims` (indices past the last dimension are ignored).
-    pub fn new(limits: &MotionLimits, jump_dims: &[usize], rate_hz: f64) -> Self {
-        Self::with_window(limits, jump_dims, rate_hz, ACCELERATION_WINDOW_TICKS)
+    /// Figures for the dimensions of `profile`, checked against its limits, at `rate_hz`, with
+    /// boundary jumps taken over `jump_dims` (indices past the last dimension are ignored).
+    pub fn new(profile: &RobotProfile, jump_dims: &[usize], rate_hz: f64) -> Self {
+        Self::with_window(profile, jump_dims, rate_hz, ACCELERATION_WINDOW_TICKS)
     }
 
     /// As [`MotionStats::new`] with the percentile taken over the last `window` accelerations.
     pub fn with_window(
-        limits: &MotionLimits,
+        profile: &RobotProfile,
         jump_dims: &[usize],
         rate_hz: f64,
         window: usize,
     ) -> Self {
-        let dim = limits.position_min.len();
+        let dim = profile.dof();
+        let window = window.max(1);
         let dims = (0..dim)
             .map(|d| Dimension {
                 commanded: [f64::NAN; 2],
@@ -204,15 +171,16 @@ impl MotionStats {
                 sign_changes: 0,
                 max_velocity: 0.0,
                 max_acceleration: 0.0,
-                accelerations: VecDeque::new(),
+                // Allocated once: a deque that grew by doubling would wrap its head around the
+                // larger buffer and touch all of it over time.
+                accelerations: VecDeque::with_capacity(window),
                 jump_max: 0.0,
                 last_measured: f64::NAN,
-                lo: MotionLimits::get(&limits.position_min, d, f64::NEG_INFINITY),
-                hi: MotionLimits::get(&limits.position_max, d, f64::INFINITY),
-                v_max: MotionLimits::get(&limits.max_velocity, d, f64::INFINITY) / rate_hz
+                lo: limit(&profile.position_min, d, f64::NEG_INFINITY),
+                hi: limit(&profile.position_max, d, f64::INFINITY),
+                v_max: limit(&profile.max_velocity, d, f64::INFINITY) / rate_hz
                     * (1.0 + LIMIT_CHECK_SLACK),
-                a_max: MotionLimits::get(&limits.max_acceleration, d, f64::INFINITY)
-                    / (rate_hz * rate_hz)
+                a_max: limit(&profile.max_acceleration, d, f64::INFINITY) / (rate_hz * rate_hz)
                     * (1.0 + LIMIT_CHECK_SLACK),
             })
             .collect();
@@ -233,7 +201,7 @@ impl MotionStats {
             still_ticks: 0,
             still_run: 0,
             pauses: 0,
-            acceleration_window: window.max(1),
+            acceleration_window: window,
         }
     }
 

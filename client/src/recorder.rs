@@ -260,8 +260,19 @@ fn fill_row(rec: &TickRecord, row: &mut Vec<String>) {
 mod tests {
     use super::*;
 
+    fn two_dimensions() -> abp_robot::RobotProfile {
+        abp_robot::RobotProfile {
+            name: "test".to_owned(),
+            joint_names: vec!["j1".to_owned(), "gripper".to_owned()],
+            position_min: vec![-10.0; 2],
+            position_max: vec![10.0; 2],
+            max_velocity: vec![100.0; 2],
+            max_acceleration: vec![1e4; 2],
+        }
+    }
+
     #[test]
-    fn writes_every_tick_and_keeps_the_series() {
+    fn writes_every_tick_and_keeps_the_figures() {
         let dir = tempfile::tempdir().unwrap();
         let path = dir.path().join("run.csv");
         let (mut producer, consumer) = rtrb::RingBuffer::new(64);
@@ -276,7 +287,7 @@ mod tests {
                 period_s: 0.1,
                 telemetry: None,
                 metrics: Arc::clone(&telemetry),
-                motion: MotionStats::new(&crate::motion::MotionLimits::none(2), &[0], 10.0),
+                motion: MotionStats::new(&two_dimensions(), &[0], 10.0),
             },
             Arc::clone(&stop),
         )

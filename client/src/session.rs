@@ -31,7 +31,7 @@ use crate::link::transport::ServerPool;
 use crate::link::{Connection, Link, LinkConfig, LinkError, LinkShared, fetch_spec_from};
 use crate::merge::MergeSettings;
 use crate::metrics::{ClientMetrics, MetricsServer, MetricsSources, RunInfo};
-use crate::motion::{MotionLimits, MotionStats};
+use crate::motion::MotionStats;
 use crate::observation::Observation;
 use crate::recorder::{RecorderConfig, RecorderError, TickTelemetry, spawn_recorder};
 use crate::report::{ReportInputs, ReportSettings, RunReport, build_report};
@@ -915,11 +915,7 @@ pub(crate) fn assemble(
             period_s,
             telemetry: telemetry.as_ref().map(Telemetry::sender),
             metrics: Arc::clone(&ticks),
-            motion: MotionStats::new(
-                &MotionLimits::of(&profile),
-                &spec.refit_dims,
-                config.rate_hz,
-            ),
+            motion: MotionStats::new(&profile, &spec.refit_dims, config.rate_hz),
         },
         Arc::clone(&stop_recorder),
     )

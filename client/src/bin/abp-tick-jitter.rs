@@ -17,11 +17,12 @@ use abp_client::control::{
 };
 use abp_client::history::ExecutedHistory;
 use abp_client::link::extras::{Extras, ExtrasSchedule, ScheduledExtras};
-use abp_client::motion::{MotionLimits, MotionStats};
+use abp_client::motion::MotionStats;
 use abp_client::observation::Observation;
 use abp_client::recorder::{RecorderConfig, spawn_recorder};
 use abp_client::report::Percentiles;
 use abp_client::{Session, SessionConfig};
+use abp_robot::Robot;
 use abp_robot::clock::MonotonicClock;
 use abp_robot::sim::{SimArm, SimConfig};
 use anyhow::Context;
@@ -145,6 +146,7 @@ fn session_run(args: &Args, url: &str, priority: Option<u8>) -> anyhow::Result<F
 
 fn bare_run(args: &Args, priority: Option<u8>) -> anyhow::Result<Figures> {
     let robot = Box::new(SimArm::piper(SimConfig::default())?);
+    let profile = robot.profile().clone();
     let dof = 7;
     let (obs_tx, _obs_rx) = tokio::sync::watch::channel(Observation::empty(8, dof));
     let (producer, consumer) = rtrb::RingBuffer::new(1024);
@@ -175,7 +177,7 @@ fn bare_run(args: &Args, priority: Option<u8>) -> anyhow::Result<Figures> {
             period_s: 1.0 / args.rate,
             telemetry: None,
             metrics: Arc::default(),
-            motion: MotionStats::new(&MotionLimits::none(dof), &[], args.rate),
+            motion: MotionStats::new(&profile, &[], args.rate),
         },
         Arc::clone(&stop_recorder),
     )?;

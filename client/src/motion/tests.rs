@@ -67,8 +67,10 @@ fn feed(stats: &mut MotionStats, r: &Run) {
     }
 }
 
-fn limits() -> MotionLimits {
-    MotionLimits {
+fn limits() -> RobotProfile {
+    RobotProfile {
+        name: "test".to_owned(),
+        joint_names: vec!["a".to_owned(), "b".to_owned(), "c".to_owned()],
         position_min: vec![-0.9, -2.0, -2.0],
         position_max: vec![0.9, 2.0, 2.0],
         max_velocity: vec![0.5, 10.0, 10.0],
@@ -189,7 +191,25 @@ fn every_figure_equals_its_definition_over_the_whole_run() {
 fn the_percentile_covers_the_newest_window_and_memory_stays_fixed() {
     let r = run(2000);
     let mut stats = MotionStats::with_window(&limits(), &[0], RATE, 300);
+    let capacity: Vec<usize> = stats
+        .dims
+        .iter()
+        .map(|d| d.accelerations.capacity())
+        .collect();
+    assert!(
+        capacity.iter().all(|&c| (300..600).contains(&c)),
+        "{capacity:?}"
+    );
     feed(&mut stats, &r);
+    // The buffers never grew: the memory is what the start allocated.
+    assert_eq!(
+        stats
+            .dims
+            .iter()
+            .map(|d| d.accelerations.capacity())
+            .collect::<Vec<_>>(),
+        capacity
+    );
     let f = stats.figures();
     for d in 0..3 {
         let mut all = Vec::new();
@@ -210,7 +230,13 @@ fn the_percentile_covers_the_newest_window_and_memory_stays_fixed() {
 
 #[test]
 fn short_and_non_finite_runs_leave_the_smoothness_figures_out() {
-    let lim = MotionLimits::none(3);
+    let lim = RobotProfile {
+        position_min: vec![f64::NEG_INFINITY; 3],
+        position_max: vec![f64::INFINITY; 3],
+        max_velocity: vec![f64::INFINITY; 3],
+        max_acceleration: vec![f64::INFINITY; 3],
+        ..limits()
+    };
     let r = run(2);
     let mut stats = MotionStats::new(&lim, &[0], RATE);
     feed(&mut stats, &r);
