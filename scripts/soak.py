@@ -71,6 +71,11 @@ missed on at most 1 % of ticks (a shared, loaded host).
 Every mock robot must have been served in the last `--settle-s` s of the run (each one reconnected after
 the last event).
 
+The load tester's own exit status is recorded (`loadtest_exit_status`) but not judged: it is 1 whenever
+its capacity verdict fails (`holds`: answers within its round-trip budget and no robot a chunk without
+one), which every restart and outage is meant to cause; the harness does its own request accounting
+above, and a load tester that wrote no report fails the soak.
+
 Outputs in `--out` (out/soak): report.json (settings, events, figures, verdicts, failures), samples.csv,
 soak.png (RSS of server and client, round trip p50/p99 per window, streams; restarts and outages
 marked), snapshots.jsonl, loadtest.json, run.json, run.csv and the logs of every process. Prints a short
