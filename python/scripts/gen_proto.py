@@ -75,9 +75,9 @@ SERVICER_START = re.compile(r"^class \w+Servicer:", re.MULTILINE)
 def keep_client_only(path: Path) -> None:
     """Cut a generated `*_pb2_grpc.py` down to its version check and client stubs.
 
-    abpolicy is a client package. The servicer base class that grpcio-tools writes next to the
-    stubs has placeholder methods that only raise NotImplementedError, and its registration helper
-    serves no client, so both are left out. The tests' fake server registers its own handlers.
+    abpolicy is a client package. grpcio-tools also writes the server's half (a servicer base class
+    for a server to subclass, and the helper that registers it), which no client calls, so that half
+    is left out. The tests' fake server registers its own handlers.
     """
     text = path.read_text()
     start = SERVICER_START.search(text)
