@@ -6,14 +6,14 @@ use std::path::PathBuf;
 /// keys also list the valid ones.
 #[derive(Debug, thiserror::Error)]
 pub enum ConfigError {
-    /// The config file could not be read.
-    #[error("config file {path}: {source}")]
+    /// The config file could not be read (missing, not a regular file, over its bound).
+    #[error("config file: {source}")]
     Read {
         /// The file.
         path: PathBuf,
-        /// The OS error.
+        /// Why, naming the file and the OS cause.
         #[source]
-        source: std::io::Error,
+        source: abp_files::FileError,
     },
     /// The config file is not valid TOML.
     #[error("config file {path}: {source}")]

@@ -24,6 +24,9 @@ const FLAGS: &str = "command-line flags";
 const ENVIRONMENT: &str = "the environment";
 /// Metadata name of the file layer (figment prints the path before it).
 const FILE: &str = "TOML file";
+/// Largest config file read, bytes (1 MiB; a deployment's file is a few KiB). The file must be a
+/// regular file: a FIFO or a device is refused at once, naming it (see [`abp_files::read_bounded`]).
+pub const MAX_CONFIG_FILE_BYTES: u64 = abp_files::MIB;
 
 /// Where one binary's settings come from; [`Loader::load`] merges them.
 ///
@@ -140,10 +143,13 @@ impl Loader {
     /// The file's top-level table.
     fn file_layer(&self, path: &Path) -> Result<Dict, ConfigError> {
         use figment::providers::{Format as _, Toml};
-        let text = std::fs::read_to_string(path).map_err(|source| ConfigError::Read {
-            path: path.to_path_buf(),
-            source,
-        })?;
+        let text =
+            abp_files::read_to_string_bounded(path, MAX_CONFIG_FILE_BYTES).map_err(|source| {
+                ConfigError::Read {
+                    path: path.to_path_buf(),
+                    source,
+                }
+            })?;
         let mut map = Toml::string(&text)
             .data()
             .map_err(|source| ConfigError::Toml {
@@ -295,5 +301,70 @@ pub(crate) fn show(value: &Value) -> String {
         other => toml::Value::try_from(other)
             .map(|v| v.to_string())
             .unwrap_or_else(|_| format!("{other:?}")),
+    }
+}
+
+#[cfg(test)]
+mod file_tests {
+    use super::*;
+
+    /// `file_layer(path)` on a thread; a read that never returns fails the test (a bound on the
+    /// defect of a FIFO hanging start-up, not a speed target).
+    fn file_layer_in_bounded_time(path: &Path) -> Result<Dict, ConfigError> {
+        let (tx, rx) = std::sync::mpsc::sync_channel(1);
+        let path = path.to_owned();
+        std::thread::spawn(move || {
+            let _ = tx.send(Loader::new("ABP_TEST_").file_layer(&path));
+        });
+        rx.recv_timeout(std::time::Duration::from_secs(20))
+            .expect("reading the config file blocked")
+    }
+
+    #[test]
+    fn a_config_file_that_is_a_device_or_a_fifo_is_refused_at_once_naming_it() {
+        let dir = tempfile::tempdir().unwrap();
+        let fifo = dir.path().join("server.toml");
+        assert!(
+            std::process::Command::new("mkfifo")
+                .arg(&fifo)
+                .status()
+                .unwrap()
+                .success()
+        );
+        for (path, what) in [
+            (Path::new("/dev/zero"), "a character device"),
+            (fifo.as_path(), "a FIFO"),
+        ] {
+            let err = file_layer_in_bounded_time(path).unwrap_err();
+            assert!(matches!(err, ConfigError::Read { .. }), "{err:?}");
+            assert_eq!(
+                err.to_string(),
+                format!(
+                    "config file: {} is {what}, not a regular file",
+                    path.display()
+                )
+            );
+        }
+    }
+
+    #[test]
+    fn a_config_file_over_one_mib_is_refused_and_one_within_is_read() {
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("c.toml");
+        let mut text = String::from("a = 1\n");
+        text.push_str(&"#".repeat(MAX_CONFIG_FILE_BYTES as usize + 1 - text.len()));
+        std::fs::write(&path, &text).unwrap();
+        let err = file_layer_in_bounded_time(&path).unwrap_err();
+        assert_eq!(
+            err.to_string(),
+            format!(
+                "config file: {} is 1048577 bytes, more than the 1048576 bytes allowed",
+                path.display()
+            )
+        );
+        text.pop();
+        std::fs::write(&path, &text).unwrap();
+        let dict = file_layer_in_bounded_time(&path).unwrap();
+        assert_eq!(dict.get("a").map(show).as_deref(), Some("1"), "{dict:?}");
     }
 }

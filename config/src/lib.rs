@@ -28,7 +28,7 @@ pub use help::{
     try_parse_with,
 };
 pub use keys::keys;
-pub use layers::Loader;
+pub use layers::{Loader, MAX_CONFIG_FILE_BYTES};
 pub use print::{UNSET_PREFIX, to_toml};
 
 #[cfg(test)]
