@@ -5,10 +5,12 @@
 //! - [`domain`]: plain data types: [`domain::PolicySpec`], [`domain::Observation`], [`domain::Chunk`].
 //! - [`convert`]: `TryFrom` wire -> domain (structural checks) and `From` domain -> wire.
 //! - [`error`]: [`ApiError`] and the one `From<ApiError> for tonic::Status` mapping to gRPC codes.
+//! - [`jpeg`]: a structural JPEG verifier both ends run, so a cut or corrupt camera frame is refused.
 
 pub mod convert;
 pub mod domain;
 pub mod error;
+pub mod jpeg;
 
 pub use error::ApiError;
 
