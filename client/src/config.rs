@@ -10,6 +10,7 @@
 //!   T=V,...` adds `[[schedule]]` entries; `--merge MODE` keeps the lower layers' `[merge]` keys only
 //!   when they name the same mode, then each `--merge-set KEY=VALUE` applies on top.
 //! - `plan`: [`resolve`], the checks and derived values, and the robot choice.
+//! - `output`: [`check_writable`], the files the run writes, checked before it starts.
 
 use std::path::PathBuf;
 
@@ -20,17 +21,19 @@ use crate::control::ExecutionMode;
 use crate::link::transport_flags::TransportArgs;
 use crate::merge::MergeMode;
 
+mod output;
 mod plan;
 mod settings;
 mod special;
 #[cfg(test)]
 mod tests;
 
+pub use output::check_writable;
 pub use plan::{PIPER_SIM_INTERFACE, RobotChoice, RunPlan, resolve};
 pub use settings::{
     AngleFactorArg, CameraSettings, DEFAULT_RATE_HZ, DEFAULT_REALTIME_PRIORITY,
-    DEFAULT_STATUS_INTERVAL, ENV_PREFIX, ImageEncodingArg, PiperSettings, RobotKind, RunSettings,
-    ScheduleEntry,
+    DEFAULT_STATUS_INTERVAL, ENV_PREFIX, ImageEncodingArg, MAX_STATUS_INTERVAL,
+    MIN_STATUS_INTERVAL, PiperSettings, RobotKind, RunSettings, ScheduleEntry,
 };
 
 /// Name of the extra that `--goal` sets.
@@ -57,6 +60,16 @@ pub enum ConfigError {
         path: PathBuf,
         /// What is wrong.
         message: String,
+    },
+    /// A file the run writes cannot be opened for writing.
+    #[error("{what} {}: cannot be written: {source}", path.display())]
+    Unwritable {
+        /// The setting (`record`, `report`).
+        what: String,
+        /// The file.
+        path: PathBuf,
+        /// The cause.
+        source: std::io::Error,
     },
     /// A setting is missing or invalid.
     #[error("{0}")]

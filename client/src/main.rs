@@ -4,7 +4,9 @@
 use std::io::{IsTerminal, Write};
 
 use abp_client::Session;
-use abp_client::config::{Cli, Command, ENV_PREFIX, PiperCommand, RunArgs, resolve};
+use abp_client::config::{
+    Cli, Command, ENV_PREFIX, PiperCommand, RunArgs, check_writable, resolve,
+};
 use abp_piper::PiperConfig;
 use anyhow::Context;
 
@@ -37,7 +39,10 @@ fn run(args: &RunArgs) -> anyhow::Result<std::process::ExitCode> {
     let settings = args.settings()?;
     if args.print_config {
         print!(
-            "# abp-client run effective configuration: defaults < --config file < {ENV_PREFIX}* environment < flags\n{}",
+            "# abp-client run effective configuration: defaults < --config file < {ENV_PREFIX}* environment < flags\n\
+             # Exit status 0: every setting passes the checks the run makes before connecting. Checked only when\n\
+             # the run starts: the served model (execute_horizon and [merge] n_free against it, extras, cameras),\n\
+             # the camera devices, the TLS and token files, and that record/report can be written.\n{}",
             abp_config::to_toml(&settings)?
         );
         // Still checked, so that exit status 0 means the run would start with it.
@@ -45,6 +50,14 @@ fn run(args: &RunArgs) -> anyhow::Result<std::process::ExitCode> {
         return Ok(std::process::ExitCode::SUCCESS);
     }
     let plan = resolve(&settings)?;
+    // Before the server is contacted or the arm moves: an unwritable record or report used to be
+    // found only after the run.
+    if let Some(path) = &plan.session.record_csv {
+        check_writable("record", path)?;
+    }
+    if let Some(path) = &plan.report {
+        check_writable("report", path)?;
+    }
     // Bound first: a taken port fails the run before the server is contacted or the arm moves.
     let metrics_listener = plan
         .metrics

@@ -29,7 +29,7 @@ use crate::link::images::{DEFAULT_MAX_IMAGE_AGE, ImageFeed, ImageTelemetry};
 use crate::link::spec::{ModelSpec, SpecError};
 use crate::link::transport::ServerPool;
 use crate::link::{Connection, Link, LinkConfig, LinkError, LinkShared, fetch_spec_from};
-use crate::merge::MergeSettings;
+use crate::merge::{MergeMode, MergeSettings, ModelMergeDefaults};
 use crate::metrics::{ClientMetrics, MetricsServer, MetricsSources, RunInfo};
 use crate::motion::MotionStats;
 use crate::observation::Observation;
@@ -38,6 +38,12 @@ use crate::report::{ReportInputs, ReportSettings, RunReport, build_report};
 use crate::telemetry::{Opened, RerunConfig, RunLayout, Telemetry, TelemetryError};
 use abp_robot::clock::{Clock, MonotonicClock};
 use abp_robot::{Robot, RobotError};
+
+mod checks;
+pub use checks::{
+    MAX_ACTION_RANGE_MARGIN, MAX_BACKOFF, MAX_EXECUTE_HORIZON, MAX_RATE_HZ, MAX_REALTIME_PRIORITY,
+    MAX_STARTUP_TIMEOUT, MIN_RATE_HZ, validate,
+};
 
 /// Tick records the ring between the tick and the recorder holds (34 s at 30 Hz).
 pub const RECORD_RING_CAPACITY: usize = 1024;
@@ -49,6 +55,9 @@ pub const DEFAULT_SERVER: &str = "http://127.0.0.1:50051";
 pub const DEFAULT_STARTUP_TIMEOUT: Duration = Duration::from_secs(10);
 /// Delay between spec fetch attempts at start-up.
 pub const STARTUP_RETRY: Duration = Duration::from_millis(200);
+/// Largest share of a CCR run's placed chunks whose refit may fall back to the raw chunk; a run
+/// past it fails (non-zero exit, `error` in the report), like one that never executed a plan.
+pub const MAX_CCR_FALLBACK_SHARE: f64 = 0.5;
 /// Default largest share of a run's ticks the arm may hold for want of a plan from the link (before
 /// the first plan, or starved) before the run counts as failed.
 pub const DEFAULT_MAX_LINK_DOWN_SHARE: f64 = 0.5;
@@ -661,55 +670,23 @@ fn link_failure(
     })
 }
 
-pub(crate) fn validate(config: &SessionConfig) -> Result<(), ClientError> {
-    if !(config.rate_hz.is_finite() && config.rate_hz > 0.0 && config.rate_hz <= 1000.0) {
-        return Err(ClientError::Config(format!(
-            "rate_hz = {} must be in (0, 1000]",
-            config.rate_hz
-        )));
+/// Why a CCR run failed although plans ran: more than [`MAX_CCR_FALLBACK_SHARE`] of the chunks
+/// placed could not be refitted and ran as predicted, without continuity with the executed actions
+/// (the boundary jumps CCR exists to remove).
+fn ccr_failure(merge: &MergeSettings, link: &LinkShared) -> Option<String> {
+    if merge.mode() != MergeMode::Ccr {
+        return None;
     }
-    if !config.merge.supports(config.mode) {
-        return Err(ClientError::Config(format!(
-            "merge mode {} blends overlapping chunks and needs --mode async (sync runs ccr or raw)",
-            config.merge.mode().as_str()
-        )));
-    }
-    config.merge.validate().map_err(ClientError::Config)?;
-    if !(config.action_range_margin.is_finite() && config.action_range_margin >= 0.0) {
-        return Err(ClientError::Config(format!(
-            "action_range_margin = {} must be a finite number >= 0",
-            config.action_range_margin
-        )));
-    }
-    if !(0.0..=1.0).contains(&config.max_link_down_share) {
-        return Err(ClientError::Config(format!(
-            "max_link_down_share = {} must be in [0, 1]",
-            config.max_link_down_share
-        )));
-    }
-    if config.max_image_age.is_zero() {
-        return Err(ClientError::Config(
-            "max_image_age must be > 0 (no image is ever that fresh)".to_owned(),
-        ));
-    }
-    for (k, camera) in config.cameras.iter().enumerate() {
-        if config.cameras[..k].iter().any(|c| c.name == camera.name) {
-            return Err(ClientError::Config(format!(
-                "camera `{}` is given twice",
-                camera.name
-            )));
-        }
-    }
-    config
-        .rerun
-        .check_available()
-        .map_err(ClientError::Config)?;
-    if config.backoff_initial.is_zero() || config.backoff_max < config.backoff_initial {
-        return Err(ClientError::Config(
-            "backoff_initial must be > 0 and backoff_max >= backoff_initial".to_owned(),
-        ));
-    }
-    Ok(())
+    let c = &link.counters;
+    let placed = c.inferences.load(Ordering::Relaxed);
+    let fell_back = c.ccr_fallbacks.load(Ordering::Relaxed);
+    (placed > 0 && fell_back as f64 > MAX_CCR_FALLBACK_SHARE * placed as f64).then(|| {
+        format!(
+            "CCR could not refit {fell_back} of the {placed} chunks placed (more than {:.0}%): they ran \
+             as predicted, without continuity with the executed actions",
+            MAX_CCR_FALLBACK_SHARE * 100.0
+        )
+    })
 }
 
 /// Why a run that asked for `--record-frames` did not get all of them on disk.
@@ -847,6 +824,16 @@ pub(crate) fn assemble(
     for state in config.extras.all_states() {
         spec.check_fits(&profile, &state)?;
     }
+    // Bounds that depend on the model (CCR's n_free against its control points), before anything
+    // starts: outside them every refit would fall back to the raw chunk.
+    config
+        .merge
+        .check_model(&ModelMergeDefaults {
+            basis: spec.basis()?,
+            refit_dims: spec.refit_dims.clone(),
+            ccr: spec.ccr,
+        })
+        .map_err(ClientError::Config)?;
     let image_feed = camera_feed(config, spec, cameras, start_camera)?;
     let images = image_feed.telemetry();
     let execute_horizon = config
@@ -998,6 +985,7 @@ pub(crate) fn session_report(
     // A run that did nothing useful must not look like a success.
     let error = error
         .or_else(|| link_failure(live, link_shared, images, config.max_link_down_share))
+        .or_else(|| ccr_failure(&config.merge, link_shared))
         .or_else(|| frame_record_failure(images));
     build_report(ReportInputs {
         settings: ReportSettings {
@@ -1040,4 +1028,39 @@ pub(crate) fn set_extra_override(
     spec.check_extras(&merged)?;
     overrides.send_replace(next);
     Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// The link's counters after `placed` chunks of which `fell_back` could not be refitted.
+    fn link(placed: u64, fell_back: u64) -> LinkShared {
+        let link = LinkShared::new();
+        link.counters.inferences.store(placed, Ordering::Relaxed);
+        link.counters
+            .ccr_fallbacks
+            .store(fell_back, Ordering::Relaxed);
+        link
+    }
+
+    #[test]
+    fn a_ccr_run_whose_refits_mostly_fell_back_fails() {
+        let ccr = MergeSettings::default();
+        // 61 of 100 fell back: more than half, the run failed.
+        let e = ccr_failure(&ccr, &link(100, 61)).unwrap();
+        assert_eq!(
+            e,
+            "CCR could not refit 61 of the 100 chunks placed (more than 50%): they ran as \
+             predicted, without continuity with the executed actions"
+        );
+        assert!(ccr_failure(&ccr, &link(3, 2)).is_some());
+        // Exactly half, a few, or none: not a failure.
+        for (placed, fell_back) in [(100, 50), (100, 1), (0, 0), (7, 0)] {
+            assert_eq!(ccr_failure(&ccr, &link(placed, fell_back)), None);
+        }
+        // Modes that do not refit are never judged on it.
+        let raw = MergeSettings::defaults_for(MergeMode::Raw);
+        assert_eq!(ccr_failure(&raw, &link(100, 100)), None);
+    }
 }

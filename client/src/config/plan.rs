@@ -5,13 +5,16 @@ use std::path::PathBuf;
 use std::sync::Arc;
 use std::time::Duration;
 
+use super::settings::{MAX_STATUS_INTERVAL, MIN_STATUS_INTERVAL};
 use super::special::{base_extras, seconds};
 use super::{ConfigError, GOAL_EXTRA, ImageEncodingArg, RobotKind, RunSettings};
 use crate::camera::OutputEncoding;
 use crate::link::extras::{ExtrasSchedule, ScheduledExtras};
+use crate::link::transport::check_servers;
 use crate::link::transport_flags::TransportArgs;
 use crate::session::CameraConfig;
 use crate::session::SessionConfig;
+use crate::session::validate;
 use crate::telemetry::RerunConfig;
 use abp_piper::sim::SimConfig as PiperSimConfig;
 use abp_piper::{PiperConfig, PiperRobot};
@@ -70,6 +73,10 @@ pub struct RunPlan {
 }
 
 /// Checks the effective settings and builds the plan (reads the extras file, opens nothing else).
+/// Every check a session start runs on its settings ([`crate::session::validate`]) runs here too, so
+/// `--print-config` exits 0 only for settings the run accepts; what needs the served model
+/// (`execute_horizon` and CCR's `n_free` against it, extras, cameras) or the devices and files
+/// (cameras, TLS and token files, output paths) is checked when the run starts.
 ///
 /// # Errors
 /// [`ConfigError`] naming the bad setting.
@@ -80,6 +87,56 @@ pub fn resolve(s: &RunSettings) -> Result<RunPlan, ConfigError> {
                 .to_owned(),
         )
     })?;
+    // The run's own check of the list (ServerPool::new), without reading the TLS files.
+    check_servers(&server, s.tls_ca.is_some()).map_err(|e| ConfigError::Invalid(e.to_string()))?;
+    if s.tls_ca.is_none() && (s.tls_cert.is_some() || s.tls_key.is_some()) {
+        return Err(ConfigError::Invalid(
+            "tls_cert/tls_key need tls_ca (the CA that signed the server's certificate)".to_owned(),
+        ));
+    }
+    let session = session_config(s, server)?;
+    let status_interval = status_interval(s.status_interval_s)?;
+    // The same checks every session start runs: what --print-config passes, the run accepts.
+    validate(&session).map_err(|e| ConfigError::Invalid(e.to_string()))?;
+    let robot = match s.robot {
+        RobotKind::Sim => {
+            // The simulated arm's own checks (initial position inside the limits, positive
+            // dynamics): building it opens nothing.
+            SimArm::piper(s.sim.clone())
+                .map_err(|e| ConfigError::Invalid(format!("[sim]: {e}")))?;
+            RobotChoice::Sim(s.sim.clone())
+        }
+        RobotKind::Piper => {
+            let can = s.can.as_deref().ok_or_else(|| {
+                ConfigError::Invalid("--robot piper needs --can IFACE (e.g. can0)".to_owned())
+            })?;
+            RobotChoice::Piper(Box::new(piper_config(can, s)?))
+        }
+        RobotKind::PiperSim => {
+            RobotChoice::PiperSim(Box::new(piper_config(PIPER_SIM_INTERFACE, s)?))
+        }
+    };
+    Ok(RunPlan {
+        session,
+        robot,
+        report: s.report.clone(),
+        metrics: s.metrics,
+        status_interval,
+        transport: TransportArgs {
+            tls_ca: s.tls_ca.clone(),
+            tls_cert: s.tls_cert.clone(),
+            tls_key: s.tls_key.clone(),
+            token_file: s.token_file.clone(),
+        },
+    })
+}
+
+/// The session settings of `s` against `server`, converted but not yet checked by
+/// [`validate`] (the tests hand the same value to the run's check).
+pub(super) fn session_config(
+    s: &RunSettings,
+    server: String,
+) -> Result<SessionConfig, ConfigError> {
     let base = base_extras(s)?;
     let mut changes = Vec::with_capacity(s.schedule.len());
     for entry in &s.schedule {
@@ -94,12 +151,7 @@ pub fn resolve(s: &RunSettings) -> Result<RunPlan, ConfigError> {
     }
     let duration = s.duration_s.map(|d| seconds("duration", d)).transpose()?;
     let startup_timeout = seconds("startup timeout", s.startup_timeout_s)?;
-    let status_interval = if s.status_interval_s > 0.0 {
-        Some(seconds("status interval", s.status_interval_s)?)
-    } else {
-        None
-    };
-    let session = SessionConfig {
+    Ok(SessionConfig {
         server,
         rate_hz: s.rate_hz,
         mode: s.mode,
@@ -125,36 +177,26 @@ pub fn resolve(s: &RunSettings) -> Result<RunPlan, ConfigError> {
             connect: s.rerun_connect.clone(),
             ..RerunConfig::default()
         },
-    };
-    session
-        .rerun
-        .check_available()
-        .map_err(ConfigError::Invalid)?;
-    let robot = match s.robot {
-        RobotKind::Sim => RobotChoice::Sim(s.sim.clone()),
-        RobotKind::Piper => {
-            let can = s.can.as_deref().ok_or_else(|| {
-                ConfigError::Invalid("--robot piper needs --can IFACE (e.g. can0)".to_owned())
-            })?;
-            RobotChoice::Piper(Box::new(piper_config(can, s)?))
-        }
-        RobotKind::PiperSim => {
-            RobotChoice::PiperSim(Box::new(piper_config(PIPER_SIM_INTERFACE, s)?))
-        }
-    };
-    Ok(RunPlan {
-        session,
-        robot,
-        report: s.report.clone(),
-        metrics: s.metrics,
-        status_interval,
-        transport: TransportArgs {
-            tls_ca: s.tls_ca.clone(),
-            tls_cert: s.tls_cert.clone(),
-            tls_key: s.tls_key.clone(),
-            token_file: s.token_file.clone(),
-        },
     })
+}
+
+/// The live status interval of `status_interval_s`: 0 is off, anything else finite in
+/// `[MIN_STATUS_INTERVAL, MAX_STATUS_INTERVAL]` (1e-9 s wrote megabytes a second to stderr and
+/// slowed the ticks; NaN was taken silently as off).
+fn status_interval(interval_s: f64) -> Result<Option<Duration>, ConfigError> {
+    if interval_s == 0.0 {
+        return Ok(None);
+    }
+    let (lo, hi) = (
+        MIN_STATUS_INTERVAL.as_secs_f64(),
+        MAX_STATUS_INTERVAL.as_secs_f64(),
+    );
+    if !(interval_s.is_finite() && (lo..=hi).contains(&interval_s)) {
+        return Err(ConfigError::Invalid(format!(
+            "status_interval_s = {interval_s} must be 0 (off) or in [{lo}, {hi}] s (--status-interval)"
+        )));
+    }
+    seconds("status interval", interval_s).map(Some)
 }
 
 /// The `[[camera]]` tables, checked: each named once, with a source and a valid encoding.

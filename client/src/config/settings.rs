@@ -26,6 +26,10 @@ pub const DEFAULT_RATE_HZ: f64 = 30.0;
 pub const DEFAULT_REALTIME_PRIORITY: u8 = 80;
 /// Default interval of the live status line.
 pub const DEFAULT_STATUS_INTERVAL: Duration = Duration::from_secs(1);
+/// Shortest interval of the live status line (0 turns it off).
+pub const MIN_STATUS_INTERVAL: Duration = Duration::from_millis(100);
+/// Longest interval of the live status line.
+pub const MAX_STATUS_INTERVAL: Duration = Duration::from_secs(3600);
 
 /// Robot driver.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum, Serialize, Deserialize, Default)]

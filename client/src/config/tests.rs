@@ -674,3 +674,267 @@ fn parse_err(args: &[&str]) -> bool {
     full.extend_from_slice(args);
     Cli::try_parse_documented(full).is_err()
 }
+
+/// Where the run refuses a setting: the session start's own check, the server pool, the
+/// simulated arm's constructor, or only `resolve` (which the run calls first).
+#[derive(Debug, Clone, Copy, PartialEq)]
+enum RunCheck {
+    Session,
+    Pool,
+    SimArm,
+    Resolve,
+}
+
+#[test]
+fn print_config_refuses_every_value_the_run_refuses_with_one_line() {
+    use RunCheck::*;
+    // Flags, a config file (empty: none), the refusal, and the run's check of the same value.
+    let cases: &[(&[&str], &str, &str, RunCheck)] = &[
+        (
+            &["--rate", "NaN"],
+            "",
+            "rate_hz = NaN must be in [1, 1000] Hz",
+            Session,
+        ),
+        (
+            &["--rate", "0"],
+            "",
+            "rate_hz = 0 must be in [1, 1000]",
+            Session,
+        ),
+        (
+            &["--rate", "1e5"],
+            "",
+            "rate_hz = 100000 must be in [1, 1000]",
+            Session,
+        ),
+        (&["--rate", "1e-300"], "", "rate_hz = 0.0000", Session),
+        (
+            &["--action-range-margin=-1"],
+            "",
+            "action_range_margin = -1 must be in [0, 1]",
+            Session,
+        ),
+        (
+            &["--action-range-margin", "1e308"],
+            "",
+            "action_range_margin = 1000000000",
+            Session,
+        ),
+        (
+            &["--action-range-margin", "NaN"],
+            "",
+            "action_range_margin = NaN",
+            Session,
+        ),
+        (
+            &["--max-link-down-share", "2"],
+            "",
+            "max_link_down_share = 2 must be in [0, 1]",
+            Session,
+        ),
+        (
+            &["--max-link-down-share", "NaN"],
+            "",
+            "max_link_down_share = NaN",
+            Session,
+        ),
+        (
+            &[],
+            "backoff_initial_ms = 0\n",
+            "backoff_initial_ms = 0 and backoff_max_ms = 2000",
+            Session,
+        ),
+        (
+            &[],
+            "backoff_max_ms = 600000\n",
+            "backoff_max_ms = 600000: need 0 <",
+            Session,
+        ),
+        (
+            &[],
+            "backoff_initial_ms = 500\nbackoff_max_ms = 100\n",
+            "backoff_initial_ms = 500 and",
+            Session,
+        ),
+        (
+            &["--merge-set", "last_point_weight=nan"],
+            "",
+            "merge mode ccr: last_point_weight = NaN",
+            Session,
+        ),
+        (
+            &["--merge-set", "last_point_weight=-1e308"],
+            "",
+            "last_point_weight = -1000000000",
+            Session,
+        ),
+        (
+            &["--merge-set", "n_free=4000000000"],
+            "",
+            "n_free = 4000000000 must be in 1..=256",
+            Session,
+        ),
+        (
+            &["--merge-set", "n_free=0"],
+            "",
+            "n_free = 0 must be in 1..=256",
+            Session,
+        ),
+        (
+            &["--merge", "fusion", "--merge-set", "window_steps=nan"],
+            "",
+            "window_steps = NaN",
+            Session,
+        ),
+        (
+            &["--merge", "ensemble", "--merge-set", "decay=inf"],
+            "",
+            "decay = inf must be",
+            Session,
+        ),
+        (
+            &["--merge", "fusion", "--mode", "sync"],
+            "",
+            "merge mode fusion blends overlapping",
+            Session,
+        ),
+        (
+            &["--execute-horizon", "0"],
+            "",
+            "execute_horizon = 0 must be in 1..=4096",
+            Session,
+        ),
+        (
+            &["--execute-horizon", "100000"],
+            "",
+            "execute_horizon = 100000 must be in 1..=4096",
+            Session,
+        ),
+        (
+            &["--realtime-priority", "150"],
+            "",
+            "realtime_priority = 150 must be in 1..=99",
+            Session,
+        ),
+        (
+            &["--startup-timeout", "1e9"],
+            "",
+            "startup_timeout_s = 1000000000 must be at most 3600 s",
+            Session,
+        ),
+        (&["--server", ""], "", "give 1 to", Pool),
+        (&["--server", " , "], "", "give 1 to", Pool),
+        (
+            &["--server", "ftp://x:1"],
+            "",
+            "the scheme must be http:// or https://",
+            Pool,
+        ),
+        (
+            &["--server", "https://x:1"],
+            "",
+            "https:// needs --tls-ca",
+            Pool,
+        ),
+        (
+            &[],
+            "[sim]\ninitial_position = [0, 4, 0, 0, 0, 0, 0]\n",
+            "initial position of",
+            SimArm,
+        ),
+        (
+            &[],
+            "[sim]\nnatural_frequency_hz = 0\n",
+            "sim natural_frequency_hz = 0 must be > 0",
+            SimArm,
+        ),
+        (
+            &[],
+            "[sim]\njoint_noise_rad = nan\n",
+            "sim joint_noise_rad = NaN",
+            SimArm,
+        ),
+        (
+            &["--status-interval", "NaN"],
+            "",
+            "status_interval_s = NaN must be 0 (off) or in [0.1, 3600]",
+            Resolve,
+        ),
+        (
+            &["--status-interval", "1e-9"],
+            "",
+            "status_interval_s = 0.000000001 must be",
+            Resolve,
+        ),
+        (
+            &["--status-interval=-1"],
+            "",
+            "status_interval_s = -1 must be",
+            Resolve,
+        ),
+        (
+            &["--tls-cert", "c.pem"],
+            "",
+            "tls_cert/tls_key need tls_ca",
+            Resolve,
+        ),
+    ];
+    let dir = tempfile::tempdir().unwrap();
+    let file = dir.path().join("run.toml");
+    for (k, (flags, toml, want, run)) in cases.iter().enumerate() {
+        let mut args = vec![];
+        if !flags.contains(&"--server") {
+            args.extend(["--server", "http://127.0.0.1:9"]);
+        }
+        args.extend_from_slice(flags);
+        std::fs::write(&file, toml).unwrap();
+        args.extend(["--config", file.to_str().unwrap()]);
+        let settings = settings_with_env(&parse(&args), &[]).unwrap();
+        let e = resolve(&settings)
+            .err()
+            .unwrap_or_else(|| panic!("case {k} {flags:?} {toml:?} passed"))
+            .to_string();
+        assert!(
+            e.contains(want),
+            "case {k}: {e}\n  does not contain: {want}"
+        );
+        assert!(!e.contains('\n'), "case {k}: {e}");
+        let server = settings.server.clone().unwrap();
+        // The run refuses the same value where it checks it.
+        match run {
+            Session => {
+                let session = plan::session_config(&settings, server).unwrap();
+                let run = crate::session::validate(&session).unwrap_err().to_string();
+                assert_eq!(run, e, "case {k}");
+            }
+            Pool => {
+                let run = crate::link::transport::ServerPool::plaintext(&server).unwrap_err();
+                assert!(e.ends_with(&run.to_string()), "case {k}: {e} vs {run}");
+            }
+            SimArm => {
+                let run = abp_robot::sim::SimArm::piper(settings.sim.clone()).unwrap_err();
+                assert!(e.ends_with(&run.to_string()), "case {k}: {e} vs {run}");
+            }
+            Resolve => {}
+        }
+    }
+    // The bounds themselves pass.
+    let edge = parse(&[
+        "--server",
+        "http://127.0.0.1:9",
+        "--rate",
+        "1000",
+        "--action-range-margin",
+        "1",
+        "--status-interval",
+        "0.1",
+        "--execute-horizon",
+        "4096",
+        "--merge-set",
+        "last_point_weight=1e6",
+    ]);
+    let plan = resolve_args(&edge).unwrap();
+    assert_eq!(plan.status_interval, Some(MIN_STATUS_INTERVAL));
+    assert_eq!(plan.session.rate_hz, 1000.0);
+}

@@ -39,6 +39,10 @@ pub mod bounds {
     pub const MAX_CAMERA_SIDE: u32 = 4096;
     /// Highest spline degree (abp-spline's limit).
     pub const MAX_DEGREE: usize = abp_spline::MAX_DEGREE;
+    /// Largest CCR penalty weight on the last free point (the spec's `ccr.last_point_weight`, or
+    /// `[merge] last_point_weight`): the paper uses 0.05; far above 1e6 the normal equations lose
+    /// their precision and every refit would fall back to the raw chunk.
+    pub const MAX_LAST_POINT_WEIGHT: f64 = 1e6;
 }
 
 /// Why a model spec is malformed or does not fit this robot.
@@ -178,6 +182,7 @@ impl ModelSpec {
                 out.control_rate_hz
             )));
         }
+        check_ccr(&out.ccr, out.num_control_points)?;
         if let Some(d) = (0..out.action_dim).find(|&d| out.action_min[d] >= out.action_max[d]) {
             return Err(SpecError::Malformed(format!(
                 "action range of dimension {d} is [{}, {}]: min must be below max",
@@ -360,6 +365,26 @@ impl ModelSpec {
             && self.cameras == other.cameras
             && self.extras == other.extras
     }
+}
+
+/// The spec's CCR defaults, bounded: `n_free` in `1..=N` and `last_point_weight` finite in
+/// `[0, MAX_LAST_POINT_WEIGHT]`. Outside them every refit would fail and fall back to the raw chunk
+/// silently (NaN, -1e308, 4e9 free points), so the spec is refused at connect.
+fn check_ccr(ccr: &CcrConfig, num_control_points: usize) -> Result<(), SpecError> {
+    if !(1..=num_control_points).contains(&ccr.n_free) {
+        return Err(SpecError::Malformed(format!(
+            "ccr.n_free = {} must be in 1..={num_control_points} (spline.num_control_points)",
+            ccr.n_free
+        )));
+    }
+    let w = ccr.last_point_weight;
+    if !(w.is_finite() && (0.0..=bounds::MAX_LAST_POINT_WEIGHT).contains(&w)) {
+        return Err(SpecError::Malformed(format!(
+            "ccr.last_point_weight = {w} must be a finite number in [0, {:e}]",
+            bounds::MAX_LAST_POINT_WEIGHT
+        )));
+    }
+    Ok(())
 }
 
 /// One line naming the first value of `spec` outside the client's [`bounds`].
@@ -622,6 +647,57 @@ pub(crate) mod tests {
             let err = ModelSpec::from_wire(wire).unwrap_err().to_string();
             assert!(err.contains(want), "{err}\n  does not contain: {want}");
             assert!(!err.contains('\n'), "{err}");
+        }
+    }
+
+    #[test]
+    fn refuses_ccr_defaults_that_would_make_every_refit_fall_back() {
+        // (n_free, last_point_weight, the refusal); N = 8.
+        let cases = [
+            (
+                4,
+                f64::NAN,
+                "ccr.last_point_weight = NaN must be a finite number in [0, 1e6]",
+            ),
+            (4, -1e308, "ccr.last_point_weight = -1000000000000000"),
+            (
+                4,
+                1.5e6,
+                "ccr.last_point_weight = 1500000 must be a finite number",
+            ),
+            (4, f64::INFINITY, "ccr.last_point_weight = inf"),
+            (
+                4_000_000_000,
+                0.05,
+                "ccr.n_free = 4000000000 must be in 1..=8",
+            ),
+            (9, 0.05, "ccr.n_free = 9 must be in 1..=8"),
+            (0, 0.05, "ccr.n_free = 0 must be in 1..=8"),
+        ];
+        for (n_free, weight, want) in cases {
+            let mut wire = oracle_wire_spec();
+            wire.ccr = Some(v1::CcrDefaults {
+                n_free,
+                last_point_weight: weight,
+            });
+            let err = ModelSpec::from_wire(wire).unwrap_err();
+            assert!(matches!(err, SpecError::Malformed(_)), "{err}");
+            let err = err.to_string();
+            assert!(err.contains(want), "{err}\n  does not contain: {want}");
+            assert!(!err.contains('\n'), "{err}");
+        }
+        // The bounds themselves are accepted.
+        for (n_free, weight) in [(1, 0.0), (8, 1e6)] {
+            let mut wire = oracle_wire_spec();
+            wire.ccr = Some(v1::CcrDefaults {
+                n_free,
+                last_point_weight: weight,
+            });
+            let spec = ModelSpec::from_wire(wire).unwrap();
+            assert_eq!(
+                (spec.ccr.n_free, spec.ccr.last_point_weight),
+                (n_free as usize, weight)
+            );
         }
     }
 

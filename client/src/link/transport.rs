@@ -288,6 +288,42 @@ impl ServerUrl {
     }
 }
 
+/// Checks a comma-separated server list as [`ServerPool::new`] does, without building the pool or
+/// reading any file: `--print-config` runs the same check as the run. `tls` says whether a CA is
+/// configured (`https://` needs one).
+///
+/// # Errors
+/// [`LinkError::BadUrl`] for a malformed URL, an empty list, or `https://` without `--tls-ca`.
+pub fn check_servers(servers: &str, tls: bool) -> Result<(), LinkError> {
+    parse_servers(servers, tls).map(drop)
+}
+
+/// The URLs of `servers`, checked (see [`check_servers`]).
+fn parse_servers(servers: &str, tls: bool) -> Result<Vec<ServerUrl>, LinkError> {
+    let urls = servers
+        .split(',')
+        .map(str::trim)
+        .filter(|s| !s.is_empty())
+        .map(ServerUrl::parse)
+        .collect::<Result<Vec<_>, _>>()?;
+    if urls.is_empty() || urls.len() > MAX_TARGETS {
+        return Err(LinkError::BadUrl {
+            url: servers.to_owned(),
+            reason: format!("give 1 to {MAX_TARGETS} comma-separated server URLs"),
+        });
+    }
+    if let Some(u) = urls.iter().find(|u| u.https)
+        && !tls
+    {
+        return Err(LinkError::BadUrl {
+            url: u.text.clone(),
+            reason: "https:// needs --tls-ca (the CA that signed the server's certificate)"
+                .to_owned(),
+        });
+    }
+    Ok(urls)
+}
+
 /// One replica the link can connect to: an address of a given URL.
 #[derive(Debug, Clone, PartialEq, Eq)]
 pub struct Target {
@@ -344,27 +380,7 @@ impl ServerPool {
     /// # Errors
     /// [`LinkError::BadUrl`] for a malformed URL, an empty list, or `https://` without `--tls-ca`.
     pub fn new(servers: &str, security: Security) -> Result<Self, LinkError> {
-        let urls = servers
-            .split(',')
-            .map(str::trim)
-            .filter(|s| !s.is_empty())
-            .map(ServerUrl::parse)
-            .collect::<Result<Vec<_>, _>>()?;
-        if urls.is_empty() || urls.len() > MAX_TARGETS {
-            return Err(LinkError::BadUrl {
-                url: servers.to_owned(),
-                reason: format!("give 1 to {MAX_TARGETS} comma-separated server URLs"),
-            });
-        }
-        if let Some(u) = urls.iter().find(|u| u.https)
-            && security.tls.is_none()
-        {
-            return Err(LinkError::BadUrl {
-                url: u.text.clone(),
-                reason: "https:// needs --tls-ca (the CA that signed the server's certificate)"
-                    .to_owned(),
-            });
-        }
+        let urls = parse_servers(servers, security.tls.is_some())?;
         let plain: Vec<&str> = urls
             .iter()
             .filter(|u| !u.https)

@@ -8,8 +8,11 @@ use nalgebra::DMatrix;
 use serde::{Deserialize, Serialize};
 
 use super::{ExecutedWindow, MergeOutcome, MergeStrategy, ModelMergeDefaults, RegisteredMode};
+use crate::link::spec::bounds::{MAX_CONTROL_POINTS, MAX_LAST_POINT_WEIGHT};
 
-/// CCR's settings; each unset key takes the model's value (policy.json `ccr`).
+/// CCR's settings; each unset key takes the model's value (policy.json `ccr`). Bounds: `n_free` in
+/// `1..=N` (N the model's control points; 256 before the model is known), `last_point_weight`
+/// finite in `[0, 1e6]`.
 #[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
 pub struct CcrSettings {
@@ -60,12 +63,30 @@ impl RegisteredMode for Ccr {
     type Settings = CcrSettings;
 
     fn validate(settings: &CcrSettings) -> Result<(), String> {
-        if settings.n_free == Some(0) {
-            return Err("n_free must be >= 1".to_owned());
+        if let Some(n) = settings.n_free
+            && !(1..=MAX_CONTROL_POINTS).contains(&n)
+        {
+            return Err(format!(
+                "n_free = {n} must be in 1..={MAX_CONTROL_POINTS} (and at most the model's control \
+                 points, checked at connect)"
+            ));
         }
         match settings.last_point_weight {
-            Some(w) if !(w.is_finite() && w >= 0.0) => Err(format!(
-                "last_point_weight = {w} must be a finite number >= 0"
+            Some(w) if !(w.is_finite() && (0.0..=MAX_LAST_POINT_WEIGHT).contains(&w)) => {
+                Err(format!(
+                    "last_point_weight = {w} must be a finite number in [0, {MAX_LAST_POINT_WEIGHT:e}]"
+                ))
+            }
+            _ => Ok(()),
+        }
+    }
+
+    fn check_model(settings: &CcrSettings, model: &ModelMergeDefaults) -> Result<(), String> {
+        let n = model.basis.num_control_points();
+        match settings.n_free {
+            Some(n_free) if n_free > n => Err(format!(
+                "n_free = {n_free} exceeds the model's {n} control points: every refit would fall \
+                 back to the raw chunk"
             )),
             _ => Ok(()),
         }
@@ -219,5 +240,40 @@ mod tests {
                 .unwrap_err()
                 .starts_with("last_point_weight = NaN")
         );
+    }
+
+    #[test]
+    fn settings_that_would_make_every_refit_fall_back_are_refused() {
+        let refused = |n_free: Option<usize>, w: Option<f64>| {
+            Ccr::validate(&CcrSettings {
+                n_free,
+                last_point_weight: w,
+            })
+            .unwrap_err()
+        };
+        assert!(
+            refused(Some(4_000_000_000), None)
+                .starts_with("n_free = 4000000000 must be in 1..=256")
+        );
+        assert!(refused(None, Some(-1e308)).starts_with("last_point_weight = -1000000000"));
+        assert!(refused(None, Some(2e6)).ends_with("must be a finite number in [0, 1e6]"));
+        assert!(refused(None, Some(f64::INFINITY)).starts_with("last_point_weight = inf"));
+        let ok = CcrSettings {
+            n_free: Some(256),
+            last_point_weight: Some(1e6),
+        };
+        assert_eq!(Ccr::validate(&ok), Ok(()));
+        // Within the absolute bound but beyond this model's 8 points: refused at connect.
+        let e = Ccr::check_model(&ok, &model()).unwrap_err();
+        assert!(
+            e.starts_with("n_free = 256 exceeds the model's 8 control points"),
+            "{e}"
+        );
+        let fits = CcrSettings {
+            n_free: Some(8),
+            last_point_weight: None,
+        };
+        assert_eq!(Ccr::check_model(&fits, &model()), Ok(()));
+        assert_eq!(Ccr::check_model(&CcrSettings::default(), &model()), Ok(()));
     }
 }

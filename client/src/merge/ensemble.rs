@@ -15,6 +15,9 @@ use crate::trajectory::{Blend, Plan, Trajectory};
 pub const DEFAULT_ENSEMBLE_DECAY: f64 = 0.01;
 /// Most chunks an ensemble keeps (the oldest beyond this is dropped).
 pub const MAX_ENSEMBLE_CHUNKS: usize = 16;
+/// Largest decay `k`: every weight `exp(-k i)` over the [`MAX_ENSEMBLE_CHUNKS`] members stays a
+/// normal positive number (`exp(-150)`), so the weighted mean never divides by zero.
+pub const MAX_ENSEMBLE_DECAY: f64 = 10.0;
 
 /// Ensemble's settings.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -81,12 +84,12 @@ impl RegisteredMode for Ensemble {
     }
 
     fn validate(settings: &EnsembleSettings) -> Result<(), String> {
-        if settings.decay.is_finite() && settings.decay >= 0.0 {
+        let k = settings.decay;
+        if k.is_finite() && (0.0..=MAX_ENSEMBLE_DECAY).contains(&k) {
             Ok(())
         } else {
             Err(format!(
-                "decay = {} must be a finite number >= 0",
-                settings.decay
+                "decay = {k} must be a finite number in [0, {MAX_ENSEMBLE_DECAY}]"
             ))
         }
     }
@@ -250,5 +253,22 @@ mod tests {
         plan.sample_into(t, &mut out, &mut scratch).unwrap();
         let expected = (w[1] * 3.0 + w[2] * 6.0) / (w[1] + w[2]);
         assert_abs_diff_eq!(out[0], expected, epsilon = 1e-12);
+    }
+
+    #[test]
+    fn a_decay_whose_weights_could_underflow_is_refused() {
+        // At the bound the smallest weight, exp(-10 * 15), is a normal positive number.
+        let smallest = (-MAX_ENSEMBLE_DECAY * (MAX_ENSEMBLE_CHUNKS - 1) as f64).exp();
+        assert!(smallest.is_normal() && smallest > 0.0, "{smallest}");
+        let ok = EnsembleSettings {
+            decay: MAX_ENSEMBLE_DECAY,
+        };
+        assert_eq!(Ensemble::validate(&ok), Ok(()));
+        for decay in [1e300, 10.5, -0.1, f64::NAN] {
+            let e = Ensemble::validate(&EnsembleSettings { decay }).unwrap_err();
+            assert!(e.ends_with("must be a finite number in [0, 10]"), "{e}");
+        }
+        // 1e300 would make every weight but the oldest's exactly 0.
+        assert_eq!((-1e300_f64).exp(), 0.0);
     }
 }

@@ -15,6 +15,9 @@ use crate::trajectory::{Blend, Plan, PlanSample, Trajectory};
 /// Default cross-fade length in chunk steps.
 pub const DEFAULT_FUSION_WINDOW_STEPS: f64 = 8.0;
 
+/// Longest cross-fade, chunk steps (a chunk's longest span: a longer fade never completes).
+pub const MAX_FUSION_WINDOW_STEPS: f64 = crate::link::spec::bounds::MAX_CHUNK_STEPS as f64;
+
 /// Fusion's settings.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
@@ -65,12 +68,12 @@ impl RegisteredMode for Fusion {
     }
 
     fn validate(settings: &FusionSettings) -> Result<(), String> {
-        if settings.window_steps.is_finite() && settings.window_steps >= 0.0 {
+        let w = settings.window_steps;
+        if w.is_finite() && (0.0..=MAX_FUSION_WINDOW_STEPS).contains(&w) {
             Ok(())
         } else {
             Err(format!(
-                "window_steps = {} must be a finite number >= 0",
-                settings.window_steps
+                "window_steps = {w} must be a finite number in [0, {MAX_FUSION_WINDOW_STEPS}]"
             ))
         }
     }
@@ -284,7 +287,15 @@ mod tests {
         let bad = FusionSettings { window_steps: -1.0 };
         assert_eq!(
             Fusion::validate(&bad).unwrap_err(),
-            "window_steps = -1 must be a finite number >= 0"
+            "window_steps = -1 must be a finite number in [0, 4096]"
+        );
+        let endless = FusionSettings {
+            window_steps: 1e300,
+        };
+        assert!(
+            Fusion::validate(&endless)
+                .unwrap_err()
+                .ends_with("in [0, 4096]")
         );
         assert_eq!(Fusion::validate(&FusionSettings::default()), Ok(()));
     }

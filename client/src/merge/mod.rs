@@ -98,6 +98,16 @@ pub trait RegisteredMode: MergeStrategy + Sized + 'static {
         Ok(())
     }
 
+    /// Checks the settings against the served model at connect, for bounds that depend on it (CCR's
+    /// `n_free` against the control points).
+    ///
+    /// # Errors
+    /// A one-line message naming the bad key and the model's bound.
+    fn check_model(settings: &Self::Settings, model: &ModelMergeDefaults) -> Result<(), String> {
+        let _ = (settings, model);
+        Ok(())
+    }
+
     /// The strategy for a session on `model`.
     fn new(settings: &Self::Settings, model: &ModelMergeDefaults) -> Self;
 }
@@ -157,6 +167,18 @@ macro_rules! merge_modes {
             pub fn validate(&self) -> Result<(), String> {
                 match self {
                     $( Self::$variant(s) => <$module::$ty as RegisteredMode>::validate(s)
+                        .map_err(|e| format!("merge mode {}: {e}", $name)), )+
+                }
+            }
+
+            /// Checks the mode's settings against the served model (see
+            /// [`RegisteredMode::check_model`]).
+            ///
+            /// # Errors
+            /// A one-line message naming the mode, the bad key and the model's bound.
+            pub fn check_model(&self, model: &ModelMergeDefaults) -> Result<(), String> {
+                match self {
+                    $( Self::$variant(s) => <$module::$ty as RegisteredMode>::check_model(s, model)
                         .map_err(|e| format!("merge mode {}: {e}", $name)), )+
                 }
             }
