@@ -22,6 +22,12 @@ pub const POLICY_FILE: &str = "policy.json";
 pub const ENCODER_FILE: &str = "encoder.onnx";
 /// File name of the velocity graph.
 pub const VELOCITY_FILE: &str = "velocity.onnx";
+/// Largest `policy.json` read, bytes (16 MiB: its normalization arrays are a few numbers a dimension).
+pub const MAX_POLICY_FILE_BYTES: u64 = 16 * abp_files::MIB;
+/// Largest ONNX graph file served, bytes (4 GiB: twice protobuf's 2 GiB limit of one ONNX file). ONNX
+/// Runtime reads the graph from its path; the package check opens it first without blocking, so a
+/// FIFO, a device or a runaway file is refused with one line before any session is built.
+pub const MAX_GRAPH_FILE_BYTES: u64 = 4 << 30;
 /// Largest step count a package or request may ask for; bounds the work of one request.
 pub const MAX_STEPS: u32 = 1000;
 /// Encoder input name of the normalized state history.
@@ -38,13 +44,12 @@ pub const V_OUTPUT: &str = "v";
 /// Why a package cannot be served.
 #[derive(Debug, thiserror::Error)]
 pub enum PackageError {
-    /// A file of the package could not be read.
-    #[error("model package: cannot read {path}: {source}")]
+    /// A file of the package could not be read (missing, not a regular file, over its bound).
+    #[error("model package: {source}")]
     Io {
-        /// The file.
-        path: PathBuf,
-        /// The OS error.
-        source: std::io::Error,
+        /// Why, naming the file and the OS cause.
+        #[source]
+        source: abp_files::FileError,
     },
     /// `policy.json` is not valid JSON of the expected schema.
     #[error("model package: {path} does not match the policy.json schema: {source}")]
@@ -200,6 +205,14 @@ pub struct CcrJson {
     pub last_point_weight: f64,
 }
 
+/// Checks that `graph` is a regular file of at most [`MAX_GRAPH_FILE_BYTES`], opening it without
+/// blocking (ONNX Runtime then reads it from its path).
+fn check_graph(graph: &Path) -> Result<(), PackageError> {
+    abp_files::open_regular(graph, MAX_GRAPH_FILE_BYTES)
+        .map(drop)
+        .map_err(|source| PackageError::Io { source })
+}
+
 /// A loaded and checked model package.
 #[derive(Debug, Clone)]
 pub struct ModelPackage {
@@ -218,27 +231,30 @@ pub struct ModelPackage {
 }
 
 impl ModelPackage {
-    /// Reads and checks `dir/policy.json` and that both graphs exist. `steps_override` replaces
-    /// `sampler.steps` as the default step count (the `--steps` flag).
+    /// Reads and checks `dir/policy.json` (at most [`MAX_POLICY_FILE_BYTES`]) and that every graph
+    /// the package declares is a regular file of at most [`MAX_GRAPH_FILE_BYTES`]. `steps_override`
+    /// replaces `sampler.steps` as the default step count (the `--steps` flag).
     pub fn load(dir: &Path, steps_override: Option<u32>) -> Result<Self, PackageError> {
         let path = dir.join(POLICY_FILE);
-        let text = std::fs::read_to_string(&path).map_err(|source| PackageError::Io {
-            path: path.clone(),
-            source,
-        })?;
+        let text = abp_files::read_to_string_bounded(&path, MAX_POLICY_FILE_BYTES)
+            .map_err(|source| PackageError::Io { source })?;
         let json: PolicyJson =
             serde_json::from_str(&text).map_err(|source| PackageError::Json {
                 path: path.clone(),
                 source,
             })?;
         for file in [ENCODER_FILE, VELOCITY_FILE] {
-            let graph = dir.join(file);
-            std::fs::metadata(&graph).map_err(|source| PackageError::Io {
-                path: graph,
-                source,
-            })?;
+            check_graph(&dir.join(file))?;
         }
-        Self::from_json(dir, &path, json, steps_override)
+        let package = Self::from_json(dir, &path, json, steps_override)?;
+        if package.layouts.hoisted {
+            check_graph(&package.schedule_path())?;
+            check_graph(&package.step_path())?;
+        }
+        if package.layouts.unrolled_steps.is_some() {
+            check_graph(&package.sample_path())?;
+        }
+        Ok(package)
     }
 
     /// Builds the package from parsed `policy.json`, checking every value.
@@ -563,8 +579,9 @@ pub(crate) mod tests {
     fn missing_package_names_the_file() {
         let err = ModelPackage::load(Path::new("/nonexistent/pkg"), None).unwrap_err();
         assert!(
-            err.to_string()
-                .starts_with("model package: cannot read /nonexistent/pkg/policy.json"),
+            err.to_string().starts_with(
+                "model package: cannot open /nonexistent/pkg/policy.json: No such file"
+            ),
             "{err}"
         );
     }
@@ -628,5 +645,104 @@ pub(crate) mod tests {
     fn schema_errors_are_json_errors() {
         let err = load_edited(|v| v["spline"]["degree"] = "three".into()).unwrap_err();
         assert!(matches!(err, PackageError::Json { .. }), "{err}");
+    }
+
+    /// A copy of the oracle package in a temporary directory, `file` removed so a test can put
+    /// something else there.
+    fn oracle_copy_without(file: &str) -> tempfile::TempDir {
+        let dir = tempfile::tempdir().unwrap();
+        for f in [POLICY_FILE, ENCODER_FILE, VELOCITY_FILE] {
+            if f != file {
+                std::fs::copy(oracle_dir().join(f), dir.path().join(f)).unwrap();
+            }
+        }
+        dir
+    }
+
+    /// `ModelPackage::load` on a thread; a load that never returns fails the test (a bound on the
+    /// defect of a FIFO hanging start-up, not a speed target).
+    fn load_in_bounded_time(dir: &Path) -> Result<ModelPackage, PackageError> {
+        let (tx, rx) = std::sync::mpsc::sync_channel(1);
+        let dir = dir.to_owned();
+        std::thread::spawn(move || {
+            let _ = tx.send(ModelPackage::load(&dir, None));
+        });
+        rx.recv_timeout(std::time::Duration::from_secs(20))
+            .expect("loading the package blocked")
+    }
+
+    fn mkfifo(path: &Path) {
+        assert!(
+            std::process::Command::new("mkfifo")
+                .arg(path)
+                .status()
+                .unwrap()
+                .success()
+        );
+    }
+
+    #[test]
+    fn package_files_that_are_fifos_or_devices_are_refused_at_once_naming_them() {
+        for file in [POLICY_FILE, ENCODER_FILE, VELOCITY_FILE] {
+            let dir = oracle_copy_without(file);
+            let path = dir.path().join(file);
+            mkfifo(&path);
+            let err = load_in_bounded_time(dir.path()).unwrap_err();
+            assert_eq!(
+                err.to_string(),
+                format!(
+                    "model package: {} is a FIFO, not a regular file",
+                    path.display()
+                )
+            );
+            std::fs::remove_file(&path).unwrap();
+            std::os::unix::fs::symlink("/dev/zero", &path).unwrap();
+            let err = load_in_bounded_time(dir.path()).unwrap_err();
+            assert_eq!(
+                err.to_string(),
+                format!(
+                    "model package: {} is a character device, not a regular file",
+                    path.display()
+                )
+            );
+        }
+        let dir = oracle_copy_without(ENCODER_FILE);
+        std::fs::create_dir(dir.path().join(ENCODER_FILE)).unwrap();
+        let err = ModelPackage::load(dir.path(), None).unwrap_err();
+        assert!(
+            err.to_string()
+                .ends_with("is a directory, not a regular file"),
+            "{err}"
+        );
+    }
+
+    #[test]
+    fn package_files_over_their_bounds_are_refused_from_their_size() {
+        // Sparse files: one byte over each bound costs no disk and, refused from fstat, no memory.
+        for (file, max_bytes) in [
+            (POLICY_FILE, MAX_POLICY_FILE_BYTES),
+            (VELOCITY_FILE, MAX_GRAPH_FILE_BYTES),
+        ] {
+            let dir = oracle_copy_without(file);
+            let path = dir.path().join(file);
+            std::fs::File::create(&path)
+                .unwrap()
+                .set_len(max_bytes + 1)
+                .unwrap();
+            let err = ModelPackage::load(dir.path(), None).unwrap_err();
+            assert_eq!(
+                err.to_string(),
+                format!(
+                    "model package: {} is {} bytes, more than the {max_bytes} bytes allowed",
+                    path.display(),
+                    max_bytes + 1
+                )
+            );
+        }
+        assert_eq!(MAX_POLICY_FILE_BYTES, 16 << 20);
+        assert_eq!(MAX_GRAPH_FILE_BYTES, 4 << 30);
+        // The shipped package loads as before.
+        let dir = oracle_copy_without("");
+        assert!(ModelPackage::load(dir.path(), None).is_ok());
     }
 }

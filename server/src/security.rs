@@ -90,15 +90,14 @@ const FRAMING_ERROR_PREFIX: &str = "protocol error:";
 /// Why the security configuration is unusable.
 #[derive(Debug, thiserror::Error)]
 pub enum SecurityError {
-    /// A file could not be read.
-    #[error("{what} {path}: {source}")]
+    /// A file could not be read (missing, not a regular file, over its bound).
+    #[error("{what}: {source}")]
     Io {
         /// Which file.
         what: &'static str,
-        /// Its path.
-        path: PathBuf,
-        /// The OS error.
-        source: std::io::Error,
+        /// Why, naming the file and the OS cause.
+        #[source]
+        source: abp_files::FileError,
     },
     /// The token file is malformed.
     #[error("auth tokens {path}: {message}")]
@@ -113,21 +112,25 @@ pub enum SecurityError {
     Tls(String),
 }
 
-fn read(what: &'static str, path: &Path) -> Result<Vec<u8>, SecurityError> {
-    std::fs::read(path).map_err(|source| SecurityError::Io {
-        what,
-        path: path.to_path_buf(),
-        source,
-    })
+/// Largest TLS certificate, key or CA file read, bytes (1 MiB: a PEM chain is a few KiB).
+pub const MAX_TLS_FILE_BYTES: u64 = abp_files::MIB;
+/// Largest `--auth-tokens` file read, bytes (1 MiB: thousands of named tokens).
+pub const MAX_TOKEN_FILE_BYTES: u64 = abp_files::MIB;
+
+/// The bytes of `path`, a regular file of at most `max_bytes` opened without blocking (a FIFO or a
+/// device is refused at once, naming it).
+fn read(what: &'static str, path: &Path, max_bytes: u64) -> Result<Vec<u8>, SecurityError> {
+    abp_files::read_bounded(path, max_bytes).map_err(|source| SecurityError::Io { what, source })
 }
 
 /// Reads the TLS files and checks that rustls accepts them (so a bad key fails at start-up).
 pub fn load_tls(files: &TlsFiles) -> Result<ServerTlsConfig, SecurityError> {
-    let cert = read("TLS certificate", &files.cert)?;
-    let key = read("TLS key", &files.key)?;
+    let cert = read("TLS certificate", &files.cert, MAX_TLS_FILE_BYTES)?;
+    let key = read("TLS key", &files.key, MAX_TLS_FILE_BYTES)?;
     let mut tls = ServerTlsConfig::new().identity(Identity::from_pem(cert, key));
     if let Some(ca) = &files.client_ca {
-        tls = tls.client_ca_root(Certificate::from_pem(read("TLS client CA", ca)?));
+        let ca_pem = read("TLS client CA", ca, MAX_TLS_FILE_BYTES)?;
+        tls = tls.client_ca_root(Certificate::from_pem(ca_pem));
     }
     tonic::transport::Server::builder()
         .tls_config(tls.clone())
@@ -148,7 +151,7 @@ fn digest(token: &str) -> [u8; 32] {
 impl TokenStore {
     /// Reads a token file (see [`TokenStore::parse`]).
     pub fn load(path: &Path) -> Result<Self, SecurityError> {
-        let bytes = read("auth tokens", path)?;
+        let bytes = read("auth tokens", path, MAX_TOKEN_FILE_BYTES)?;
         let text = String::from_utf8(bytes).map_err(|_| SecurityError::Tokens {
             path: path.to_path_buf(),
             message: "not UTF-8".into(),
@@ -957,5 +960,61 @@ mod tests {
         assert!(limits.try_request(&a).is_ok());
         assert_eq!(limits.try_request(&a).unwrap_err(), LimitRefusal::Rate);
         assert_eq!(limits.open_call(&a).unwrap_err(), LimitRefusal::Rate);
+    }
+}
+
+#[cfg(test)]
+mod file_tests {
+    use super::*;
+
+    #[test]
+    fn token_and_tls_files_that_are_fifos_or_devices_are_refused_at_once_naming_them() {
+        let dir = tempfile::tempdir().unwrap();
+        let fifo = dir.path().join("tokens");
+        assert!(
+            std::process::Command::new("mkfifo")
+                .arg(&fifo)
+                .status()
+                .unwrap()
+                .success()
+        );
+        let (tx, rx) = std::sync::mpsc::sync_channel(1);
+        let path = fifo.clone();
+        std::thread::spawn(move || {
+            let _ = tx.send(TokenStore::load(&path).map(drop));
+        });
+        // A bound on the defect (std::fs::read of a FIFO waits for a writer), not a speed target.
+        let err = rx
+            .recv_timeout(std::time::Duration::from_secs(20))
+            .expect("reading the token file blocked")
+            .unwrap_err();
+        assert_eq!(
+            err.to_string(),
+            format!(
+                "auth tokens: {} is a FIFO, not a regular file",
+                fifo.display()
+            )
+        );
+        let files = TlsFiles {
+            cert: PathBuf::from("/dev/zero"),
+            key: PathBuf::from("/dev/zero"),
+            client_ca: None,
+        };
+        let err = load_tls(&files).unwrap_err();
+        assert_eq!(
+            err.to_string(),
+            "TLS certificate: /dev/zero is a character device, not a regular file"
+        );
+        let big = dir.path().join("big-tokens");
+        std::fs::File::create(&big)
+            .unwrap()
+            .set_len(MAX_TOKEN_FILE_BYTES + 1)
+            .unwrap();
+        let err = TokenStore::load(&big).unwrap_err();
+        assert!(
+            err.to_string()
+                .ends_with("is 1048577 bytes, more than the 1048576 bytes allowed"),
+            "{err}"
+        );
     }
 }

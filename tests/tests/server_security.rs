@@ -698,7 +698,7 @@ fn start_up_without_tls_or_plaintext_and_with_bad_security_files_fails_with_one_
         .concat(),
     );
     assert!(
-        missing.starts_with("abp-server: error: auth tokens /nonexistent/tokens: "),
+        missing.starts_with("abp-server: error: auth tokens: cannot open /nonexistent/tokens: "),
         "{missing}"
     );
     let tokens = dir.path().join("tokens");
