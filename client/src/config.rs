@@ -45,13 +45,13 @@ pub enum ConfigError {
     /// A layer could not be read or merged (the message names the file, variable or flag).
     #[error(transparent)]
     Load(#[from] abp_config::ConfigError),
-    /// A file could not be read.
-    #[error("reading {path}: {source}")]
+    /// The extras file could not be read (its error names the file and the cause).
+    #[error("extras file: {source}")]
     Read {
         /// The file.
         path: PathBuf,
         /// The cause.
-        source: std::io::Error,
+        source: abp_files::FileError,
     },
     /// The extras JSON file is invalid.
     #[error("extras file {path}: {message}")]

@@ -101,12 +101,19 @@ pub(super) fn seconds(what: &str, s: f64) -> Result<Duration, ConfigError> {
     })
 }
 
-/// The JSON object `{"name": [values...]}` in `path`.
+/// Largest extras file read, bytes (1 MiB: about 100 000 numbers as JSON).
+const MAX_EXTRAS_FILE_BYTES: u64 = abp_files::MIB;
+
+/// The JSON object `{"name": [values...]}` in `path`, a regular file of at most
+/// [`MAX_EXTRAS_FILE_BYTES`] (a FIFO or `/dev/zero` is refused at once, naming the file).
 fn load_extras_file(path: &Path) -> Result<Extras, ConfigError> {
-    let text = std::fs::read_to_string(path).map_err(|source| ConfigError::Read {
-        path: path.to_owned(),
-        source,
-    })?;
+    let text =
+        abp_files::read_to_string_bounded(path, MAX_EXTRAS_FILE_BYTES).map_err(|source| {
+            ConfigError::Read {
+                path: path.to_owned(),
+                source,
+            }
+        })?;
     serde_json::from_str::<Extras>(&text).map_err(|e| ConfigError::ExtrasFile {
         path: path.to_owned(),
         message: format!("expected {{\"name\": [numbers...]}}: {e}"),
@@ -134,4 +141,76 @@ fn merge_settings(
             .map_err(|e| ConfigError::Invalid(format!("--merge-set: {e}")))?;
     }
     Ok(merge)
+}
+
+#[cfg(test)]
+mod extras_file_tests {
+    use std::sync::mpsc::sync_channel;
+    use std::time::Duration;
+
+    use super::*;
+
+    /// `load_extras_file` on a thread; a read that never returns fails the test (a bound on the
+    /// defect of a FIFO hanging start-up, not a speed target).
+    fn load_in_bounded_time(path: &Path) -> Result<Extras, ConfigError> {
+        let (tx, rx) = sync_channel(1);
+        let path = path.to_owned();
+        std::thread::spawn(move || {
+            let _ = tx.send(load_extras_file(&path));
+        });
+        rx.recv_timeout(Duration::from_secs(20))
+            .expect("reading the extras file blocked")
+    }
+
+    #[test]
+    fn endless_devices_and_fifos_are_refused_at_once_naming_the_file() {
+        let dir = tempfile::tempdir().unwrap();
+        let fifo = dir.path().join("extras.json");
+        assert!(
+            std::process::Command::new("mkfifo")
+                .arg(&fifo)
+                .status()
+                .unwrap()
+                .success()
+        );
+        let link = dir.path().join("link.json");
+        std::os::unix::fs::symlink("/dev/urandom", &link).unwrap();
+        for (path, what) in [
+            (Path::new("/dev/zero"), "a character device"),
+            (link.as_path(), "a character device"),
+            (fifo.as_path(), "a FIFO"),
+        ] {
+            let err = load_in_bounded_time(path).unwrap_err();
+            assert!(matches!(err, ConfigError::Read { .. }), "{err:?}");
+            assert_eq!(
+                err.to_string(),
+                format!(
+                    "extras file: {} is {what}, not a regular file",
+                    path.display()
+                )
+            );
+        }
+    }
+
+    #[test]
+    fn an_extras_file_over_one_mib_is_refused_and_one_within_is_read() {
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("extras.json");
+        // Valid JSON of exactly the bound plus one byte: refused from its size, never parsed.
+        let mut text = String::from("{\"goal\": [0.5]}");
+        text.push_str(&" ".repeat(MAX_EXTRAS_FILE_BYTES as usize + 1 - text.len()));
+        std::fs::write(&path, &text).unwrap();
+        let err = load_extras_file(&path).unwrap_err();
+        assert_eq!(
+            err.to_string(),
+            format!(
+                "extras file: {} is 1048577 bytes, more than the 1048576 bytes allowed",
+                path.display()
+            )
+        );
+        text.pop();
+        std::fs::write(&path, &text).unwrap();
+        let extras = load_extras_file(&path).unwrap();
+        assert_eq!(extras.get("goal").map(Vec::as_slice), Some(&[0.5_f32][..]));
+    }
 }

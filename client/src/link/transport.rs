@@ -35,7 +35,16 @@ pub const MAX_TARGETS: usize = 256;
 /// Why the transport settings are unusable.
 #[derive(Debug, thiserror::Error)]
 pub enum TransportError {
-    /// A file could not be read.
+    /// A file could not be read (a missing file, a FIFO or device, one over its bound).
+    #[error("{what}: {source}")]
+    Read {
+        /// Which setting.
+        what: &'static str,
+        /// Why, naming the file and the OS cause.
+        #[source]
+        source: abp_files::FileError,
+    },
+    /// A file was read but its content is unusable.
     #[error("{what} {path}: {reason}")]
     File {
         /// Which setting.
@@ -87,15 +96,17 @@ impl BearerToken {
     /// token or a `name:token` line of the server's `--auth-tokens` file (the part after `:` is sent).
     ///
     /// # Errors
-    /// [`TransportError::File`] if it cannot be read or holds no valid token.
+    /// [`TransportError::Read`] if it cannot be read (see [`abp_files::read_bounded`]),
+    /// [`TransportError::File`] if it holds no valid token.
     pub fn from_file(path: &Path) -> Result<Self, TransportError> {
+        let what = "token file";
         let bad = |reason: String| TransportError::File {
-            what: "token file",
+            what,
             path: path.to_owned(),
             reason,
         };
-        let text = read_limited(path, MAX_TOKEN_FILE_BYTES).map_err(&bad)?;
-        let text = String::from_utf8(text).map_err(|_| bad("not UTF-8".to_owned()))?;
+        let text = abp_files::read_to_string_bounded(path, MAX_TOKEN_FILE_BYTES)
+            .map_err(|source| TransportError::Read { what, source })?;
         let line = text
             .lines()
             .map(str::trim)
@@ -104,19 +115,6 @@ impl BearerToken {
         let token = line.split_once(':').map_or(line, |(_, t)| t.trim());
         Self::new(token).map_err(|e| bad(e.to_string()))
     }
-}
-
-fn read_limited(path: &Path, max_bytes: u64) -> Result<Vec<u8>, String> {
-    use std::io::Read;
-    let file = std::fs::File::open(path).map_err(|e| e.to_string())?;
-    let mut bytes = Vec::new();
-    file.take(max_bytes + 1)
-        .read_to_end(&mut bytes)
-        .map_err(|e| e.to_string())?;
-    if bytes.len() as u64 > max_bytes {
-        return Err(format!("larger than {max_bytes} bytes"));
-    }
-    Ok(bytes)
 }
 
 /// TLS material: the CA that signed the server certificate, and optionally this client's certificate
@@ -149,12 +147,8 @@ impl TlsMaterial {
         key: Option<&Path>,
     ) -> Result<Self, TransportError> {
         let read = |what: &'static str, path: &Path| {
-            let bytes =
-                read_limited(path, MAX_PEM_FILE_BYTES).map_err(|reason| TransportError::File {
-                    what,
-                    path: path.to_owned(),
-                    reason,
-                })?;
+            let bytes = abp_files::read_bounded(path, MAX_PEM_FILE_BYTES)
+                .map_err(|source| TransportError::Read { what, source })?;
             if !String::from_utf8_lossy(&bytes).contains("-----BEGIN ") {
                 return Err(TransportError::File {
                     what,
@@ -738,5 +732,49 @@ mod tests {
         let target = &pool.targets()[0];
         assert_eq!(target.url, "https://policy.example:443");
         assert!(pool.endpoint(target).is_ok());
+    }
+
+    #[test]
+    fn token_and_pem_files_that_are_not_regular_files_are_refused_without_blocking() {
+        let dir = tempfile::tempdir().unwrap();
+        let fifo = dir.path().join("token");
+        assert!(
+            std::process::Command::new("mkfifo")
+                .arg(&fifo)
+                .status()
+                .unwrap()
+                .success()
+        );
+        let (tx, rx) = std::sync::mpsc::sync_channel(1);
+        let path = fifo.clone();
+        std::thread::spawn(move || {
+            let _ = tx.send(BearerToken::from_file(&path).map(drop));
+        });
+        // A bound on the defect (File::open of a FIFO waits for a writer), not a speed target.
+        let e = rx
+            .recv_timeout(Duration::from_secs(20))
+            .expect("reading the token file blocked")
+            .unwrap_err();
+        assert!(matches!(e, TransportError::Read { .. }), "{e:?}");
+        assert_eq!(
+            e.to_string(),
+            format!(
+                "token file: {} is a FIFO, not a regular file",
+                fifo.display()
+            )
+        );
+        let e = Security::load(Some(Path::new("/dev/zero")), None, None, None).unwrap_err();
+        assert_eq!(
+            e.to_string(),
+            "TLS CA: /dev/zero is a character device, not a regular file"
+        );
+        let big = dir.path().join("big-token");
+        std::fs::write(&big, vec![b'a'; MAX_TOKEN_FILE_BYTES as usize + 1]).unwrap();
+        let e = BearerToken::from_file(&big).unwrap_err();
+        assert!(
+            e.to_string()
+                .ends_with("is 65537 bytes, more than the 65536 bytes allowed"),
+            "{e}"
+        );
     }
 }
