@@ -2,13 +2,16 @@
 //!
 //! Structural checks (finite numbers, data matching shapes, known encodings) happen in the wire
 //! conversion of `abp-proto`; here the observation must fit the spec: state length, one image per
-//! camera at the right size (RGB8 or JPEG, decoded here), every extra with its shape, a step count in
+//! camera at the right size (RGB8, or a JPEG verified complete and decoded strictly here), every extra with its shape, a step count in
 //! range. Every refusal is `INVALID_ARGUMENT` naming the field and the expected shape.
-
-use std::io::Cursor;
 
 use abp_proto::ApiError;
 use abp_proto::domain::{ImageEncoding, Observation, PolicySpec};
+
+use zune_core::bytestream::ZCursor;
+use zune_core::colorspace::ColorSpace;
+use zune_core::options::DecoderOptions;
+use zune_jpeg::JpegDecoder;
 
 use crate::package::MAX_STEPS;
 
@@ -176,26 +179,38 @@ fn decode_images(obs: &Observation, spec: &PolicySpec) -> Result<Vec<f32>, ApiEr
     Ok(out)
 }
 
-/// Decodes a JPEG that must be exactly `width x height`; the decoder refuses larger headers before
-/// allocating, so a hostile file cannot make the server allocate more than the spec's image.
+/// Decodes a JPEG that must be exactly `width x height`, and complete.
+///
+/// A frame that does not decode completely is a corrupt frame: decoders fill missing blocks with grey
+/// and call it success (half a JPEG moved the camera oracle's goal to -1.29), so the frame is first
+/// verified structurally ([`abp_proto::jpeg::verify_size`]: markers, tables, restart markers, every
+/// MCU's entropy-coded data present), then decoded by zune-jpeg in strict mode, where running out
+/// of data is an error. The size is checked in the frame header before anything is decoded or
+/// allocated, so a hostile file cannot make the server allocate more than the spec's image.
 fn decode_jpeg(data: &[u8], width: u32, height: u32, field: &str) -> Result<Vec<u8>, ApiError> {
-    let bad = |m: String| ApiError::invalid(format!("{field}.data"), m);
-    let mut reader = image::ImageReader::with_format(Cursor::new(data), image::ImageFormat::Jpeg);
-    let mut limits = image::Limits::default();
-    limits.max_image_width = Some(width);
-    limits.max_image_height = Some(height);
-    reader.limits(limits);
-    let decoded = reader
-        .decode()
-        .map_err(|e| bad(format!("is not a {width}x{height} JPEG: {e}")))?;
-    if (decoded.width(), decoded.height()) != (width, height) {
-        return Err(bad(format!(
-            "JPEG is {}x{}, expected {width}x{height}",
-            decoded.width(),
-            decoded.height()
+    let refuse = |why: &dyn std::fmt::Display| {
+        ApiError::invalid(
+            format!("{field}.data"),
+            format!("is not a {width}x{height} JPEG: {why}"),
+        )
+    };
+    abp_proto::jpeg::verify_size(data, width, height).map_err(|e| refuse(&e))?;
+    let (w, h) = (width as usize, height as usize);
+    let options = DecoderOptions::default()
+        .set_strict_mode(true)
+        .set_max_width(w)
+        .set_max_height(h)
+        .jpeg_set_out_colorspace(ColorSpace::RGB);
+    let mut decoder = JpegDecoder::new_with_options(ZCursor::new(data), options);
+    let pixels = decoder.decode().map_err(|e| refuse(&e))?;
+    if pixels.len() != w * h * RGB_CHANNELS {
+        return Err(refuse(&format!(
+            "decoded to {} bytes, RGB8 {width}x{height} has {}",
+            pixels.len(),
+            w * h * RGB_CHANNELS
         )));
     }
-    Ok(decoded.to_rgb8().into_raw())
+    Ok(pixels)
 }
 
 #[cfg(test)]
@@ -516,5 +531,144 @@ mod tests {
                 .starts_with("images[wrist].data: is not a 3x2 JPEG"),
             "{err}"
         );
+    }
+
+    /// A `width x height` picture with structure and noise, so every block has AC coefficients.
+    fn noisy(width: u32, height: u32) -> Vec<u8> {
+        let mut state: u32 = 0x1234_5678;
+        (0..width * height * 3)
+            .map(|i| {
+                state ^= state << 13;
+                state ^= state >> 17;
+                state ^= state << 5;
+                ((i / 3 % width) * 4) as u8 ^ (state % 96) as u8
+            })
+            .collect()
+    }
+
+    fn wide_cam() -> CameraSpec {
+        CameraSpec {
+            name: "wrist".into(),
+            width: 64,
+            height: 48,
+        }
+    }
+
+    fn send_jpeg(data: Vec<u8>, cam: &CameraSpec) -> Result<ValidRequest, ApiError> {
+        let img = CameraImage {
+            name: cam.name.clone(),
+            width: cam.width,
+            height: cam.height,
+            encoding: ImageEncoding::Jpeg,
+            data,
+        };
+        validate(
+            Observation {
+                images: vec![img],
+                ..obs()
+            },
+            &spec(vec![cam.clone()]),
+        )
+    }
+
+    /// The bytes of an encoder's file before its scan's entropy-coded data, and where that starts.
+    fn scan_start(data: &[u8]) -> usize {
+        let mut pos = 2;
+        loop {
+            let len = usize::from(u16::from_be_bytes([data[pos + 2], data[pos + 3]]));
+            if data[pos + 1] == 0xDA {
+                return pos + 2 + len;
+            }
+            pos += 2 + len;
+        }
+    }
+
+    /// The broken variants of a good encoder's file: cut, without EOI, cut with EOI put back, a
+    /// bogus restart interval.
+    fn broken(good: &[u8]) -> Vec<(String, Vec<u8>)> {
+        let mut out = Vec::new();
+        for p in [30, 50, 70, 99] {
+            let cut = &good[..good.len() * p / 100];
+            assert!(cut.len() > scan_start(good), "{p} % cut inside the scan");
+            out.push((format!("cut to {p} %"), cut.to_vec()));
+            let mut with_eoi = cut.to_vec();
+            if with_eoi.last() == Some(&0xFF) {
+                with_eoi.pop();
+            }
+            with_eoi.extend_from_slice(&[0xFF, 0xD9]);
+            out.push((format!("cut to {p} % with EOI put back"), with_eoi));
+        }
+        out.push(("without EOI".into(), good[..good.len() - 2].to_vec()));
+        // DRI = 5 before the scan header, whose 12 bytes precede the entropy-coded data.
+        let sos = scan_start(good) - 14;
+        let mut dri = good[..sos].to_vec();
+        dri.extend_from_slice(&[0xFF, 0xDD, 0, 4, 0, 5]);
+        dri.extend_from_slice(&good[sos..]);
+        out.push(("with a bogus DRI".into(), dri));
+        out
+    }
+
+    #[test]
+    fn good_jpegs_decode_exactly_as_the_lenient_decoder_decodes_them() {
+        // The strict path changes nothing for a complete frame: the same bytes as `image` (and so
+        // the same model input as before), for flat, noisy, odd-sized and grey frames.
+        let grey = {
+            let mut out = Vec::new();
+            let enc = image::codecs::jpeg::JpegEncoder::new_with_quality(&mut out, 90);
+            image::ImageEncoder::write_image(
+                enc,
+                &noisy(64, 48)[..64 * 48],
+                64,
+                48,
+                image::ExtendedColorType::L8,
+            )
+            .unwrap();
+            (64, 48, out)
+        };
+        for (w, h, data) in [
+            (64, 48, jpeg(64, 48, &noisy(64, 48))),
+            (64, 48, jpeg(64, 48, &vec![77u8; 64 * 48 * 3])),
+            (13, 7, jpeg(13, 7, &noisy(13, 7))),
+            grey,
+        ] {
+            let strict = decode_jpeg(&data, w, h, "images[wrist]").unwrap();
+            let lenient = image::load_from_memory(&data).unwrap().to_rgb8().into_raw();
+            assert_eq!(strict, lenient, "{w}x{h}");
+        }
+    }
+
+    #[test]
+    fn an_incomplete_jpeg_is_refused_naming_the_camera() {
+        let cam = wide_cam();
+        let good = jpeg(64, 48, &noisy(64, 48));
+        assert!(send_jpeg(good.clone(), &cam).is_ok());
+        for (what, data) in broken(&good) {
+            let err = send_jpeg(data, &cam).unwrap_err();
+            let message = err.to_string();
+            assert_eq!(field_of(err), "images[wrist].data", "{what}");
+            assert!(
+                message.starts_with("images[wrist].data: is not a 64x48 JPEG: "),
+                "{what}: {message}"
+            );
+        }
+    }
+
+    #[test]
+    fn lenient_and_strict_decoders_alone_accept_what_is_now_refused() {
+        // Why the structural check exists: `image` (zune-jpeg, not strict) decodes every one of these
+        // frames and reports success; zune-jpeg in strict mode refuses a cut in the middle of the
+        // data ("Exhausted data") but still fills a cut with EOI put back, a cut of the last bytes,
+        // a missing EOI and a bogus restart interval.
+        let good = jpeg(64, 48, &noisy(64, 48));
+        for (what, data) in broken(&good) {
+            assert!(image::load_from_memory(&data).is_ok(), "lenient: {what}");
+            let options = DecoderOptions::default()
+                .set_strict_mode(true)
+                .jpeg_set_out_colorspace(ColorSpace::RGB);
+            let strict = JpegDecoder::new_with_options(ZCursor::new(&data[..]), options).decode();
+            let strict_refuses =
+                what.starts_with("cut") && !what.contains("EOI") && !what.contains("99");
+            assert_eq!(strict.is_err(), strict_refuses, "strict: {what}");
+        }
     }
 }
