@@ -16,7 +16,8 @@ use tokio_util::sync::CancellationToken;
 use tonic_health::ServingStatus;
 
 use crate::batcher::{Batcher, BatcherConfig, OutputShape};
-use crate::config::{ConnectionSettings, ServerConfig};
+use crate::body_budget::{self, BodyBudget, BodyBudgetLayer};
+use crate::config::{ConnectionSettings, ServerConfig, TlsFiles};
 use crate::connections::{self, ConnectionLimits, ConnectionTable};
 use crate::engine::{PolicyRunner, RunnerError};
 use crate::metrics::{self, Metrics};
@@ -90,8 +91,20 @@ pub struct Prepared {
     pub fd_limit: Option<u64>,
 }
 
+/// HTTP/2 flow-control window of each stream, in bytes (hyper's default, set here so that the
+/// memory bound in server/README.md does not move with a dependency): what a peer may send on a
+/// stream the server is not reading.
+pub const HTTP2_STREAM_WINDOW_BYTES: u32 = 1024 * 1024;
+/// HTTP/2 flow-control window of each connection, in bytes (hyper's default): what a peer may send
+/// on all of a connection's streams that the server is not reading.
+pub const HTTP2_CONNECTION_WINDOW_BYTES: u32 = 1024 * 1024;
+
 /// The configured connection caps lowered to fit `fd_limit` (logged once when lowered).
-fn connection_limits(c: &ConnectionSettings, fd_limit: Option<u64>) -> ConnectionLimits {
+fn connection_limits(
+    c: &ConnectionSettings,
+    fd_limit: Option<u64>,
+    max_message_bytes: usize,
+) -> ConnectionLimits {
     let max_connections = connections::cap_for_fd_limit(c.max_connections, fd_limit);
     if max_connections < c.max_connections {
         tracing::warn!(
@@ -106,6 +119,30 @@ fn connection_limits(c: &ConnectionSettings, fd_limit: Option<u64>) -> Connectio
         max_connections,
         max_per_ip: c.max_connections_per_ip.min(max_connections),
         idle_timeout: c.idle_timeout,
+        body_bytes_per_connection: body_budget::connection_share_bytes(max_message_bytes),
+    }
+}
+
+/// Whether anyone who reaches the gRPC port may call it: no bearer tokens, no mutual TLS, and a
+/// listen address other peers can reach (not loopback).
+pub fn is_open_to_the_network(listen: SocketAddr, tokens: bool, tls: Option<&TlsFiles>) -> bool {
+    let mutual_tls = tls.is_some_and(|t| t.client_ca.is_some());
+    !tokens && !mutual_tls && !listen.ip().is_loopback()
+}
+
+/// The `auth` part of the start-up lines: the token count, or a warning when the server is open
+/// to the network without authentication.
+pub fn auth_description(
+    listen: SocketAddr,
+    tokens: Option<&TokenStore>,
+    tls: Option<&TlsFiles>,
+) -> String {
+    match tokens {
+        Some(t) => format!("{} bearer tokens", t.len()),
+        None if is_open_to_the_network(listen, false, tls) => format!(
+            "NONE on {listen}: WARNING, any peer that reaches it may call (pass --auth-tokens FILE, or --tls-client-ca FILE)"
+        ),
+        None => "none".to_owned(),
     }
 }
 
@@ -115,7 +152,8 @@ pub fn prepare(config: ServerConfig) -> Result<Prepared, ServeError> {
     // The cheap checks first: a bad key or token file fails before the model loads.
     let tls = config.tls.as_ref().map(security::load_tls).transpose()?;
     let fd_limit = connections::fd_limit();
-    let connection_limits = connection_limits(&config.connections, fd_limit);
+    let connection_limits =
+        connection_limits(&config.connections, fd_limit, config.max_request_bytes);
     let tokens = config
         .auth_tokens
         .as_deref()
@@ -242,7 +280,7 @@ pub fn describe(p: &Prepared) -> Vec<String> {
             p.library.display()
         ),
         format!(
-            "abp-server: transport {}, auth {}, per-client limits: streams {}, requests/s {}, max message {} bytes",
+            "abp-server: transport {}, auth {}, per-client limits: streams {} (by address: {}), requests/s {}, max message {} bytes, unfinished request bytes {} ({} per connection), streams per connection {}",
             match &c.tls {
                 None => "PLAINTEXT".to_owned(),
                 Some(t) => match &t.client_ca {
@@ -250,15 +288,17 @@ pub fn describe(p: &Prepared) -> Vec<String> {
                     None => "TLS".to_owned(),
                 },
             },
-            p.tokens.as_ref().map_or_else(
-                || "none".to_owned(),
-                |t| format!("{} bearer tokens", t.len())
-            ),
+            auth_description(c.listen, p.tokens.as_ref(), c.tls.as_ref()),
             c.max_streams_per_client
+                .map_or_else(|| "unlimited".to_owned(), |n| n.to_string()),
+            c.max_streams_per_address
                 .map_or_else(|| "unlimited".to_owned(), |n| n.to_string()),
             c.max_requests_per_second_per_client
                 .map_or_else(|| "unlimited".to_owned(), |r| r.to_string()),
             c.max_request_bytes,
+            c.max_body_bytes_in_flight,
+            p.connection_limits.body_bytes_per_connection,
+            c.max_concurrent_streams_per_connection,
         ),
         describe_connections(p),
         format!(
@@ -388,7 +428,17 @@ pub async fn serve_on(
     let conn = &config.connections;
     let mut builder = tonic::transport::Server::builder()
         .http2_keepalive_interval(Some(conn.http2_keepalive_interval))
-        .http2_keepalive_timeout(Some(conn.http2_keepalive_timeout));
+        .http2_keepalive_timeout(Some(conn.http2_keepalive_timeout))
+        .max_concurrent_streams(config.max_concurrent_streams_per_connection)
+        .initial_stream_window_size(HTTP2_STREAM_WINDOW_BYTES)
+        .initial_connection_window_size(HTTP2_CONNECTION_WINDOW_BYTES);
+    if is_open_to_the_network(config.listen, tokens.is_some(), config.tls.as_ref()) {
+        tracing::warn!(
+            listen = %config.listen,
+            "serving without authentication on a non-loopback address: any peer that reaches it may call \
+             (pass --auth-tokens FILE, or --tls-client-ca FILE for mutual TLS)"
+        );
+    }
     match tls {
         // Each handshake runs in its own task under this timeout, so stalled ones never hold up
         // the accept loop; the connection table bounds how many there are.
@@ -399,14 +449,22 @@ pub async fn serve_on(
     }
     let limits = Arc::new(ClientLimits::new(
         config.max_streams_per_client,
+        config.max_streams_per_address,
         config.max_requests_per_second_per_client,
     ));
     // One audit log (and its rate limit) for refused calls and refused connections.
     let audit = Arc::new(Audit::new(metrics.clone()));
+    let budget = Arc::new(BodyBudget::new(
+        config.max_body_bytes_in_flight,
+        body_budget::BUDGET_WAIT,
+        audit.clone(),
+    ));
     let table = Arc::new(ConnectionTable::new(connection_limits, metrics));
     let reaper = tokio::spawn(connections::reap_idle(table.clone(), stop.clone()));
     let grpc = builder
         .layer(security::layers(tokens, limits, audit.clone()))
+        // Innermost: calls refused for auth or limits never have their bodies charged.
+        .layer(BodyBudgetLayer::new(budget))
         .add_service(health_service)
         .add_service(reflection)
         .add_service(policy)

@@ -21,15 +21,33 @@ mod tests;
 pub use settings::{
     Cli, DEFAULT_DRAIN_TIMEOUT_S, DEFAULT_HTTP2_KEEPALIVE_INTERVAL_S,
     DEFAULT_HTTP2_KEEPALIVE_TIMEOUT_S, DEFAULT_IDLE_TIMEOUT_S, DEFAULT_LISTEN, DEFAULT_MAX_BATCH,
+    DEFAULT_MAX_BODY_BYTES_IN_FLIGHT, DEFAULT_MAX_CONCURRENT_STREAMS_PER_CONNECTION,
     DEFAULT_MAX_CONNECTIONS, DEFAULT_MAX_CONNECTIONS_PER_IP, DEFAULT_MAX_REQUEST_BYTES,
-    DEFAULT_MAX_WAIT_MS, DEFAULT_METRICS, DEFAULT_TLS_HANDSHAKE_TIMEOUT_S, DEFAULT_WORKERS,
-    ENV_PREFIX, QUEUE_BATCHES_PER_WORKER, Settings,
+    DEFAULT_MAX_STREAMS_PER_CLIENT, DEFAULT_MAX_WAIT_MS, DEFAULT_METRICS,
+    DEFAULT_TLS_HANDSHAKE_TIMEOUT_S, DEFAULT_WORKERS, ENV_PREFIX, QUEUE_BATCHES_PER_WORKER,
+    Settings,
 };
 
 /// Longest accepted `max_wait_ms`: a batch window longer than this would starve a 30 Hz robot.
 pub const MAX_WAIT_LIMIT_MS: f64 = 1000.0;
-/// Longest accepted connection timeout or interval, in seconds (one day).
+/// Longest accepted connection timeout or interval, and `drain_timeout_s`, in seconds (one day).
 pub const MAX_CONNECTION_TIMEOUT_S: f64 = 86_400.0;
+/// Threads per core that `workers` and `decode_threads` may reach (`intra_threads`: one per
+/// core): each worker builds its own sessions before the server listens, so 100000 workers took
+/// 1.98 GB and minutes before a single request; a few per core is already past any speed-up.
+pub const THREADS_PER_CORE_LIMIT: usize = 4;
+/// Largest accepted `max_batch` (each worker preallocates its batch buffers for it).
+pub const MAX_BATCH_LIMIT: usize = 1024;
+/// Largest accepted `queue_capacity` in requests (the queue's slots are allocated at start-up).
+pub const MAX_QUEUE_CAPACITY: usize = 65_536;
+/// Largest accepted `max_message_bytes` (1 GiB).
+pub const MAX_MESSAGE_BYTES_LIMIT: usize = 1 << 30;
+/// Largest accepted `max_body_bytes_in_flight` (64 GiB).
+pub const MAX_BODY_BYTES_IN_FLIGHT_LIMIT: usize = 64 << 30;
+/// Largest accepted `max_concurrent_streams_per_connection`.
+pub const MAX_CONCURRENT_STREAMS_LIMIT: u32 = 10_000;
+/// Largest accepted `range_margin`, in range widths (beyond it the range checks mean nothing).
+pub const MAX_RANGE_MARGIN: f64 = 1000.0;
 
 /// Why the configuration is unusable.
 #[derive(Debug, thiserror::Error)]
@@ -83,8 +101,15 @@ pub struct ServerConfig {
     pub tls: Option<TlsFiles>,
     /// Bearer token file; `None`: no token needed.
     pub auth_tokens: Option<PathBuf>,
-    /// Per-client call (stream) limit; `None`: unlimited.
+    /// Call (stream) limit per client named by a token or certificate; `None`: unlimited.
     pub max_streams_per_client: Option<usize>,
+    /// Call (stream) limit per client named by its address (no token, no client certificate);
+    /// `None`: unlimited (the default: such a client may be a fleet behind one NAT).
+    pub max_streams_per_address: Option<usize>,
+    /// Most HTTP/2 streams open at once on one connection.
+    pub max_concurrent_streams_per_connection: u32,
+    /// Bytes of unfinished request messages held across all connections.
+    pub max_body_bytes_in_flight: usize,
     /// Per-client sustained request rate; `None`: unlimited.
     pub max_requests_per_second_per_client: Option<f64>,
     /// Connection caps and timeouts of the gRPC port.
@@ -198,14 +223,46 @@ impl ServerConfig {
                 "--max-batch must be at least 1".into(),
             ));
         }
+        if s.max_batch > MAX_BATCH_LIMIT {
+            return Err(ConfigError::Invalid(format!(
+                "--max-batch {} must be at most {MAX_BATCH_LIMIT}",
+                s.max_batch
+            )));
+        }
         if !(0.0..=MAX_WAIT_LIMIT_MS).contains(&s.max_wait_ms) {
             return Err(ConfigError::Invalid(format!(
                 "--max-wait-ms {} must be in 0..={MAX_WAIT_LIMIT_MS}",
                 s.max_wait_ms
             )));
         }
-        if s.workers == 0 {
-            return Err(ConfigError::Invalid("workers must be at least 1".into()));
+        let cores = std::thread::available_parallelism().map_or(1, usize::from);
+        let per_core_limit = cores.saturating_mul(THREADS_PER_CORE_LIMIT);
+        if s.workers == 0 || s.workers > per_core_limit {
+            return Err(ConfigError::Invalid(format!(
+                "workers {} must be in 1..={per_core_limit} ({THREADS_PER_CORE_LIMIT} per core, {cores} cores)",
+                s.workers
+            )));
+        }
+        if let Some(n) = s.intra_threads
+            && (n == 0 || n > cores)
+        {
+            return Err(ConfigError::Invalid(format!(
+                "intra_threads {n} must be in 1..={cores} (the cores)"
+            )));
+        }
+        if let Some(n) = s.decode_threads
+            && n > per_core_limit
+        {
+            return Err(ConfigError::Invalid(format!(
+                "decode_threads {n} must be at most {per_core_limit} ({THREADS_PER_CORE_LIMIT} per core, {cores} cores)"
+            )));
+        }
+        if let Some(n) = s.queue_capacity
+            && n > MAX_QUEUE_CAPACITY
+        {
+            return Err(ConfigError::Invalid(format!(
+                "queue_capacity {n} must be at most {MAX_QUEUE_CAPACITY}"
+            )));
         }
         if s.max_streams_per_client == Some(0) {
             return Err(ConfigError::Invalid(
@@ -220,25 +277,39 @@ impl ServerConfig {
             )));
         }
         let range_margin = s.range_margin;
-        if !(range_margin.is_finite() && range_margin >= 0.0) {
+        if !(0.0..=MAX_RANGE_MARGIN).contains(&range_margin) {
             return Err(ConfigError::Invalid(format!(
-                "--range-margin {range_margin} must be a finite number >= 0 (0 disables the range checks)"
+                "--range-margin {range_margin} must be in 0..={MAX_RANGE_MARGIN} range widths (0 disables the range checks)"
             )));
         }
-        if s.max_message_bytes == 0 {
-            return Err(ConfigError::Invalid(
-                "--max-message-bytes must be at least 1".into(),
-            ));
+        if s.max_message_bytes == 0 || s.max_message_bytes > MAX_MESSAGE_BYTES_LIMIT {
+            return Err(ConfigError::Invalid(format!(
+                "--max-message-bytes {} must be in 1..={MAX_MESSAGE_BYTES_LIMIT}",
+                s.max_message_bytes
+            )));
+        }
+        let share = crate::body_budget::connection_share_bytes(s.max_message_bytes);
+        if !(share..=MAX_BODY_BYTES_IN_FLIGHT_LIMIT).contains(&s.max_body_bytes_in_flight) {
+            return Err(ConfigError::Invalid(format!(
+                "--max-body-bytes-in-flight {} must be in {share}..={MAX_BODY_BYTES_IN_FLIGHT_LIMIT} \
+                 (at least one connection's share: twice --max-message-bytes plus framing)",
+                s.max_body_bytes_in_flight
+            )));
+        }
+        if !(1..=MAX_CONCURRENT_STREAMS_LIMIT).contains(&s.max_concurrent_streams_per_connection) {
+            return Err(ConfigError::Invalid(format!(
+                "--max-concurrent-streams-per-connection {} must be in 1..={MAX_CONCURRENT_STREAMS_LIMIT}",
+                s.max_concurrent_streams_per_connection
+            )));
         }
         let tls = tls(&s)?;
         let connections = connections(&s)?;
         let drain_s = s.drain_timeout_s;
-        if !(drain_s.is_finite() && drain_s >= 0.0) {
+        if !(0.0..=MAX_CONNECTION_TIMEOUT_S).contains(&drain_s) {
             return Err(ConfigError::Invalid(format!(
-                "drain_timeout_s {drain_s} must be >= 0"
+                "drain_timeout_s {drain_s} must be a number of seconds in 0..={MAX_CONNECTION_TIMEOUT_S}"
             )));
         }
-        let cores = std::thread::available_parallelism().map_or(1, usize::from);
         Ok(ServerConfig {
             model,
             listen: s.listen,
@@ -262,7 +333,13 @@ impl ServerConfig {
             drain_timeout: Duration::from_secs_f64(drain_s),
             tls,
             auth_tokens: s.auth_tokens,
-            max_streams_per_client: s.max_streams_per_client,
+            max_streams_per_client: Some(
+                s.max_streams_per_client
+                    .unwrap_or(DEFAULT_MAX_STREAMS_PER_CLIENT),
+            ),
+            max_streams_per_address: s.max_streams_per_client,
+            max_concurrent_streams_per_connection: s.max_concurrent_streams_per_connection,
+            max_body_bytes_in_flight: s.max_body_bytes_in_flight,
             max_requests_per_second_per_client: s.max_requests_per_second_per_client,
             range_margin,
             connections,

@@ -35,6 +35,7 @@ use futures::Stream;
 use nix::errno::Errno;
 use tokio::io::{AsyncRead, AsyncWrite, ReadBuf};
 use tokio::net::{TcpListener, TcpStream};
+use tokio::sync::Semaphore;
 use tokio_util::sync::{CancellationToken, WaitForCancellationFutureOwned};
 use tonic::transport::server::{Connected, TcpConnectInfo};
 
@@ -79,6 +80,9 @@ pub struct ConnectionLimits {
     pub max_per_ip: usize,
     /// Connections with no open stream for this long are closed.
     pub idle_timeout: Duration,
+    /// Bytes of unfinished request messages one connection may hold (its share of the budget of
+    /// `crate::body_budget`).
+    pub body_bytes_per_connection: usize,
 }
 
 /// The global cap for `configured` under a soft `RLIMIT_NOFILE` of `fd_limit` (`None`: unlimited):
@@ -116,6 +120,8 @@ pub struct ConnEntry {
     /// Milliseconds after `epoch` at which the connection last had no open stream.
     idle_since_ms: AtomicU64,
     close: CancellationToken,
+    /// One permit per byte of unfinished request messages this connection may hold.
+    body_share: Arc<Semaphore>,
 }
 
 fn millis_since(epoch: Instant, now: Instant) -> u64 {
@@ -131,6 +137,11 @@ impl ConnEntry {
     /// HTTP/2 streams (calls) open on this connection now.
     pub fn open_streams(&self) -> usize {
         self.open_streams.load(Ordering::Acquire)
+    }
+
+    /// This connection's share of the budget of unfinished request bytes (`crate::body_budget`).
+    pub fn body_share(&self) -> Arc<Semaphore> {
+        self.body_share.clone()
     }
 
     /// Whether the connection left the table: evicted, reaped, or ended by itself.
@@ -380,6 +391,11 @@ impl ConnectionTable {
             open_streams: AtomicUsize::new(0),
             idle_since_ms: AtomicU64::new(millis_since(self.epoch, now)),
             close: CancellationToken::new(),
+            body_share: Arc::new(Semaphore::new(
+                self.limits
+                    .body_bytes_per_connection
+                    .min(Semaphore::MAX_PERMITS),
+            )),
         });
         live.insert(entry.clone());
         self.publish(&live);
@@ -671,6 +687,7 @@ mod tests {
                 max_connections,
                 max_per_ip,
                 idle_timeout: Duration::from_secs(10),
+                body_bytes_per_connection: 1 << 20,
             },
             Arc::new(Metrics::new()),
         )

@@ -7,6 +7,7 @@
 //! - [`app`]: wiring and the one shutdown path (`prepare`, then `serve`).
 //! - [`connections`]: the gRPC port's accept loop: connection caps, eviction, idle timeout.
 //! - [`security`]: TLS material, bearer tokens, per-client limits and audit lines (a tower layer).
+//! - [`body_budget`]: one budget for the bytes of unfinished request messages (a tower layer).
 //! - [`service`]: the tonic `PolicyService` adapter (unary and streaming, in-band errors on streams).
 //! - [`validate`]: checks an observation against the served spec; decodes JPEG and RGB8 images.
 //! - [`ranges`]: plausible input and output ranges from the package's statistics (batch isolation).
@@ -19,6 +20,7 @@
 
 pub mod app;
 pub mod batcher;
+pub mod body_budget;
 pub mod config;
 pub mod connections;
 pub mod engine;

@@ -69,9 +69,12 @@ pub const REASON_CONNECTION_LIMIT: &str = "connection_limit";
 pub const REASON_PER_IP_CONNECTION_LIMIT: &str = "per_ip_connection_limit";
 /// Rejection reason: accept failed because the process ran out of file descriptors.
 pub const REASON_FD_EXHAUSTED: &str = "fd_exhausted";
+/// Rejection reason: a request message waited too long for room in the budget of unfinished
+/// request bytes (`--max-body-bytes-in-flight`, or its connection's share; `crate::body_budget`).
+pub const REASON_BODY_BUDGET: &str = "body_budget";
 /// Every rejection reason, so that `abp_rejected_total` starts at 0 for each (an alert on a rate
 /// needs the series to exist before the first rejection).
-pub const REJECT_REASONS: [&str; 9] = [
+pub const REJECT_REASONS: [&str; 10] = [
     REASON_MISSING_TOKEN,
     REASON_BAD_TOKEN,
     REASON_STREAM_LIMIT,
@@ -81,6 +84,7 @@ pub const REJECT_REASONS: [&str; 9] = [
     REASON_CONNECTION_LIMIT,
     REASON_PER_IP_CONNECTION_LIMIT,
     REASON_FD_EXHAUSTED,
+    REASON_BODY_BUDGET,
 ];
 /// Start of the message of prost's decode errors (tonic maps them to INTERNAL).
 const PROTOBUF_DECODE_PREFIX: &str = "failed to decode Protobuf message";
@@ -278,6 +282,7 @@ struct ClientRecord {
 #[derive(Debug)]
 pub struct ClientLimits {
     max_streams: Option<usize>,
+    max_streams_by_address: Option<usize>,
     rate_per_s: Option<f64>,
     clients: Mutex<HashMap<Arc<str>, ClientRecord>>,
 }
@@ -302,11 +307,17 @@ impl LimitRefusal {
 }
 
 impl ClientLimits {
-    /// Limits of `max_streams` open calls and `rate_per_s` requests a second per client (`None`:
-    /// unlimited).
-    pub fn new(max_streams: Option<usize>, rate_per_s: Option<f64>) -> Self {
+    /// Limits of `max_streams` open calls per client named by a token or certificate,
+    /// `max_streams_by_address` per client named by its address (`ip:`, or `unknown`), and
+    /// `rate_per_s` requests a second per client (`None`: unlimited).
+    pub fn new(
+        max_streams: Option<usize>,
+        max_streams_by_address: Option<usize>,
+        rate_per_s: Option<f64>,
+    ) -> Self {
         ClientLimits {
             max_streams,
+            max_streams_by_address,
             rate_per_s,
             clients: Mutex::new(HashMap::new()),
         }
@@ -345,7 +356,11 @@ impl ClientLimits {
     /// request from its bucket.
     pub fn open_call(self: &Arc<Self>, client: &Arc<str>) -> Result<CallSlot, LimitRefusal> {
         let now = Instant::now();
-        let max = self.max_streams;
+        let max = if is_address_name(client) {
+            self.max_streams_by_address
+        } else {
+            self.max_streams
+        };
         self.with_record(client, |r| {
             if max.is_some_and(|m| r.open_calls >= m) {
                 return Err(LimitRefusal::Streams);
@@ -372,6 +387,11 @@ impl ClientLimits {
             .get(client)
             .map_or(0, |r| r.open_calls)
     }
+}
+
+/// Whether a client name is only an address (no token, no certificate named it).
+fn is_address_name(client: &str) -> bool {
+    client.starts_with("ip:") || client == "unknown"
 }
 
 /// One open call of a client; dropping it frees the slot.
@@ -774,7 +794,7 @@ pub fn decode_refusal(status: &tonic::Status) -> Option<&'static str> {
 
 /// The connection a request came on (set by `crate::connections::TrackedStream`, inside
 /// `TlsConnectInfo` on a TLS server).
-fn conn_info<B>(req: &http::Request<B>) -> Option<&ConnInfo> {
+pub(crate) fn conn_info<B>(req: &http::Request<B>) -> Option<&ConnInfo> {
     let ext = req.extensions();
     ext.get::<ConnInfo>().or_else(|| {
         ext.get::<TlsConnectInfo<ConnInfo>>()
@@ -884,7 +904,7 @@ mod tests {
 
     #[test]
     fn stream_slots_are_per_client_and_freed_on_drop() {
-        let limits = Arc::new(ClientLimits::new(Some(2), None));
+        let limits = Arc::new(ClientLimits::new(Some(2), Some(2), None));
         let (a, b): (Arc<str>, Arc<str>) = ("token:a".into(), "token:b".into());
         let s1 = limits.open_call(&a).unwrap();
         let _s2 = limits.open_call(&a).unwrap();
@@ -955,7 +975,7 @@ mod tests {
 
     #[test]
     fn calls_and_messages_share_the_rate() {
-        let limits = Arc::new(ClientLimits::new(None, Some(0.01)));
+        let limits = Arc::new(ClientLimits::new(None, None, Some(0.01)));
         let a: Arc<str> = "ip:127.0.0.1".into();
         assert!(limits.try_request(&a).is_ok());
         assert_eq!(limits.try_request(&a).unwrap_err(), LimitRefusal::Rate);

@@ -53,6 +53,19 @@ pub const DEFAULT_MAX_CONNECTIONS_PER_IP: usize = 1024;
 pub const DEFAULT_IDLE_TIMEOUT_S: f64 = 60.0;
 /// Default time a TLS handshake may take, in seconds.
 pub const DEFAULT_TLS_HANDSHAKE_TIMEOUT_S: f64 = 10.0;
+/// Default most HTTP/2 streams (calls) open at once on one connection, sent to the peer as
+/// `SETTINGS_MAX_CONCURRENT_STREAMS`: a robot holds one `StreamPredict` and a few unary calls; the
+/// harness's busiest single connection (20 unary calls and a stream while draining) fits too.
+pub const DEFAULT_MAX_CONCURRENT_STREAMS_PER_CONNECTION: u32 = 32;
+/// Default most calls open at once per client named by a bearer token or a TLS certificate (one
+/// robot: its `StreamPredict`, a `GetPolicySpec`, a few probes). Clients named only by their
+/// address (no token, no client certificate) may be a whole fleet behind one NAT: they have no
+/// default limit, and their memory is bounded by the body budget and the per-connection limits.
+pub const DEFAULT_MAX_STREAMS_PER_CLIENT: usize = 8;
+/// Default budget of bytes of unfinished request messages held across all connections (one
+/// connection holds at most twice `max_message_bytes` of it): bounds what peers that never finish
+/// their messages make the server hold (`crate::body_budget`).
+pub const DEFAULT_MAX_BODY_BYTES_IN_FLIGHT: usize = 256 * 1024 * 1024;
 /// Default time between HTTP/2 keep-alive pings on a quiet connection, in seconds.
 pub const DEFAULT_HTTP2_KEEPALIVE_INTERVAL_S: f64 = 30.0;
 /// Default time to wait for a keep-alive ping's acknowledgement before closing, in seconds.
@@ -116,9 +129,14 @@ pub struct Settings {
     /// Bearer token file; unset: no token needed.
     #[serde(skip_serializing_if = "Option::is_none")]
     pub auth_tokens: Option<PathBuf>,
-    /// Open calls per client; unset: unlimited.
+    /// Open calls per client; unset: `DEFAULT_MAX_STREAMS_PER_CLIENT` for clients named by a token
+    /// or certificate, unlimited for clients named by address.
     #[serde(skip_serializing_if = "Option::is_none")]
     pub max_streams_per_client: Option<usize>,
+    /// Most HTTP/2 streams open at once on one connection (`SETTINGS_MAX_CONCURRENT_STREAMS`).
+    pub max_concurrent_streams_per_connection: u32,
+    /// Bytes of unfinished request messages the server holds across all connections.
+    pub max_body_bytes_in_flight: usize,
     /// Sustained requests per second per client; unset: unlimited.
     #[serde(skip_serializing_if = "Option::is_none")]
     pub max_requests_per_second_per_client: Option<f64>,
@@ -168,6 +186,8 @@ impl Default for Settings {
             tls_client_ca: None,
             auth_tokens: None,
             max_streams_per_client: None,
+            max_concurrent_streams_per_connection: DEFAULT_MAX_CONCURRENT_STREAMS_PER_CONNECTION,
+            max_body_bytes_in_flight: DEFAULT_MAX_BODY_BYTES_IN_FLIGHT,
             max_requests_per_second_per_client: None,
             plaintext: false,
             max_connections: DEFAULT_MAX_CONNECTIONS,
@@ -278,9 +298,19 @@ pub struct Cli {
     #[serde(skip_serializing_if = "Option::is_none")]
     pub auth_tokens: Option<PathBuf>,
     /// Most gRPC calls (streams) one client may have open at once; beyond it RESOURCE_EXHAUSTED.
+    /// Unset: 8 for a client named by a token or certificate, no limit for one named by address.
     #[arg(long, value_name = "N")]
     #[serde(skip_serializing_if = "Option::is_none")]
     pub max_streams_per_client: Option<usize>,
+    /// Most HTTP/2 streams open at once on one connection (SETTINGS_MAX_CONCURRENT_STREAMS).
+    #[arg(long, value_name = "N")]
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub max_concurrent_streams_per_connection: Option<u32>,
+    /// Bytes of unfinished request messages held across all connections (one connection: at most
+    /// twice --max-message-bytes); a message that would go over waits 2 s, then RESOURCE_EXHAUSTED.
+    #[arg(long, value_name = "B")]
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub max_body_bytes_in_flight: Option<usize>,
     /// Sustained requests per second one client may send (token bucket, one second of burst).
     #[arg(long, value_name = "R")]
     #[serde(skip_serializing_if = "Option::is_none")]
