@@ -402,3 +402,90 @@ async fn specs_beyond_the_client_bounds_are_refused_with_one_line() {
     fast.control_rate_hz = 1e300;
     assert_spec_refused(fast, "control_rate_hz = 1000000000000000").await;
 }
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn ccr_defaults_that_would_make_every_refit_fall_back_are_refused_at_connect() {
+    // Each used to run with every refit falling back to the raw chunk, exiting 0.
+    let cases = [
+        (
+            4,
+            f64::NAN,
+            "ccr.last_point_weight = NaN must be a finite number in [0, 1e6]",
+        ),
+        (4, -1e308, "ccr.last_point_weight = -1000000000"),
+        (
+            4_000_000_000,
+            0.05,
+            "ccr.n_free = 4000000000 must be in 1..=8",
+        ),
+    ];
+    for (n_free, last_point_weight, want) in cases {
+        let mut wire = spec(vec![-2.0; D], vec![2.0; D]);
+        wire.ccr = Some(v1::CcrDefaults {
+            n_free,
+            last_point_weight,
+        });
+        assert_spec_refused(wire, want).await;
+    }
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_merge_n_free_beyond_the_model_is_refused_at_connect() {
+    let fake = FakePolicyServer::start(behaviour(
+        spec(vec![-2.0; D], vec![2.0; D]),
+        Arc::new(|_, _| None),
+    ))
+    .await
+    .unwrap();
+    let out = Command::new(client_binary())
+        .args(["run", "--server", &fake.url(), "--robot", "sim"])
+        .args(["--duration", "2", "--goal", &goal_arg(&GOAL_A)])
+        .args(["--realtime-priority", "0", "--merge-set", "n_free=9"])
+        .output()
+        .unwrap();
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert!(!out.status.success(), "stderr:\n{stderr}");
+    let lines: Vec<&str> = stderr
+        .lines()
+        .filter(|l| l.starts_with("abp-client:"))
+        .collect();
+    assert_eq!(lines.len(), 1, "stderr:\n{stderr}");
+    assert!(
+        lines[0].contains("merge mode ccr: n_free = 9 exceeds the model's 8 control points"),
+        "{}",
+        lines[0]
+    );
+    // Refused after the spec, before any request.
+    assert_eq!(fake.stats().requests.load(Ordering::Relaxed), 0);
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn huge_control_points_never_pass_whatever_margin_the_config_asks_for() {
+    // 1e6 on a ±2 range. A margin of 1e308 used to widen the guard to infinity and let every
+    // joint be driven into its limit; now the setting itself is refused before connecting.
+    let answer: AnswerFn = Arc::new(|_, _| Some(vec![1e6; N * D]));
+    let fake = FakePolicyServer::start(behaviour(spec(vec![-2.0; D], vec![2.0; D]), answer))
+        .await
+        .unwrap();
+    let out = Command::new(client_binary())
+        .args(["run", "--server", &fake.url(), "--robot", "sim"])
+        .args(["--duration", "2", "--goal", &goal_arg(&GOAL_A)])
+        .args(["--realtime-priority", "0", "--action-range-margin", "1e308"])
+        .output()
+        .unwrap();
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert!(!out.status.success(), "stderr:\n{stderr}");
+    assert!(
+        stderr.contains("action_range_margin = 1000000000") && stderr.contains("must be in [0, 1]"),
+        "{stderr}"
+    );
+    assert_eq!(fake.stats().spec_calls.load(Ordering::Relaxed), 0);
+    // At the widest margin allowed the guard still refuses them: the arm never moves.
+    let run = run_client(&fake.url(), 2.0, &["--action-range-margin", "1"]).await;
+    assert!(!run.status.success());
+    let r = &run.report;
+    assert!(r.refused_out_of_range >= 1, "{r:?}");
+    assert_eq!(r.chunk_switches, 0);
+    assert!(run.rows.iter().all(|row| row.cmd == run.rows[0].cmd));
+    assert_within_limits(&run);
+}
