@@ -9,6 +9,10 @@
 //! - `latency BASE_MS JITTER_MS`: each direction's delay from now on (`BASE ± JITTER`, uniform);
 //! - `stats`: the counters as one JSON object;
 //! - `quit`, or the end of stdin (the parent went away): the proxy exits.
+//!
+//! A line longer than [`MAX_LINE_BYTES`] is answered `error: line too long` (the rest of it is read
+//! and dropped, never held) and one that is not UTF-8 `error: not UTF-8`; the proxy goes on with
+//! the next line.
 
 use std::io::{BufRead, Write};
 use std::net::SocketAddr;
@@ -23,6 +27,67 @@ use tokio::sync::mpsc;
 const COMMAND_QUEUE: usize = 16;
 /// Longest command line read, bytes (a longer one is refused).
 const MAX_LINE_BYTES: usize = 256;
+
+/// One line of stdin, as the stdin thread hands it to the proxy.
+#[derive(Debug, PartialEq, Eq)]
+enum Line {
+    /// A command (without its line end).
+    Text(String),
+    /// Longer than [`MAX_LINE_BYTES`]: dropped as it was read.
+    TooLong,
+    /// Not UTF-8.
+    NotUtf8,
+}
+
+/// The next line of `input` (`None` at its end), holding at most `max_bytes` of it: the rest of a
+/// longer line is consumed and dropped, so an unterminated line of any length takes bounded memory.
+/// A trailing `\r` is removed, as `BufRead::lines` does.
+fn next_line(input: &mut impl BufRead, max_bytes: usize) -> std::io::Result<Option<Line>> {
+    let mut line = Vec::new();
+    let mut too_long = false;
+    let mut any = false;
+    loop {
+        let buf = match input.fill_buf() {
+            Ok(buf) => buf,
+            Err(e) if e.kind() == std::io::ErrorKind::Interrupted => continue,
+            Err(e) => return Err(e),
+        };
+        if buf.is_empty() {
+            if !any {
+                return Ok(None);
+            }
+            break;
+        }
+        any = true;
+        let (chunk, used, end) = match buf.iter().position(|&b| b == b'\n') {
+            Some(i) => (&buf[..i], i + 1, true),
+            None => (buf, buf.len(), false),
+        };
+        if !too_long {
+            if line.len() + chunk.len() > max_bytes + 1 {
+                // One byte over (a `\r` before the line end) is still decided below.
+                too_long = true;
+                line = Vec::new();
+            } else {
+                line.extend_from_slice(chunk);
+            }
+        }
+        input.consume(used);
+        if end {
+            break;
+        }
+    }
+    if line.last() == Some(&b'\r') {
+        line.pop();
+    }
+    if too_long || line.len() > max_bytes {
+        return Ok(Some(Line::TooLong));
+    }
+    Ok(Some(match String::from_utf8(line) {
+        Ok(text) => Line::Text(text),
+        Err(_) => Line::NotUtf8,
+    }))
+}
 
 /// A TCP proxy with latency, jitter and outages, controlled over stdin.
 #[derive(Debug, Parser)]
@@ -78,13 +143,13 @@ async fn serve(args: Args) -> anyhow::Result<()> {
         .await
         .with_context(|| format!("listening on {}", args.listen))?;
     say(&format!("listening on {}", proxy.addr()));
-    let (tx, mut rx) = mpsc::channel::<String>(COMMAND_QUEUE);
-    // Blocking stdin on its own thread; the end of stdin ends the proxy.
+    let (tx, mut rx) = mpsc::channel::<Line>(COMMAND_QUEUE);
+    // Blocking stdin on its own thread; the end of stdin (or a read error) ends the proxy.
     std::thread::Builder::new()
         .name("abp-proxy-stdin".to_owned())
         .spawn(move || {
-            for line in std::io::stdin().lock().lines() {
-                let Ok(line) = line else { break };
+            let mut stdin = std::io::stdin().lock();
+            while let Ok(Some(line)) = next_line(&mut stdin, MAX_LINE_BYTES) {
                 if tx.blocking_send(line).is_err() {
                     break;
                 }
@@ -92,10 +157,19 @@ async fn serve(args: Args) -> anyhow::Result<()> {
         })
         .context("starting the stdin thread")?;
     while let Some(line) = rx.recv().await {
-        if line.len() > MAX_LINE_BYTES {
-            say("error: command too long");
-            continue;
-        }
+        let line = match line {
+            Line::Text(text) => text,
+            Line::TooLong => {
+                say(&format!(
+                    "error: line too long (more than {MAX_LINE_BYTES} bytes)"
+                ));
+                continue;
+            }
+            Line::NotUtf8 => {
+                say("error: not UTF-8");
+                continue;
+            }
+        };
         let words: Vec<&str> = line.split_whitespace().collect();
         match words.as_slice() {
             [] => {}
@@ -139,4 +213,45 @@ async fn serve(args: Args) -> anyhow::Result<()> {
         }
     }
     Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn lines(input: &[u8], max_bytes: usize, capacity: usize) -> Vec<Line> {
+        let mut reader = std::io::BufReader::with_capacity(capacity, input);
+        let mut out = Vec::new();
+        while let Some(line) = next_line(&mut reader, max_bytes).unwrap() {
+            out.push(line);
+        }
+        out
+    }
+
+    #[test]
+    fn lines_over_the_bound_and_invalid_utf8_are_reported_and_the_next_line_read() {
+        let text = |s: &str| Line::Text(s.to_owned());
+        let mut input = b"stats\r\n".to_vec();
+        input.extend(vec![b'x'; 10_000]);
+        input.extend(b"\n\xff\xfe\nquit\n\n12345678\n123456789\nlast");
+        // Whatever the buffer size, the same lines come out.
+        for capacity in [1, 3, 8, 64, 8192] {
+            assert_eq!(
+                lines(&input, 8, capacity),
+                [
+                    text("stats"),
+                    Line::TooLong,
+                    Line::NotUtf8,
+                    text("quit"),
+                    text(""),
+                    text("12345678"),
+                    Line::TooLong,
+                    text("last"),
+                ],
+                "buffer of {capacity} bytes"
+            );
+        }
+        assert_eq!(lines(b"", 8, 8), []);
+        assert_eq!(lines(b"12345678\r\n", 8, 2), [text("12345678")]);
+    }
 }
