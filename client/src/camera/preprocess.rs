@@ -2,7 +2,8 @@
 //! resize to its `CameraSpec` size, encode. Done at the edge so the network carries only what the model
 //! needs. Buffers are kept between frames: steady-state preprocessing of RGB and YUYV frames (the
 //! latter converted into a scratch buffer first) allocates nothing beyond the JPEG encoder's own tables
-//! (an MJPEG frame of another size is decoded, which allocates).
+//! (an MJPEG frame of another size is decoded, which allocates). Every MJPEG frame is first verified
+//! complete (`abp_proto::jpeg`), so a cut or corrupt one is dropped as corrupt, never sent.
 
 use std::time::Instant;
 
@@ -88,11 +89,18 @@ impl Preprocessor {
     /// Writes `raw`, cropped, resized and encoded, into `out` (reusing its buffer).
     ///
     /// # Errors
-    /// [`CameraError::Corrupt`] for a JPEG that does not decode, pixels that do not fill the frame or a
-    /// YUYV frame of odd width;
+    /// [`CameraError::Corrupt`] for a JPEG that is not complete ([`abp_proto::jpeg::verify_size`]: cut
+    /// short, without EOI, restart markers broken; checked before it passes through or is decoded) or
+    /// does not decode, pixels that do not fill the frame or a YUYV frame of odd width;
     /// [`CameraError::Preprocess`] if resizing or encoding fails.
     pub fn apply(&mut self, raw: &RawFrame, out: &mut EncodedFrame) -> Result<(), CameraError> {
         let start = Instant::now();
+        if raw.format == PixelFormat::Jpeg {
+            // A frame that does not decode completely is corrupt: a decoder would fill what is missing
+            // with grey, and a passed-through frame would reach the model that way on the server.
+            abp_proto::jpeg::verify_size(&raw.data, raw.width, raw.height)
+                .map_err(|e| CameraError::Corrupt(format!("incomplete JPEG: {e}")))?;
+        }
         let passthrough = raw.format == PixelFormat::Jpeg
             && (raw.width, raw.height) == (self.width, self.height)
             && matches!(self.encoding, OutputEncoding::Jpeg { .. });
@@ -378,5 +386,77 @@ mod tests {
             p.apply(&short, &mut out),
             Err(CameraError::Corrupt(_))
         ));
+    }
+
+    /// A 32x16 MJPEG frame of structure and noise (most of its bytes are entropy-coded data).
+    fn noisy_mjpeg() -> RawFrame {
+        let mut p = Preprocessor::new(32, 16, OutputEncoding::Jpeg { quality: 90 }).unwrap();
+        let mut out = EncodedFrame::empty();
+        p.apply(
+            &rgb(32, 16, |x, y| {
+                let h = (x * 7919 + y * 104_729).wrapping_mul(2_654_435_761);
+                let n = (h >> 24) as u8 % 128;
+                [(x as u8 * 8) ^ n, y as u8 * 16, n]
+            }),
+            &mut out,
+        )
+        .unwrap();
+        RawFrame {
+            width: 32,
+            height: 16,
+            format: PixelFormat::Jpeg,
+            data: out.data,
+        }
+    }
+
+    #[test]
+    fn an_incomplete_mjpeg_frame_is_corrupt_whether_passed_through_or_decoded() {
+        let good = noisy_mjpeg();
+        let d = &good.data;
+        let cut = |p: usize| d[..d.len() * p / 100].to_vec();
+        let mut with_eoi = cut(50);
+        if with_eoi.last() == Some(&0xFF) {
+            with_eoi.pop();
+        }
+        with_eoi.extend_from_slice(&[0xFF, 0xD9]);
+        // DRI = 3 inserted before the scan header (SOS is the last segment before the data).
+        let sos = (2..d.len())
+            .find(|&i| d[i] == 0xFF && d[i + 1] == 0xDA)
+            .unwrap();
+        let mut dri = d[..sos].to_vec();
+        dri.extend_from_slice(&[0xFF, 0xDD, 0, 4, 0, 3]);
+        dri.extend_from_slice(&d[sos..]);
+        let broken = [
+            ("cut to 30 %", cut(30)),
+            ("cut to 70 %", cut(70)),
+            ("cut to 99 %", cut(99)),
+            ("without EOI", d[..d.len() - 2].to_vec()),
+            ("cut to 50 % with EOI put back", with_eoi),
+            ("with a bogus DRI", dri),
+        ];
+        // Passed through (at the model size, to JPEG) and decoded (to another size, or to RGB8).
+        for (w, h, encoding) in [
+            (32, 16, OutputEncoding::Jpeg { quality: 80 }),
+            (16, 8, OutputEncoding::Jpeg { quality: 80 }),
+            (32, 16, OutputEncoding::Rgb8),
+        ] {
+            let mut p = Preprocessor::new(w, h, encoding).unwrap();
+            let mut out = EncodedFrame::empty();
+            p.apply(&good, &mut out).unwrap();
+            let sent = out.clone();
+            for (what, data) in &broken {
+                let frame = RawFrame {
+                    data: data.clone(),
+                    ..good.clone()
+                };
+                let e = p.apply(&frame, &mut out).unwrap_err();
+                assert!(
+                    matches!(&e, CameraError::Corrupt(why) if why.starts_with("incomplete JPEG: ")),
+                    "{what} to {w}x{h} {encoding:?}: {e}"
+                );
+            }
+            // The slot's frame is what the last good frame gave.
+            assert_eq!(out.data, sent.data);
+        }
     }
 }
