@@ -518,3 +518,49 @@ pub async fn serve_on(
     println!("abp-server: stopped");
     result
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn tls(client_ca: bool) -> TlsFiles {
+        TlsFiles {
+            cert: "c.crt".into(),
+            key: "c.key".into(),
+            client_ca: client_ca.then(|| "ca.crt".into()),
+        }
+    }
+
+    #[test]
+    fn the_auth_line_warns_when_anyone_on_the_network_may_call() {
+        let any: SocketAddr = "0.0.0.0:50051".parse().unwrap();
+        let public: SocketAddr = "192.0.2.10:50051".parse().unwrap();
+        let v6: SocketAddr = "[::]:50051".parse().unwrap();
+        let local: SocketAddr = "127.0.0.1:50051".parse().unwrap();
+        let local6: SocketAddr = "[::1]:50051".parse().unwrap();
+        let tokens = TokenStore::parse("robot:s3cret\nops:s3cret-2\n").unwrap();
+        for listen in [any, public, v6] {
+            for t in [None, Some(tls(false))] {
+                let line = auth_description(listen, None, t.as_ref());
+                assert!(
+                    line.starts_with(&format!("NONE on {listen}: WARNING")),
+                    "{line}"
+                );
+                assert!(is_open_to_the_network(listen, false, t.as_ref()));
+            }
+            // Tokens, or mutual TLS, authenticate every caller.
+            assert_eq!(
+                auth_description(listen, Some(&tokens), None),
+                "2 bearer tokens"
+            );
+            assert!(!is_open_to_the_network(listen, true, None));
+            assert_eq!(auth_description(listen, None, Some(&tls(true))), "none");
+            assert!(!is_open_to_the_network(listen, false, Some(&tls(true))));
+        }
+        // Only this host can reach a loopback address.
+        for listen in [local, local6] {
+            assert_eq!(auth_description(listen, None, None), "none");
+            assert!(!is_open_to_the_network(listen, false, None));
+        }
+    }
+}

@@ -917,6 +917,30 @@ mod tests {
     }
 
     #[test]
+    fn the_default_stream_limit_holds_named_clients_and_leaves_addresses_to_their_own() {
+        // As the server builds it when max_streams_per_client is unset.
+        let limits = Arc::new(ClientLimits::new(Some(8), None, None));
+        let robot: Arc<str> = "token:robot-1".into();
+        let cert: Arc<str> = "cert:CN=robot-2".into();
+        let nat: Arc<str> = "ip:10.0.0.7".into();
+        for named in [&robot, &cert] {
+            let slots: Vec<_> = (0..8).map(|_| limits.open_call(named).unwrap()).collect();
+            assert_eq!(limits.open_call(named).unwrap_err(), LimitRefusal::Streams);
+            drop(slots);
+        }
+        // A fleet behind one NAT: 100 robots' streams from one address.
+        let fleet: Vec<_> = (0..100).map(|_| limits.open_call(&nat).unwrap()).collect();
+        assert_eq!(limits.open_calls("ip:10.0.0.7"), fleet.len());
+        // Given explicitly, the limit holds addresses too.
+        let strict = Arc::new(ClientLimits::new(Some(2), Some(2), None));
+        let _two = (
+            strict.open_call(&nat).unwrap(),
+            strict.open_call(&nat).unwrap(),
+        );
+        assert_eq!(strict.open_call(&nat).unwrap_err(), LimitRefusal::Streams);
+    }
+
+    #[test]
     fn audit_lines_are_one_per_source_and_reason_per_interval() {
         let audit = Audit::new(Arc::new(Metrics::new()));
         let t0 = Instant::now();

@@ -440,3 +440,135 @@ fn security_keys_come_from_the_file_and_flags_win() {
     let c = merge(&["--model", "m"], "plaintext = true\n").unwrap();
     assert_eq!(c.tls, None);
 }
+
+#[test]
+fn per_core_settings_are_bounded_by_the_cores_and_refused_in_one_line() {
+    let cores = std::thread::available_parallelism().map_or(1, |n| n.get());
+    let per_core = cores * THREADS_PER_CORE_LIMIT;
+    let base = ["--model", "m", "--plaintext"];
+    // At the bounds: accepted.
+    let file =
+        format!("workers = {per_core}\nintra_threads = {cores}\ndecode_threads = {per_core}\n");
+    let c = merge(&base, &file).unwrap();
+    assert_eq!(
+        (c.workers, c.intra_threads, c.decode_threads),
+        (per_core, cores, per_core)
+    );
+    // The issue's 100000 workers (1.98 GB before listening), and one past each bound.
+    for (file, names) in [
+        ("workers = 100000\n".to_owned(), "workers 100000"),
+        (format!("workers = {}\n", per_core + 1), "workers"),
+        ("workers = 0\n".to_owned(), "workers 0"),
+        (format!("intra_threads = {}\n", cores + 1), "intra_threads"),
+        ("intra_threads = 0\n".to_owned(), "intra_threads 0"),
+        (
+            format!("decode_threads = {}\n", per_core + 1),
+            "decode_threads",
+        ),
+    ] {
+        let e = merge_err(&base, &file);
+        assert!(e.starts_with(names), "{file:?}: {e}");
+        assert!(!e.contains('\n'), "{e}");
+    }
+}
+
+#[test]
+fn absurd_numeric_settings_are_refused_with_their_bounds() {
+    let base = ["--model", "m", "--plaintext"];
+    for (bad, flag) in [
+        (&["--max-wait-ms", "NaN"][..], "--max-wait-ms"),
+        (&["--max-wait-ms", "1e9"], "--max-wait-ms"),
+        (&["--max-batch", "1000000"], "--max-batch"),
+        (&["--max-message-bytes", "0"], "--max-message-bytes"),
+        (
+            &["--max-message-bytes", "1073741825"],
+            "--max-message-bytes",
+        ),
+        (&["--range-margin", "NaN"], "--range-margin"),
+        (&["--range-margin", "1e308"], "--range-margin"),
+        (&["--range-margin=-1"], "--range-margin"),
+        (
+            &["--max-body-bytes-in-flight", "1000"],
+            "--max-body-bytes-in-flight",
+        ),
+        (
+            &["--max-body-bytes-in-flight", "100000000000000"],
+            "--max-body-bytes-in-flight",
+        ),
+        (
+            &["--max-concurrent-streams-per-connection", "0"],
+            "--max-concurrent-streams-per-connection",
+        ),
+        (
+            &["--max-concurrent-streams-per-connection", "4000000000"],
+            "--max-concurrent-streams-per-connection",
+        ),
+        (
+            &["--max-streams-per-client", "0"],
+            "--max-streams-per-client",
+        ),
+        (
+            &["--max-requests-per-second-per-client", "NaN"],
+            "--max-requests-per-second-per-client",
+        ),
+    ] {
+        let e = merge_err(&[&base[..], bad].concat(), "");
+        assert!(e.starts_with(flag), "{bad:?}: {e}");
+        assert!(!e.contains('\n'), "{e}");
+    }
+    for (file, key) in [
+        ("queue_capacity = 1000000000\n", "queue_capacity"),
+        ("drain_timeout_s = nan\n", "drain_timeout_s"),
+        // Duration::from_secs_f64 panics on this one.
+        ("drain_timeout_s = 1e300\n", "drain_timeout_s"),
+        ("drain_timeout_s = -1.0\n", "drain_timeout_s"),
+    ] {
+        let e = merge_err(&base, file);
+        assert!(e.starts_with(key), "{file:?}: {e}");
+    }
+    // A 16 MiB message needs a budget of at least one connection's share: two such messages.
+    let share = 2 * (DEFAULT_MAX_REQUEST_BYTES + 5);
+    let at_share = share.to_string();
+    let c = merge(
+        &[&base[..], &["--max-body-bytes-in-flight", &at_share]].concat(),
+        "",
+    )
+    .unwrap();
+    assert_eq!(c.max_body_bytes_in_flight, share);
+    let below = (share - 1).to_string();
+    assert!(
+        merge(
+            &[&base[..], &["--max-body-bytes-in-flight", &below]].concat(),
+            ""
+        )
+        .is_err()
+    );
+}
+
+#[test]
+fn memory_limits_per_peer_have_defaults_and_the_stream_limit_default_is_for_named_clients() {
+    let base = ["--model", "m", "--plaintext"];
+    let c = merge(&base, "").unwrap();
+    assert_eq!(
+        (
+            c.max_streams_per_client,
+            c.max_streams_per_address,
+            c.max_concurrent_streams_per_connection,
+            c.max_body_bytes_in_flight
+        ),
+        (Some(8), None, 32, 256 * 1024 * 1024)
+    );
+    // Given explicitly, the stream limit applies to every client, named or not.
+    let file = "max_streams_per_client = 3\nmax_concurrent_streams_per_connection = 10\n\
+                max_body_bytes_in_flight = 1073741824\n";
+    let c = merge(&base, file).unwrap();
+    assert_eq!(
+        (
+            c.max_streams_per_client,
+            c.max_streams_per_address,
+            c.max_concurrent_streams_per_connection,
+            c.max_body_bytes_in_flight
+        ),
+        (Some(3), Some(3), 10, 1 << 30)
+    );
+}
