@@ -1,4 +1,6 @@
 # Local policy server on the CPU plus mock robots, for trying the stack and load testing without a GPU.
+# Bearer tokens are on, as in production: every service reads one token from ABP_TOKEN (a Compose secret).
+#   export ABP_TOKEN=$(openssl rand -hex 32)
 #   docker compose -f deploy/compose.yaml up --build                       # server + 16 mock robots, 60 s
 #   ROBOTS=64 DURATION_S=120 docker compose -f deploy/compose.yaml up --build loadtest
 #   docker compose -f deploy/compose.yaml --profile sim up --build --scale robot=4  # full clients, sim arm
@@ -6,8 +8,15 @@
 #     docker compose -f deploy/compose.yaml stop server                      # and watch the robots fail over
 # The load test writes its JSON report into the `reports` volume:
 #   docker compose -f deploy/compose.yaml cp loadtest:/var/lib/abp/loadtest.json .
-# Plaintext on a private bridge network only; see deploy/README.md for TLS.
+# Plaintext on a private bridge network only; see deploy/README.md for TLS. The mock robots share the one
+# token, so they are one client to the server's per-client limits, which are sized here for up to 256 of them
+# at 30 Hz (MAX_STREAMS_PER_CLIENT, MAX_REQUESTS_PER_S_PER_CLIENT); in production each robot has its own token
+# and the Helm chart's limits (4 calls, 120 requests/s per client) apply.
 name: abpolicy
+
+secrets:
+  robot_token:
+    environment: ABP_TOKEN
 
 x-server: &server
   build:
@@ -23,6 +32,11 @@ x-server: &server
     - --max-batch=16
     - --max-wait-ms=2
     - --plaintext
+    - --auth-tokens=/run/secrets/robot_token
+    - --max-streams-per-client=${MAX_STREAMS_PER_CLIENT:-256}
+    - --max-requests-per-second-per-client=${MAX_REQUESTS_PER_S_PER_CLIENT:-8000}
+  secrets:
+    - robot_token
   environment:
     RUST_LOG: info,ort=warn
   healthcheck:
@@ -47,6 +61,8 @@ x-client: &client
     context: ..
     dockerfile: deploy/docker/client.Dockerfile
   image: abp-client:latest
+  secrets:
+    - robot_token
   environment:
     RUST_LOG: info
   user: "10001:10001"
@@ -89,6 +105,7 @@ services:
       - --robots=${ROBOTS:-16}
       - --duration=${DURATION_S:-60}
       - --rate=30
+      - --token-file=/run/secrets/robot_token
       - --report=/var/lib/abp/loadtest.json
     volumes:
       - reports:/var/lib/abp
@@ -104,6 +121,7 @@ services:
       - run
       - --server=${ABP_SERVERS:-http://server:50051}
       - --robot=sim
+      - --token-file=/run/secrets/robot_token
       # The oracle model's `goal` extra: target joint angles (rad) and gripper opening (m).
       - --goal=${GOAL:-0.2,0.4,-0.4,0.1,0.3,-0.2,0.03}
     restart: on-failure

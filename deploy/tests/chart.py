@@ -30,6 +30,20 @@ RENDER_SRC = DEPLOY / "helm" / "render"
 RENDER_ENV = "ABP_HELM_RENDER"
 RELEASE = "abp"
 NAMESPACE = "robots"
+# The one value the chart's defaults require: bearer tokens are on, so it needs their Secret.
+REQUIRED: dict[str, Any] = {"auth": {"existingSecret": "abp-tokens"}}
+
+
+def with_required(overrides: dict[str, Any] | None = None) -> dict[str, Any]:
+    """`overrides` over REQUIRED (nested keys merged, as Helm merges values layers)."""
+
+    def merge(base: dict[str, Any], top: dict[str, Any]) -> dict[str, Any]:
+        out = dict(base)
+        for k, v in top.items():
+            out[k] = merge(out[k], v) if isinstance(v, dict) and isinstance(out.get(k), dict) else v
+        return out
+
+    return merge(REQUIRED, overrides or {})
 
 
 @dataclass

@@ -121,6 +121,28 @@ def test_mock_robots_wait_for_a_healthy_server_and_dial_it(compose: dict[str, An
     assert robot["depends_on"]["server"] == {"condition": "service_healthy"}
 
 
+def test_bearer_tokens_and_per_client_limits_are_on_and_every_caller_has_the_token(
+    compose: dict[str, Any],
+) -> None:
+    # The production settings are the defaults: the server needs a token, and every robot sends it.
+    secrets = compose["secrets"]
+    assert secrets == {"robot_token": {"environment": "ABP_TOKEN"}}
+    services = compose["services"]
+    server = services["server"]
+    v = flag_values(server["command"])
+    assert v["--auth-tokens"] == "/run/secrets/robot_token" and server["secrets"] == ["robot_token"]
+    # Sized for the load tester's robots, which share the one token (one client): 256 at 30 Hz.
+    streams = int(resolve_default(v["--max-streams-per-client"]))
+    rate = float(resolve_default(v["--max-requests-per-second-per-client"]))
+    assert streams >= 256 and 256 * 30 <= rate < 256 * 30 * 2, (streams, rate)
+    assert services["server-2"]["command"] == server["command"]
+    assert services["server-2"]["secrets"] == ["robot_token"]
+    for name, args in (("loadtest", services["loadtest"]["command"]), ("robot", services["robot"]["command"][1:])):
+        assert flag_values(args)["--token-file"] == "/run/secrets/robot_token", name
+        assert services[name]["secrets"] == ["robot_token"], name
+    assert int(resolve_default(flag_values(services["loadtest"]["command"])["--robots"])) <= streams
+
+
 def check_jsonschema(path: Path) -> subprocess.CompletedProcess[str]:
     """Validates a compose file against the Compose Specification schema that check-jsonschema vendors."""
     if importlib.util.find_spec("check_jsonschema") is None:

@@ -21,7 +21,7 @@ GPU = "nvidia.com/gpu"
 
 @pytest.fixture(scope="module")
 def default(renderer: Path) -> chart.Rendered:
-    return chart.render(renderer)
+    return chart.render(renderer, overrides=chart.REQUIRED)
 
 
 @pytest.fixture(scope="module")
@@ -227,7 +227,7 @@ def test_gpu_is_requested_and_tolerated_on_cuda(default: chart.Rendered) -> None
 
 
 def test_cpu_device_requests_no_gpu(renderer: Path) -> None:
-    r = chart.render(renderer, overrides={"server": {"device": "cpu"}})
+    r = chart.render(renderer, overrides=chart.with_required({"server": {"device": "cpu"}}))
     c = container(r)
     assert GPU not in str(c["resources"])
     assert c["resources"]["requests"] == {"cpu": "4", "memory": "8Gi"}
@@ -280,9 +280,26 @@ def test_pdb_selects_the_pods_and_never_blocks_a_drain(default: chart.Rendered, 
 def test_plaintext_is_explicit_without_tls(default: chart.Rendered) -> None:
     a = args_map(default)
     assert "--plaintext" in a and a["--plaintext"] is None
-    assert not {"--tls-cert", "--tls-key", "--tls-client-ca", "--auth-tokens"} & set(a)
-    assert not {"tls", "client-ca", "auth"} & set(volumes(default))
+    assert not {"--tls-cert", "--tls-key", "--tls-client-ca"} & set(a)
+    assert not {"tls", "client-ca"} & set(volumes(default))
     assert "WARNING: TLS is off" in default.notes
+
+
+def test_bearer_tokens_and_per_client_limits_are_on_by_default(renderer: Path, default: chart.Rendered) -> None:
+    # The production settings are the defaults: without a token Secret the chart does not render.
+    with pytest.raises(RuntimeError, match=re.escape("auth.tokens or auth.existingSecret is required")):
+        chart.render(renderer)
+    a, m, v = args_map(default), mounts(default), volumes(default)
+    assert a["--auth-tokens"] == f"{m['auth']}/tokens"
+    assert v["auth"]["secret"]["secretName"] == "abp-tokens"
+    assert a["--max-streams-per-client"] == "4" and a["--max-requests-per-second-per-client"] == "120"
+    assert "--token-file token.txt" in default.notes
+    assert "bearer tokens are off" not in default.notes
+    # Switched off explicitly: no token flag nor mount, and the notes warn.
+    off = chart.render(renderer, overrides={"auth": {"enabled": False}})
+    assert "--auth-tokens" not in args_map(off) and "auth" not in volumes(off)
+    assert "WARNING: bearer tokens are off" in off.notes
+    assert "--token-file" not in off.notes
 
 
 def test_tls_client_ca_and_token_secrets_are_mounted_where_the_flags_point(mtls: chart.Rendered) -> None:
@@ -309,7 +326,7 @@ def test_tls_client_ca_and_token_secrets_are_mounted_where_the_flags_point(mtls:
 
 
 def test_tls_without_client_ca_is_server_auth_only(renderer: Path) -> None:
-    r = chart.render(renderer, overrides={"tls": {"enabled": True, "secretName": "srv"}})
+    r = chart.render(renderer, overrides=chart.with_required({"tls": {"enabled": True, "secretName": "srv"}}))
     a = args_map(r)
     assert {"--tls-cert", "--tls-key"} <= set(a) and "--tls-client-ca" not in a
     assert "client-ca" not in volumes(r)
@@ -330,6 +347,7 @@ def test_tokens_from_values_become_a_secret_the_pod_mounts(renderer: Path) -> No
     ("overrides", "message"),
     [
         ({"auth": {"enabled": True}}, "auth.tokens or auth.existingSecret is required"),
+        ({}, "auth.tokens or auth.existingSecret is required"),
         ({"tls": {"enabled": True}}, "tls.secretName is required"),
         (
             {"tls": {"enabled": True, "secretName": "s", "clientCA": {"enabled": True}}},
@@ -387,7 +405,7 @@ def test_model_defaults_to_the_bundled_oracle_and_mounts_a_volume_when_given(
     assert args_map(default)["--model"] == "/models/oracle"
     assert "models" not in volumes(default)
     pvc = {"persistentVolumeClaim": {"claimName": "abp-models", "readOnly": True}}
-    r = chart.render(renderer, overrides={"model": {"volume": pvc, "path": "/models/dit-v3"}})
+    r = chart.render(renderer, overrides=chart.with_required({"model": {"volume": pvc, "path": "/models/dit-v3"}}))
     assert volumes(r)["models"] == {"name": "models", **pvc}
     [m] = [x for x in container(r)["volumeMounts"] if x["name"] == "models"]
     assert m == {"name": "models", "mountPath": "/models", "readOnly": True}
@@ -411,12 +429,12 @@ def test_notes_show_a_client_command_with_known_flags(variant: str, request: pyt
 
 def test_long_release_names_are_cut_to_dns_labels(renderer: Path) -> None:
     long_name = "a" * 70
-    r = chart.render(renderer, overrides={"fullnameOverride": long_name + "-"})
+    r = chart.render(renderer, overrides=chart.with_required({"fullnameOverride": long_name + "-"}))
     for d in r.docs:
         assert len(d["metadata"]["name"]) <= 63 and DNS_LABEL.match(d["metadata"]["name"])
 
 
 def test_hpa_off_restores_the_replica_count(renderer: Path) -> None:
-    r = chart.render(renderer, overrides={"autoscaling": {"enabled": False}, "replicaCount": 5})
+    r = chart.render(renderer, overrides=chart.with_required({"autoscaling": {"enabled": False}, "replicaCount": 5}))
     assert r.by_kind("HorizontalPodAutoscaler") == []
     assert r.one("Deployment")["spec"]["replicas"] == 5

@@ -17,7 +17,7 @@ except ImportError:  # never skip: the check must run
     kubernetes_validate = None
 
 VARIANTS: dict[str, tuple[list[Path], dict[str, Any] | None]] = {
-    "default": ([], None),
+    "default": ([], chart.REQUIRED),
     "mtls": ([chart.CHART / "values-mtls.yaml"], None),
     "tls-tokens-cpu-pvc": (
         [],
@@ -67,7 +67,7 @@ def test_manifests_match_the_kubernetes_schemas(variant: str, renderer: Path, va
 
 
 def test_the_schema_check_rejects_a_misspelt_field(validator: Any, renderer: Path) -> None:
-    dep = chart.render(renderer).one("Deployment")
+    dep = chart.render(renderer, overrides=chart.REQUIRED).one("Deployment")
     validator.validate(dep, "1.27.0", strict=True)
     dep["spec"]["template"]["spec"]["containers"][0]["readinessProbe"]["periodSecond"] = 5
     with pytest.raises(validator.ValidationError, match="periodSecond"):

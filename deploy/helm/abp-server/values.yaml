@@ -78,15 +78,18 @@ tls:
     secretName: ""
     key: ca.crt
 
-# Bearer tokens (one per line in the Secret's key). Prefer existingSecret; tokens here are written into a
-# Secret by the chart, so they also sit in the release history.
+# Bearer tokens (one per line in the Secret's key), on by default: the chart does not render until
+# existingSecret or tokens is given. Prefer existingSecret; tokens here are written into a Secret by the
+# chart, so they also sit in the release history. enabled: false lets any peer that reaches the Service call
+# (only for a trusted network; the server warns at start-up).
 auth:
-  enabled: false
+  enabled: true
   existingSecret: ""
   key: tokens
   tokens: []
 
-# Per-client limits (a client is a TLS identity or a token, else a peer address).
+# Per-client limits (a client is a token, else a TLS identity, else a peer address), sized for one robot:
+# its StreamPredict plus a few unary calls, at 30 Hz with room for bursts.
 limits:
   maxStreamsPerClient: 4
   maxRequestsPerSecondPerClient: 120

@@ -13,5 +13,5 @@ metadata:
 type: Opaque
 data:
   # One bearer token per line.
-  {{ .Values.auth.key }}: {{ required "auth.tokens or auth.existingSecret is required when auth.enabled" $tokens | b64enc }}
+  {{ .Values.auth.key }}: {{ required "auth.tokens or auth.existingSecret is required when auth.enabled (bearer tokens are on by default; auth.enabled=false serves without them, on a trusted network only)" $tokens | b64enc }}
 {{- end }}
