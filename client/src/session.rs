@@ -41,8 +41,8 @@ use abp_robot::{Robot, RobotError};
 
 mod checks;
 pub use checks::{
-    MAX_ACTION_RANGE_MARGIN, MAX_BACKOFF, MAX_EXECUTE_HORIZON, MAX_RATE_HZ, MAX_REALTIME_PRIORITY,
-    MAX_STARTUP_TIMEOUT, MIN_RATE_HZ, validate,
+    MAX_ACTION_RANGE_MARGIN, MAX_BACKOFF, MAX_EXECUTE_HORIZON, MAX_IMAGE_AGE, MAX_RATE_HZ,
+    MAX_REALTIME_PRIORITY, MAX_STARTUP_TIMEOUT, MIN_RATE_HZ, validate,
 };
 
 /// Tick records the ring between the tick and the recorder holds (34 s at 30 Hz).

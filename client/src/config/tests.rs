@@ -823,6 +823,18 @@ fn print_config_refuses_every_value_the_run_refuses_with_one_line() {
             "startup_timeout_s = 1000000000 must be at most 3600 s",
             Session,
         ),
+        (
+            &["--duration", "1e-300"],
+            "",
+            "is shorter than one tick at 30 Hz",
+            Session,
+        ),
+        (
+            &["--max-image-age", "100000000"],
+            "",
+            "max_image_age_ms = 100000000 must be in 1..=60000",
+            Session,
+        ),
         (&["--server", ""], "", "give 1 to", Pool),
         (&["--server", " , "], "", "give 1 to", Pool),
         (

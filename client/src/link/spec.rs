@@ -195,6 +195,18 @@ impl ModelSpec {
                 out.action_dim
             )));
         }
+        // Each at most once: a repeated dimension would be refitted again per chunk (a hostile list
+        // of a million zeros costs a million solves on the link).
+        if let Some((k, d)) = out
+            .refit_dims
+            .iter()
+            .enumerate()
+            .find(|&(k, d)| out.refit_dims[..k].contains(d))
+        {
+            return Err(SpecError::Malformed(format!(
+                "refit dimension {d} is listed twice (refit_dims[{k}])"
+            )));
+        }
         let basis = out.basis()?;
         let knots = &spec.spline.knots;
         if knots.len() != basis.knots().len()
@@ -721,6 +733,13 @@ pub(crate) mod tests {
             ModelSpec::from_wire(wire.clone()),
             Err(SpecError::Malformed(_))
         ));
+        let mut wire = oracle_wire_spec();
+        wire.refit_dims = vec![0; 1_000_000];
+        let e = ModelSpec::from_wire(wire).unwrap_err().to_string();
+        assert!(
+            e.ends_with("refit dimension 0 is listed twice (refit_dims[1])"),
+            "{e}"
+        );
         let mut wire = oracle_wire_spec();
         wire.refit_dims = vec![7];
         assert!(matches!(

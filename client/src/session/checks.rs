@@ -26,6 +26,9 @@ pub const MAX_BACKOFF: Duration = Duration::from_secs(60);
 pub const MAX_EXECUTE_HORIZON: usize = MAX_CHUNK_STEPS;
 /// Longest wait for the server at start-up (`startup_timeout_s`).
 pub const MAX_STARTUP_TIMEOUT: Duration = Duration::from_secs(3600);
+/// Oldest camera image an observation may carry (`max_image_age_ms`): older frames are not a
+/// view of the present.
+pub const MAX_IMAGE_AGE: Duration = Duration::from_secs(60);
 /// Highest `SCHED_FIFO` priority.
 pub const MAX_REALTIME_PRIORITY: u8 = 99;
 
@@ -62,8 +65,22 @@ pub fn validate(config: &SessionConfig) -> Result<(), ClientError> {
             config.max_link_down_share
         ));
     }
-    if config.max_image_age.is_zero() {
-        return bad("max_image_age must be > 0 (no image is ever that fresh)".to_owned());
+    if config.max_image_age.is_zero() || config.max_image_age > MAX_IMAGE_AGE {
+        return bad(format!(
+            "max_image_age_ms = {} must be in 1..={} (--max-image-age)",
+            config.max_image_age.as_millis(),
+            MAX_IMAGE_AGE.as_millis()
+        ));
+    }
+    // A run shorter than one tick runs none and could only fail with a misleading "no plan" line.
+    if let Some(d) = config.duration
+        && d.as_secs_f64() < 1.0 / config.rate_hz
+    {
+        return bad(format!(
+            "duration_s = {} is shorter than one tick at {} Hz (--duration)",
+            d.as_secs_f64(),
+            config.rate_hz
+        ));
     }
     for (k, camera) in config.cameras.iter().enumerate() {
         if config.cameras[..k].iter().any(|c| c.name == camera.name) {
