@@ -4,6 +4,9 @@
 //!
 //! `abp-client run` is a thin layer over this; tests run it in-process and change the goal at run time
 //! through [`Session::set_extra`].
+//!
+//! Every start first runs [`validate`] (`checks`), the same check of the settings that
+//! `abp-client run --print-config` runs; what needs the served model is checked once it has answered.
 
 use std::path::PathBuf;
 use std::sync::Arc;
