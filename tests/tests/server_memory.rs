@@ -6,7 +6,8 @@
 //! the unfinished bytes it may hold are one share (twice `--max-message-bytes`) of the global body
 //! budget, calls that wait for more are refused (RESOURCE_EXHAUSTED, audited as `body_budget`),
 //! the server's peak RSS grows by less than [`RSS_GROWTH_LIMIT_BYTES`] (server/README.md), and a
-//! robot on another connection is served correctly throughout.
+//! robot on another connection is served correctly throughout. Spread over 20 connections, within
+//! each one's share, the attack is held to the global budget instead.
 
 #![allow(clippy::unwrap_used, clippy::expect_used)] // a failed test should fail loudly
 
@@ -31,6 +32,17 @@ const DEFAULT_STREAMS_PER_CONNECTION: usize = 32;
 /// (1 MiB) and what tonic and the allocator keep around them, with room to spare; the issue saw
 /// 1.48 GB of growth.
 const RSS_GROWTH_LIMIT_BYTES: u64 = 160 * 1024 * 1024;
+/// Connections of the many-connection attack, each with [`CALLS_PER_CONNECTION`] unfinished
+/// messages: 20 x 2 x 15 MiB = 600 MiB asked for, more than the 256 MiB global budget.
+const ATTACK_CONNECTIONS: usize = 20;
+/// Calls per connection of the many-connection attack: exactly what one connection's share holds.
+const CALLS_PER_CONNECTION: usize = 2;
+/// The server's default budget of unfinished request bytes (server/src/config/settings.rs).
+const DEFAULT_BODY_BUDGET_BYTES: u64 = 256 * 1024 * 1024;
+/// Bound on the peak RSS growth under the many-connection attack (server/README.md): the global
+/// budget, one HTTP/2 window per connection (20 MiB) and what tonic and the allocator keep around
+/// them.
+const MANY_CONNECTIONS_RSS_GROWTH_LIMIT_BYTES: u64 = DEFAULT_BODY_BUDGET_BYTES + 96 * 1024 * 1024;
 /// Bytes per DATA frame the attacker sends.
 const CHUNK_BYTES: usize = 64 * 1024;
 /// A call whose flow-control window stays shut this long is taken as held by the server.
@@ -103,16 +115,16 @@ struct Attack {
     _conn: tokio::task::JoinHandle<()>,
 }
 
-/// Opens up to [`ATTACK_CALLS`] `StreamPredict` calls on one connection to `addr` (stopping when no
-/// stream slot frees within [`OPEN_WAIT`]) and fills each with an unfinished message.
-async fn attack(addr: SocketAddr) -> Attack {
+/// Opens up to `calls` `StreamPredict` calls on one connection to `addr` (stopping when no stream
+/// slot frees within [`OPEN_WAIT`]) and fills each with an unfinished message.
+async fn attack(addr: SocketAddr, calls: usize) -> Attack {
     let tcp = tokio::net::TcpStream::connect(addr).await.unwrap();
     let (mut client, conn) = h2::client::handshake(tcp).await.unwrap();
     let conn = tokio::spawn(async move {
         let _ = conn.await;
     });
     let mut pushes = Vec::new();
-    for _ in 0..ATTACK_CALLS {
+    for _ in 0..calls {
         client = match tokio::time::timeout(OPEN_WAIT, client.ready()).await {
             Ok(Ok(ready)) => ready,
             _ => break,
@@ -179,7 +191,7 @@ async fn unfinished_messages_on_one_connection_hold_bounded_memory_and_a_robot_i
     robot_session(&server, 1, 2).await;
     let idle_rss = proc_status_bytes(pid, "VmRSS");
 
-    let attack = attack(server.grpc_addr()).await;
+    let attack = attack(server.grpc_addr(), ATTACK_CALLS).await;
     // The client may send its calls before it has read the server's SETTINGS; the server refuses
     // the ones over the limit (REFUSED_STREAM), so at most the limit ever reach the handler.
     let text = server.metrics_text().await.unwrap();
@@ -226,4 +238,57 @@ async fn unfinished_messages_on_one_connection_hold_bounded_memory_and_a_robot_i
         RSS_GROWTH_LIMIT_BYTES >> 20
     );
     drop(attack);
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn unfinished_messages_on_many_connections_hold_at_most_the_global_budget() {
+    let server = ServerProcess::start(&oracle_model_dir(), &[])
+        .await
+        .unwrap();
+    let pid = server.pid().unwrap();
+    robot_session(&server, 3, 2).await;
+    let idle_rss = proc_status_bytes(pid, "VmRSS");
+
+    let addr = server.grpc_addr();
+    let attacks = futures::future::join_all(
+        (0..ATTACK_CONNECTIONS).map(|_| attack(addr, CALLS_PER_CONNECTION)),
+    )
+    .await;
+    let sent: usize = attacks.iter().map(|a| a.sent_bytes).sum();
+    // Every connection was within its share, so what was not read is what the global budget held
+    // back: those calls wait, then are refused.
+    let mut refused = 0.0;
+    let deadline = tokio::time::Instant::now() + REFUSAL_WAIT;
+    while tokio::time::Instant::now() < deadline {
+        let text = server.metrics_text().await.unwrap();
+        refused = metric_value(&text, "abp_rejected_total{reason=\"body_budget\"}").unwrap_or(0.0);
+        if refused >= 1.0 {
+            break;
+        }
+        tokio::time::sleep(Duration::from_millis(100)).await;
+    }
+    let peak_rss = proc_status_bytes(pid, "VmHWM");
+    let growth = peak_rss.saturating_sub(idle_rss);
+    eprintln!(
+        "server RSS idle {} MiB, peak under {ATTACK_CONNECTIONS} attacking connections {} MiB (growth {} MiB); {} MiB sent, {refused} refused",
+        idle_rss >> 20,
+        peak_rss >> 20,
+        growth >> 20,
+        sent >> 20
+    );
+    assert!(refused >= 1.0, "no call was refused for the body budget");
+    assert!(
+        (sent as u64) < DEFAULT_BODY_BUDGET_BYTES + (ATTACK_CONNECTIONS as u64) * 2 * 1024 * 1024,
+        "{} MiB of unfinished messages were read, past the global budget",
+        sent >> 20
+    );
+    assert!(
+        growth < MANY_CONNECTIONS_RSS_GROWTH_LIMIT_BYTES,
+        "server peak RSS grew by {} MiB under the attack (limit {} MiB)",
+        growth >> 20,
+        MANY_CONNECTIONS_RSS_GROWTH_LIMIT_BYTES >> 20
+    );
+    drop(attacks);
+    // With the attack gone, the budget is free again and a robot is served.
+    robot_session(&server, 4, ROBOT_REQUESTS).await;
 }
