@@ -3,7 +3,8 @@
 //! reconnects need.
 //!
 //! - [`ConnectionTable`] holds every live connection as a [`ConnEntry`]: its peer, how many HTTP/2
-//!   streams it has open, since when it has had none, and a token that closes it. The table's lock
+//!   streams it has open, since when it has had none, a token that closes it, and its share of the
+//!   budget of unfinished request bytes (`crate::body_budget`). The table's lock
 //!   is taken at accept, close and reap only, never per message.
 //! - [`incoming`] is the accept loop handed to tonic: it admits each connection against a global
 //!   cap and a per-source-IP cap. At a cap the new connection evicts the longest-idle connection
