@@ -42,7 +42,7 @@ use crate::telemetry::{Opened, RerunConfig, RunLayout, Telemetry, TelemetryError
 use abp_robot::clock::{Clock, MonotonicClock};
 use abp_robot::{Robot, RobotError};
 
-mod checks;
+pub(crate) mod checks;
 pub use checks::{
     MAX_ACTION_RANGE_MARGIN, MAX_BACKOFF, MAX_EXECUTE_HORIZON, MAX_IMAGE_AGE, MAX_RATE_HZ,
     MAX_REALTIME_PRIORITY, MAX_STARTUP_TIMEOUT, MIN_RATE_HZ, validate,

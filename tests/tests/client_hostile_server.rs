@@ -412,7 +412,7 @@ async fn ccr_defaults_that_would_make_every_refit_fall_back_are_refused_at_conne
             f64::NAN,
             "ccr.last_point_weight = NaN must be a finite number in [0, 1e6]",
         ),
-        (4, -1e308, "ccr.last_point_weight = -1000000000"),
+        (4, -1e308, "ccr.last_point_weight = -1e308 must be"),
         (
             4_000_000_000,
             0.05,
@@ -476,7 +476,7 @@ async fn huge_control_points_never_pass_whatever_margin_the_config_asks_for() {
     let stderr = String::from_utf8_lossy(&out.stderr);
     assert!(!out.status.success(), "stderr:\n{stderr}");
     assert!(
-        stderr.contains("action_range_margin = 1000000000") && stderr.contains("must be in [0, 1]"),
+        stderr.contains("action_range_margin = 1e308 must be in [0, 1] range widths"),
         "{stderr}"
     );
     assert_eq!(fake.stats().spec_calls.load(Ordering::Relaxed), 0);

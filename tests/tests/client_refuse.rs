@@ -140,7 +140,11 @@ async fn print_config_fails_on_the_values_the_run_refuses_and_the_run_refuses_th
     let fake = silent_oracle().await;
     // (flags, environment, what the one line says)
     let cases: &[RefusalCase] = &[
-        (&["--rate", "1e-300"], &[], "rate_hz = 0.000"),
+        (
+            &["--rate", "1e-300"],
+            &[],
+            "rate_hz = 1e-300 must be in [1, 1000] Hz",
+        ),
         (
             &["--rate", "NaN"],
             &[],
@@ -154,7 +158,7 @@ async fn print_config_fails_on_the_values_the_run_refuses_and_the_run_refuses_th
         (
             &["--action-range-margin", "1e308"],
             &[],
-            "action_range_margin = 1000000000",
+            "action_range_margin = 1e308 must be in [0, 1]",
         ),
         (
             &["--max-link-down-share", "2"],
@@ -164,7 +168,7 @@ async fn print_config_fails_on_the_values_the_run_refuses_and_the_run_refuses_th
         (
             &["--status-interval", "1e-9"],
             &[],
-            "status_interval_s = 0.000000001 must be 0 (off)",
+            "status_interval_s = 1e-9 must be 0 (off)",
         ),
         (
             &["--status-interval", "NaN"],

@@ -14,6 +14,7 @@ use crate::link::transport::check_servers;
 use crate::link::transport_flags::TransportArgs;
 use crate::session::CameraConfig;
 use crate::session::SessionConfig;
+use crate::session::checks::readable;
 use crate::session::validate;
 use crate::telemetry::RerunConfig;
 use abp_piper::sim::SimConfig as PiperSimConfig;
@@ -193,7 +194,8 @@ fn status_interval(interval_s: f64) -> Result<Option<Duration>, ConfigError> {
     );
     if !(interval_s.is_finite() && (lo..=hi).contains(&interval_s)) {
         return Err(ConfigError::Invalid(format!(
-            "status_interval_s = {interval_s} must be 0 (off) or in [{lo}, {hi}] s (--status-interval)"
+            "status_interval_s = {} must be 0 (off) or in [{lo}, {hi}] s (--status-interval)",
+            readable(interval_s)
         )));
     }
     seconds("status interval", interval_s).map(Some)

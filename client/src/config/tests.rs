@@ -708,7 +708,12 @@ fn print_config_refuses_every_value_the_run_refuses_with_one_line() {
             "rate_hz = 100000 must be in [1, 1000]",
             Session,
         ),
-        (&["--rate", "1e-300"], "", "rate_hz = 0.0000", Session),
+        (
+            &["--rate", "1e-300"],
+            "",
+            "rate_hz = 1e-300 must be in [1, 1000]",
+            Session,
+        ),
         (
             &["--action-range-margin=-1"],
             "",
@@ -718,7 +723,7 @@ fn print_config_refuses_every_value_the_run_refuses_with_one_line() {
         (
             &["--action-range-margin", "1e308"],
             "",
-            "action_range_margin = 1000000000",
+            "action_range_margin = 1e308 must be",
             Session,
         ),
         (
@@ -766,7 +771,7 @@ fn print_config_refuses_every_value_the_run_refuses_with_one_line() {
         (
             &["--merge-set", "last_point_weight=-1e308"],
             "",
-            "last_point_weight = -1000000000",
+            "last_point_weight = -1e308 must be",
             Session,
         ),
         (
@@ -824,9 +829,9 @@ fn print_config_refuses_every_value_the_run_refuses_with_one_line() {
             Session,
         ),
         (
-            &["--duration", "1e-300"],
+            &["--duration", "0.01"],
             "",
-            "is shorter than one tick at 30 Hz",
+            "duration_s = 0.01 is shorter than one tick at 30 Hz",
             Session,
         ),
         (
@@ -876,7 +881,7 @@ fn print_config_refuses_every_value_the_run_refuses_with_one_line() {
         (
             &["--status-interval", "1e-9"],
             "",
-            "status_interval_s = 0.000000001 must be",
+            "status_interval_s = 1e-9 must be",
             Resolve,
         ),
         (

@@ -392,7 +392,8 @@ fn check_ccr(ccr: &CcrConfig, num_control_points: usize) -> Result<(), SpecError
     let w = ccr.last_point_weight;
     if !(w.is_finite() && (0.0..=bounds::MAX_LAST_POINT_WEIGHT).contains(&w)) {
         return Err(SpecError::Malformed(format!(
-            "ccr.last_point_weight = {w} must be a finite number in [0, {:e}]",
+            "ccr.last_point_weight = {} must be a finite number in [0, {:e}]",
+            crate::session::checks::readable(w),
             bounds::MAX_LAST_POINT_WEIGHT
         )));
     }
@@ -671,7 +672,7 @@ pub(crate) mod tests {
                 f64::NAN,
                 "ccr.last_point_weight = NaN must be a finite number in [0, 1e6]",
             ),
-            (4, -1e308, "ccr.last_point_weight = -1000000000000000"),
+            (4, -1e308, "ccr.last_point_weight = -1e308 must be"),
             (
                 4,
                 1.5e6,

@@ -9,6 +9,7 @@ use serde::{Deserialize, Serialize};
 
 use super::{ExecutedWindow, MergeOutcome, MergeStrategy, ModelMergeDefaults, RegisteredMode};
 use crate::link::spec::bounds::{MAX_CONTROL_POINTS, MAX_LAST_POINT_WEIGHT};
+use crate::session::checks::readable;
 
 /// CCR's settings; each unset key takes the model's value (policy.json `ccr`). Bounds: `n_free` in
 /// `1..=N` (N the model's control points; 256 before the model is known), `last_point_weight`
@@ -74,7 +75,8 @@ impl RegisteredMode for Ccr {
         match settings.last_point_weight {
             Some(w) if !(w.is_finite() && (0.0..=MAX_LAST_POINT_WEIGHT).contains(&w)) => {
                 Err(format!(
-                    "last_point_weight = {w} must be a finite number in [0, {MAX_LAST_POINT_WEIGHT:e}]"
+                    "last_point_weight = {} must be a finite number in [0, {MAX_LAST_POINT_WEIGHT:e}]",
+                    readable(w)
                 ))
             }
             _ => Ok(()),
@@ -255,7 +257,7 @@ mod tests {
             refused(Some(4_000_000_000), None)
                 .starts_with("n_free = 4000000000 must be in 1..=256")
         );
-        assert!(refused(None, Some(-1e308)).starts_with("last_point_weight = -1000000000"));
+        assert!(refused(None, Some(-1e308)).starts_with("last_point_weight = -1e308 must be"));
         assert!(refused(None, Some(2e6)).ends_with("must be a finite number in [0, 1e6]"));
         assert!(refused(None, Some(f64::INFINITY)).starts_with("last_point_weight = inf"));
         let ok = CcrSettings {

@@ -32,6 +32,16 @@ pub const MAX_IMAGE_AGE: Duration = Duration::from_secs(60);
 /// Highest `SCHED_FIFO` priority.
 pub const MAX_REALTIME_PRIORITY: u8 = 99;
 
+/// `v` as a refusal shows it: plainly between 1e-4 and 1e16, else in exponent form (`1e-300`, not
+/// three hundred digits).
+pub(crate) fn readable(v: f64) -> String {
+    if v == 0.0 || !v.is_finite() || (1e-4..1e16).contains(&v.abs()) {
+        v.to_string()
+    } else {
+        format!("{v:e}")
+    }
+}
+
 /// Checks every setting of `config` that can be judged without the server, with one line naming
 /// the first bad one and its bound.
 ///
@@ -42,7 +52,7 @@ pub fn validate(config: &SessionConfig) -> Result<(), ClientError> {
     if !(config.rate_hz.is_finite() && (MIN_RATE_HZ..=MAX_RATE_HZ).contains(&config.rate_hz)) {
         return bad(format!(
             "rate_hz = {} must be in [{MIN_RATE_HZ}, {MAX_RATE_HZ}] Hz (--rate)",
-            config.rate_hz
+            readable(config.rate_hz)
         ));
     }
     if !config.merge.supports(config.mode) {
@@ -55,14 +65,15 @@ pub fn validate(config: &SessionConfig) -> Result<(), ClientError> {
     let margin = config.action_range_margin;
     if !(margin.is_finite() && (0.0..=MAX_ACTION_RANGE_MARGIN).contains(&margin)) {
         return bad(format!(
-            "action_range_margin = {margin} must be in [0, {MAX_ACTION_RANGE_MARGIN}] range widths \
-             (--action-range-margin)"
+            "action_range_margin = {} must be in [0, {MAX_ACTION_RANGE_MARGIN}] range widths \
+             (--action-range-margin)",
+            readable(margin)
         ));
     }
     if !(0.0..=1.0).contains(&config.max_link_down_share) {
         return bad(format!(
             "max_link_down_share = {} must be in [0, 1]",
-            config.max_link_down_share
+            readable(config.max_link_down_share)
         ));
     }
     if config.max_image_age.is_zero() || config.max_image_age > MAX_IMAGE_AGE {
@@ -78,7 +89,7 @@ pub fn validate(config: &SessionConfig) -> Result<(), ClientError> {
     {
         return bad(format!(
             "duration_s = {} is shorter than one tick at {} Hz (--duration)",
-            d.as_secs_f64(),
+            readable(d.as_secs_f64()),
             config.rate_hz
         ));
     }
