@@ -489,3 +489,14 @@ async fn huge_control_points_never_pass_whatever_margin_the_config_asks_for() {
     assert!(run.rows.iter().all(|row| row.cmd == run.rows[0].cmd));
     assert_within_limits(&run);
 }
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn an_action_range_far_beyond_the_robot_limits_is_refused_at_connect() {
+    // +-1e30 widened by any margin lets 1e6 control points through to the limiter; refused.
+    let wire = spec(vec![-1e30; D], vec![1e30; D]);
+    assert_spec_refused(
+        wire,
+        "more than 10 range widths beyond the robot's limits [-2.6179, 2.6179]",
+    )
+    .await;
+}

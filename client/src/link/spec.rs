@@ -39,6 +39,10 @@ pub mod bounds {
     pub const MAX_CAMERA_SIDE: u32 = 4096;
     /// Highest spline degree (abp-spline's limit).
     pub const MAX_DEGREE: usize = abp_spline::MAX_DEGREE;
+    /// How far the model's action range may reach past the robot's position limits, in widths of
+    /// the robot's range (trained ranges lie inside the limits; the oracle's +-2 rad passes the
+    /// gripper's [0, 1] by 2).
+    pub const MAX_ACTION_RANGE_BEYOND_LIMITS: f64 = 10.0;
     /// Largest CCR penalty weight on the last free point (the spec's `ccr.last_point_weight`, or
     /// `[merge] last_point_weight`): the paper uses 0.05; far above 1e6 the normal equations lose
     /// their precision and every refit would fall back to the raw chunk.
@@ -279,6 +283,25 @@ impl ModelSpec {
                 "model {} takes states of {} values, robot {} measures {dof}",
                 self.name, self.state_dim, profile.name
             )));
+        }
+        // The out-of-range guard widens the model's range: a range far beyond the robot's limits
+        // (a hostile +-1e30) would let any control point through, to be driven into a limit.
+        let beyond = bounds::MAX_ACTION_RANGE_BEYOND_LIMITS;
+        for d in 0..dof {
+            let (lo, hi) = (profile.position_min[d], profile.position_max[d]);
+            let width = hi - lo;
+            let (a, b) = (self.action_min[d], self.action_max[d]);
+            if a < lo - beyond * width || b > hi + beyond * width {
+                return Err(SpecError::Mismatch(format!(
+                    "model {} has action range [{}, {}] for dimension {d} ({}), more than {beyond} \
+                     range widths beyond the robot's limits [{lo}, {hi}]: its out-of-range guard \
+                     would let absurd control points through",
+                    self.name,
+                    crate::session::checks::readable(a),
+                    crate::session::checks::readable(b),
+                    profile.joint_names[d]
+                )));
+            }
         }
         self.check_extras(extras)
     }
@@ -711,6 +734,39 @@ pub(crate) mod tests {
                 (spec.ccr.n_free, spec.ccr.last_point_weight),
                 (n_free as usize, weight)
             );
+        }
+    }
+
+    #[test]
+    fn refuses_an_action_range_far_beyond_the_robot_limits() {
+        let piper = RobotProfile::piper();
+        let mut wire = oracle_wire_spec();
+        wire.action_min[1] = -1e30;
+        wire.action_max[1] = 1e30;
+        let e = ModelSpec::from_wire(wire)
+            .unwrap()
+            .check_fits(&piper, &goal(7))
+            .unwrap_err()
+            .to_string();
+        assert!(
+            e.contains(
+                "action range [-1.0000000150474662e30, 1.0000000150474662e30] for dimension 1 (j2), \
+                 more than 10 range widths beyond the robot's limits [0, 3.14]"
+            ),
+            "{e}"
+        );
+        // The gripper's [0, 1]: 11 is the last value accepted above it, -10 below.
+        for (lo, hi, ok) in [
+            (-10.0, 11.0, true),
+            (-10.01, 1.0, false),
+            (0.0, 11.01, false),
+        ] {
+            let mut wire = oracle_wire_spec();
+            (wire.action_min[6], wire.action_max[6]) = (lo, hi);
+            let fits = ModelSpec::from_wire(wire)
+                .unwrap()
+                .check_fits(&piper, &goal(7));
+            assert_eq!(fits.is_ok(), ok, "[{lo}, {hi}]: {fits:?}");
         }
     }
 
