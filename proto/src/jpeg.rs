@@ -5,22 +5,26 @@
 //! restart interval, they fill the missing blocks with grey and report success. A policy must never act
 //! on such a frame, so both ends of the image path call [`verify`] (the client before passing a camera's
 //! JPEG through, the server before decoding one). It walks the marker structure and, for Huffman-coded
-//! sequential and first progressive scans, the entropy-coded data itself, MCU by MCU (no pixels are
+//! sequential and progressive scans, the entropy-coded data itself, MCU by MCU (no pixels are
 //! reconstructed), and refuses with a [`JpegError`] saying what is wrong:
 //!
 //! - SOI first; every segment's length within the data; exactly one frame header (SOF0, SOF1 or SOF2,
-//!   8-bit) with a non-zero size; the quantisation and Huffman tables a scan uses defined before it;
+//!   8-bit) with a non-zero size; the quantisation and Huffman tables a scan uses defined before it
+//!   (a motion-JPEG frame, APP0 `AVI1`, may leave out the standard Huffman tables, as decoders allow);
 //! - each scan's entropy-coded data complete: every code and every extra bit present, each restart
 //!   interval ending with its last MCU (nothing but the last byte's padding after it), RSTn markers in
 //!   sequence (n cycling 0..7) and exactly `ceil(MCUs / R) - 1` of them for a restart interval `R`;
-//! - a sequential frame codes every component exactly once; EOI last, with only `0x00`/`0xFF` padding
-//!   after it.
+//! - a sequential frame codes every component exactly once; a progressive one codes every coefficient
+//!   of every component, in order, down to full precision (so a file cut between two scans, EOI put
+//!   back, is refused too); EOI last, with only `0x00`/`0xFF` padding after it.
 //!
-//! Progressive refinement scans of AC coefficients (which need the coefficients of earlier scans) are
-//! checked for their markers and restart markers only; [`JpegInfo::all_scans_walked`] says so.
+//! Progressive AC refinement scans need the non-zero coefficients of the scans before them, which are
+//! tracked for components of up to [`MAX_TRACKED_BLOCKS`] blocks; a larger one's refinement scans are
+//! checked for their markers and restart markers only, and [`JpegInfo::all_scans_walked`] says so.
 
 mod entropy;
 mod huffman;
+mod standard_tables;
 
 use entropy::{ScanComponent, ScanKind, WalkError, walk_interval};
 use huffman::Huffman;
@@ -57,6 +61,10 @@ const DNL: u8 = 0xDC;
 const DRI: u8 = 0xDD;
 /// Comment.
 const COM: u8 = 0xFE;
+/// Application segment 0 (JFIF, or `AVI1` in a motion-JPEG frame).
+const APP0: u8 = 0xE0;
+/// What an APP0 segment of a motion-JPEG frame starts with.
+const AVI1: &[u8] = b"AVI1\0";
 /// Table slots per kind (quantisation, DC Huffman, AC Huffman).
 const TABLE_SLOTS: usize = 4;
 /// Components a frame may have.
@@ -69,6 +77,12 @@ pub const MAX_SCANS: u32 = 256;
 const PRECISION_BITS: u8 = 8;
 /// Pixels along a block side.
 const BLOCK_PX: u64 = 8;
+/// A coefficient no scan has coded yet (progressive frames).
+const NOT_CODED: u8 = u8::MAX;
+/// Most blocks of one component whose non-zero coefficients are tracked for progressive AC
+/// refinement scans (those of a 4096 x 4096 frame: 2 MiB); refinement scans of larger components are
+/// checked for their markers only.
+pub const MAX_TRACKED_BLOCKS: u64 = 4096 * 4096 / 64;
 
 /// What a verified JPEG is.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -86,7 +100,7 @@ pub struct JpegInfo {
     /// Scans in the file.
     pub scans: u32,
     /// Whether the entropy-coded data of every scan was walked MCU by MCU (false only for a progressive
-    /// file with AC refinement scans, whose markers alone were checked).
+    /// file with AC refinement scans of a component over [`MAX_TRACKED_BLOCKS`] blocks).
     pub all_scans_walked: bool,
 }
 
@@ -179,6 +193,26 @@ pub enum JpegError {
         component: u8,
         /// How many scans code it.
         scans: u32,
+    },
+    /// A progressive scan out of order: a band coded twice, a refinement that does not follow the
+    /// scan before it, or AC coefficients before their DC.
+    #[error("the progressive scan at byte {offset} {why}")]
+    Progression {
+        /// Where the scan header is.
+        offset: usize,
+        /// What is out of order.
+        why: String,
+    },
+    /// A progressive frame that ends before some coefficient is coded to full precision: what a
+    /// decoder would show blurred (the scans after it are missing).
+    #[error(
+        "component {component}'s coefficient {coefficient} is never coded to full precision: the progression stops early"
+    )]
+    IncompleteProgression {
+        /// The component's identifier.
+        component: u8,
+        /// The coefficient (zig-zag index, 0 = DC).
+        coefficient: u8,
     },
     /// A restart marker out of sequence.
     #[error(
@@ -361,6 +395,13 @@ struct Verifier<'a> {
     restart_interval: u16,
     scans: u32,
     all_scans_walked: bool,
+    /// An APP0 segment says `AVI1`: a motion-JPEG frame, which may leave out the standard tables.
+    motion_jpeg: bool,
+    /// Per frame component, a bit per coefficient of each block: non-zero after the AC scans so far.
+    nonzero: [Option<Vec<u64>>; MAX_COMPONENTS],
+    /// Per frame component and coefficient, the successive-approximation bit (Al) coded down to so far,
+    /// [`NOT_CODED`] before its first scan (progressive frames).
+    precision: [[u8; 64]; MAX_COMPONENTS],
 }
 
 /// One segment: its marker's offset and its body (after the length).
@@ -381,6 +422,9 @@ impl<'a> Verifier<'a> {
             restart_interval: 0,
             scans: 0,
             all_scans_walked: true,
+            motion_jpeg: false,
+            nonzero: Default::default(),
+            precision: [[NOT_CODED; 64]; MAX_COMPONENTS],
         }
     }
 
@@ -435,6 +479,7 @@ impl<'a> Verifier<'a> {
                 DQT => self.quant_tables(&segment)?,
                 DRI => self.restart(&segment)?,
                 SOS => pos = self.scan(&segment, pos)?,
+                APP0 if segment.body.starts_with(AVI1) => self.motion_jpeg = true,
                 // APPn and COM: metadata, skipped.
                 0xE0..=0xEF | COM => {}
                 _ => return Err(bad_marker(at, "an unknown marker")),
@@ -642,6 +687,12 @@ impl<'a> Verifier<'a> {
             offset: s.at,
             why,
         };
+        if self.frame.is_none() {
+            return Err(JpegError::NoFrame { offset: s.at });
+        }
+        if self.motion_jpeg {
+            self.fill_standard_tables();
+        }
         let Some(frame) = self.frame.as_ref() else {
             return Err(JpegError::NoFrame { offset: s.at });
         };
@@ -676,7 +727,7 @@ impl<'a> Verifier<'a> {
                 (0, 0) => Some(ScanKind::DcFirst),
                 (0, _) => Some(ScanKind::DcRefine),
                 (_, 0) => Some(ScanKind::AcFirst { start: ss, end: se }),
-                _ => None, // AC refinement: needs earlier coefficients, markers only
+                _ => Some(ScanKind::AcRefine { start: ss, end: se }),
             }
         } else {
             if (ss, se, ah, al) != (0, 63, 0, 0) {
@@ -719,6 +770,12 @@ impl<'a> Verifier<'a> {
             }
             members.push((index, dc, ac));
         }
+        if frame.progressive {
+            self.progression(s.at, &members, (ss, se, ah, al))?;
+        }
+        let Some(frame) = self.frame.as_ref() else {
+            return Err(JpegError::NoFrame { offset: s.at });
+        };
         let interleaved = count > 1;
         let mcus = if interleaved {
             frame.interleaved_mcus()
@@ -765,7 +822,24 @@ impl<'a> Verifier<'a> {
             })
             .collect();
         let interval = self.restart_interval;
-        let walk = ScanWalk {
+        // A progressive AC scan codes one component, one block per MCU: its non-zero map.
+        let mut kind = kind;
+        let mut nonzero = None;
+        if matches!(
+            kind,
+            Some(ScanKind::AcFirst { .. } | ScanKind::AcRefine { .. })
+        ) {
+            let slot = &mut self.nonzero[members[0].0];
+            if slot.is_none() && mcus <= MAX_TRACKED_BLOCKS {
+                // Lossless: at most MAX_TRACKED_BLOCKS.
+                *slot = Some(vec![0; mcus as usize]);
+            }
+            nonzero = slot.as_deref_mut();
+            if nonzero.is_none() && matches!(kind, Some(ScanKind::AcRefine { .. })) {
+                kind = None; // too large to track: markers only
+            }
+        }
+        let mut walk = ScanWalk {
             data: self.data,
             start,
             scan: scan_no,
@@ -773,6 +847,7 @@ impl<'a> Verifier<'a> {
             interval,
             kind,
             components: &components,
+            nonzero,
         };
         let end = walk.run()?;
         if kind.is_none() {
@@ -786,13 +861,78 @@ impl<'a> Verifier<'a> {
         Ok(end)
     }
 
+    /// Checks that a progressive scan of `members` codes its band `ss..=se` in order (T.81 G.1.1.1):
+    /// a first scan (`ah` 0) of coefficients not coded before, a refinement one bit below the scan
+    /// before it, AC only after DC; records what it codes.
+    fn progression(
+        &mut self,
+        at: usize,
+        members: &[(usize, u8, u8)],
+        (ss, se, ah, al): (u32, u32, u8, u8),
+    ) -> Result<(), JpegError> {
+        let out_of_order = |why: String| JpegError::Progression { offset: at, why };
+        for &(i, _, _) in members {
+            let coded = &mut self.precision[i];
+            if ss > 0 && coded[0] == NOT_CODED {
+                return Err(out_of_order(
+                    "codes AC coefficients before the component's DC".to_owned(),
+                ));
+            }
+            for k in ss..=se {
+                let k = k as usize; // at most 63
+                let before = coded[k];
+                let fits = if ah == 0 {
+                    before == NOT_CODED
+                } else {
+                    before == ah && al + 1 == ah
+                };
+                if !fits {
+                    return Err(out_of_order(format!(
+                        "codes coefficient {k} at bits {ah}/{al} after it was coded down to bit {}",
+                        if before == NOT_CODED {
+                            "none".to_owned()
+                        } else {
+                            before.to_string()
+                        }
+                    )));
+                }
+                coded[k] = al;
+            }
+        }
+        Ok(())
+    }
+
+    /// Gives table slots 0 and 1 that no DHT segment defined the standard tables (T.81 K.3), as
+    /// decoders do for a motion-JPEG frame.
+    fn fill_standard_tables(&mut self) {
+        use standard_tables::{AC_CHROMINANCE, AC_LUMINANCE, DC_CHROMINANCE, DC_LUMINANCE};
+        for (slots, tables) in [
+            (&mut self.dc, [DC_LUMINANCE, DC_CHROMINANCE]),
+            (&mut self.ac, [AC_LUMINANCE, AC_CHROMINANCE]),
+        ] {
+            for (slot, table) in slots.iter_mut().zip(tables) {
+                if slot.is_none() {
+                    *slot = Huffman::new(&table.counts, table.values).ok();
+                }
+            }
+        }
+    }
+
     fn finish(self, at: usize, after: usize) -> Result<JpegInfo, JpegError> {
         let Some(frame) = self.frame.as_ref().filter(|_| self.scans > 0) else {
             return Err(JpegError::NoScan { offset: at });
         };
-        if !frame.progressive
-            && let Some(c) = frame.components.iter().find(|c| c.scans != 1)
-        {
+        if frame.progressive {
+            for (c, coded) in frame.components.iter().zip(&self.precision) {
+                if let Some(k) = coded.iter().position(|&al| al != 0) {
+                    return Err(JpegError::IncompleteProgression {
+                        component: c.id,
+                        // At most 63.
+                        coefficient: k as u8,
+                    });
+                }
+            }
+        } else if let Some(c) = frame.components.iter().find(|c| c.scans != 1) {
             return Err(JpegError::ComponentScans {
                 component: c.id,
                 scans: c.scans,
@@ -828,12 +968,14 @@ struct ScanWalk<'a, 't> {
     /// `None`: check the markers only.
     kind: Option<ScanKind>,
     components: &'a [ScanComponent<'t>],
+    /// The scanned component's non-zero map, for a progressive AC scan.
+    nonzero: Option<&'a mut [u64]>,
 }
 
 impl ScanWalk<'_, '_> {
     /// Checks the restart markers, then walks each interval; returns the offset of the marker after
     /// the scan.
-    fn run(&self) -> Result<usize, JpegError> {
+    fn run(&mut self) -> Result<usize, JpegError> {
         // Pass 1: the restart markers, in order, and where the scan ends.
         let mut found: u64 = 0;
         let mut from = self.start;
@@ -885,7 +1027,7 @@ impl ScanWalk<'_, '_> {
     }
 
     /// Pass 2: each interval's MCUs from its own bytes.
-    fn walk(&self) -> Result<(), JpegError> {
+    fn walk(&mut self) -> Result<(), JpegError> {
         let Some(kind) = self.kind else {
             return Ok(());
         };
@@ -899,7 +1041,8 @@ impl ScanWalk<'_, '_> {
             let (data_end, boundary) = next_boundary(self.data, from);
             let n = per_interval.min(self.mcus - done);
             let bytes = self.data.get(from..data_end).unwrap_or_default();
-            walk_interval(bytes, kind, self.components, done, n).map_err(|e| match e {
+            let nonzero = self.nonzero.as_deref_mut();
+            walk_interval(bytes, kind, self.components, done, n, nonzero).map_err(|e| match e {
                 WalkError::Short { mcu } => JpegError::MissingEntropyData {
                     scan: self.scan,
                     complete: mcu,

@@ -40,6 +40,14 @@ pub(super) enum ScanKind {
         /// Last coefficient of the band.
         end: u32,
     },
+    /// Progressive AC refinement of the band `start..=end`: a correction bit for every coefficient
+    /// already non-zero, so it needs the non-zero map of the scans before it.
+    AcRefine {
+        /// First coefficient of the band.
+        start: u32,
+        /// Last coefficient of the band.
+        end: u32,
+    },
 }
 
 /// Where a walk stopped short.
@@ -64,12 +72,17 @@ pub(super) enum WalkError {
 
 /// Decodes the `mcus` MCUs of one restart interval, numbered from `first_mcu` within the scan, from
 /// `data` (the interval's bytes, without the closing marker).
+///
+/// `nonzero` is, for a progressive AC scan (one component, one block per MCU), a bit per coefficient
+/// of each of the component's blocks saying it is non-zero after the scans so far; AC scans update
+/// it and AC refinement needs it. Without it an AC refinement scan cannot be walked.
 pub(super) fn walk_interval(
     data: &[u8],
     kind: ScanKind,
     components: &[ScanComponent<'_>],
     first_mcu: u64,
     mcus: u64,
+    mut nonzero: Option<&mut [u64]>,
 ) -> Result<(), WalkError> {
     let mut bits = BitReader::new(data);
     // An end-of-band run of a progressive AC scan, in blocks; it ends with the interval.
@@ -89,11 +102,26 @@ pub(super) fn walk_interval(
                     ScanKind::DcFirst => dc_difference(&mut bits, comp.dc).map_err(at)?,
                     ScanKind::DcRefine => bits.skip(1).map_err(at)?,
                     ScanKind::AcFirst { start, end } => {
+                        let mut scratch = 0;
+                        let block = block_of(&mut nonzero, mcu, &mut scratch)
+                            .ok_or(WalkError::BadCode { mcu })?;
                         if eob_run > 0 {
                             eob_run -= 1;
                         } else {
-                            eob_run = ac_first_band(&mut bits, comp.ac, start, end).map_err(at)?;
+                            eob_run =
+                                ac_first_band(&mut bits, comp.ac, start, end, block).map_err(at)?;
                         }
+                    }
+                    ScanKind::AcRefine { start, end } => {
+                        let Some(map) = nonzero.as_deref_mut() else {
+                            return Err(WalkError::BadCode { mcu });
+                        };
+                        let block = usize::try_from(mcu)
+                            .ok()
+                            .and_then(|i| map.get_mut(i))
+                            .ok_or(WalkError::BadCode { mcu })?;
+                        ac_refine_band(&mut bits, comp.ac, start, end, block, &mut eob_run)
+                            .map_err(at)?;
                     }
                 }
             }
@@ -105,6 +133,18 @@ pub(super) fn walk_interval(
         Err(WalkError::Long {
             mcu: first_mcu + mcus,
         })
+    }
+}
+
+/// The non-zero map of block `mcu`, or `scratch` when no map is kept.
+fn block_of<'m>(
+    nonzero: &'m mut Option<&mut [u64]>,
+    mcu: u64,
+    scratch: &'m mut u64,
+) -> Option<&'m mut u64> {
+    match nonzero {
+        Some(map) => usize::try_from(mcu).ok().and_then(|i| map.get_mut(i)),
+        None => Some(scratch),
     }
 }
 
@@ -157,13 +197,14 @@ fn ac_band(
     }
 }
 
-/// The band of a first progressive AC scan in one block; returns how many further blocks an
-/// end-of-band run covers.
+/// The band of a first progressive AC scan in one block, marking its non-zero coefficients in
+/// `block`; returns how many further blocks an end-of-band run covers.
 fn ac_first_band(
     bits: &mut BitReader<'_>,
     ac: Option<&Huffman>,
     start: u32,
     end: u32,
+    block: &mut u64,
 ) -> Result<u32, BitError> {
     let ac = table(ac)?;
     let mut k = start;
@@ -186,6 +227,7 @@ fn ac_first_band(
                 return Err(BitError::BadCode);
             }
             bits.skip(u32::from(size))?;
+            *block |= 1 << k;
             k += 1;
         }
     }
@@ -194,4 +236,68 @@ fn ac_first_band(
     } else {
         Err(BitError::BadCode)
     }
+}
+
+/// The band of a progressive AC refinement scan in one block (T.81 G.1.2.3, as libjpeg's
+/// `decode_mcu_AC_refine`): new coefficients of magnitude 1 among the zero ones, a correction bit
+/// for each one already non-zero; `eob_run` carries an end-of-band run over blocks.
+fn ac_refine_band(
+    bits: &mut BitReader<'_>,
+    ac: Option<&Huffman>,
+    start: u32,
+    end: u32,
+    block: &mut u64,
+    eob_run: &mut u32,
+) -> Result<(), BitError> {
+    let ac = table(ac)?;
+    let mut k = start;
+    if *eob_run == 0 {
+        while k <= end {
+            let symbol = ac.decode(bits)?;
+            let (mut zeros, size) = (u32::from(symbol >> 4), symbol & 0x0F);
+            let new_coefficient = match size {
+                0 if zeros < 15 => {
+                    // EOBn: this block's rest and 2^n + extra - 1 more blocks are refinement only.
+                    *eob_run = (1u32 << zeros) + bits.bits(zeros)?;
+                    break;
+                }
+                0 => false, // ZRL: skip 16 zero coefficients
+                1 => {
+                    bits.skip(1)?; // the sign
+                    true
+                }
+                _ => return Err(BitError::BadCode),
+            };
+            // Past the non-zero coefficients (a correction bit each) and `zeros` zero ones.
+            loop {
+                if k > end {
+                    if new_coefficient {
+                        return Err(BitError::BadCode);
+                    }
+                    break;
+                }
+                if *block & (1 << k) != 0 {
+                    bits.skip(1)?;
+                } else if zeros == 0 {
+                    if new_coefficient {
+                        *block |= 1 << k;
+                    }
+                    break;
+                } else {
+                    zeros -= 1;
+                }
+                k += 1;
+            }
+            k += 1;
+        }
+    }
+    if *eob_run > 0 {
+        for j in k..=end {
+            if *block & (1 << j) != 0 {
+                bits.skip(1)?;
+            }
+        }
+        *eob_run -= 1;
+    }
+    Ok(())
 }

@@ -412,3 +412,111 @@ proptest! {
         }
     }
 }
+
+/// `data` as a motion-JPEG camera sends it: an APP0 `AVI1` segment and no DHT segment.
+pub(super) fn as_motion_jpeg(data: &[u8]) -> Vec<u8> {
+    let mut out = vec![MARKER, SOI, MARKER, 0xE0, 0, 16];
+    out.extend_from_slice(b"AVI1\0\0\0\0\0\0\0\0\0\0");
+    let mut pos = 2;
+    for (at, marker, len) in segments(data) {
+        assert_eq!(at, pos);
+        if marker != DHT {
+            out.extend_from_slice(&data[at..at + len]);
+        }
+        pos = at + len;
+    }
+    out.extend_from_slice(&data[pos..]);
+    out
+}
+
+#[test]
+fn a_motion_jpeg_frame_may_leave_out_the_standard_huffman_tables() {
+    // The encoder's tables are the standard ones, so its file without them is still complete.
+    let data = good(64, 48);
+    let mjpeg = as_motion_jpeg(&data);
+    assert_eq!(verify(&mjpeg), verify(&data));
+    assert_eq!(
+        image::load_from_memory(&mjpeg).unwrap().to_rgb8(),
+        image::load_from_memory(&data).unwrap().to_rgb8()
+    );
+    // Without AVI1 the tables are missing, and cuts are caught as in any frame.
+    let mut plain = mjpeg.clone();
+    plain[6..10].copy_from_slice(b"JFIF");
+    assert!(matches!(
+        verify(&plain),
+        Err(JpegError::MissingTable { table, .. }) if table == "DC Huffman table 0"
+    ));
+    let len = mjpeg.len();
+    assert!(matches!(
+        verify(&mjpeg[..len / 2]),
+        Err(JpegError::Truncated { .. })
+    ));
+}
+
+/// A progressive 8x8 grey file written by hand: one component, Huffman tables of one 1-bit code
+/// each (DC: category 0; AC: end of band), and one scan per `(Ss, Se, Ah, Al)` in `scans`, each
+/// coding its single block in one bit padded with 1s.
+fn progressive(scans: &[(u8, u8, u8, u8)]) -> Vec<u8> {
+    let mut out = vec![MARKER, SOI, MARKER, DQT, 0, 67, 0];
+    out.extend_from_slice(&[1; 64]);
+    out.extend_from_slice(&[MARKER, SOF2, 0, 11, 8, 0, 8, 0, 8, 1, 1, 0x11, 0]);
+    let one_code = |class: u8| {
+        let mut t = vec![class, 1];
+        t.extend_from_slice(&[0; 15]);
+        t.push(0);
+        t
+    };
+    out.extend_from_slice(&[MARKER, DHT, 0, 38]);
+    out.extend(one_code(0x00));
+    out.extend(one_code(0x10));
+    for &(ss, se, ah, al) in scans {
+        out.extend_from_slice(&[MARKER, SOS, 0, 8, 1, 1, 0, ss, se, (ah << 4) | al]);
+        out.push(0x7F);
+    }
+    out.extend_from_slice(&[MARKER, EOI]);
+    out
+}
+
+/// DC then AC, each first at bit 1 and refined to bit 0.
+const FULL_PROGRESSION: [(u8, u8, u8, u8); 4] =
+    [(0, 0, 0, 1), (0, 0, 1, 0), (1, 63, 0, 1), (1, 63, 1, 0)];
+
+#[test]
+fn a_progressive_frame_must_code_every_coefficient_in_order_to_full_precision() {
+    let full = progressive(&FULL_PROGRESSION);
+    let info = verify(&full).unwrap();
+    assert_eq!(
+        (info.progressive, info.scans, info.all_scans_walked),
+        (true, 4, true)
+    );
+    // A decoder reads it as the flat grey it is.
+    let img = image::load_from_memory(&full).unwrap().to_luma8();
+    assert!(img.pixels().all(|p| p.0 == [128]), "{:?}", img.as_raw());
+    // The last refinement left out (as a file cut between two scans, EOI put back).
+    assert_eq!(
+        verify(&progressive(&FULL_PROGRESSION[..3])),
+        Err(JpegError::IncompleteProgression {
+            component: 1,
+            coefficient: 1
+        })
+    );
+    // A refinement before its first scan, a band coded twice, AC before DC.
+    for scans in [
+        vec![(0, 0, 1, 0)],
+        vec![(0, 0, 0, 0), (0, 0, 0, 0)],
+        vec![(1, 63, 0, 0), (0, 0, 0, 0)],
+        vec![(0, 0, 0, 2), (0, 0, 2, 0)],
+    ] {
+        assert!(
+            matches!(
+                verify(&progressive(&scans)),
+                Err(JpegError::Progression { .. })
+            ),
+            "{scans:?}"
+        );
+    }
+    // Every prefix of it is refused.
+    for len in 0..full.len() {
+        assert!(verify(&full[..len]).is_err(), "prefix of {len} bytes");
+    }
+}
