@@ -638,6 +638,30 @@ mod tests {
     }
 
     #[test]
+    fn a_motion_jpeg_frame_without_huffman_tables_decodes_as_with_them() {
+        // What UVC cameras send: APP0 `AVI1` and no DHT segment (the standard tables implied). The
+        // encoder's tables are the standard ones, so the frame decodes to the same pixels.
+        let good = jpeg(64, 48, &noisy(64, 48));
+        let mut mjpeg = vec![0xFF, 0xD8, 0xFF, 0xE0, 0, 16];
+        mjpeg.extend_from_slice(b"AVI1\0\0\0\0\0\0\0\0\0\0");
+        let mut pos = 2;
+        while good[pos + 1] != 0xDA {
+            let len = 2 + usize::from(u16::from_be_bytes([good[pos + 2], good[pos + 3]]));
+            if good[pos + 1] != 0xC4 {
+                mjpeg.extend_from_slice(&good[pos..pos + len]);
+            }
+            pos += len;
+        }
+        mjpeg.extend_from_slice(&good[pos..]);
+        assert_eq!(
+            decode_jpeg(&mjpeg, 64, 48, "images[wrist]").unwrap(),
+            decode_jpeg(&good, 64, 48, "images[wrist]").unwrap()
+        );
+        let half = mjpeg.len() / 2;
+        assert!(decode_jpeg(&mjpeg[..half], 64, 48, "images[wrist]").is_err());
+    }
+
+    #[test]
     fn an_incomplete_jpeg_is_refused_naming_the_camera() {
         let cam = wide_cam();
         let good = jpeg(64, 48, &noisy(64, 48));

@@ -49,7 +49,9 @@ impl<'a> BitReader<'a> {
     /// The next 16 bits without consuming them; past the end of the data they read as 1s, which
     /// only an over-long code can match (it is then refused by [`Self::consume`]).
     fn peek16(&mut self) -> u32 {
-        self.fill();
+        if self.nbits < 16 {
+            self.fill();
+        }
         // Lossless: the top 16 bits of a u64.
         let mut bits = (self.acc >> 48) as u32;
         if self.nbits < 16 {
@@ -60,9 +62,11 @@ impl<'a> BitReader<'a> {
 
     /// Drops `n` (at most 16) bits.
     fn consume(&mut self, n: u32) -> Result<(), BitError> {
-        self.fill();
         if n > self.nbits {
-            return Err(BitError::Short);
+            self.fill();
+            if n > self.nbits {
+                return Err(BitError::Short);
+            }
         }
         self.acc = if n == 64 { 0 } else { self.acc << n };
         self.nbits -= n;
