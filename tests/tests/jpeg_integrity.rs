@@ -8,7 +8,8 @@
 //!   `Predict` and in-band on `StreamPredict`, whose next good frame is still served exactly;
 //! - never sent by the client: a camera delivering them at the model's size (where JPEG passes
 //!   through undecoded) has each one dropped and counted as corrupt, the requests carry only good
-//!   frames, and the arm reaches the goal the good frames show.
+//!   frames, and the arm reaches the goal the good frames show; the same through the real
+//!   `abp-client` binary with `--camera goal=replay:DIR`, a directory of good and broken files.
 //!
 //! A valid frame with restart markers is served as the closed form, like any good frame.
 
@@ -17,6 +18,7 @@
 mod client_common;
 mod jpeg_common;
 
+use std::process::Command;
 use std::sync::Arc;
 use std::sync::atomic::{AtomicU64, Ordering};
 use std::time::{Duration, Instant};
@@ -26,6 +28,7 @@ use abp_client::control::ExecutionMode;
 use abp_client::link::extras::{Extras, ExtrasSchedule};
 use abp_client::link::transport::ServerPool;
 use abp_client::merge::MergeMode;
+use abp_client::report::RunReport;
 use abp_client::{OpenedCamera, Session};
 use abp_proto::v1;
 use abp_tests::oracle_vision::{CAMERA, HEIGHT, WIDTH, goal_image, goal_of, package_dir};
@@ -323,4 +326,67 @@ async fn the_client_never_sends_a_broken_frame() {
     let mean = last.iter().sum::<f64>() / last.len() as f64;
     println!("mean joint error to the good frames' goal over the last 0.5 s: {mean:.4} rad");
     assert!(mean < REACHED_RAD, "goal missed by {mean} rad");
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_replay_directory_of_broken_jpegs_sends_only_its_good_frames() {
+    let server = ServerProcess::start(&package_dir(), &[]).await.unwrap();
+    let dir = tempfile::tempdir().unwrap();
+    let replay = dir.path().join("replay");
+    std::fs::create_dir_all(&replay).unwrap();
+    // In play order: a good frame, then each broken one after a good one.
+    let good = encode(&goal_image(&LEVELS_GOOD), WIDTH, HEIGHT, QUALITY);
+    let broken = broken_frames();
+    let mut k = 0;
+    for (_, data) in &broken {
+        for bytes in [&good, data] {
+            std::fs::write(replay.join(format!("{k:03}.jpg")), bytes).unwrap();
+            k += 1;
+        }
+    }
+    let (report_path, sent_dir) = (dir.path().join("report.json"), dir.path().join("sent"));
+    let started = Instant::now();
+    let child = Command::new(client_binary())
+        .args(["run", "--server", &server.url(), "--robot", "sim"])
+        .arg(format!("--camera={CAMERA}=replay:{}@30", replay.display()))
+        .args(["--duration", "3", "--seed", "1"])
+        .arg("--report")
+        .arg(&report_path)
+        .arg("--record-frames")
+        .arg(&sent_dir)
+        .args(["--realtime-priority", "0", "--status-interval", "0"])
+        .spawn()
+        .unwrap();
+    let mut child = KillOnDrop(Some(child));
+    let status = child.wait_exit(started).await;
+    assert!(status.success(), "abp-client exited with {status}");
+    let report: RunReport =
+        serde_json::from_str(&std::fs::read_to_string(&report_path).unwrap()).unwrap();
+    let cam = &report.cameras[0];
+    println!(
+        "replay: frames {} sent {} corrupt {} requests {}",
+        cam.frames, cam.sent, cam.corrupt_frames, report.requests
+    );
+    // Half the files are broken: each play of one is a corrupt frame (3 s at 30 fps: about 45).
+    assert!(
+        cam.corrupt_frames >= 30 && cam.corrupt_frames.abs_diff(cam.frames) <= 2,
+        "{} corrupt of {} good frames published",
+        cam.corrupt_frames,
+        cam.frames
+    );
+    assert_eq!(report.error_responses, 0, "the server refused something");
+    let mut files = 0;
+    for entry in std::fs::read_dir(sent_dir.join(CAMERA)).unwrap() {
+        let path = entry.unwrap().path();
+        if path.extension().is_some_and(|e| e == "jpg") {
+            assert!(
+                std::fs::read(&path).unwrap() == good,
+                "{} was sent",
+                path.display()
+            );
+            files += 1;
+        }
+    }
+    assert_eq!(files, report.requests);
+    assert!(report.requests > 0);
 }
