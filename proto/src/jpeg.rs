@@ -284,6 +284,9 @@ pub enum JpegError {
 
 /// Verifies that `data` is one complete JPEG.
 ///
+/// The work is proportional to the data's length, except that a progressive AC scan's end-of-band runs
+/// cover blocks without bytes: up to the frame's block count, which [`verify_size`] bounds.
+///
 /// # Errors
 /// The first [`JpegError`] found, in file order.
 pub fn verify(data: &[u8]) -> Result<JpegInfo, JpegError> {
