@@ -154,11 +154,11 @@ fn table(t: Option<&Huffman>) -> Result<&Huffman, BitError> {
 
 /// One DC difference: a category, then that many bits.
 fn dc_difference(bits: &mut BitReader<'_>, dc: Option<&Huffman>) -> Result<(), BitError> {
-    let category = table(dc)?.decode(bits)?;
+    let category = table(dc)?.decode_skip(bits, |c| u32::from(c.min(MAX_DC_CATEGORY + 1)))?;
     if category > MAX_DC_CATEGORY {
         return Err(BitError::BadCode);
     }
-    bits.skip(u32::from(category))
+    Ok(())
 }
 
 /// The AC coefficients `start..=end` of a sequential block: run/size symbols up to an end of block.
@@ -171,7 +171,9 @@ fn ac_band(
     let ac = table(ac)?;
     let mut k = start;
     while k <= end {
-        let symbol = ac.decode(bits)?;
+        // The magnitude bits are skipped with the code (a size over 10 is refused below, after
+        // skipping at most 15 bits).
+        let symbol = ac.decode_skip(bits, |s| u32::from(s & 0x0F))?;
         let (run, size) = (u32::from(symbol >> 4), symbol & 0x0F);
         if size == 0 {
             if symbol != ZRL {
@@ -186,7 +188,6 @@ fn ac_band(
             if k > end {
                 return Err(BitError::BadCode);
             }
-            bits.skip(u32::from(size))?;
             k += 1;
         }
     }

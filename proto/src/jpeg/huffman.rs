@@ -35,6 +35,31 @@ impl<'a> BitReader<'a> {
     }
 
     fn fill(&mut self) {
+        // Fast path: eight bytes at once when none of them is 0xFF (no stuffing to undo).
+        if let Some(chunk) = self.data.get(self.pos..self.pos + 8) {
+            let mut word = [0u8; 8];
+            word.copy_from_slice(chunk);
+            let word = u64::from_be_bytes(word);
+            let inverted = !word;
+            let has_ff =
+                inverted.wrapping_sub(0x0101_0101_0101_0101) & !inverted & 0x8080_8080_8080_8080
+                    != 0;
+            if !has_ff {
+                let take = (64 - self.nbits) / 8; // whole bytes that fit
+                if take > 0 {
+                    let taken = if take == 8 {
+                        word
+                    } else {
+                        word >> (64 - 8 * take)
+                    };
+                    let shift = 64 - self.nbits - 8 * take;
+                    self.acc |= taken << shift;
+                    self.nbits += 8 * take;
+                    self.pos += take as usize;
+                }
+                return;
+            }
+        }
         while self.nbits <= 56 {
             let Some(&byte) = self.data.get(self.pos) else {
                 return;
@@ -60,7 +85,7 @@ impl<'a> BitReader<'a> {
         bits
     }
 
-    /// Drops `n` (at most 16) bits.
+    /// Drops `n` (at most 32) bits.
     fn consume(&mut self, n: u32) -> Result<(), BitError> {
         if n > self.nbits {
             self.fill();
@@ -104,7 +129,7 @@ impl<'a> BitReader<'a> {
 /// Longest Huffman code JPEG allows, in bits.
 const MAX_CODE_BITS: usize = 16;
 /// Codes up to this length are decoded by one table look-up.
-const FAST_BITS: u32 = 8;
+const FAST_BITS: u32 = 10;
 
 /// A Huffman table of a DHT segment.
 #[derive(Clone)]
@@ -168,6 +193,25 @@ impl Huffman {
             code <<= 1;
         }
         Ok(table)
+    }
+
+    /// Decodes one symbol and skips the `extra(symbol)` bits that follow it (at most 16), in one step
+    /// when the code is short (the common case).
+    #[inline]
+    pub(super) fn decode_skip(
+        &self,
+        bits: &mut BitReader<'_>,
+        extra: impl Fn(u8) -> u32,
+    ) -> Result<u8, BitError> {
+        let peek = bits.peek16();
+        let (len, value) = self.fast[(peek >> (16 - FAST_BITS)) as usize];
+        if len > 0 {
+            bits.consume(u32::from(len) + extra(value))?;
+            return Ok(value);
+        }
+        let value = self.decode(bits)?;
+        bits.skip(extra(value))?;
+        Ok(value)
     }
 
     /// Decodes one symbol; bits that match no code are [`BitError::Short`] when they run past the
