@@ -311,12 +311,8 @@ mod file_tests {
     /// `file_layer(path)` on a thread; a read that never returns fails the test (a bound on the
     /// defect of a FIFO hanging start-up, not a speed target).
     fn file_layer_in_bounded_time(path: &Path) -> Result<Dict, ConfigError> {
-        let (tx, rx) = std::sync::mpsc::sync_channel(1);
         let path = path.to_owned();
-        std::thread::spawn(move || {
-            let _ = tx.send(Loader::new("ABP_TEST_").file_layer(&path));
-        });
-        rx.recv_timeout(std::time::Duration::from_secs(20))
+        abp_files::testing::within_hang_bound(move || Loader::new("ABP_TEST_").file_layer(&path))
             .expect("reading the config file blocked")
     }
 
@@ -324,13 +320,7 @@ mod file_tests {
     fn a_config_file_that_is_a_device_or_a_fifo_is_refused_at_once_naming_it() {
         let dir = tempfile::tempdir().unwrap();
         let fifo = dir.path().join("server.toml");
-        assert!(
-            std::process::Command::new("mkfifo")
-                .arg(&fifo)
-                .status()
-                .unwrap()
-                .success()
-        );
+        abp_files::testing::make_fifo(&fifo).unwrap();
         for (path, what) in [
             (Path::new("/dev/zero"), "a character device"),
             (fifo.as_path(), "a FIFO"),

@@ -79,22 +79,13 @@ mod tests {
             "{err}"
         );
         let fifo = dir.path().join("p");
-        assert!(
-            std::process::Command::new("mkfifo")
-                .arg(&fifo)
-                .status()
-                .unwrap()
-                .success()
-        );
-        let (tx, rx) = std::sync::mpsc::sync_channel(1);
+        crate::testing::make_fifo(&fifo).unwrap();
         let path = fifo.clone();
-        std::thread::spawn(move || {
-            let _ = tx.send(list_dir(&path, 10, |_| true).map(|p| p.len()));
-        });
-        let err = rx
-            .recv_timeout(std::time::Duration::from_secs(20))
-            .expect("listing a FIFO blocked")
-            .unwrap_err();
+        let err = crate::testing::within_hang_bound(move || {
+            list_dir(&path, 10, |_| true).map(|p| p.len())
+        })
+        .expect("listing a FIFO blocked")
+        .unwrap_err();
         assert!(matches!(err, FileError::List { .. }), "{err:?}");
     }
 }

@@ -11,11 +11,14 @@
 //!   so a file that grows while read is still refused in bounded memory;
 //! - [`list_dir`] lists a directory's entries up to a bound.
 //!
-//! Modules: `error` (the refusals), `read` (the file reads), `dir` (the listing).
+//! Modules: `error` (the refusals), `read` (the file reads), `dir` (the listing), and `testing`
+//! (a FIFO and a hang bound for other crates' tests, behind the `testing` feature).
 
 mod dir;
 mod error;
 mod read;
+#[cfg(any(test, feature = "testing"))]
+pub mod testing;
 
 pub use dir::list_dir;
 pub use error::{FileError, FileKind};

@@ -101,33 +101,14 @@ pub fn read_to_string_bounded(path: &Path, max_bytes: u64) -> Result<String, Fil
 #[cfg(test)]
 mod tests {
     use std::path::PathBuf;
-    use std::sync::mpsc::sync_channel;
-    use std::time::Duration;
 
     use super::*;
-
-    /// How long a read that must not block may take before the test calls it a hang (a bound on a
-    /// defect, not a speed target).
-    const HANG: Duration = Duration::from_secs(20);
+    use crate::testing::{make_fifo, within_hang_bound};
 
     /// `read_bounded(path, max)` on a thread, failing the test if it never returns.
     fn read_in_bounded_time(path: PathBuf, max_bytes: u64) -> Result<Vec<u8>, FileError> {
-        let (tx, rx) = sync_channel(1);
-        std::thread::spawn(move || {
-            let _ = tx.send(read_bounded(&path, max_bytes));
-        });
-        rx.recv_timeout(HANG)
+        within_hang_bound(move || read_bounded(&path, max_bytes))
             .expect("the read blocked: opening without O_NONBLOCK waits for a writer")
-    }
-
-    /// A FIFO made with mkfifo(1): the workspace's nix has no `fs` feature, and enabling it for a
-    /// test would rebuild every crate that uses nix.
-    fn mkfifo(path: &Path) {
-        let status = std::process::Command::new("mkfifo")
-            .arg(path)
-            .status()
-            .unwrap();
-        assert!(status.success(), "mkfifo {}", path.display());
     }
 
     #[test]
@@ -232,7 +213,7 @@ mod tests {
     fn a_fifo_without_a_writer_is_refused_at_once_instead_of_hanging() {
         let dir = tempfile::tempdir().unwrap();
         let fifo = dir.path().join("extras.json");
-        mkfifo(&fifo);
+        make_fifo(&fifo).unwrap();
         let err = read_in_bounded_time(fifo.clone(), 1 << 20).unwrap_err();
         assert!(
             matches!(
@@ -256,7 +237,7 @@ mod tests {
         // once (no writer needed), so even a path swapped after the lookup cannot hang the read.
         let dir = tempfile::tempdir().unwrap();
         let fifo = dir.path().join("p");
-        mkfifo(&fifo);
+        make_fifo(&fifo).unwrap();
         let file = std::fs::OpenOptions::new()
             .read(true)
             .custom_flags(libc::O_NONBLOCK | libc::O_NOCTTY)

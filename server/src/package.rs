@@ -662,23 +662,9 @@ pub(crate) mod tests {
     /// `ModelPackage::load` on a thread; a load that never returns fails the test (a bound on the
     /// defect of a FIFO hanging start-up, not a speed target).
     fn load_in_bounded_time(dir: &Path) -> Result<ModelPackage, PackageError> {
-        let (tx, rx) = std::sync::mpsc::sync_channel(1);
         let dir = dir.to_owned();
-        std::thread::spawn(move || {
-            let _ = tx.send(ModelPackage::load(&dir, None));
-        });
-        rx.recv_timeout(std::time::Duration::from_secs(20))
+        abp_files::testing::within_hang_bound(move || ModelPackage::load(&dir, None))
             .expect("loading the package blocked")
-    }
-
-    fn mkfifo(path: &Path) {
-        assert!(
-            std::process::Command::new("mkfifo")
-                .arg(path)
-                .status()
-                .unwrap()
-                .success()
-        );
     }
 
     #[test]
@@ -686,7 +672,7 @@ pub(crate) mod tests {
         for file in [POLICY_FILE, ENCODER_FILE, VELOCITY_FILE] {
             let dir = oracle_copy_without(file);
             let path = dir.path().join(file);
-            mkfifo(&path);
+            abp_files::testing::make_fifo(&path).unwrap();
             let err = load_in_bounded_time(dir.path()).unwrap_err();
             assert_eq!(
                 err.to_string(),

@@ -1015,21 +1015,10 @@ mod file_tests {
     fn token_and_tls_files_that_are_fifos_or_devices_are_refused_at_once_naming_them() {
         let dir = tempfile::tempdir().unwrap();
         let fifo = dir.path().join("tokens");
-        assert!(
-            std::process::Command::new("mkfifo")
-                .arg(&fifo)
-                .status()
-                .unwrap()
-                .success()
-        );
-        let (tx, rx) = std::sync::mpsc::sync_channel(1);
+        abp_files::testing::make_fifo(&fifo).unwrap();
         let path = fifo.clone();
-        std::thread::spawn(move || {
-            let _ = tx.send(TokenStore::load(&path).map(drop));
-        });
-        // A bound on the defect (std::fs::read of a FIFO waits for a writer), not a speed target.
-        let err = rx
-            .recv_timeout(std::time::Duration::from_secs(20))
+        // std::fs::read of a FIFO waits for a writer: bounded so that the defect fails the test.
+        let err = abp_files::testing::within_hang_bound(move || TokenStore::load(&path).map(drop))
             .expect("reading the token file blocked")
             .unwrap_err();
         assert_eq!(

@@ -81,16 +81,12 @@ fn one_line(stderr: &str, prefix: &str) -> String {
 /// Environment variables given to a child.
 type Env<'a> = &'a [(&'a str, &'a str)];
 
-fn mkfifo(path: &Path) {
-    assert!(Command::new("mkfifo").arg(path).status().unwrap().success());
-}
-
 #[test]
 fn client_print_config_refuses_an_extras_file_that_is_a_device_or_a_fifo_in_one_line() {
     let client = binary("abp-client");
     let dir = tempfile::tempdir().unwrap();
     let fifo = dir.path().join("extras.json");
-    mkfifo(&fifo);
+    abp_files::testing::make_fifo(&fifo).unwrap();
     let fifo = fifo.to_str().unwrap();
     let base = ["run", "--print-config", "--server", "http://127.0.0.1:1"];
     let cases: [(&[&str], Env, String); 3] = [
@@ -124,7 +120,7 @@ fn client_print_config_refuses_an_extras_file_that_is_a_device_or_a_fifo_in_one_
 fn a_config_file_that_is_a_fifo_or_a_device_is_refused_by_client_and_server_in_one_line() {
     let dir = tempfile::tempdir().unwrap();
     let fifo = dir.path().join("settings.toml");
-    mkfifo(&fifo);
+    abp_files::testing::make_fifo(&fifo).unwrap();
     let fifo = fifo.to_str().unwrap();
     let client = binary("abp-client");
     let server = binary("abp-server");

@@ -326,12 +326,8 @@ mod tests {
     /// `ReplaySource::open` on a thread; an open that never returns fails the test (a bound on the
     /// defect of a FIFO hanging start-up, not a speed target).
     fn open_in_bounded_time(dir: &Path) -> Result<ReplaySource, CameraError> {
-        let (tx, rx) = std::sync::mpsc::sync_channel(1);
         let dir = dir.to_owned();
-        std::thread::spawn(move || {
-            let _ = tx.send(ReplaySource::open(&dir, 1000.0));
-        });
-        rx.recv_timeout(Duration::from_secs(20))
+        abp_files::testing::within_hang_bound(move || ReplaySource::open(&dir, 1000.0))
             .expect("opening the replay directory blocked")
     }
 
@@ -359,13 +355,7 @@ mod tests {
         let dir = tempfile::tempdir().unwrap();
         write_png(dir.path(), "a.png", [1, 1, 1]);
         let fifo = dir.path().join("b.jpg");
-        assert!(
-            std::process::Command::new("mkfifo")
-                .arg(&fifo)
-                .status()
-                .unwrap()
-                .success()
-        );
+        abp_files::testing::make_fifo(&fifo).unwrap();
         let e = open_in_bounded_time(dir.path()).unwrap_err();
         assert!(
             e.to_string().ends_with(&format!(

@@ -56,11 +56,7 @@ mod tests {
         let file = dir.path().join("file");
         std::fs::write(&file, "").unwrap();
         let fifo = dir.path().join("fifo");
-        let made = std::process::Command::new("mkfifo")
-            .arg(&fifo)
-            .status()
-            .unwrap();
-        assert!(made.success());
+        abp_files::testing::make_fifo(&fifo).unwrap();
         let cases = [
             (
                 dir.path().join("missing/report.json"),

@@ -145,20 +145,13 @@ fn merge_settings(
 
 #[cfg(test)]
 mod extras_file_tests {
-    use std::sync::mpsc::sync_channel;
-    use std::time::Duration;
-
     use super::*;
 
     /// `load_extras_file` on a thread; a read that never returns fails the test (a bound on the
     /// defect of a FIFO hanging start-up, not a speed target).
     fn load_in_bounded_time(path: &Path) -> Result<Extras, ConfigError> {
-        let (tx, rx) = sync_channel(1);
         let path = path.to_owned();
-        std::thread::spawn(move || {
-            let _ = tx.send(load_extras_file(&path));
-        });
-        rx.recv_timeout(Duration::from_secs(20))
+        abp_files::testing::within_hang_bound(move || load_extras_file(&path))
             .expect("reading the extras file blocked")
     }
 
@@ -166,13 +159,7 @@ mod extras_file_tests {
     fn endless_devices_and_fifos_are_refused_at_once_naming_the_file() {
         let dir = tempfile::tempdir().unwrap();
         let fifo = dir.path().join("extras.json");
-        assert!(
-            std::process::Command::new("mkfifo")
-                .arg(&fifo)
-                .status()
-                .unwrap()
-                .success()
-        );
+        abp_files::testing::make_fifo(&fifo).unwrap();
         let link = dir.path().join("link.json");
         std::os::unix::fs::symlink("/dev/urandom", &link).unwrap();
         for (path, what) in [

@@ -738,23 +738,13 @@ mod tests {
     fn token_and_pem_files_that_are_not_regular_files_are_refused_without_blocking() {
         let dir = tempfile::tempdir().unwrap();
         let fifo = dir.path().join("token");
-        assert!(
-            std::process::Command::new("mkfifo")
-                .arg(&fifo)
-                .status()
-                .unwrap()
-                .success()
-        );
-        let (tx, rx) = std::sync::mpsc::sync_channel(1);
+        abp_files::testing::make_fifo(&fifo).unwrap();
         let path = fifo.clone();
-        std::thread::spawn(move || {
-            let _ = tx.send(BearerToken::from_file(&path).map(drop));
-        });
-        // A bound on the defect (File::open of a FIFO waits for a writer), not a speed target.
-        let e = rx
-            .recv_timeout(Duration::from_secs(20))
-            .expect("reading the token file blocked")
-            .unwrap_err();
+        // File::open of a FIFO waits for a writer: bounded so that the defect fails the test.
+        let e =
+            abp_files::testing::within_hang_bound(move || BearerToken::from_file(&path).map(drop))
+                .expect("reading the token file blocked")
+                .unwrap_err();
         assert!(matches!(e, TransportError::Read { .. }), "{e:?}");
         assert_eq!(
             e.to_string(),
