@@ -209,9 +209,16 @@ async fn a_stream_answers_bad_requests_in_band_and_keeps_serving() {
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn overload_is_refused_with_resource_exhausted() {
     // One worker, one request per batch, one place in the queue, and slow requests (1000 steps).
+    // The 40 calls share one connection: room for all of them as HTTP/2 streams, so that what refuses
+    // them is the batch queue (past the default 32 streams a connection, a call sent before the
+    // server's SETTINGS frame arrives is reset with REFUSED_STREAM instead: server_memory's subject).
     let dir = tempfile::tempdir().unwrap();
     let config = dir.path().join("server.toml");
-    std::fs::write(&config, "workers = 1\nmax_batch = 1\nqueue_capacity = 1\n").unwrap();
+    std::fs::write(
+        &config,
+        "workers = 1\nmax_batch = 1\nqueue_capacity = 1\nmax_concurrent_streams_per_connection = 64\n",
+    )
+    .unwrap();
     let server = ServerProcess::start(&oracle_model_dir(), &["--config", config.to_str().unwrap()])
         .await
         .unwrap();
