@@ -349,6 +349,18 @@ async fn a_silent_server_fails_the_run_and_says_why() {
     assert_within_limits(&run);
 }
 
+/// The one `abp-client:` line of a client run that must have failed.
+fn the_one_refusal_line(out: &std::process::Output) -> String {
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert!(!out.status.success(), "stderr:\n{stderr}");
+    let lines: Vec<&str> = stderr
+        .lines()
+        .filter(|l| l.starts_with("abp-client:"))
+        .collect();
+    assert_eq!(lines.len(), 1, "stderr:\n{stderr}");
+    lines[0].to_owned()
+}
+
 /// Runs the client against a fake serving `wire` and expects a quick refusal naming `want`.
 async fn assert_spec_refused(wire: v1::PolicySpec, want: &str) {
     let fake = FakePolicyServer::start(behaviour(wire, Arc::new(|_, _| None)))
@@ -373,14 +385,8 @@ async fn assert_spec_refused(wire: v1::PolicySpec, want: &str) {
         .output()
         .unwrap();
     let elapsed = started.elapsed();
-    let stderr = String::from_utf8_lossy(&out.stderr);
-    assert!(!out.status.success(), "stderr:\n{stderr}");
-    let lines: Vec<&str> = stderr
-        .lines()
-        .filter(|l| l.starts_with("abp-client:"))
-        .collect();
-    assert_eq!(lines.len(), 1, "stderr:\n{stderr}");
-    assert!(lines[0].contains(want), "{}", lines[0]);
+    let line = the_one_refusal_line(&out);
+    assert!(line.contains(want), "{line}");
     // Refused at once, not after a frozen loop or a run.
     assert!(elapsed < Duration::from_secs(2), "took {elapsed:?}");
     assert!(
@@ -443,17 +449,10 @@ async fn a_merge_n_free_beyond_the_model_is_refused_at_connect() {
         .args(["--realtime-priority", "0", "--merge-set", "n_free=9"])
         .output()
         .unwrap();
-    let stderr = String::from_utf8_lossy(&out.stderr);
-    assert!(!out.status.success(), "stderr:\n{stderr}");
-    let lines: Vec<&str> = stderr
-        .lines()
-        .filter(|l| l.starts_with("abp-client:"))
-        .collect();
-    assert_eq!(lines.len(), 1, "stderr:\n{stderr}");
+    let line = the_one_refusal_line(&out);
     assert!(
-        lines[0].contains("merge mode ccr: n_free = 9 exceeds the model's 8 control points"),
-        "{}",
-        lines[0]
+        line.contains("merge mode ccr: n_free = 9 exceeds the model's 8 control points"),
+        "{line}"
     );
     // Refused after the spec, before any request.
     assert_eq!(fake.stats().requests.load(Ordering::Relaxed), 0);

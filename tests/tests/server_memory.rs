@@ -181,6 +181,22 @@ async fn robot_session(server: &ServerProcess, seed: u64, n: u64) {
     }
 }
 
+/// `abp_rejected_total{reason="body_budget"}` once it is at least 1, or its value after
+/// [`REFUSAL_WAIT`]: the calls waiting for budget are refused after the budget's own wait.
+async fn body_budget_refusals(server: &ServerProcess) -> f64 {
+    let mut refused = 0.0;
+    let deadline = tokio::time::Instant::now() + REFUSAL_WAIT;
+    while tokio::time::Instant::now() < deadline {
+        let text = server.metrics_text().await.unwrap();
+        refused = metric_value(&text, "abp_rejected_total{reason=\"body_budget\"}").unwrap_or(0.0);
+        if refused >= 1.0 {
+            break;
+        }
+        tokio::time::sleep(Duration::from_millis(100)).await;
+    }
+    refused
+}
+
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn unfinished_messages_on_one_connection_hold_bounded_memory_and_a_robot_is_served() {
     let server = ServerProcess::start(&oracle_model_dir(), &[])
@@ -207,16 +223,7 @@ async fn unfinished_messages_on_one_connection_hold_bounded_memory_and_a_robot_i
     );
 
     // The calls waiting for more budget are refused, audited and counted.
-    let mut refused = 0.0;
-    let deadline = tokio::time::Instant::now() + REFUSAL_WAIT;
-    while tokio::time::Instant::now() < deadline {
-        let text = server.metrics_text().await.unwrap();
-        refused = metric_value(&text, "abp_rejected_total{reason=\"body_budget\"}").unwrap_or(0.0);
-        if refused >= 1.0 {
-            break;
-        }
-        tokio::time::sleep(Duration::from_millis(100)).await;
-    }
+    let refused = body_budget_refusals(&server).await;
     assert!(refused >= 1.0, "no call was refused for the body budget");
 
     // With the attack still holding its calls open, a robot is served.
@@ -257,16 +264,7 @@ async fn unfinished_messages_on_many_connections_hold_at_most_the_global_budget(
     let sent: usize = attacks.iter().map(|a| a.sent_bytes).sum();
     // Every connection was within its share, so what was not read is what the global budget held
     // back: those calls wait, then are refused.
-    let mut refused = 0.0;
-    let deadline = tokio::time::Instant::now() + REFUSAL_WAIT;
-    while tokio::time::Instant::now() < deadline {
-        let text = server.metrics_text().await.unwrap();
-        refused = metric_value(&text, "abp_rejected_total{reason=\"body_budget\"}").unwrap_or(0.0);
-        if refused >= 1.0 {
-            break;
-        }
-        tokio::time::sleep(Duration::from_millis(100)).await;
-    }
+    let refused = body_budget_refusals(&server).await;
     let peak_rss = proc_status_bytes(pid, "VmHWM");
     let growth = peak_rss.saturating_sub(idle_rss);
     eprintln!(
