@@ -1,8 +1,10 @@
 //! `abp-sim`: the turntable simulator's command line.
 //!
 //! - `abp-sim record --episodes N --out DIR [--task lift|push|stack] [--turntable-rps 0.1] [--seed S]
-//!   [--rate 30]` runs N scripted-expert episodes of the task and writes them in the recording format
-//!   `train/` reads (`meta.json` plus `episode_NNNNNN.csv`; see `abp_world::recording`).
+//!   [--rate 30] [--action-noise SPEC]` runs N scripted-expert episodes of the task and writes them in
+//!   the recording format `train/` reads (`meta.json` plus `episode_NNNNNN.csv`; see
+//!   `abp_world::recording`); `--action-noise` sends the arm the expert's command plus DART noise and
+//!   records the clean command (`abp_world::expert::noise`).
 //! - `abp-sim expert --episodes N [--task ...] [...]` only runs and scores the expert.
 //! - `abp-sim eval --server URL --episodes N [--turntable-rps 0.1] [--mode async|sync] [--merge ccr]
 //!   [--seed S] [--report FILE.json] [--plot FILE.png] [--record-dir DIR]` runs a served policy on the
@@ -44,6 +46,7 @@ use abp_world::episode::{
 };
 use abp_world::episode::{episode_task_objects, episode_views};
 use abp_world::expert::Phase;
+use abp_world::expert::noise::ActionNoiseSpec;
 use abp_world::frame_strip::strip_of_sent_frames;
 use abp_world::frames::CameraMeta;
 use abp_world::kinematics::PiperKinematics;
@@ -88,7 +91,7 @@ enum Command {
     /// Run expert episodes and write them for train/ (meta.json + episode_*.csv).
     Record(RecordArgs),
     /// Run expert episodes and print the success rate and completion times only.
-    Expert(TaskArgs),
+    Expert(ExpertArgs),
     /// Run a served policy on the task through the real client and report task and run figures.
     Eval(Box<EvalArgs>),
     /// Render both cameras at three moments of one expert episode (start, approach, lift) to PNGs.
@@ -249,10 +252,34 @@ struct TaskArgs {
     world: String,
 }
 
+/// `abp-sim expert`: the task's flags and the noise on the expert's executed commands.
+#[derive(Debug, Args)]
+struct ExpertArgs {
+    #[command(flatten)]
+    task: TaskArgs,
+    #[command(flatten)]
+    noise: NoiseArgs,
+}
+
+/// DART-style noise on the expert's executed commands (`abp_world::expert::noise`).
+#[derive(Debug, Args)]
+struct NoiseArgs {
+    /// Send the arm the expert's command plus temporally correlated (Ornstein-Uhlenbeck) noise,
+    /// recording the clean command: `joints=STD[:STD x6],gripper=STD,tau=SECONDS` (std in rad and
+    /// in aperture, tau the correlation time, default 0.5 s), e.g. `joints=0.02,tau=0.5`; with
+    /// `miss=P[,miss_offset=METRES]` a share P of the episodes also has its first grasp closed
+    /// 0.04 m (or METRES) to the side, then reopened and regrasped. Off by default. Each episode's
+    /// noise comes from its seed.
+    #[arg(long, value_name = "SPEC")]
+    action_noise: Option<ActionNoiseSpec>,
+}
+
 #[derive(Debug, Args)]
 struct RecordArgs {
     #[command(flatten)]
     task: TaskArgs,
+    #[command(flatten)]
+    noise: NoiseArgs,
     /// Output directory (created if missing).
     #[arg(long)]
     out: PathBuf,
@@ -332,6 +359,39 @@ impl std::fmt::Display for ExpertLimited {
     }
 }
 
+/// The expert's recoveries: episodes in which a grasp missed or slipped (the expert reopened) and,
+/// of those, the ones it then grasped again and finished (a reopen followed by a lift, and success).
+#[derive(Debug, Default)]
+struct Recoveries {
+    reopened: usize,
+    regrasped: usize,
+}
+
+impl Recoveries {
+    fn add(&mut self, outcome: &abp_world::episode::EpisodeOutcome) {
+        let Some(first) = outcome.steps.iter().position(|s| s.phase == Phase::Reopen) else {
+            return;
+        };
+        self.reopened += 1;
+        let lifted_after = outcome.steps[first..]
+            .iter()
+            .any(|s| s.phase == Phase::Lift && s.held);
+        if lifted_after && outcome.report.success() {
+            self.regrasped += 1;
+        }
+    }
+}
+
+impl std::fmt::Display for Recoveries {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        write!(
+            f,
+            "recoveries: {} episodes reopened after a missed or lost grasp, {} of them regrasped and succeeded",
+            self.reopened, self.regrasped
+        )
+    }
+}
+
 /// Where the expert's episodes run: abp-world's kinematic turntable (its frames rendered from the
 /// episode's steps by the recording's writer), or the MuJoCo world (its frames rendered while the
 /// episode runs, by the world's own cameras).
@@ -398,14 +458,15 @@ impl ExpertWorld {
 
 /// Runs the episodes of `task` in `world`, calling `sink` with each outcome and its frames (those a
 /// world renders itself); returns every episode's report and the share of the expert's commands (and
-/// of their spline targets) the client's safety layer limits.
+/// of their spline targets) the client's safety layer limits, and the expert's recoveries.
 fn run(
     task: &TaskArgs,
     config: &EpisodeConfig,
     world: &mut ExpertWorld,
     mut sink: impl FnMut(&abp_world::episode::EpisodeOutcome, &[Vec<Vec<u8>>]) -> Result<()>,
-) -> Result<(Vec<EpisodeReport>, ExpertLimited)> {
+) -> Result<(Vec<EpisodeReport>, ExpertLimited, Recoveries)> {
     let bar = progress_bar(task.episodes);
+    let mut recoveries = Recoveries::default();
     let profile = abp_piper::profile();
     let mut limited = ExpertLimited::default();
     let mut reports = Vec::with_capacity(task.episodes);
@@ -418,6 +479,7 @@ fn run(
             tracing::warn!(seed, end = ?outcome.report.end, "expert episode failed");
         }
         sink(&outcome, &jpegs)?;
+        recoveries.add(&outcome);
         limited
             .commands
             .merge(&LimitedShare::of_expert(&outcome, &profile, config.rate_hz));
@@ -436,7 +498,16 @@ fn run(
         bar.inc(1);
     }
     bar.finish_and_clear();
-    Ok((reports, limited))
+    Ok((reports, limited, recoveries))
+}
+
+/// With action noise, the noise and the expert's recoveries (nothing without, so the lines read as
+/// before).
+fn print_noise(noise: Option<&ActionNoiseSpec>, recoveries: &Recoveries) {
+    if let Some(spec) = noise {
+        println!("action noise (DART; the recorded actions are the clean commands): {spec}");
+        println!("{recoveries}");
+    }
 }
 
 /// `in the NAME world ` for a world other than the default (the default's lines read as before).
@@ -468,10 +539,11 @@ fn run_cli(cli: Cli) -> Result<()> {
         Command::Sweep(args) => sweep(&args)?,
         Command::Paper(args) => abp_sim::paper::command::run(&args)?,
         Command::Anchor(args) => abp_sim::paper::anchor::run(&args)?,
-        Command::Expert(task) => {
-            let config = task.config()?;
+        Command::Expert(ExpertArgs { task, noise }) => {
+            let mut config = task.config()?;
+            config.action_noise = noise.action_noise;
             let mut world = ExpertWorld::open(&task.world, &config, &[], 0, 0)?;
-            let (reports, limited) = run(&task, &config, &mut world, |_, _| Ok(()))?;
+            let (reports, limited, recoveries) = run(&task, &config, &mut world, |_, _| Ok(()))?;
             println!(
                 "expert, task {}, {}on the turntable at {} rev/s, {} Hz",
                 task.task,
@@ -481,9 +553,11 @@ fn run_cli(cli: Cli) -> Result<()> {
             );
             println!("{}", Summary::of(&reports));
             println!("{limited}");
+            print_noise(config.action_noise.as_ref(), &recoveries);
         }
         Command::Record(args) => {
-            let config = args.task.config()?;
+            let mut config = args.task.config()?;
+            config.action_noise = args.noise.action_noise;
             let names = abp_piper::profile().joint_names;
             let meta = RecordingMeta::new(&config, &names, args.task.seed, args.keep_failures);
             let mut writer = RecordingWriter::create(&args.out, meta, args.overwrite).map_err(
@@ -526,16 +600,17 @@ fn run_cli(cli: Cli) -> Result<()> {
                 };
             }
             let keep_failures = args.keep_failures;
-            let (reports, limited) = run(&args.task, &config, &mut world, |outcome, jpegs| {
-                if keep_failures || outcome.report.success() {
-                    if jpegs.is_empty() {
-                        writer.write_episode(outcome)?;
-                    } else {
-                        writer.write_encoded_episode(outcome, jpegs)?;
+            let (reports, limited, recoveries) =
+                run(&args.task, &config, &mut world, |outcome, jpegs| {
+                    if keep_failures || outcome.report.success() {
+                        if jpegs.is_empty() {
+                            writer.write_episode(outcome)?;
+                        } else {
+                            writer.write_encoded_episode(outcome, jpegs)?;
+                        }
                     }
-                }
-                Ok(())
-            })?;
+                    Ok(())
+                })?;
             let written = writer.written();
             let summary = Summary::of(&reports);
             let dir = writer.finish(summary.clone())?;
@@ -549,6 +624,7 @@ fn run_cli(cli: Cli) -> Result<()> {
             );
             println!("{summary}");
             println!("{limited}");
+            print_noise(config.action_noise.as_ref(), &recoveries);
             if written == 0 {
                 bail!("no episode was recorded: the expert failed every episode");
             }

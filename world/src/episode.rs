@@ -14,10 +14,12 @@
 
 use std::time::Duration;
 
+use super::expert::noise::{ActionNoiseSpec, NoisyCommand, noise_seed};
 use super::expert::{ACTION_DIM, ExpertConfig, ExpertError, Phase, ScriptedExpert};
 use super::kinematics::PiperKinematics;
 use super::render::{SceneView, TaskObjects, block_yaw_rad};
 use super::scene::{BLOCK_EXTRA_DIM, Outcome, SceneConfig, SceneError, TurntableScene};
+pub use super::seed::derive_seed;
 use super::task::{GOAL_EXTRA_DIM, Task};
 use abp_robot::sim::{SimArm, SimConfig};
 use abp_robot::{Robot, RobotError, RobotProfile};
@@ -48,6 +50,9 @@ pub struct EpisodeConfig {
     pub expert: ExpertConfig,
     /// The simulated arm; its `seed` is replaced by one derived from the episode seed.
     pub arm: SimConfig,
+    /// DART-style noise on the commands sent to the arm (the recorded actions stay the expert's
+    /// clean commands; [`super::expert::noise`]); `None`, the default, sends the expert's commands.
+    pub action_noise: Option<ActionNoiseSpec>,
 }
 
 impl EpisodeConfig {
@@ -66,6 +71,7 @@ impl EpisodeConfig {
             scene: SceneConfig::for_task(task, turntable_rps),
             expert: ExpertConfig::default(),
             arm: SimConfig::default(),
+            action_noise: None,
         }
     }
 
@@ -186,17 +192,6 @@ pub struct EpisodeOutcome {
     pub steps: Vec<EpisodeStep>,
 }
 
-/// SplitMix64 of `seed` and `stream`: independent, reproducible seeds for the parts of an episode.
-pub fn derive_seed(seed: u64, stream: u64) -> u64 {
-    let mut z = seed
-        .wrapping_mul(0x9E37_79B9_7F4A_7C15)
-        .wrapping_add(stream.wrapping_mul(0xD1B5_4A32_D192_ED03))
-        .wrapping_add(0x9E37_79B9_7F4A_7C15);
-    z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
-    z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
-    z ^ (z >> 31)
-}
-
 /// The scene of episode `seed`: the objects' starts the expert episodes with that seed use, so a
 /// policy can be evaluated on exactly the expert's block (and zone or base block) positions.
 ///
@@ -239,6 +234,10 @@ pub fn run_episode_with<R: Robot>(
     let kinematics = PiperKinematics::piper();
     let mut scene = episode_scene(config, seed)?;
     let profile: RobotProfile = robot.profile().clone();
+    let mut noisy = config
+        .action_noise
+        .as_ref()
+        .map(|spec| NoisyCommand::new(spec, profile.clone(), config.dt_s(), noise_seed(seed)));
     let mut expert = ScriptedExpert::new(
         config.expert.clone(),
         config.scene.clone(),
@@ -256,7 +255,11 @@ pub fn run_episode_with<R: Robot>(
         robot.read_state(now, &mut state)?;
         let scene_state = scene.step(now, &state)?;
         let action = expert.act(&state, &scene_state)?;
-        robot.command(now, &action)?;
+        // The arm gets the noisy command; the step records the expert's clean one.
+        let executed = noisy
+            .as_mut()
+            .map_or(action, |n| n.execute(&action, expert.phase()));
+        robot.command(now, &executed)?;
         steps.push(EpisodeStep {
             time_s: scene_state.time_s,
             state,

@@ -33,6 +33,7 @@
 //! - `stack` ([`StackExpertConfig`]): pick as in lift, then **carry** it above the base block,
 //!   **place** it, **release** it, hold.
 
+pub mod noise;
 mod push;
 mod stack;
 

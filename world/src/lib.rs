@@ -89,5 +89,6 @@ pub mod recording;
 pub mod render;
 pub mod robot;
 pub mod scene;
+pub mod seed;
 pub mod task;
 pub mod world;

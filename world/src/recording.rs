@@ -7,7 +7,9 @@
 //! (`columns`, `task`, `summary`). The push and stack tasks list their goal extra second
 //! (`{"name": "target", "shape": [6]}` or `{"name": "base", "shape": [6]}`) and name the task in
 //! `task.name` (absent in lift recordings, which stay byte for byte what they were: no name means
-//! lift).
+//! lift). A recording made with action noise ([`super::expert::noise`]) says so in `action_noise`
+//! (the spec, its standard deviations and correlation time); the action columns stay the expert's
+//! clean command.
 //!
 //! Each CSV has a header and one row per tick, every field numeric: `time_s`, `state.0..6` (measured
 //! joints in rad, gripper aperture), `action.0..6` (the expert's command, same units),
@@ -24,7 +26,9 @@ use serde::Serialize;
 
 use super::episode::{EpisodeConfig, EpisodeOutcome, Summary};
 use super::expert::ACTION_DIM;
+use super::expert::noise::{ACTION_NOISE_SEED_STREAM, ActionNoiseSpec, EXECUTED_LIMIT_FRACTION};
 use super::frames::{CameraMeta, EpisodeFrameWriter, FrameError, FrameSlot, write_frame_file};
+use super::kinematics::NUM_JOINTS;
 use super::scene::{BLOCK_EXTRA_DIM, BLOCK_EXTRA_NAME};
 use super::task::{GOAL_EXTRA_DIM, Task};
 
@@ -155,9 +159,59 @@ pub struct RecordingMeta {
     /// Cameras whose frames the recording holds (none: state and extras only).
     #[serde(skip_serializing_if = "Vec::is_empty")]
     pub cameras: Vec<CameraMeta>,
+    /// The DART-style noise the arm's commands carried while recording (absent: none; the recording
+    /// is then byte for byte what it was before the noise existed).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub action_noise: Option<ActionNoiseInfo>,
     /// Statistics of the run (filled in when the recording is finished).
     #[serde(skip_serializing_if = "Option::is_none")]
     pub summary: Option<Summary>,
+}
+
+/// `meta.json`'s `action_noise`: the noise injected into the executed commands
+/// ([`super::expert::noise`]), while the action columns hold the expert's clean commands.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct ActionNoiseInfo {
+    /// The spec as `--action-noise` takes it.
+    pub spec: String,
+    /// Stationary standard deviation of each joint's noise, rad.
+    pub joint_std_rad: [f64; NUM_JOINTS],
+    /// Stationary standard deviation of the gripper aperture's noise.
+    pub gripper_std: f64,
+    /// Correlation time of the Ornstein-Uhlenbeck noise, seconds.
+    pub correlation_time_s: f64,
+    /// Share of the profile's velocity and acceleration limits the executed commands keep to.
+    pub executed_limit_fraction: f64,
+    /// The `derive_seed` stream of each episode's noise.
+    pub seed_stream: u64,
+    /// Probability per episode of a forced missed grasp (`miss=`; absent without one, so the
+    /// record reads as before the key existed).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub miss_probability: Option<f64>,
+    /// Sideways offset of a forced missed grasp's executed tool position, metres (with
+    /// `miss_probability` only).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub miss_offset_m: Option<f64>,
+    /// What the noise means for the columns.
+    pub note: &'static str,
+}
+
+impl ActionNoiseInfo {
+    /// The record of `spec`.
+    pub fn of(spec: &ActionNoiseSpec) -> Self {
+        Self {
+            spec: spec.to_string(),
+            joint_std_rad: spec.joint_std_rad,
+            gripper_std: spec.gripper_std,
+            correlation_time_s: spec.correlation_time_s,
+            executed_limit_fraction: EXECUTED_LIMIT_FRACTION,
+            seed_stream: ACTION_NOISE_SEED_STREAM,
+            miss_probability: (spec.miss_probability > 0.0).then_some(spec.miss_probability),
+            miss_offset_m: (spec.miss_probability > 0.0).then_some(spec.miss_offset_m),
+            note: "the arm executed the expert's command plus Ornstein-Uhlenbeck noise (DART); \
+                   the action columns are the expert's clean command",
+        }
+    }
 }
 
 impl RecordingMeta {
@@ -220,6 +274,7 @@ impl RecordingMeta {
                     .then_some(config.scene.stack_tolerance_xy_m),
             },
             cameras: Vec::new(),
+            action_noise: config.action_noise.as_ref().map(ActionNoiseInfo::of),
             summary: None,
         }
     }
