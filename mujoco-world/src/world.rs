@@ -201,6 +201,23 @@ impl MujocoWorld {
         self.data.qpos()[self.bind.turntable.qpos]
     }
 
+    /// How far the arm's joints lag behind a commanded ramp, seconds: the largest `kv / kp` of the
+    /// six joint position servos (a servo `kp (q_cmd - q) - kv q'` follows a ramp `kv / kp` behind
+    /// it once settled), read from the loaded model. The expert leads its targets by this, see
+    /// [`crate::expert::physics_expert_config`].
+    pub fn servo_lag_s(&self) -> f64 {
+        let model = self.data.model();
+        let (gain, bias) = (model.actuator_gainprm(), model.actuator_biasprm());
+        self.bind
+            .arm_actuators
+            .iter()
+            .filter_map(|&a| {
+                let (kp, kv) = (gain[a][0], -bias[a][2]);
+                (kp > 0.0 && kv.is_finite()).then(|| (kv / kp).max(0.0))
+            })
+            .fold(0.0, f64::max)
+    }
+
     /// The newest step as the kinematic scene's state, what abp-world's scripted experts act on: the
     /// block, the tool centre point and the goal from the physics, held and stacked from the contacts
     /// (a missed grasp is not told apart from a slip here: `missed_grasps` stays 0).

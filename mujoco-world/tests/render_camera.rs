@@ -9,12 +9,14 @@
 #![allow(clippy::unwrap_used, clippy::expect_used)] // a failed test should fail loudly
 
 use abp_camera::CameraError;
+use abp_mujoco_world::expert::run_expert_episode_ticks;
 use abp_mujoco_world::render::{
     MujocoCamera, MujocoCameraSettings, RenderError, RenderQuality, open_world_camera,
 };
-use abp_mujoco_world::{MujocoSettings, MujocoWorld};
+use abp_mujoco_world::{CameraRenderer, MujocoSettings, MujocoWorld};
 use abp_world::camera_view::CameraView;
 use abp_world::episode::EpisodeConfig;
+use abp_world::expert::Phase;
 use abp_world::kinematic::TURNTABLE_OBJECT_NAME;
 use abp_world::scene::{BLOCK_EXTRA_NAME, DYNAMIC_TURNTABLE_RPS, TURNTABLE_CENTER_M};
 use abp_world::task::{TARGET_EXTRA_NAME, Task};
@@ -363,6 +365,94 @@ fn the_worlds_own_episode_start_renders_with_the_block_where_the_world_has_it() 
         assert!(
             (col - p.0).hypot(row - p.1) < 1.0,
             "seed {seed}: block at ({col}, {row}) px, pinhole {p:?}"
+        );
+    }
+}
+
+#[test]
+fn the_worlds_mujoco_cameras_follow_the_block_through_an_expert_lift() {
+    // The world's own cameras (World::camera) drawn by MuJoCo's renderer, every 10th tick of a dynamic
+    // expert lift: the block turns with the table, is grasped and rises, and in every frame its
+    // pixels are where the pinhole camera puts the pose the world published.
+    let config = EpisodeConfig::with_task(Task::Lift, DYNAMIC_TURNTABLE_RPS);
+    let settings = MujocoSettings {
+        renderer: CameraRenderer::Mujoco(RenderQuality::Fast),
+        ..MujocoSettings::default()
+    };
+    let mut world = MujocoWorld::new(&config, &settings).unwrap();
+    let views = [CameraView::front(224, 224), CameraView::side(224, 224)];
+    let mut cameras: Vec<Box<dyn WorldCamera>> = ["front", "side"]
+        .iter()
+        .zip(&views)
+        .map(|(name, v)| world.camera(name, v.width, v.height).unwrap())
+        .collect();
+    // Per camera, the largest offset while the tool is above the block (approach; measured 1.72 px
+    // front, where the arm passes in front of it, 0.37 side) and once the fingers are at it
+    // (descending around it, closing, lifting, holding: they hide part of it; 3.97 and 6.39 px).
+    let mut free = [0.0_f64; 2];
+    let mut gripped = [0.0_f64; 2];
+    let mut heights = Vec::new();
+    let mut frame = Vec::new();
+    let mut k = 0_u64;
+    let (run, _) = run_expert_episode_ticks(
+        &mut world,
+        &config,
+        EpisodeSeeds {
+            episode: 2,
+            arm_noise: 2,
+        },
+        |tick| {
+            k += 1;
+            if !k.is_multiple_of(10) {
+                return Ok(());
+            }
+            let block = tick.state.object(BLOCK_EXTRA_NAME).unwrap().extra;
+            let p = [0, 1, 2].map(|i| f64::from(block[i]));
+            heights.push(p[2]);
+            let worst = match tick.phase {
+                Phase::Approach => &mut free,
+                _ => &mut gripped,
+            };
+            for ((cam, view), worst) in cameras.iter_mut().zip(&views).zip(worst) {
+                cam.render(&tick.state, &mut frame).unwrap();
+                let (col, row, _) = centroid(&frame, view.width, is_block);
+                let (c, r) = project(view, p);
+                *worst = worst.max((col - c).hypot(row - r));
+            }
+            Ok(())
+        },
+    )
+    .unwrap();
+    assert_eq!(
+        run.outcome,
+        TaskOutcome::Success,
+        "the expert lifts seed 2: {run:?}"
+    );
+    let (low, high) = heights
+        .iter()
+        .fold((f64::MAX, f64::MIN), |(lo, hi), &z| (lo.min(z), hi.max(z)));
+    assert!(
+        high - low > 0.045,
+        "the block rose {:.3} m in the frames",
+        high - low
+    );
+    for (i, name) in ["front", "side"].iter().enumerate() {
+        println!(
+            "{name}: block centroid at most {:.2} px from its pinhole projection above the block, \
+             {:.2} px with the fingers at it",
+            free[i], gripped[i]
+        );
+    }
+    for (i, name) in ["front", "side"].iter().enumerate() {
+        assert!(
+            free[i] < 2.0,
+            "{name}: {:.2} px off above the block",
+            free[i]
+        );
+        assert!(
+            gripped[i] < 7.0,
+            "{name}: {:.2} px off at the fingers",
+            gripped[i]
         );
     }
 }

@@ -156,8 +156,7 @@ pub fn run_physics_expert_episode(
             end,
             completion_time_s: run.completion_time_s,
             grasp_attempts: run.grasp_attempts,
-            // The world does not tell a missed grasp from a slip (MujocoWorld::scene_state).
-            missed_grasps: 0,
+            missed_grasps: run.missed_grasps,
             ik_failures,
             ticks: steps.len(),
         },

@@ -8,8 +8,9 @@
 //! distance so the lagging tool keeps pushing; the line is re-aimed through the block every tick, so a
 //! block that slid sideways is pushed back onto it), **hold** (after success: rise to the hover height
 //! with the turntable). A push that loses the block (it is no longer ahead of the tool) starts over at
-//! the approach. Every target point is turned with the table to where it will be one lead time ahead,
-//! as the lift expert predicts the block.
+//! the approach (with [`PushExpertConfig::rise_after_loss`], after **reopen**: rising straight up
+//! from where the tool is to the hover height first). Every target point is turned with the table to
+//! where it will be one lead time ahead, as the lift expert predicts the block.
 
 use nalgebra::Vector3;
 
@@ -37,6 +38,13 @@ pub struct PushExpertConfig {
     pub height_above_centre_m: f64,
     /// Block-to-zone distance under which the push direction is no longer re-aimed, metres.
     pub aim_freeze_m: f64,
+    /// After a push that lost the block, rise straight up to the hover height (phase reopen)
+    /// before approaching again, rather than making for the pre-push point at once. Off by default:
+    /// the kinematic world's recordings were made without it (off, the expert acts exactly as
+    /// before). The MuJoCo world turns it on (`abp_mujoco_world::expert::physics_expert_config`):
+    /// there the fingers' straight path up and sideways from beside the block caught it and swept
+    /// it off the platform, or drove the arm into the table.
+    pub rise_after_loss: bool,
 }
 
 impl Default for PushExpertConfig {
@@ -48,6 +56,7 @@ impl Default for PushExpertConfig {
             acceleration_m_s2: 0.5,
             height_above_centre_m: 0.0,
             aim_freeze_m: 0.005,
+            rise_after_loss: false,
         }
     }
 }
@@ -124,7 +133,13 @@ impl ScriptedExpert {
                 let ahead = ahead_x.hypot(ahead_y);
                 let lost = ahead > contact + 2.0 * self.config.push.clearance_m
                     || ahead_x * u[0] + ahead_y * u[1] < MAX_PUSH_ANGLE_RAD.cos() * ahead;
-                if lost {
+                if lost && self.config.push.rise_after_loss {
+                    self.phase = Phase::Reopen;
+                    self.push_point_m = [tool.x, tool.y];
+                    self.push_velocity_m_s = [0.0; 2];
+                    self.target_z_m = tcp.z;
+                    self.target_z_velocity_m_s = 0.0;
+                } else if lost {
                     self.phase = Phase::Approach;
                 } else {
                     let reach = contact - self.config.push.depth_m;
@@ -132,15 +147,19 @@ impl ScriptedExpert {
                     self.move_push_point(aim, dt_s);
                 }
             }
+            Phase::Reopen => {
+                // Rise above where the push was lost, turning with the table, then approach.
+                self.move_target_z(hover_z, self.config.lift_speed_m_s, dt_s);
+                if (self.target_z_m - hover_z).abs() <= self.config.close_tolerance_z_m {
+                    self.phase = Phase::Approach;
+                }
+            }
             Phase::Hold => {
                 self.move_target_z(hover_z, self.config.lift_speed_m_s, dt_s);
             }
-            Phase::Close
-            | Phase::Lift
-            | Phase::Reopen
-            | Phase::Carry
-            | Phase::Place
-            | Phase::Release => self.phase = Phase::Approach,
+            Phase::Close | Phase::Lift | Phase::Carry | Phase::Place | Phase::Release => {
+                self.phase = Phase::Approach
+            }
         }
     }
 
@@ -155,7 +174,9 @@ impl ScriptedExpert {
         };
         match self.phase {
             Phase::Descend => (on_table(self.push_start_m, self.target_z_m), closed),
-            Phase::Push | Phase::Hold => (on_table(self.push_point_m, self.target_z_m), closed),
+            Phase::Push | Phase::Hold | Phase::Reopen => {
+                (on_table(self.push_point_m, self.target_z_m), closed)
+            }
             _ => (on_table(self.push_start_m, hover_z), closed),
         }
     }
