@@ -214,6 +214,11 @@ impl<E: BatchExecutor> Worker<E> {
             Ok(t) => {
                 self.metrics.encode_seconds.observe(t.encode_ms / 1e3);
                 self.metrics.denoise_seconds.observe(t.denoise_ms / 1e3);
+                // A non-finite residual belongs to a request the output check refuses below.
+                for r in self.exec.fit_residuals().iter().filter(|r| r.is_finite()) {
+                    self.metrics.fit_residual_rms.observe(r.rms);
+                    self.metrics.fit_residual_max.observe(r.max_abs);
+                }
                 for (i, ((reply, admitted), req)) in replies.into_iter().zip(&requests).enumerate()
                 {
                     let queue_wait = started.saturating_duration_since(admitted);

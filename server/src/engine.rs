@@ -3,12 +3,17 @@
 //! for the step count, denormalize) on buffers allocated once for the largest batch.
 //!
 //! - [`check`]: the graphs' inputs and outputs against `policy.json` and each other;
-//! - [`denoiser`]: what a denoising layout does; [`per_step`], [`hoisted`], [`unrolled`]: the layouts.
+//! - [`denoiser`]: what a denoising layout does; [`per_step`], [`hoisted`], [`unrolled`]: the layouts;
+//! - [`chunk_fit`]: a raw-chunk package's step in their place, the least-squares fit of its chunk
+//!   graph's output onto the spline (the chunk graph runs where the encoder does).
 
 pub mod check;
+pub mod chunk_fit;
 pub mod denoiser;
 pub mod hoisted;
 pub mod per_step;
+#[cfg(test)]
+mod raw_chunk_tests;
 pub mod unrolled;
 
 use std::borrow::Cow;
@@ -18,11 +23,17 @@ use ort::session::{Session, SessionInputValue};
 use ort::value::{DynValue, TensorRef};
 
 use crate::package::layouts::Selected;
+use crate::package::raw_chunk::{ACTIONS_OUTPUT, CHUNK_FILE, NOISE_INPUT, RawChunk};
 use crate::package::{IMAGES_INPUT, ModelPackage, PackageError, STATE_INPUT};
 use crate::runtime::{OrtRuntime, RuntimeError, SessionOptions};
 use crate::sampler::{MinMax, SeedSource, fill_noise};
 use crate::validate::ValidRequest;
+use chunk_fit::{ChunkFit, FitResidual};
 use denoiser::{Denoiser, ort_error};
+
+/// Seed of the noise of the load-time probe of a raw-chunk package (any fixed value: the probe must
+/// be the same at every start).
+const PROBE_SEED: u64 = 0;
 
 /// Why a batch could not be run.
 #[derive(Debug, thiserror::Error)]
@@ -63,6 +74,12 @@ pub trait BatchExecutor: Send + 'static {
         steps: u32,
         out: &mut Vec<f32>,
     ) -> Result<BatchTimings, EngineError>;
+
+    /// The fit residual of each request of the last successful batch, in batch order, when the model
+    /// fits raw chunks (empty otherwise); a request whose chunk was not finite has a NaN residual.
+    fn fit_residuals(&self) -> &[FitResidual] {
+        &[]
+    }
 }
 
 /// Why a runner could not be built.
@@ -84,13 +101,31 @@ pub enum RunnerError {
     },
 }
 
+/// What turns the first graph's outputs into control points.
+enum Head {
+    /// A flow package: the encoder's outputs condition the K Euler steps.
+    Flow {
+        /// Runs any step count: hoisted or per-step.
+        stepper: Box<dyn Denoiser>,
+        /// Runs its own step count in one call, when the package has it and it was chosen.
+        unrolled: Option<unrolled::Unrolled>,
+    },
+    /// A raw-chunk package: the first graph returns the chunk, fitted onto the spline.
+    Chunk {
+        /// The fit, its buffers sized once.
+        fit: ChunkFit,
+        /// Per request of the last batch.
+        residuals: Vec<FitResidual>,
+        /// Where the chunk lies and the residual of the load-time probe, for the start-up line.
+        summary: String,
+    },
+}
+
 /// One worker's sessions and buffers for batches of up to `max_batch` requests.
 pub struct PolicyRunner {
+    /// The encoder of a flow package, the chunk graph of a raw-chunk package.
     encoder: Session,
-    /// Runs any step count: hoisted or per-step.
-    stepper: Box<dyn Denoiser>,
-    /// Runs its own step count in one call, when the package has it and it was chosen.
-    unrolled: Option<unrolled::Unrolled>,
+    head: Head,
     state_norm: MinMax,
     action_norm: MinMax,
     seeds: std::sync::Arc<SeedSource>,
@@ -106,6 +141,9 @@ pub struct PolicyRunner {
     images: Vec<f32>,
     extras: Vec<Vec<f32>>,
     x: Vec<f32>,
+    /// Shape and values of a raw-chunk graph's `noise` input (`None`, empty: it takes none).
+    noise_shape: Option<[usize; 2]>,
+    noise: Vec<f32>,
 }
 
 impl PolicyRunner {
@@ -118,6 +156,21 @@ impl PolicyRunner {
         max_batch: usize,
         seeds: std::sync::Arc<SeedSource>,
     ) -> Result<Self, RunnerError> {
+        let spec = &pkg.spec;
+        let max_batch = max_batch.max(1);
+        let sample_shape = [spec.num_control_points(), spec.action_dim()];
+        if let Some(raw) = &pkg.raw_chunk {
+            let chunk = runtime.session(&pkg.chunk_path(), opts)?;
+            check::check_chunk(pkg, raw, &chunk)?;
+            let head = Head::Chunk {
+                fit: ChunkFit::new(raw, spec.action_dim()),
+                residuals: Vec::with_capacity(max_batch),
+                summary: String::new(),
+            };
+            let mut runner = Self::with_head(pkg, chunk, head, sample_shape, max_batch, seeds);
+            runner.probe(pkg, raw)?;
+            return Ok(runner);
+        }
         let selected = pkg
             .layouts
             .select(opts.layout)
@@ -127,10 +180,6 @@ impl PolicyRunner {
             })?;
         let encoder = runtime.session(&pkg.encoder_path(), opts)?;
         let conditions = check::check_encoder(pkg, &encoder)?;
-        let spec = &pkg.spec;
-        let o = &spec.observation;
-        let max_batch = max_batch.max(1);
-        let sample_shape = [spec.num_control_points(), spec.action_dim()];
         let Selected {
             hoisted,
             unrolled_steps,
@@ -159,6 +208,29 @@ impl PolicyRunner {
             }
             None => None,
         };
+        let head = Head::Flow { stepper, unrolled };
+        Ok(Self::with_head(
+            pkg,
+            encoder,
+            head,
+            sample_shape,
+            max_batch,
+            seeds,
+        ))
+    }
+
+    /// The runner around its first graph and head, buffers allocated for `max_batch` requests.
+    fn with_head(
+        pkg: &ModelPackage,
+        encoder: Session,
+        head: Head,
+        sample_shape: [usize; 2],
+        max_batch: usize,
+        seeds: std::sync::Arc<SeedSource>,
+    ) -> Self {
+        let o = &pkg.spec.observation;
+        let noise_shape = pkg.raw_chunk.as_ref().and_then(|r| r.noise);
+        let noise_len = noise_shape.map_or(0, |[rows, cols]| rows * cols);
         let state_len = o.state_history * o.state_dim;
         let image_shape: Vec<usize> = o
             .cameras
@@ -171,10 +243,9 @@ impl PolicyRunner {
             image_shape.iter().product()
         };
         let sample_len = sample_shape[0] * sample_shape[1];
-        Ok(PolicyRunner {
+        PolicyRunner {
             encoder,
-            stepper,
-            unrolled,
+            head,
             state_norm: pkg.state_norm.clone(),
             action_norm: pkg.action_norm.clone(),
             seeds,
@@ -197,7 +268,113 @@ impl PolicyRunner {
                 .map(|e| vec![0.0; max_batch * e.num_values()])
                 .collect(),
             x: vec![0.0; max_batch * sample_len],
-        })
+            noise_shape,
+            noise: vec![0.0; max_batch * noise_len],
+        }
+    }
+
+    /// The package check of a raw-chunk package: runs the chunk graph once on a probe observation
+    /// (every state at the middle of its range, images mid-grey, every extra at the middle of its
+    /// range or 0, seeded noise) and refuses a chunk of the wrong shape, one that is not finite, or
+    /// one whose fit residual exceeds `raw_chunk.fit`.
+    fn probe(&mut self, pkg: &ModelPackage, raw: &RawChunk) -> Result<(), RunnerError> {
+        let fail = |message: String| {
+            RunnerError::Package(PackageError::FitCheck {
+                dir: pkg.dir.clone(),
+                message,
+            })
+        };
+        self.state[..self.state_len].fill(0.0);
+        self.images[..self.image_len].fill(0.5);
+        for ((buf, (_, shape)), (_, range)) in self
+            .extras
+            .iter_mut()
+            .zip(&self.extra_shapes)
+            .zip(&pkg.extra_ranges)
+        {
+            let per: usize = shape.iter().product();
+            match range {
+                Some((lo, hi)) => {
+                    for ((v, lo), hi) in buf[..per].iter_mut().zip(lo).zip(hi) {
+                        *v = 0.5 * (lo + hi);
+                    }
+                }
+                None => buf[..per].fill(0.0),
+            }
+        }
+        let noise_len = self.noise_len();
+        fill_noise(PROBE_SEED, &mut self.noise[..noise_len]);
+        let mut out = vec![0.0; self.sample_len()];
+        self.run_chunk(1, &mut out)
+            .map_err(|e| fail(format!("on the probe observation: {e}")))?;
+        let Head::Chunk {
+            residuals, summary, ..
+        } = &mut self.head
+        else {
+            return Ok(());
+        };
+        let r = residuals.first().copied().unwrap_or(FitResidual {
+            rms: f64::NAN,
+            max_abs: f64::NAN,
+        });
+        if !r.is_finite() {
+            return Err(fail(
+                "the chunk graph returned a non-finite action on the probe observation (every input at the middle of its range)".into(),
+            ));
+        }
+        if r.rms > raw.max_rms || r.max_abs > raw.max_abs {
+            return Err(fail(format!(
+                "the fit residual on the probe observation, RMS {:.3e} and largest {:.3e} (action units), exceeds raw_chunk.fit max_rms {:.3e} / max_abs {:.3e}",
+                r.rms, r.max_abs, raw.max_rms, raw.max_abs
+            )));
+        }
+        *summary = format!(
+            "raw chunk ({} steps from u = {}, fitted; probe fit residual RMS {:.2e}, largest {:.2e})",
+            raw.chunk_steps, raw.first_step, r.rms, r.max_abs
+        );
+        Ok(())
+    }
+
+    /// Values of one request's noise input (0 without one).
+    fn noise_len(&self) -> usize {
+        self.noise_shape.map_or(0, |[rows, cols]| rows * cols)
+    }
+
+    /// Runs the chunk graph on the first `b` requests' buffers and fits each chunk into `out`
+    /// (`b x N x D`), recording the residuals; returns when the graph had returned.
+    fn run_chunk(&mut self, b: usize, out: &mut [f32]) -> Result<Instant, EngineError> {
+        let outputs = self.encode(b)?;
+        let encoded = Instant::now();
+        let Head::Chunk { fit, residuals, .. } = &mut self.head else {
+            return Err(EngineError::BadBatch("not a raw-chunk model".into()));
+        };
+        let (_, value) = outputs
+            .iter()
+            .find(|(name, _)| name == ACTIONS_OUTPUT)
+            .ok_or_else(|| {
+                EngineError::BadOutput(format!("{CHUNK_FILE} did not return `{ACTIONS_OUTPUT}`"))
+            })?;
+        let (shape, data) = value
+            .try_extract_tensor::<f32>()
+            .map_err(ort_error("chunk"))?;
+        let (len, per) = (fit.chunk_len(), fit.points_len());
+        let want = [b, len / self.sample_shape[1].max(1), self.sample_shape[1]];
+        let got: &[i64] = shape;
+        let fits = got.len() == 3
+            && got
+                .iter()
+                .zip(want)
+                .all(|(&g, w)| usize::try_from(g).ok() == Some(w));
+        if !fits || data.len() != b * len || out.len() != b * per {
+            return Err(EngineError::BadOutput(format!(
+                "{CHUNK_FILE} `{ACTIONS_OUTPUT}` has shape {got:?}, expected {want:?} (batch, raw_chunk.chunk_steps, action_dim)"
+            )));
+        }
+        residuals.clear();
+        for (chunk, points) in data.chunks_exact(len).zip(out.chunks_exact_mut(per)) {
+            residuals.push(fit.fit(chunk, &self.action_norm, points));
+        }
+        Ok(encoded)
     }
 
     /// The largest batch the buffers hold.
@@ -207,9 +384,13 @@ impl PolicyRunner {
 
     /// The layouts this runner uses: the stepping one, and the unrolled one with its step count.
     pub fn layout(&self) -> String {
-        match &self.unrolled {
-            Some(u) => format!("{} (unrolled for {} steps)", self.stepper.name(), u.steps()),
-            None => self.stepper.name().to_owned(),
+        match &self.head {
+            Head::Flow {
+                stepper,
+                unrolled: Some(u),
+            } => format!("{} (unrolled for {} steps)", stepper.name(), u.steps()),
+            Head::Flow { stepper, .. } => stepper.name().to_owned(),
+            Head::Chunk { summary, .. } => summary.clone(),
         }
     }
 
@@ -264,6 +445,14 @@ impl PolicyRunner {
                     .into(),
             ));
         }
+        if let Some([rows, cols]) = self.noise_shape {
+            inputs.push((
+                Cow::Borrowed(NOISE_INPUT),
+                TensorRef::from_array_view(([b, rows, cols], &self.noise[..b * rows * cols]))
+                    .map_err(&ort_err)?
+                    .into(),
+            ));
+        }
         let outputs = self.encoder.run(inputs).map_err(&ort_err)?;
         Ok(outputs
             .into_iter()
@@ -273,6 +462,13 @@ impl PolicyRunner {
 }
 
 impl BatchExecutor for PolicyRunner {
+    fn fit_residuals(&self) -> &[FitResidual] {
+        match &self.head {
+            Head::Chunk { residuals, .. } => residuals,
+            Head::Flow { .. } => &[],
+        }
+    }
+
     fn execute(
         &mut self,
         batch: &[ValidRequest],
@@ -317,16 +513,36 @@ impl BatchExecutor for PolicyRunner {
                 buf[i * per..(i + 1) * per].copy_from_slice(data);
             }
             let seed = r.seed.unwrap_or_else(|| self.seeds.next_seed());
-            fill_noise(seed, &mut self.x[i * sample_len..(i + 1) * sample_len]);
+            if matches!(self.head, Head::Chunk { .. }) {
+                let per = self.noise_len();
+                fill_noise(seed, &mut self.noise[i * per..(i + 1) * per]);
+            } else {
+                fill_noise(seed, &mut self.x[i * sample_len..(i + 1) * sample_len]);
+            }
         }
 
         let started = Instant::now();
+        if matches!(self.head, Head::Chunk { .. }) {
+            // The chunk graph is the encoder's stage; the fit is the denoising stage's. The fit
+            // writes action units: nothing to denormalize.
+            out.clear();
+            out.resize(b * sample_len, 0.0);
+            let encoded = self.run_chunk(b, out)?;
+            let fitted = Instant::now();
+            return Ok(BatchTimings {
+                encode_ms: (encoded - started).as_secs_f64() * 1e3,
+                denoise_ms: (fitted - encoded).as_secs_f64() * 1e3,
+            });
+        }
         let conditions = self.encode(b)?;
         let encoded = Instant::now();
         let x = &mut self.x[..b * sample_len];
-        match self.unrolled.as_mut() {
-            Some(u) if u.supports(steps) => u.denoise(x, b, steps, &conditions)?,
-            _ => self.stepper.denoise(x, b, steps, &conditions)?,
+        match &mut self.head {
+            Head::Flow {
+                unrolled: Some(u), ..
+            } if u.supports(steps) => u.denoise(x, b, steps, &conditions)?,
+            Head::Flow { stepper, .. } => stepper.denoise(x, b, steps, &conditions)?,
+            Head::Chunk { .. } => {}
         }
         let denoised = Instant::now();
 
@@ -348,18 +564,8 @@ mod tests {
     use super::*;
     use crate::package::layouts::LayoutChoice;
     use crate::package::tests::oracle_dir;
-    use crate::runtime::{Device, tests::runtime};
+    use crate::runtime::tests::{cpu_options, runtime};
     use rand::{Rng, SeedableRng};
-
-    fn opts() -> SessionOptions {
-        SessionOptions {
-            device: Device::Cpu,
-            tensorrt: false,
-            device_id: 0,
-            intra_threads: 1,
-            layout: Default::default(),
-        }
-    }
 
     fn oracle_request(rng: &mut impl Rng, id: u64, steps: u32) -> (ValidRequest, Vec<f32>) {
         let state: Vec<f32> = (0..56).map(|_| rng.random_range(-2.0..2.0)).collect();
@@ -387,7 +593,7 @@ mod tests {
     fn oracle_batches_match_the_closed_form() {
         let pkg = ModelPackage::load(&oracle_dir(), None).unwrap();
         let mut runner =
-            PolicyRunner::new(&runtime(), &pkg, &opts(), 8, Default::default()).unwrap();
+            PolicyRunner::new(&runtime(), &pkg, &cpu_options(), 8, Default::default()).unwrap();
         let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(1);
         let mut out = Vec::new();
         for (b, steps) in [(1, 10), (3, 1), (8, 25)] {
@@ -406,7 +612,10 @@ mod tests {
     }
 
     fn opts_with(layout: LayoutChoice) -> SessionOptions {
-        SessionOptions { layout, ..opts() }
+        SessionOptions {
+            layout,
+            ..cpu_options()
+        }
     }
 
     #[test]
@@ -516,7 +725,7 @@ mod tests {
     fn oversized_or_mixed_batches_are_refused() {
         let pkg = ModelPackage::load(&oracle_dir(), None).unwrap();
         let mut runner =
-            PolicyRunner::new(&runtime(), &pkg, &opts(), 2, Default::default()).unwrap();
+            PolicyRunner::new(&runtime(), &pkg, &cpu_options(), 2, Default::default()).unwrap();
         let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(2);
         let batch: Vec<_> = (0..3).map(|i| oracle_request(&mut rng, i, 10).0).collect();
         assert!(matches!(
@@ -541,7 +750,7 @@ mod tests {
         let vel = std::fs::read(oracle_dir().join("velocity.onnx")).unwrap();
         let dir = broken_package("encoder.onnx", &vel);
         let pkg = ModelPackage::load(dir.path(), None).unwrap();
-        let err = PolicyRunner::new(&runtime(), &pkg, &opts(), 1, Default::default())
+        let err = PolicyRunner::new(&runtime(), &pkg, &cpu_options(), 1, Default::default())
             .err()
             .unwrap();
         let msg = err.to_string();
@@ -565,7 +774,7 @@ mod tests {
         v["observation"]["extras"][0] = serde_json::json!({"name": "goal", "shape": [6]});
         let dir = broken_package("policy.json", v.to_string().as_bytes());
         let pkg = ModelPackage::load(dir.path(), None).unwrap();
-        let err = PolicyRunner::new(&runtime(), &pkg, &opts(), 1, Default::default())
+        let err = PolicyRunner::new(&runtime(), &pkg, &cpu_options(), 1, Default::default())
             .err()
             .unwrap();
         assert!(
@@ -585,7 +794,7 @@ mod tests {
         ] {
             let dir = broken_copy(&src, file, bytes);
             let pkg = ModelPackage::load(dir.path(), None).unwrap();
-            let err = PolicyRunner::new(&runtime(), &pkg, &opts(), 1, Default::default())
+            let err = PolicyRunner::new(&runtime(), &pkg, &cpu_options(), 1, Default::default())
                 .err()
                 .unwrap();
             assert!(

@@ -38,6 +38,9 @@ const LATENCY_BUCKET_START_S: f64 = 50e-6;
 const LATENCY_BUCKET_FACTOR: f64 = 2.0;
 /// Number of latency buckets: 50 µs .. about 1.6 s.
 const LATENCY_BUCKETS: u16 = 16;
+/// Fit residual buckets, action units: decades from 1e-7 (float32 round-off of an exact fit) to 1,
+/// written out so that the bucket labels are the round numbers.
+const RESIDUAL_BUCKETS: [f64; 8] = [1e-7, 1e-6, 1e-5, 1e-4, 1e-3, 1e-2, 1e-1, 1.0];
 
 /// Name of the process CPU time counter (the name every Prometheus client library uses), without the
 /// `_total` suffix the encoder adds.
@@ -119,6 +122,10 @@ pub struct Metrics {
     pub encode_seconds: Histogram,
     /// Seconds of each batch's K velocity runs.
     pub denoise_seconds: Histogram,
+    /// Per request of a raw-chunk package: RMS of the fit residual, action units.
+    pub fit_residual_rms: Histogram,
+    /// Per request of a raw-chunk package: largest absolute fit residual, action units.
+    pub fit_residual_max: Histogram,
     /// Requests, calls and connections refused by authentication, limits or decoding, by reason.
     pub rejected: Family<RejectLabels, Counter>,
     /// Open gRPC connections (TCP, including those still in the TLS handshake).
@@ -162,6 +169,8 @@ impl Metrics {
             latency_histogram(),
         );
         let (streams_in_flight, requests_in_flight) = (Gauge::default(), Gauge::default());
+        let residual_histogram = || Histogram::new(RESIDUAL_BUCKETS);
+        let (fit_residual_rms, fit_residual_max) = (residual_histogram(), residual_histogram());
         // The `abp_` families in a prefixed sub-registry; the process collector at the root, so that
         // its series keep their conventional unprefixed name.
         let mut root = Registry::default();
@@ -208,6 +217,16 @@ impl Metrics {
             denoise_seconds.clone(),
         );
         registry.register(
+            "fit_residual_rms",
+            "Raw-chunk packages: RMS of each request's chunk minus its fitted spline, action units",
+            fit_residual_rms.clone(),
+        );
+        registry.register(
+            "fit_residual_max",
+            "Raw-chunk packages: largest absolute value of each request's chunk minus its fitted spline, action units",
+            fit_residual_max.clone(),
+        );
+        registry.register(
             "streams_in_flight",
             "Open StreamPredict sessions",
             streams_in_flight.clone(),
@@ -237,6 +256,8 @@ impl Metrics {
             queue_wait_seconds,
             encode_seconds,
             denoise_seconds,
+            fit_residual_rms,
+            fit_residual_max,
             streams_in_flight,
             requests_in_flight,
         };
@@ -395,6 +416,8 @@ mod tests {
             "queue_wait_seconds",
             "encode_seconds",
             "denoise_seconds",
+            "fit_residual_rms",
+            "fit_residual_max",
             "streams_in_flight",
             "requests_in_flight",
             "connections_open",

@@ -1,9 +1,10 @@
 //! Model packages: a directory with `policy.json`, `encoder.onnx` and `velocity.onnx` (DESIGN.md,
 //! "Model package"). Loading parses and checks `policy.json`; the ONNX graphs are checked against
 //! it when the sessions are built (`engine::check`). Optional faster layouts of the same network are
-//! in [`layouts`].
+//! in [`layouts`]; the raw-chunk kind (one `chunk.onnx` whose chunks the server fits) in [`raw_chunk`].
 
 pub mod layouts;
+pub mod raw_chunk;
 
 use std::path::{Path, PathBuf};
 
@@ -15,6 +16,7 @@ use serde::Deserialize;
 use crate::ranges::{ExtraRange, InputRanges, OutputRanges};
 use crate::sampler::MinMax;
 use layouts::{Layouts, LayoutsJson, SAMPLE_FILE, SCHEDULE_FILE, STEP_FILE};
+use raw_chunk::{CHUNK_FILE, KIND_FLOW, KIND_RAW_CHUNK, RawChunk, RawChunkJson};
 
 /// File name of the package's description.
 pub const POLICY_FILE: &str = "policy.json";
@@ -68,6 +70,15 @@ pub enum PackageError {
         /// What is wrong.
         message: String,
     },
+    /// A raw-chunk package's chunk graph fails the package check on the probe observation: a chunk
+    /// of the wrong shape, not finite, or fitted with a residual over `raw_chunk.fit`.
+    #[error("model package {dir}: chunk.onnx fails the package check: {message}")]
+    FitCheck {
+        /// The package directory.
+        dir: PathBuf,
+        /// What was wrong.
+        message: String,
+    },
     /// An ONNX graph's inputs or outputs do not match `policy.json`.
     #[error("model package {dir}: {file} does not match policy.json: {message}")]
     GraphMismatch {
@@ -87,6 +98,12 @@ pub struct PolicyJson {
     pub name: String,
     /// Model version.
     pub version: String,
+    /// Package kind: `flow` (absent: encoder + velocity graphs) or `raw_chunk` (one chunk graph).
+    #[serde(default)]
+    pub kind: Option<String>,
+    /// The raw chunk of a `raw_chunk` package.
+    #[serde(default)]
+    pub raw_chunk: Option<RawChunkJson>,
     /// Number of action dimensions D.
     pub action_dim: usize,
     /// One name per action dimension.
@@ -227,6 +244,8 @@ pub struct ModelPackage {
     pub extra_ranges: Vec<ExtraRange>,
     /// The layouts the package holds beyond the per-step graphs.
     pub layouts: Layouts,
+    /// For a raw-chunk package: its chunk and the fit onto the spline (`None`: a flow package).
+    pub raw_chunk: Option<RawChunk>,
 }
 
 impl ModelPackage {
@@ -242,10 +261,15 @@ impl ModelPackage {
                 path: path.clone(),
                 source,
             })?;
-        for file in [ENCODER_FILE, VELOCITY_FILE] {
+        let package = Self::from_json(dir, &path, json, steps_override)?;
+        let graphs: &[&str] = if package.raw_chunk.is_some() {
+            &[CHUNK_FILE]
+        } else {
+            &[ENCODER_FILE, VELOCITY_FILE]
+        };
+        for file in graphs {
             check_graph(&dir.join(file))?;
         }
-        let package = Self::from_json(dir, &path, json, steps_override)?;
         if package.layouts.hoisted {
             check_graph(&package.schedule_path())?;
             check_graph(&package.step_path())?;
@@ -404,6 +428,48 @@ impl ModelPackage {
                 ),
             ));
         }
+        let raw_chunk = match (json.kind.as_deref(), &json.raw_chunk) {
+            (None | Some(KIND_FLOW), None) => None,
+            (None | Some(KIND_FLOW), Some(_)) => {
+                return Err(invalid(
+                    "raw_chunk",
+                    format!("given, but `kind` is not `{KIND_RAW_CHUNK}`"),
+                ));
+            }
+            (Some(KIND_RAW_CHUNK), None) => {
+                return Err(invalid(
+                    "raw_chunk",
+                    format!("missing: a `{KIND_RAW_CHUNK}` package declares its chunk"),
+                ));
+            }
+            (Some(KIND_RAW_CHUNK), Some(rc)) => {
+                if json.layouts.is_some() {
+                    return Err(invalid(
+                        "layouts",
+                        "a raw-chunk package has no denoising layouts".into(),
+                    ));
+                }
+                let spline = SplineSpec {
+                    degree: s.degree,
+                    num_control_points: s.num_control_points,
+                    history_steps: s.history_steps,
+                    horizon_steps: s.horizon_steps,
+                    knots: Vec::new(),
+                };
+                Some(
+                    RawChunk::from_json(rc, &spline, json.control_rate_hz)
+                        .map_err(|(field, message)| invalid(&field, message))?,
+                )
+            }
+            (Some(other), _) => {
+                return Err(invalid(
+                    "kind",
+                    format!(
+                        "`{other}` is not a package kind this server knows (`{KIND_FLOW}`, `{KIND_RAW_CHUNK}`): upgrade abp-server"
+                    ),
+                ));
+            }
+        };
         let layouts = Layouts::from_json(json.layouts.as_ref(), dir, MAX_STEPS)
             .map_err(|(field, message)| invalid(&field, message))?;
         let spec = PolicySpec {
@@ -456,6 +522,7 @@ impl ModelPackage {
             action_norm,
             extra_ranges,
             layouts,
+            raw_chunk,
         })
     }
 
@@ -477,6 +544,11 @@ impl ModelPackage {
     /// Path of the encoder graph.
     pub fn encoder_path(&self) -> PathBuf {
         self.dir.join(ENCODER_FILE)
+    }
+
+    /// Path of the chunk graph of a raw-chunk package.
+    pub fn chunk_path(&self) -> PathBuf {
+        self.dir.join(CHUNK_FILE)
     }
 
     /// Path of the velocity graph.
@@ -560,6 +632,25 @@ pub(crate) mod tests {
         assert_eq!(
             pkg.extra_ranges,
             vec![("goal".to_owned(), Some((vec![-2.0; 7], vec![2.0; 7])))]
+        );
+    }
+
+    #[test]
+    fn every_package_shipped_under_models_loads() {
+        let models = oracle_dir().join("..");
+        let mut loaded = Vec::new();
+        for entry in std::fs::read_dir(&models).unwrap() {
+            let dir = entry.unwrap().path();
+            if dir.join(POLICY_FILE).is_file() {
+                let pkg = ModelPackage::load(&dir, None)
+                    .unwrap_or_else(|e| panic!("{}: {e}", dir.display()));
+                loaded.push((pkg.spec.model_name, pkg.raw_chunk.is_some()));
+            }
+        }
+        assert!(loaded.contains(&("oracle".to_owned(), false)), "{loaded:?}");
+        assert!(
+            loaded.contains(&("raw-chunk-oracle".to_owned(), true)),
+            "{loaded:?}"
         );
     }
 

@@ -225,6 +225,11 @@ pub(crate) mod tests {
         OrtRuntime::init(None).expect("ONNX Runtime for tests: run `make ort`")
     }
 
+    /// One-thread CPU sessions of the default layout: what the engine's unit tests run.
+    pub(crate) fn cpu_options() -> SessionOptions {
+        opts(Device::Cpu, false)
+    }
+
     fn opts(device: Device, tensorrt: bool) -> SessionOptions {
         SessionOptions {
             device,

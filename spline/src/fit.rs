@@ -10,14 +10,17 @@ use crate::curve::Spline;
 /// Singular values below this fraction of the largest make the design matrix count as rank deficient.
 const DESIGN_RANK_RTOL: f64 = 1e-12;
 
-/// Fits chunks of `chunk_len` actions sampled at `u = 0, 1, ..., chunk_len - 1` to a spline basis.
+/// Fits chunks of `chunk_len` actions sampled at `u = first_step, first_step + 1, ...,
+/// first_step + chunk_len - 1` (`first_step` 0 unless built with [`ChunkFitter::with_first_step`]) to a
+/// spline basis.
 ///
 /// The fit minimises `||B c - y||²` per dimension, B being the T x N design matrix at the integer steps:
-/// the same problem as scipy's `make_lsq_spline(arange(T), y, knots, degree)`. The pseudo-inverse
+/// the same problem as scipy's `make_lsq_spline(first_step + arange(T), y, knots, degree)`. The pseudo-inverse
 /// `(BᵀB)⁻¹Bᵀ` is computed once (SVD) in [`ChunkFitter::new`].
 #[derive(Debug, Clone)]
 pub struct ChunkFitter {
     basis: BSplineBasis,
+    first_step: usize,
     chunk_len: usize,
     /// N x T, column-major: column t holds the weights of sample t on every control point.
     pseudo_inverse: DMatrix<f64>,
@@ -31,6 +34,21 @@ impl ChunkFitter {
     /// [`SplineError::OutOfDomain`] if the last step `chunk_len - 1` lies past the basis domain;
     /// [`SplineError::RankDeficient`] if the samples do not determine every control point.
     pub fn new(basis: BSplineBasis, chunk_len: usize) -> Result<Self, SplineError> {
+        Self::with_first_step(basis, 0, chunk_len)
+    }
+
+    /// Precomputes the least-squares solve for chunks of `chunk_len` steps whose first action lies at
+    /// `u = first_step`: a chunk that covers only part of the domain, such as a policy's raw action
+    /// chunk that starts at the observation (`u = P`) or a step after it. The samples must still
+    /// determine every control point.
+    ///
+    /// # Errors
+    /// As [`ChunkFitter::new`], the last step being `first_step + chunk_len - 1`.
+    pub fn with_first_step(
+        basis: BSplineBasis,
+        first_step: usize,
+        chunk_len: usize,
+    ) -> Result<Self, SplineError> {
         let n = basis.num_control_points();
         if chunk_len < n {
             return Err(SplineError::Underdetermined {
@@ -38,14 +56,16 @@ impl ChunkFitter {
                 required: n,
             });
         }
-        let last_u = (chunk_len - 1) as f64;
+        let last_u = (first_step + chunk_len - 1) as f64;
         if last_u > basis.domain_end() {
             return Err(SplineError::OutOfDomain {
                 u: last_u,
                 domain_end: basis.domain_end(),
             });
         }
-        let us: Vec<f64> = (0..chunk_len).map(|k| k as f64).collect();
+        let us: Vec<f64> = (first_step..first_step + chunk_len)
+            .map(|k| k as f64)
+            .collect();
         let design = basis.design_matrix(&us);
         let svd = design.svd(true, true);
         let largest = svd.singular_values.max();
@@ -63,9 +83,15 @@ impl ChunkFitter {
             })?;
         Ok(Self {
             basis,
+            first_step,
             chunk_len,
             pseudo_inverse,
         })
+    }
+
+    /// The step `u` of a chunk's first action (0 for [`ChunkFitter::new`]).
+    pub fn first_step(&self) -> usize {
+        self.first_step
     }
 
     /// The basis the fitter fits to.

@@ -216,6 +216,17 @@ pub struct ExitOutput {
     pub stderr: String,
 }
 
+impl ExitOutput {
+    /// The last non-empty line of stderr: where a start-up failure's one error line must be.
+    pub fn error_line(&self) -> &str {
+        self.stderr
+            .lines()
+            .rev()
+            .find(|l| !l.trim().is_empty())
+            .unwrap_or("")
+    }
+}
+
 /// Flags that choose the server's transport; without one the harness adds `--plaintext`.
 const TRANSPORT_FLAGS: [&str; 3] = ["--plaintext", "--tls-cert", "--tls-key"];
 

@@ -148,15 +148,6 @@ async fn reflection_lists_the_policy_and_health_services() {
     );
 }
 
-/// The last line of stderr, which must be the one error line.
-fn error_line(stderr: &str) -> &str {
-    stderr
-        .lines()
-        .rev()
-        .find(|l| !l.trim().is_empty())
-        .unwrap_or("")
-}
-
 #[test]
 fn cuda_on_the_cpu_only_library_refuses_to_start() {
     let model = oracle_model_dir();
@@ -176,7 +167,7 @@ fn cuda_on_the_cpu_only_library_refuses_to_start() {
     .unwrap();
     assert_eq!(out.status.code(), Some(1), "{out:?}");
     assert_eq!(
-        error_line(&out.stderr),
+        out.error_line(),
         "abp-server: error: CUDA execution provider could not be registered (CUDA execution provider is not \
          enabled in this build.); refusing to fall back to the CPU"
     );
@@ -198,7 +189,7 @@ fn a_missing_onnx_runtime_is_one_line_that_says_make_ort() {
     .unwrap();
     assert_eq!(out.status.code(), Some(1));
     assert_eq!(out.stderr.lines().count(), 1, "{out:?}");
-    let line = error_line(&out.stderr);
+    let line = out.error_line();
     assert!(
         line.starts_with(
             "abp-server: error: ONNX Runtime library not found at /nonexistent/libonnxruntime.so"
@@ -229,7 +220,7 @@ fn a_package_whose_graphs_disagree_with_policy_json_is_refused() {
     std::fs::write(dir.path().join("policy.json"), policy).unwrap();
     let out = run_to_exit(&["--model", dir.path().to_str().unwrap()], &[]).unwrap();
     assert_eq!(out.status.code(), Some(1));
-    let line = error_line(&out.stderr);
+    let line = out.error_line();
     assert!(line.contains("encoder.onnx does not match policy.json: input `state` has shape [-1, 8, 7], expected [batch, 8, 8]"), "{line}");
 }
 

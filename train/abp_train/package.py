@@ -36,6 +36,58 @@ DEFAULT_CCR_N_FREE = 4
 DEFAULT_CCR_LAST_POINT_WEIGHT = 0.05
 #: Default control rate of the client, Hz.
 DEFAULT_CONTROL_RATE_HZ = 30.0
+#: ``policy.json`` ``kind`` of a raw-chunk package (docs/model-package.md, "Raw-chunk packages"); absent
+#: or ``flow`` is the encoder + velocity package.
+KIND_FLOW = "flow"
+KIND_RAW_CHUNK = "raw_chunk"
+#: The one graph of a raw-chunk package, its noise input and its output.
+CHUNK_ONNX = "chunk.onnx"
+NOISE_INPUT = "noise"
+ACTIONS_OUTPUT = "actions"
+
+
+@dataclass
+class RawChunk:
+    """``policy.json`` ``raw_chunk``: the raw action chunk ``chunk.onnx`` returns, which abp-server fits.
+
+    Action j of the chunk is for ``t_obs + (start_steps + j) / rate_hz``, spline position
+    ``u = history_steps + start_steps + j``; ``rate_hz`` equals the package's control rate. ``noise``
+    ``(rows, cols)``: the graph takes ``noise`` [B, rows, cols] (standard normal, seeded per request).
+    ``max_rms`` / ``max_abs``: the server's load-time bounds on the fit residual of its probe chunk, in
+    action units.
+    """
+
+    chunk_steps: int
+    rate_hz: float
+    start_steps: int = 0
+    noise: tuple[int, int] | None = None
+    max_rms: float = 1e-3
+    max_abs: float = 1e-2
+
+    def to_json(self) -> dict:
+        """The ``raw_chunk`` object."""
+        out: dict = {"chunk_steps": self.chunk_steps, "rate_hz": self.rate_hz, "start_steps": self.start_steps}
+        if self.noise is not None:
+            out["noise"] = [int(self.noise[0]), int(self.noise[1])]
+        out["fit"] = {"max_rms": self.max_rms, "max_abs": self.max_abs}
+        return out
+
+    @staticmethod
+    def from_json(d: dict) -> "RawChunk":
+        """Parse a ``raw_chunk`` object (KeyError names a missing key)."""
+        noise = d.get("noise")
+        return RawChunk(
+            chunk_steps=d["chunk_steps"],
+            rate_hz=d["rate_hz"],
+            start_steps=d["start_steps"],
+            noise=None if noise is None else (int(noise[0]), int(noise[1])),
+            max_rms=d["fit"]["max_rms"],
+            max_abs=d["fit"]["max_abs"],
+        )
+
+    def positions(self, history_steps: int) -> np.ndarray:
+        """Spline positions u of the chunk's actions, the x of scipy's ``make_lsq_spline`` fit."""
+        return history_steps + self.start_steps + np.arange(self.chunk_steps, dtype=np.float64)
 
 
 @dataclass
@@ -96,6 +148,8 @@ class PolicySpec:
     ccr_n_free: int = DEFAULT_CCR_N_FREE
     ccr_last_point_weight: float = DEFAULT_CCR_LAST_POINT_WEIGHT
     layouts: Layouts | None = None
+    #: Set for a raw-chunk package (``kind`` ``raw_chunk``, one ``chunk.onnx``); None for a flow package.
+    raw_chunk: RawChunk | None = None
 
     @property
     def action_dim(self) -> int:
@@ -114,6 +168,7 @@ class PolicySpec:
         return {
             "name": self.name,
             "version": self.version,
+            **({"kind": KIND_RAW_CHUNK} if self.raw_chunk is not None else {}),
             "action_dim": self.action_dim,
             "action_names": list(self.action_names),
             "spline": {
@@ -123,6 +178,7 @@ class PolicySpec:
                 "horizon_steps": self.horizon_steps,
             },
             "control_rate_hz": self.control_rate_hz,
+            **({"raw_chunk": self.raw_chunk.to_json()} if self.raw_chunk is not None else {}),
             "observation": {
                 "state_dim": self.state_dim,
                 "state_history": self.state_history,
@@ -148,6 +204,11 @@ class PolicySpec:
         sp, ob, no = d["spline"], d["observation"], d["normalization"]
         if no["type"] != "minmax":
             raise ValueError(f"normalization type {no['type']!r} is not supported (only minmax)")
+        kind = d.get("kind", KIND_FLOW)
+        if kind not in (KIND_FLOW, KIND_RAW_CHUNK):
+            raise ValueError(f"package kind {kind!r} is not {KIND_FLOW!r} or {KIND_RAW_CHUNK!r}")
+        if (kind == KIND_RAW_CHUNK) != ("raw_chunk" in d):
+            raise ValueError(f"kind {kind!r} and the presence of raw_chunk disagree")
         return PolicySpec(
             name=d["name"],
             version=d["version"],
@@ -170,6 +231,7 @@ class PolicySpec:
             ccr_n_free=d["ccr"]["n_free"],
             ccr_last_point_weight=d["ccr"]["last_point_weight"],
             layouts=Layouts.from_json(d["layouts"]) if "layouts" in d else None,
+            raw_chunk=RawChunk.from_json(d["raw_chunk"]) if "raw_chunk" in d else None,
         )
 
     def write(self, directory: Path) -> Path:

@@ -6,6 +6,7 @@ use ort::session::Session;
 use ort::value::{Outlet, TensorElementType, ValueType};
 
 use crate::package::layouts::{SAMPLE_FILE, SAMPLE_OUTPUT, SCHEDULE_FILE, STEP_FILE, Z_INPUT};
+use crate::package::raw_chunk::{ACTIONS_OUTPUT, CHUNK_FILE, NOISE_INPUT, RawChunk};
 use crate::package::{
     ENCODER_FILE, IMAGES_INPUT, ModelPackage, PackageError, STATE_INPUT, T_INPUT, V_OUTPUT,
     VELOCITY_FILE, X_INPUT,
@@ -134,12 +135,8 @@ fn sample_dims(pkg: &ModelPackage) -> Dims {
     dims(&[pkg.spec.num_control_points(), pkg.spec.action_dim()])
 }
 
-/// Checks the encoder's inputs against `policy.json` and returns its outputs, which the denoising
-/// graphs take by name.
-pub fn check_encoder(
-    pkg: &ModelPackage,
-    encoder: &Session,
-) -> Result<Vec<ConditionShape>, PackageError> {
+/// What an encoder (or a chunk graph) takes: `state`, `images` with cameras, every extra.
+fn encoder_inputs(pkg: &ModelPackage) -> Vec<Expected> {
     let o = &pkg.spec.observation;
     let mut inputs: Vec<Expected> =
         vec![(STATE_INPUT.into(), dims(&[o.state_history, o.state_dim]))];
@@ -150,6 +147,16 @@ pub fn check_encoder(
         ));
     }
     inputs.extend(o.extras.iter().map(|e| (e.name.clone(), dims(&e.shape))));
+    inputs
+}
+
+/// Checks the encoder's inputs against `policy.json` and returns its outputs, which the denoising
+/// graphs take by name.
+pub fn check_encoder(
+    pkg: &ModelPackage,
+    encoder: &Session,
+) -> Result<Vec<ConditionShape>, PackageError> {
+    let inputs = encoder_inputs(pkg);
     let mut problems = Vec::new();
     compare("input", encoder.inputs(), &inputs, true, &mut problems);
     let mut conditions = Vec::with_capacity(encoder.outputs().len());
@@ -178,6 +185,33 @@ fn expected_conditions(conditions: &[ConditionShape]) -> Vec<Expected> {
         .iter()
         .map(|c| (c.name.clone(), c.shape.clone()))
         .collect()
+}
+
+/// A raw-chunk package: `chunk.onnx` takes what an encoder takes (`state`, `images`, every extra)
+/// and `noise` [batch, rows, cols] when `raw_chunk.noise` declares it; it returns `actions`
+/// [batch, chunk_steps, action_dim].
+pub fn check_chunk(
+    pkg: &ModelPackage,
+    raw: &RawChunk,
+    chunk: &Session,
+) -> Result<(), PackageError> {
+    let mut inputs = encoder_inputs(pkg);
+    if let Some(noise) = raw.noise {
+        inputs.push((NOISE_INPUT.into(), dims(&noise)));
+    }
+    let mut problems = Vec::new();
+    compare("input", chunk.inputs(), &inputs, true, &mut problems);
+    compare(
+        "output",
+        chunk.outputs(),
+        &[(
+            ACTIONS_OUTPUT.into(),
+            dims(&[raw.chunk_steps, pkg.spec.action_dim()]),
+        )],
+        false,
+        &mut problems,
+    );
+    finish(pkg, CHUNK_FILE, problems)
 }
 
 /// The per-step layout: `velocity.onnx` takes `x`, `t` and every encoder output; returns `v`.
