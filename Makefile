@@ -36,7 +36,7 @@ help:
 	@echo "make bench-sampling - the DiT-sized chunk per graph layout and precision against PyTorch eager"
 	@echo "make oracle - regenerate models/oracle and models/oracle-vision (checked by make test)"
 	@echo "make repr   - the representation tables (paper Tables 2 and 3) on $(DATA)"
-	@echo "make paper  - every closed-loop table and figure of the paper in virtual time: out/paper/report.md"
+	@echo "make paper  - every closed-loop table and figure of the paper in virtual time: out/paper/report.md (WORLD=mujoco: the MuJoCo world's)"
 	@echo "make soak   - 30 min: server restarts, network outages, 64 mock robots + abp-client; out/soak/ (SOAK_ARGS=\"--duration 180 --restart-every 60\")"
 
 ## ONNX Runtime shared library, unpacked from the official wheel (the build downloads nothing else).
@@ -140,13 +140,15 @@ test-rerun: ort mujoco $(VENV)/.rerun-ok
 	$(CARGO) build -p abp-client --bins --quiet
 
 ## The oracle model package is generated (train/scripts/make_oracle.py, onnx only) and committed.
-## So is the camera oracle (train/scripts/make_oracle_vision.py -> models/oracle-vision).
+## So is the camera oracle (train/scripts/make_oracle_vision.py -> models/oracle-vision), and the
+## raw-chunk oracle with its scipy goldens and hostile graphs (train/scripts/make_raw_chunk_oracle.py).
 ## models/oracle-fast is models/oracle with the hoisted and unrolled layouts (abp_train.layout).
 ORACLE_FAST = cd train && $(PY) -m abp_train.layout --unrolled-steps 10 --no-check
 oracle: venv
 	$(PY) train/scripts/make_oracle.py --out models/oracle
 	$(ORACLE_FAST) --package ../models/oracle --out ../models/oracle-fast >/dev/null
 	$(PY) train/scripts/make_oracle_vision.py --out models/oracle-vision
+	$(PY) train/scripts/make_raw_chunk_oracle.py --out models/raw-chunk-oracle --fixtures server/tests/fixtures/raw_chunk
 
 check-oracle: venv
 	@tmp=$$(mktemp -d) && trap 'rm -rf "$$tmp"' EXIT && \
@@ -162,6 +164,11 @@ check-oracle: venv
 	  $(PY) train/scripts/make_oracle_vision.py --out "$$tmp/oracle-vision" >/dev/null && \
 	  diff -r "$$tmp/oracle-vision" models/oracle-vision && echo "models/oracle-vision is up to date" || \
 	  { echo "models/oracle-vision is stale: run \`make oracle\` and commit it"; exit 1; }
+	@tmp=$$(mktemp -d) && trap 'rm -rf "$$tmp"' EXIT && \
+	  $(PY) train/scripts/make_raw_chunk_oracle.py --out "$$tmp/pkg" --fixtures "$$tmp/fixtures" >/dev/null && \
+	  diff -r "$$tmp/pkg" models/raw-chunk-oracle && diff -r "$$tmp/fixtures" server/tests/fixtures/raw_chunk && \
+	  echo "models/raw-chunk-oracle is up to date" || \
+	  { echo "models/raw-chunk-oracle is stale: run \`make oracle\` and commit it"; exit 1; }
 
 test-python: venv-torch wheel
 	cd train && $(PY) -m pytest -q
@@ -231,8 +238,10 @@ check-mujoco-demo: ort mujoco
 ## The paper's closed-loop tables (1, 3, 4) and figures (3, 4, success vs latency and inference rate) in
 ## virtual time on the committed packages (TRAIN=1 retrains them first); a full run that passes regenerates
 ## docs/paper-results.md; fails if a cell moved outside the committed 95 % interval. About 10 min here.
+## WORLD=mujoco: the same where physics is real, with the MuJoCo world's pixel policies (lift: Tables 1,
+## 3, 4, Figure 3, CCR anchored to measured vs commanded joints) into docs/paper-results-mujoco.md.
 paper: ort mujoco $(if $(filter 1,$(TRAIN)),wheel venv-torch)
-	scripts/paper.sh
+	WORLD="$(WORLD)" scripts/paper.sh
 
 ## Soak (not part of `make test`): release abp-server (restarted every 5 min), abp-proxy (latency, two
 ## outages), 64 abp-loadtest mock robots and one abp-client for 30 minutes; fails on growth of RSS, fds,

@@ -392,8 +392,20 @@ pub fn run(args: &AnchorArgs) -> Result<()> {
     }
     let model = cells.first().map(|c| c.model.clone()).unwrap_or_default();
     let mut md = format!(
-        "Policy {model}, async + CCR, virtual time, {} ms round trip, turntable {} rev/s, {} episodes a \
+        "## CCR anchored to the measured joints vs the commanded ones\n\n\
+         The client's CCR refits each new chunk's first control points against its executed-history \
+         ring; `[merge] anchor` (client README) chooses what the ring holds: the joints each tick \
+         **commanded** (the default, the paper's CCR) or the joints it **measured** at the tick's start. \
+         The arm lags its command (the kinematic world's simulated servo, a critically damped 4 Hz \
+         response; the MuJoCo world's position actuators, about 35 ms), so the two differ. Tracking error: \
+         `|measured[k] - commanded[k-1]|` over every tick and arm joint (gripper left out), RMS and 95th \
+         percentile. Boundary jumps are the client's (second difference at each switch, over the refit \
+         joints, rad/s²). Made by `abp-sim anchor --worlds {} --round-trip-ms {} --episodes {}`.\n\n\
+         Policy {model}, async + CCR, virtual time, {} ms round trip, turntable {} rev/s, {} episodes a \
          cell from seed {} (the same seeds for both anchors), {:.0} s wall.\n\n",
+        args.worlds.join(","),
+        args.round_trip_ms,
+        args.episodes,
         args.round_trip_ms,
         args.turntable_rps,
         args.episodes,

@@ -13,14 +13,24 @@ use anyhow::{Context, Result, bail};
 use indicatif::{ProgressBar, ProgressStyle};
 
 use super::drift::compare;
-use super::plan::{DEFAULT_SEED, Group, PlanSettings, packages_of, plan};
+use super::plan::{DEFAULT_SEED, Group, KINEMATIC_WORLD, PlanSettings, Policy, packages_of, plan};
 use super::report::write_report;
 use super::run::{PaperResults, run_cells};
 use super::write_figures;
 use abp_world::task::Task;
 
-/// The folder of the figures beside `report.md` (and beside `docs/paper-results.md`).
+/// The folder of the kinematic world's figures beside `report.md` (and beside `docs/paper-results.md`).
 pub const FIGURES_DIR: &str = "paper-figures";
+
+/// The folder of `world`'s figures beside its report: [`FIGURES_DIR`] for the kinematic world,
+/// `paper-figures-<world>` for another, so the two worlds' figures can sit side by side in `docs/`.
+pub fn figures_dir(world: &str) -> String {
+    if world == KINEMATIC_WORLD {
+        FIGURES_DIR.to_owned()
+    } else {
+        format!("{FIGURES_DIR}-{world}")
+    }
+}
 /// The results file in the output folder.
 pub const RESULTS_JSON: &str = "results.json";
 /// The report in the output folder.
@@ -30,11 +40,13 @@ pub const REPORT_MD: &str = "report.md";
 #[derive(Debug, clap::Args)]
 pub struct PaperArgs {
     /// The server of each model package the plan needs, PACKAGE=URL, the package named by its folder
-    /// under models/ (turntable, turntable-p0, turntable-raw, push, push-raw, stack, stack-raw);
-    /// repeat the flag.
+    /// under models/ (the kinematic world's turntable, turntable-p0, turntable-raw, push, push-raw,
+    /// stack, stack-raw; the MuJoCo world's mujoco-lift-vision, mujoco-lift-vision-raw); repeat the
+    /// flag.
     #[arg(long = "server", value_parser = parse_server, required = true)]
     servers: Vec<(String, String)>,
-    /// Output folder: report.md, results.json, paper-figures/, ticks/.
+    /// Output folder: report.md, results.json, paper-figures/ (paper-figures-WORLD/ in another world),
+    /// ticks/.
     #[arg(long, default_value = "out/paper")]
     out: PathBuf,
     /// Episodes of each table cell.
@@ -52,6 +64,14 @@ pub struct PaperArgs {
     /// The tasks of Table 1, comma-separated (lift, push, stack).
     #[arg(long, value_delimiter = ',', default_values_t = Task::ALL)]
     tasks: Vec<Task>,
+    /// The world every cell runs in (a name of `abp_sim::worlds::WORLDS`); the packages are the
+    /// world's (`Policy::package`: `mujoco-lift-vision` and its `-raw` baseline in `mujoco`).
+    #[arg(long, default_value = KINEMATIC_WORLD)]
+    world: String,
+    /// The policies the world has packages of, comma-separated (abpolicy, abpolicy-p0, raw-action):
+    /// the cells of the others are left out.
+    #[arg(long, value_delimiter = ',', default_values_t = Policy::ALL)]
+    policies: Vec<Policy>,
     /// Cells run at once.
     #[arg(long, default_value_t = 2)]
     jobs: usize,
@@ -92,9 +112,21 @@ pub fn run(args: &PaperArgs) -> Result<()> {
             args.only.clone()
         },
         tasks: args.tasks.clone(),
+        world: args.world.clone(),
+        policies: args.policies.clone(),
     };
     if settings.table_episodes == 0 || settings.figure_episodes == 0 {
         bail!("--episodes and --figure-episodes must be at least 1");
+    }
+    let worlds = crate::worlds::world_names();
+    if !worlds.contains(&args.world.as_str()) {
+        bail!(
+            "--world: no world `{}`; the worlds are {worlds:?}",
+            args.world
+        );
+    }
+    if settings.policies.is_empty() {
+        bail!("--policies names no policy");
     }
     let committed: Option<PaperResults> = args
         .compare
@@ -112,7 +144,8 @@ pub fn run(args: &PaperArgs) -> Result<()> {
             bail!("the plan needs a server for models/{package}: add --server {package}=URL");
         }
     }
-    let figures_dir = args.out.join(FIGURES_DIR);
+    let figures_name = figures_dir(&args.world);
+    let figures_dir = args.out.join(&figures_name);
     let ticks_dir = args.out.join("ticks");
     for dir in [&args.out, &figures_dir, &ticks_dir] {
         std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
@@ -177,8 +210,11 @@ pub fn run(args: &PaperArgs) -> Result<()> {
     let figures = write_figures(&results, &figures_dir)?;
     let drift = committed.as_ref().map(|c| compare(&results, c));
     let report = args.out.join(REPORT_MD);
-    std::fs::write(&report, write_report(&results, FIGURES_DIR, drift.as_ref()))
-        .with_context(|| format!("writing {}", report.display()))?;
+    std::fs::write(
+        &report,
+        write_report(&results, &figures_name, drift.as_ref()),
+    )
+    .with_context(|| format!("writing {}", report.display()))?;
     println!(
         "paper: {} cells in {:.0} s; {}, {} and {} figures in {}",
         results.cells.len(),
@@ -253,6 +289,8 @@ mod tests {
             seed: DEFAULT_SEED,
             only: vec![Group::Fusion],
             tasks: vec![Task::Lift],
+            world: KINEMATIC_WORLD.to_owned(),
+            policies: Policy::ALL.to_vec(),
             jobs: 1,
             compare: Some(compare.to_owned()),
         }

@@ -37,6 +37,8 @@ pub const INFERENCE_RATES_HZ: [f64; 7] = [30.0, 15.0, 10.0, 5.0, 3.0, 2.0, 1.0];
 pub const RECORDED_EPISODES: usize = 10;
 /// First episode seed (block starts the training recordings never used: they used 0..199, 1000..1199).
 pub const DEFAULT_SEED: u64 = 5000;
+/// The world `make paper` runs in unless told otherwise (a name of `crate::worlds::WORLDS`).
+pub const KINEMATIC_WORLD: &str = "kinematic";
 
 /// A policy `make paper` evaluates: one committed model package, served by its own `abp-server`.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, PartialOrd, Ord, Serialize, Deserialize)]
@@ -63,20 +65,44 @@ impl Policy {
         }
     }
 
-    /// The committed model package of this policy for `task`, its folder under `models/`:
-    /// `turntable` (the lift task keeps the demo's name), `push`, `stack`, with `-p0` or `-raw` after.
-    pub fn package(self, task: Task) -> String {
-        let stem = match task {
-            Task::Lift => "turntable",
-            Task::Push => "push",
-            Task::Stack => "stack",
-        };
+    /// Every policy, in the order of the tables.
+    pub const ALL: [Policy; 3] = [Policy::Abpolicy, Policy::AbpolicyP0, Policy::RawAction];
+
+    /// The committed model package of this policy for `task` in `world`, its folder under `models/`.
+    /// The kinematic world's packages observe the objects' poses and are named by the task:
+    /// `turntable` (the lift task keeps the demo's name), `push`, `stack`; another world's are pixel
+    /// policies trained on its own recordings, `<world>-<task>-vision` (`mujoco-lift-vision`).
+    /// Either with `-p0` or `-raw` after.
+    pub fn package(self, world: &str, task: Task) -> String {
         let suffix = match self {
             Self::Abpolicy => "",
             Self::AbpolicyP0 => "-p0",
             Self::RawAction => "-raw",
         };
-        format!("{stem}{suffix}")
+        if world == KINEMATIC_WORLD {
+            let stem = match task {
+                Task::Lift => "turntable",
+                Task::Push => "push",
+                Task::Stack => "stack",
+            };
+            format!("{stem}{suffix}")
+        } else {
+            format!("{world}-{task}-vision{suffix}")
+        }
+    }
+}
+
+impl FromStr for Policy {
+    type Err = String;
+
+    fn from_str(s: &str) -> Result<Self, Self::Err> {
+        Self::ALL
+            .into_iter()
+            .find(|p| p.name() == s)
+            .ok_or_else(|| {
+                let names: Vec<&str> = Self::ALL.iter().map(|p| p.name()).collect();
+                format!("unknown policy `{s}`; the policies are {names:?}")
+            })
     }
 }
 
@@ -145,6 +171,8 @@ pub struct Cell {
     pub id: String,
     /// Its table or figure.
     pub group: Group,
+    /// The world the episodes run in (a name of `crate::worlds::WORLDS`).
+    pub world: String,
     /// The task.
     pub task: Task,
     /// The policy.
@@ -179,7 +207,7 @@ impl Cell {
 
     /// The model package it evaluates (its folder under `models/`, the key of its server).
     pub fn package(&self) -> String {
-        self.policy.package(self.task)
+        self.policy.package(&self.world, self.task)
     }
 
     /// The fusion window, for a fusion cell.
@@ -204,6 +232,11 @@ pub struct PlanSettings {
     pub groups: Vec<Group>,
     /// The tasks of Table 1 (all by default; the other groups run the lift task).
     pub tasks: Vec<Task>,
+    /// The world every cell runs in (the kinematic world by default).
+    pub world: String,
+    /// The policies the world has packages of (all by default): a cell of another policy is left
+    /// out, so a world with only some of the packages runs the comparisons it can make.
+    pub policies: Vec<Policy>,
 }
 
 impl Default for PlanSettings {
@@ -214,6 +247,8 @@ impl Default for PlanSettings {
             seed: DEFAULT_SEED,
             groups: Group::ALL.to_vec(),
             tasks: Task::ALL.to_vec(),
+            world: KINEMATIC_WORLD.to_owned(),
+            policies: Policy::ALL.to_vec(),
         }
     }
 }
@@ -261,6 +296,7 @@ pub fn plan(settings: &PlanSettings) -> Vec<Cell> {
     let base = |group: Group, round_trip_ms: f64| Cell {
         id: String::new(),
         group,
+        world: settings.world.clone(),
         task: Task::Lift,
         policy: Policy::Abpolicy,
         turntable_rps: DYNAMIC_TURNTABLE_RPS,
@@ -339,7 +375,11 @@ pub fn plan(settings: &PlanSettings) -> Vec<Cell> {
             }
         }
     }
-    cells.into_iter().map(|c| finish(c, settings)).collect()
+    cells
+        .into_iter()
+        .filter(|c| settings.policies.contains(&c.policy))
+        .map(|c| finish(c, settings))
+        .collect()
 }
 
 /// The model packages `cells` need, each once, in name order.
@@ -420,8 +460,48 @@ mod tests {
         for g in Group::ALL {
             assert_eq!(g.name().parse::<Group>(), Ok(g));
         }
-        assert_eq!(Policy::AbpolicyP0.package(Task::Lift), "turntable-p0");
-        assert_eq!(Policy::RawAction.package(Task::Stack), "stack-raw");
+        for p in Policy::ALL {
+            assert_eq!(p.name().parse::<Policy>(), Ok(p));
+        }
+        assert_eq!(
+            Policy::AbpolicyP0.package(KINEMATIC_WORLD, Task::Lift),
+            "turntable-p0"
+        );
+        assert_eq!(
+            Policy::RawAction.package(KINEMATIC_WORLD, Task::Stack),
+            "stack-raw"
+        );
+        assert_eq!(
+            Policy::RawAction.package("mujoco", Task::Lift),
+            "mujoco-lift-vision-raw"
+        );
         assert!("table2".parse::<Group>().unwrap_err().contains("table4"));
+        assert!("dp".parse::<Policy>().unwrap_err().contains("raw-action"));
+    }
+
+    #[test]
+    fn a_world_with_some_packages_plans_the_cells_it_can_run() {
+        // The MuJoCo world's run (scripts/paper.sh, WORLD=mujoco): the lift task, ABPolicy and the
+        // raw-action baseline, no P = 0 ablation.
+        let settings = PlanSettings {
+            groups: vec![Group::Table1, Group::Table4],
+            tasks: vec![Task::Lift],
+            world: "mujoco".to_owned(),
+            policies: vec![Policy::Abpolicy, Policy::RawAction],
+            ..PlanSettings::default()
+        };
+        let cells = plan(&settings);
+        // Table 1: 2 variants x 3 ways; Table 4: ABPolicy before and after refitting.
+        assert_eq!(cells.len(), 6 + 2);
+        assert!(cells.iter().all(|c| c.world == "mujoco"));
+        assert!(cells.iter().all(|c| c.policy != Policy::AbpolicyP0));
+        assert_eq!(
+            packages_of(&cells),
+            ["mujoco-lift-vision", "mujoco-lift-vision-raw"]
+        );
+        assert_eq!(
+            cells.iter().map(|c| c.recorded_episodes).sum::<usize>(),
+            2 * RECORDED_EPISODES
+        );
     }
 }

@@ -10,7 +10,7 @@ use serde::{Deserialize, Serialize};
 use tokio::task::JoinSet;
 
 use super::boundary::{BoundaryProfile, PROFILE_HALF_WINDOW_TICKS, boundary_profile};
-use super::plan::{Cell, Group, Policy};
+use super::plan::{Cell, Group, KINEMATIC_WORLD, Policy};
 use crate::eval::{EvalConfig, EvalEpisode, EvalError, EvalSummary, run_eval};
 use crate::latency::{LatencyModel, RoundTrip};
 use crate::plot::{GRIPPER_NAME, TickSeries};
@@ -23,6 +23,9 @@ pub struct CellResult {
     pub id: String,
     /// Its table or figure.
     pub group: Group,
+    /// The world the episodes ran in (results from before worlds were named ran in the kinematic one).
+    #[serde(default = "kinematic_world")]
+    pub world: String,
     /// The task.
     pub task: Task,
     /// The policy.
@@ -57,6 +60,11 @@ pub struct CellResult {
     pub wall_s: f64,
 }
 
+/// The world of a result that names none.
+fn kinematic_world() -> String {
+    KINEMATIC_WORLD.to_owned()
+}
+
 /// Everything a paper run measured.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct PaperResults {
@@ -88,6 +96,7 @@ fn ticks_dir_of(ticks_dir: &Path, cell: &Cell) -> PathBuf {
 /// [`EvalError::Config`] for a round trip or rate the simulated network cannot model.
 pub fn eval_config(cell: &Cell, server: &str) -> Result<EvalConfig, EvalError> {
     let mut config = EvalConfig::new(server, cell.episodes, cell.turntable_rps);
+    config.world.clone_from(&cell.world);
     config.task = cell.task;
     config.seed = cell.seed;
     config.mode = cell.mode;
@@ -165,6 +174,7 @@ pub async fn run_cell(
     Ok(CellResult {
         id: cell.id.clone(),
         group: cell.group,
+        world: cell.world.clone(),
         task: cell.task,
         policy: cell.policy,
         model: report.settings.model.clone(),
@@ -254,6 +264,7 @@ pub(crate) mod tests {
         CellResult {
             id: id.to_owned(),
             group: Group::Table1,
+            world: KINEMATIC_WORLD.to_owned(),
             task: Task::Lift,
             policy: Policy::Abpolicy,
             model: "turntable".to_owned(),
@@ -285,6 +296,15 @@ pub(crate) mod tests {
         let text = serde_json::to_string(&results).unwrap();
         let back: PaperResults = serde_json::from_str(&text).unwrap();
         assert_eq!(back, results);
+    }
+
+    #[test]
+    fn a_result_that_names_no_world_ran_in_the_kinematic_one() {
+        // docs/paper-results.json was written before cells named their world; the drift check reads it.
+        let mut value = serde_json::to_value(result_with("a", 3, 4)).unwrap();
+        value.as_object_mut().unwrap().remove("world");
+        let back: CellResult = serde_json::from_value(value).unwrap();
+        assert_eq!(back.world, "kinematic");
     }
 
     #[test]
