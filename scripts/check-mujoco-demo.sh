@@ -12,7 +12,7 @@ export RUST_LOG="${RUST_LOG:-warn,abp_client::link::transport=error}"
 ROOT="$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)"
 MODEL="${MODEL:-$ROOT/models/mujoco-lift-vision}"
 OUT="${OUT:-$ROOT/out}"
-EXPECTED="${EXPECTED:-5}"
+EXPECTED="${EXPECTED:-9}"
 export CARGO="${CARGO:-cargo}"
 cd "$ROOT"
 # shellcheck source=lib/server.sh

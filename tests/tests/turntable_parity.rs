@@ -1,7 +1,8 @@
 //! Export parity through the real server: each committed turntable package (`models/turntable`, the
 //! privileged-state policy; `models/turntable-vision`, the two-camera policy; and the packages of
 //! `make paper`: the BiAP ablation `turntable-p0`, the raw-action baseline `turntable-raw`, and the
-//! push and stack policies with their raw-action baselines) served by
+//! push and stack policies with their raw-action baselines; `models/mujoco-lift-vision`, the MuJoCo
+//! world's pixel policy) served by
 //! `abp-server` answers the recorded observations of its `parity_requests.json` with the control
 //! points the PyTorch sampler gave for the same seeds (the server's ChaCha8 noise, reproduced by
 //! `abp_train.noise`), to 1e-4 in normalized action units. `parity_expected.json` is written at export
@@ -165,6 +166,13 @@ async fn served_vision_package_matches_the_pytorch_sampler() {
     for layout in ["per-step", "hoisted", "unrolled"] {
         served_package_matches_its_pytorch_sampler("turntable-vision", layout).await;
     }
+}
+
+/// The MuJoCo world's pixel policy (`models/mujoco-lift-vision`, `make demo WORLD=mujoco`): its frames
+/// are the rasterizer's pictures of the physics, its requests taken from the MuJoCo recording.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn served_mujoco_package_matches_its_pytorch_sampler() {
+    served_package_matches_its_pytorch_sampler("mujoco-lift-vision", "auto").await;
 }
 
 /// The packages of `make paper` besides `models/turntable`: P = 0, a degree-1 raw-action chunk of 40

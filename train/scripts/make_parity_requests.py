@@ -5,7 +5,9 @@
 policy with cameras, one PNG per camera and request in ``PKG/parity_images/``, the decoded recorded frame
 at the policy's size) for the observations of ``OBSERVATIONS``: dynamic and static episodes, the start of
 an episode (history padded with its first state), approach, grasp and lift, one request with K = 3 Euler
-steps, and seeds up to 2^63 + 5. Each request names its ``source`` (episode and step).
+steps, and seeds up to 2^63 + 5. Each request names its ``source`` (episode and step). ``--flat`` takes
+the same episode numbers from a recording of one variant (``episode_NNNNNN``, no d/s prefix). An episode
+the recording lacks (the recorder keeps successes only) is replaced by the nearest recorded one.
 
 Then ``python -m abp_train.sample --checkpoint CKPT --requests PKG/parity_requests.json --out
 PKG/parity_expected.json`` records what the PyTorch sampler answers, which the package must reproduce
@@ -45,6 +47,12 @@ def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--data", type=Path, required=True, help="the recording directory the policy was trained on")
     parser.add_argument("--package", type=Path, required=True, help="the exported package (requests go here)")
+    parser.add_argument(
+        "--flat",
+        action="store_true",
+        help="the recording is one folder of episode_NNNNNN, one variant (the MuJoCo world's dynamic lifts): "
+        "the same episode numbers and steps without the d/s prefix",
+    )
     args = parser.parse_args(argv)
     spec = PolicySpec.read(args.package)
     episodes = {ep.name: ep for ep in load_episodes(args.data).episodes}
@@ -53,7 +61,17 @@ def main(argv: list[str] | None = None) -> int:
         (args.package / IMAGE_DIR).mkdir(exist_ok=True)
     requests = []
     for k, (name, step, seed, steps) in enumerate(OBSERVATIONS):
+        if args.flat:
+            name = "episode_" + name.removeprefix("episode_")[1:]
         ep = episodes.get(name)
+        if ep is None:
+            # The recorder writes successes only, so an episode number can be missing: take the nearest
+            # recorded one of the same variant, the later on a tie (the request's `source` names it).
+            stem, number = name[:-6], int(name[-6:])
+            same = [n for n in episodes if n.startswith(stem) and len(n) == len(name) and n[-6:].isdigit()]
+            if same:
+                name = min(same, key=lambda n: (abs(int(n[-6:]) - number), -int(n[-6:])))
+            ep = episodes.get(name)
         if ep is None or step >= len(ep):
             print(f"error: {args.data} has no {name} step {step}", file=sys.stderr)
             return 2
