@@ -12,6 +12,8 @@ mod client_common;
 use std::io::{BufRead, BufReader, Read, Write};
 use std::net::{SocketAddr, TcpStream};
 use std::process::{Command, Stdio};
+use std::sync::Arc;
+use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::{Duration, Instant};
 
 use abp_client::metrics::METRICS_ADDR_LINE;
@@ -357,11 +359,11 @@ async fn metrics_follow_a_run_through_an_outage_and_end_at_the_report() {
 }
 
 /// Peers that hold connections silent, never finish a request, send garbage or oversized headers.
-fn attack(addr: SocketAddr, until: Instant) -> (u64, u64) {
+fn attack(addr: SocketAddr, until: Instant, stop: &AtomicBool) -> (u64, u64) {
     let mut opened = 0u64;
     let mut silent: std::collections::VecDeque<TcpStream> = std::collections::VecDeque::new();
     let mut rounds = 0u64;
-    while Instant::now() < until {
+    while Instant::now() < until && !stop.load(Ordering::Relaxed) {
         rounds += 1;
         // Four times the connection cap, silent, kept open (the oldest dropped beyond 64).
         for _ in 0..4 * MAX_CONNECTIONS {
@@ -461,9 +463,14 @@ fn open_fds(pid: u32) -> usize {
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn a_hostile_peer_neither_stops_the_scrape_nor_delays_the_tick() {
-    const DURATION_S: f64 = 18.0;
+    const DURATION_S: f64 = 32.0;
     const QUIET: Duration = Duration::from_secs(3);
     const ATTACK: Duration = Duration::from_secs(4);
+    // The share of scrapes answered is read on at least this many tries: on a loaded machine one
+    // scrape can take over a second (a SYN the flood crowded out is retried by the kernel after 1 s),
+    // and 3 tries in the 4 s are no share at all. The attack goes on until then, at most ATTACK_MAX.
+    const MIN_SCRAPES: u32 = 12;
+    const ATTACK_MAX: Duration = Duration::from_secs(16);
     let server = ServerProcess::start(&oracle_model_dir(), &[])
         .await
         .unwrap();
@@ -490,21 +497,26 @@ async fn a_hostile_peer_neither_stops_the_scrape_nor_delays_the_tick() {
         }
     });
     let sink_start = scrape(addr).unwrap();
-    let (sink_opened, _) =
-        tokio::task::spawn_blocking(move || attack(sink_addr, Instant::now() + ATTACK))
-            .await
-            .unwrap();
+    let (sink_opened, _) = tokio::task::spawn_blocking(move || {
+        attack(sink_addr, Instant::now() + ATTACK, &AtomicBool::new(false))
+    })
+    .await
+    .unwrap();
     let sink_end = scrape(addr).unwrap();
 
-    let until = Instant::now() + ATTACK;
+    let started = Instant::now();
     let metrics_cpu_before = thread_cpu_s(pid, "abp-metrics");
-    let attacker = std::thread::spawn(move || attack(addr, until));
+    let stop = Arc::new(AtomicBool::new(false));
+    let attacker = {
+        let stop = Arc::clone(&stop);
+        std::thread::spawn(move || attack(addr, started + ATTACK_MAX, &stop))
+    };
     // Scrape through the attack: answers keep coming, ticks keep growing at the loop rate, and the
     // client's open files stay bounded by the connection cap.
     let (mut ok, mut tried, mut max_fds) = (0u32, 0u32, 0usize);
     let mut ticks: Vec<(Instant, f64)> = Vec::new();
     let mut attacked: Vec<String> = Vec::new();
-    while Instant::now() < until {
+    while started.elapsed() < ATTACK_MAX && (started.elapsed() < ATTACK || tried < MIN_SCRAPES) {
         tried += 1;
         if let Some(text) = tokio::task::spawn_blocking(move || scrape(addr))
             .await
@@ -517,12 +529,11 @@ async fn a_hostile_peer_neither_stops_the_scrape_nor_delays_the_tick() {
         max_fds = max_fds.max(open_fds(pid));
         tokio::time::sleep(SCRAPE_EVERY).await;
     }
+    stop.store(true, Ordering::Relaxed);
+    let attack_s = started.elapsed().as_secs_f64();
     let (opened, rounds) = attacker.join().unwrap();
     let metrics_cpu = thread_cpu_s(pid, "abp-metrics") - metrics_cpu_before;
-    println!(
-        "the endpoint's thread used {metrics_cpu:.2} CPU s over the {:.0} s attack",
-        ATTACK.as_secs_f64()
-    );
+    println!("the endpoint's thread used {metrics_cpu:.2} CPU s over the {attack_s:.1} s attack");
     println!(
         "attack: {opened} connections in {rounds} rounds; scrapes answered {ok} of {tried}; \
          client fds {baseline_fds} at the start, at most {max_fds} during the attack"
