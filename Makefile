@@ -25,7 +25,7 @@ MUJOCO_LIB     := $(MUJOCO_LIB_DIR)/libmujoco.so
 export MUJOCO_DYNAMIC_LINK_DIR := $(MUJOCO_LIB_DIR)
 export LD_LIBRARY_PATH := $(MUJOCO_LIB_DIR)$(if $(LD_LIBRARY_PATH),:$(LD_LIBRARY_PATH))
 
-.PHONY: help demo check-mujoco-demo paper test ort mujoco mesa check-mujoco-client venv venv-torch wheel build lint test-rust test-rerun test-python test-wheel test-soak soak bench bench-python bench-sampling repr fixtures clean oracle check-oracle deploy-check check-circles
+.PHONY: help demo check-mujoco-demo paper test ort mujoco mesa check-mujoco-client venv venv-torch venv-lerobot wheel build lint test-rust test-rerun test-python test-lerobot test-wheel test-soak soak bench bench-python bench-sampling repr fixtures clean oracle check-oracle deploy-check check-circles
 
 help:
 	@echo "make demo   - the vision turntable policy on loopback: 20 episodes async+ccr, out/demo.png (WORLD=mujoco: the MuJoCo world's)"
@@ -101,6 +101,28 @@ $(VENV)/.abpolicy-ok: $(WHEEL_SRC) python/requirements-dev.txt python/requiremen
 	$(PY) -m pip install --quiet -r python/requirements-dev.txt
 	$(PY) -m pip install --quiet --no-deps --force-reinstall ./python
 	@touch $@
+
+## LeRobot's own venv (train/.venv-lerobot) for the importer (python -m abp_train.import_lerobot) and its
+## tests: lerobot 0.4.4 needs torch < 2.11, train/.venv runs 2.15 (train/requirements-lerobot.txt pins it
+## all; the PyPI torch wheel is a CUDA build, ~8.6 GB installed, that runs on CPU). Then protobuf 7 for
+## the abpolicy client (train/requirements-lerobot-grpc.txt says why it goes in without its dependents)
+## and abpolicy itself, built from python/. abp_train is imported from train/ (tests and `cd train`).
+LR_VENV := $(CURDIR)/train/.venv-lerobot
+LR_PY   := $(LR_VENV)/bin/python
+venv-lerobot: $(LR_VENV)/.ok
+$(LR_VENV)/.ok: train/requirements-lerobot.txt train/requirements-lerobot-grpc.txt $(WHEEL_SRC) python/requirements.txt
+	@test -x $(LR_PY) || python3 -m venv $(LR_VENV)
+	$(LR_PY) -m pip install --quiet --upgrade pip
+	$(LR_PY) -m pip install --quiet -r train/requirements-lerobot.txt
+	$(LR_PY) -m pip install --quiet --no-deps -r train/requirements-lerobot-grpc.txt
+	$(LR_PY) -m pip install --quiet --no-deps --force-reinstall ./python
+	@touch $@
+
+## The LeRobot importer: ACT and Diffusion Policy checkpoints written by LeRobot, imported, served by the
+## real abp-server and compared with LeRobot's own predict_action_chunk; hostile checkpoints refused.
+test-lerobot: ort venv-lerobot
+	$(CARGO) build -p abp-server --bins --quiet
+	cd train && $(LR_PY) -m pytest -q tests/lerobot_import
 
 build: ort mujoco
 	$(CARGO) build --workspace --release --bins

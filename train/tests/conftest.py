@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import importlib.util
 import sys
 from pathlib import Path
 
@@ -24,3 +25,7 @@ def _few_threads():
     """The suite runs on two cores; one torch thread per test process keeps timings predictable."""
     torch.set_num_threads(1)
     yield
+
+#: The LeRobot importer's tests (tests/lerobot_import/) run in LeRobot's own venv, `make test-lerobot`;
+#: this venv has no lerobot (its torch pin is LeRobot's), so they are not collected here.
+collect_ignore = [] if importlib.util.find_spec("lerobot") else ["lerobot_import"]

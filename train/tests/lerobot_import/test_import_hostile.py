@@ -1,0 +1,102 @@
+"""Checkpoints the LeRobot importer must refuse: one clear line on stderr, exit 1, no package written.
+
+Each case starts from a good ACT checkpoint written by LeRobot (checkpoints.py) and breaks one thing:
+statistics missing (saved without them, or the statistics file gone), a policy type the importer does
+not read, a config.json of another LeRobot version (a key 0.4.4 does not know), a checkpoint laid out
+as LeRobot wrote them before 0.4 (normalization buffers inside the weights, no processor files), the
+weights file gone, weights that do not fit the config, and a DDPM Diffusion Policy without
+``--scheduler ddim``.
+"""
+
+from __future__ import annotations
+
+import json
+import shutil
+from collections.abc import Callable
+from pathlib import Path
+
+import pytest
+import torch
+from safetensors.torch import load_file, save_file
+
+import checkpoints as ck
+from conftest import run_import
+
+
+@pytest.fixture(scope="module")
+def good(tmp_path_factory) -> Path:
+    """A good ACT checkpoint (copied by each case before it is broken)."""
+    return ck.write_act(tmp_path_factory.mktemp("good") / "pretrained_model")
+
+
+def _edit_json(path: Path, edit: Callable[[dict], None]) -> None:
+    data = json.loads(path.read_text())
+    edit(data)
+    path.write_text(json.dumps(data))
+
+
+def no_state_stats(d: Path) -> None:
+    """Saved with statistics for every feature but observation.state."""
+    shutil.rmtree(d)
+    stats = ck.dataset_stats(0)
+    del stats["observation.state"]
+    ck.write_act(d, stats=stats)
+
+
+def no_stats_file(d: Path) -> None:
+    next(d.glob("policy_preprocessor_step_*_normalizer_processor.safetensors")).unlink()
+
+
+def unsupported_type(d: Path) -> None:
+    _edit_json(d / "config.json", lambda c: c.update(type="vqbet"))
+
+
+def newer_config(d: Path) -> None:
+    _edit_json(d / "config.json", lambda c: c.update(action_expert_layers=2))
+
+
+def pre_04_layout(d: Path) -> None:
+    for p in d.glob("policy_*processor*"):
+        p.unlink()
+    weights = load_file(d / "model.safetensors")
+    weights["normalize_inputs.buffer_observation_state.mean"] = torch.zeros(ck.STATE_DIM)
+    save_file(weights, d / "model.safetensors")
+
+
+def no_weights(d: Path) -> None:
+    (d / "model.safetensors").unlink()
+
+
+def mismatched_weights(d: Path) -> None:
+    _edit_json(d / "config.json", lambda c: c.update(dim_model=32))
+
+
+def ddpm(d: Path) -> None:
+    shutil.rmtree(d)
+    ck.write_diffusion(d, scheduler="DDPM")
+
+
+CASES = [
+    (no_state_stats, "observation.state is normalized MEAN_STD but its statistics lack mean, std"),
+    (no_stats_file, "policy_preprocessor.json does not load"),
+    (unsupported_type, "config.json type 'vqbet' is not supported"),
+    (newer_config, "config.json is not a LeRobot 0.4.4 act config"),
+    (pre_04_layout, "is a LeRobot checkpoint from before 0.4"),
+    (no_weights, "model.safetensors is missing"),
+    (mismatched_weights, "model.safetensors does not load into the act policy of config.json"),
+    (ddpm, "samples with DDPM, which draws fresh noise inside every step"),
+]
+
+
+@pytest.mark.parametrize(("breakage", "message"), CASES, ids=[c[0].__name__ for c in CASES])
+def test_a_broken_checkpoint_is_refused_in_one_line(good, tmp_path, breakage, message) -> None:
+    ckpt = tmp_path / "pretrained_model"
+    shutil.copytree(good, ckpt)
+    breakage(ckpt)
+    out = tmp_path / "package"
+    result = run_import("--checkpoint", ckpt, "--out", out)
+    lines = result.stderr.strip().splitlines()
+    assert result.returncode == 1, result.stderr[-2000:]
+    assert len(lines) == 1 and lines[0].startswith("import_lerobot: ") and message in lines[0], result.stderr[-2000:]
+    assert not out.exists()
+    assert not [p for p in tmp_path.iterdir() if p.name.startswith(".package.")]  # no staging left behind
