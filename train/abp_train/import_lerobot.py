@@ -255,7 +255,7 @@ def _readme(ckpt: LerobotCheckpoint, spec: PolicySpec, parity: float, probe: tup
         )
     return (
         f"# {spec.name} model package\n\n"
-        f"Imported by `python -m abp_train.import_lerobot` (LeRobot {SUPPORTED_LEROBOT_VERSION}) from `{ckpt.directory.name}`.\n\n"
+        f"Imported by `python -m abp_train.import_lerobot` (LeRobot {SUPPORTED_LEROBOT_VERSION}) from `{ckpt.directory.parent.name}/{ckpt.directory.name}`.\n\n"
         f"{what}\n\nRaw-chunk package (docs/model-package.md): N = {spec.num_control_points}, P = 0, "
         f"H = {spec.horizon_steps}, {spec.control_rate_hz:g} Hz. ONNX vs PyTorch: {parity:.1e} (normalized units); "
         f"abp-server's probe fit residual RMS {probe[0]:.2e}, largest {probe[1]:.2e} (action units).\n"
@@ -348,7 +348,7 @@ def main(argv: list[str] | None = None) -> int:
     """CLI: one summary line on success; one error line and exit 1 when the checkpoint is refused."""
     args = parse_args(argv)
     # The exporter logs every op schema it lacks annotations for and every fold it skips: not the user's news.
-    for name in ("torch.onnx", "onnxscript"):
+    for name in ("torch.onnx", "torch.onnx._internal.exporter._schemas", "onnxscript"):
         logging.getLogger(name).setLevel(logging.ERROR)
     warnings.filterwarnings("ignore", category=FutureWarning)
     try:

@@ -40,12 +40,12 @@ from lerobot.policies.diffusion.modeling_diffusion import DiffusionPolicy
 from lerobot.policies.factory import make_pre_post_processors
 from lerobot.policies.utils import populate_queues
 
-#: The issue's bound on |abp chunk - LeRobot chunk|, action units. Measured here: ACT ~3e-6,
-#: Diffusion Policy ~1e-5 (ranges of a few units; float32 graphs on both sides).
+#: The issue's bound on |abp chunk - LeRobot chunk|, action units. Measured here: ACT 1.6e-6,
+#: Diffusion Policy 1.5e-5 (actions of a few units; float32 on both sides, ten DDIM steps).
 CHUNK_TOLERANCE = 1e-4
 #: |served control points - scipy's fit of LeRobot's chunk|, action units. The server fits the chunk
 #: its float32 graph returned; the fit maps a chunk difference e to at most ||B^+||_inf e, and the
-#: measured worst case is below 2e-5. The bound leaves a factor 5 above that.
+#: measured worst case is 2.0e-6 (ACT) and 2.8e-5 (Diffusion Policy). The bound leaves a factor 3.5.
 POINTS_TOLERANCE = 1e-4
 #: Observations per policy and their seeds.
 CASES = 3
@@ -93,6 +93,7 @@ def lerobot_chunk(ckpt_dir: Path, state: np.ndarray, image: np.ndarray, noise: n
             policy.reset()
             for row in state:  # oldest first: the queue ends with the current observation
                 batch = lerobot_batch(pre, row, image)
+                batch.pop("action", None)  # as select_action does before it fills the queues
                 batch["observation.images"] = torch.stack([batch[k] for k in policy.config.image_features], dim=-4)
                 populate_queues(policy._queues, batch)
             chunk = policy.predict_action_chunk(batch, noise=torch.from_numpy(noise)[None])
