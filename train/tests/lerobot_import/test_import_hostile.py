@@ -4,8 +4,9 @@ Each case starts from a good ACT checkpoint written by LeRobot (checkpoints.py) 
 statistics missing (saved without them, or the statistics file gone), a policy type the importer does
 not read, a config.json of another LeRobot version (a key 0.4.4 does not know), a checkpoint laid out
 as LeRobot wrote them before 0.4 (normalization buffers inside the weights, no processor files), the
-weights file gone, weights that do not fit the config, and a DDPM Diffusion Policy without
-``--scheduler ddim``.
+weights file gone, weights that do not fit the config, a DDPM Diffusion Policy without
+``--scheduler ddim``; and flags that do not fit a good checkpoint, up to a spline too coarse for the
+chunk (found after the export, by the check of abp-server's probe: still nothing is written).
 """
 
 from __future__ import annotations
@@ -76,25 +77,42 @@ def ddpm(d: Path) -> None:
     ck.write_diffusion(d, scheduler="DDPM")
 
 
-CASES = [
-    (no_state_stats, "observation.state is normalized MEAN_STD but its statistics lack mean, std"),
-    (no_stats_file, "policy_preprocessor.json does not load"),
-    (unsupported_type, "config.json type 'vqbet' is not supported"),
-    (newer_config, "config.json is not a LeRobot 0.4.4 act config"),
-    (pre_04_layout, "is a LeRobot checkpoint from before 0.4"),
-    (no_weights, "model.safetensors is missing"),
-    (mismatched_weights, "model.safetensors does not load into the act policy of config.json"),
-    (ddpm, "samples with DDPM, which draws fresh noise inside every step"),
-]
+def nothing(d: Path) -> None:
+    """A good checkpoint: the flags are what is wrong."""
 
 
-@pytest.mark.parametrize(("breakage", "message"), CASES, ids=[c[0].__name__ for c in CASES])
-def test_a_broken_checkpoint_is_refused_in_one_line(good, tmp_path, breakage, message) -> None:
+#: (breakage, the refusal's words, extra flags).
+CASES = {
+    "no_state_stats": (no_state_stats, "observation.state is normalized MEAN_STD but its statistics lack mean, std", ()),
+    "no_stats_file": (no_stats_file, "policy_preprocessor.json does not load", ()),
+    "unsupported_type": (unsupported_type, "config.json type 'vqbet' is not supported", ()),
+    "newer_config": (newer_config, "config.json is not a LeRobot 0.4.4 act config", ()),
+    "pre_04_layout": (pre_04_layout, "is a LeRobot checkpoint from before 0.4", ()),
+    "no_weights": (no_weights, "model.safetensors is missing", ()),
+    "mismatched_weights": (mismatched_weights, "model.safetensors does not load into the act policy of config.json", ()),
+    "ddpm": (ddpm, "samples with DDPM, which draws fresh noise inside every step", ()),
+    "scheduler_flag_on_act": (
+        nothing,
+        "--scheduler and --inference-steps apply to Diffusion Policy checkpoints only",
+        ("--scheduler", "ddim"),
+    ),
+    "too_many_control_points": (nothing, "--control-points 17 must be in 4..=16", ("--control-points", "17")),
+    # Exported and checked, then refused: 4 control points cannot carry this chunk within 1e-9.
+    "spline_too_coarse": (
+        nothing,
+        "the spline (N = 4) does not carry the chunk",
+        ("--control-points", "4", "--fit-max-rms", "1e-9"),
+    ),
+}
+
+
+@pytest.mark.parametrize(("breakage", "message", "flags"), list(CASES.values()), ids=list(CASES))
+def test_a_broken_checkpoint_is_refused_in_one_line(good, tmp_path, breakage, message, flags) -> None:
     ckpt = tmp_path / "pretrained_model"
     shutil.copytree(good, ckpt)
     breakage(ckpt)
     out = tmp_path / "package"
-    result = run_import("--checkpoint", ckpt, "--out", out)
+    result = run_import("--checkpoint", ckpt, "--out", out, *flags)
     lines = result.stderr.strip().splitlines()
     assert result.returncode == 1, result.stderr[-2000:]
     assert len(lines) == 1 and lines[0].startswith("import_lerobot: ") and message in lines[0], result.stderr[-2000:]

@@ -14,6 +14,8 @@ The Diffusion Policy's initial noise: abp-server draws it from the request's see
 generator; LeRobot is given ``abp_train.noise.server_noise(seed, horizon, D)``, the independent Python
 copy of that generator (pinned bit for bit against the Rust crates by tests/test_noise.py). Its DDIM
 scheduler (eta 0) draws nothing else, so LeRobot's chunk for that noise is the one the server computes.
+A DDPM checkpoint (LeRobot's default) imported with ``--scheduler ddim`` is compared with LeRobot's own
+DDIM sampling of it (the same two config fields set before LeRobot builds the policy).
 LeRobot's observation queue holds ``n_obs_steps`` states (oldest first, as abp's state history) and the
 current camera frame in every slot (abp's observation carries one frame per camera).
 """
@@ -21,6 +23,7 @@ current camera frame in every slot (abp's observation carries one frame per came
 from __future__ import annotations
 
 import json
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
@@ -35,6 +38,7 @@ from abp_train.package import PolicySpec
 from abpolicy.client import PolicyClient
 from conftest import run_import
 
+from lerobot.configs.policies import PreTrainedConfig
 from lerobot.policies.act.modeling_act import ACTPolicy
 from lerobot.policies.diffusion.modeling_diffusion import DiffusionPolicy
 from lerobot.policies.factory import make_pre_post_processors
@@ -80,11 +84,19 @@ def lerobot_batch(pre, state_row: np.ndarray, image: np.ndarray) -> dict:
     return pre({"observation.state": torch.from_numpy(state_row)[None], ck.IMAGE_KEY: frame})
 
 
-def lerobot_chunk(ckpt_dir: Path, state: np.ndarray, image: np.ndarray, noise: np.ndarray | None) -> np.ndarray:
-    """LeRobot's own chunk in action units: from_pretrained, pre-processor, predict_action_chunk, post-processor."""
+def lerobot_chunk(
+    ckpt_dir: Path, state: np.ndarray, image: np.ndarray, noise: np.ndarray | None, overrides: dict | None = None
+) -> np.ndarray:
+    """LeRobot's own chunk in action units: from_pretrained, pre-processor, predict_action_chunk, post-processor.
+
+    ``overrides`` are set on LeRobot's config before the policy is built (as a LeRobot user changes the
+    sampler of a checkpoint)."""
     config_type = json.loads((ckpt_dir / "config.json").read_text())["type"]
     policy_class = ACTPolicy if config_type == "act" else DiffusionPolicy
-    policy = policy_class.from_pretrained(ckpt_dir, strict=True).eval()
+    config = PreTrainedConfig.from_pretrained(ckpt_dir)
+    for key, value in (overrides or {}).items():
+        setattr(config, key, value)
+    policy = policy_class.from_pretrained(ckpt_dir, config=config, strict=True).eval()
     pre, post = make_pre_post_processors(policy.config, pretrained_path=str(ckpt_dir))
     with torch.no_grad():
         if config_type == "act":
@@ -114,32 +126,57 @@ def package_chunk(package: Path, spec: PolicySpec, state: np.ndarray, image: np.
     return spec.denormalize_action(sess.run(["actions"], feeds)[0][0].astype(np.float64))
 
 
-def imported(tmp_path_factory, kind: str, *extra: str) -> tuple[Path, Path]:
-    """(checkpoint, package) of a freshly written LeRobot checkpoint, imported by the CLI."""
-    root = tmp_path_factory.mktemp(kind)
-    ckpt = ck.write_act(root / "pretrained_model") if kind == "act" else ck.write_diffusion(root / "pretrained_model")
-    package = root / f"{kind}-imported"
-    result = run_import("--checkpoint", ckpt, "--out", package, *extra)
+@dataclass
+class Imported:
+    """A LeRobot checkpoint, its imported package, and the config overrides LeRobot needs to match it."""
+
+    ckpt: Path
+    package: Path
+    overrides: dict = field(default_factory=dict)
+
+
+#: Loose fit bounds: random weights make chunks no spline is meant to carry; the fit is checked exactly below.
+LOOSE_FIT = ("--fit-max-rms", "10", "--fit-max-abs", "10")
+
+
+def imported(tmp_path_factory, name: str, write, *flags: str, overrides: dict | None = None) -> Imported:
+    """A freshly written LeRobot checkpoint, imported by the CLI."""
+    root = tmp_path_factory.mktemp(name)
+    ckpt = write(root / "pretrained_model")
+    package = root / f"{name}-imported"
+    result = run_import("--checkpoint", ckpt, "--out", package, *flags)
     assert result.returncode == 0, result.stderr[-3000:]
-    assert f"imported LeRobot {kind}" in result.stdout
-    return ckpt, package
+    assert "imported LeRobot" in result.stdout
+    return Imported(ckpt, package, overrides or {})
 
 
 @pytest.fixture(scope="module")
-def act(tmp_path_factory) -> tuple[Path, Path]:
+def act(tmp_path_factory) -> Imported:
     """ACT (chunk 16) imported with N = 8 control points."""
-    return imported(tmp_path_factory, "act", "--control-points", "8", "--fit-max-rms", "10", "--fit-max-abs", "10")
+    return imported(tmp_path_factory, "act", ck.write_act, "--control-points", "8", *LOOSE_FIT)
 
 
 @pytest.fixture(scope="module")
-def diffusion(tmp_path_factory) -> tuple[Path, Path]:
+def diffusion(tmp_path_factory) -> Imported:
     """Diffusion Policy (horizon 16, n_obs_steps 2, n_action_steps 8, DDIM 10 steps) with N = 6."""
-    return imported(tmp_path_factory, "diffusion", "--control-points", "6", "--fit-max-rms", "10", "--fit-max-abs", "10")
+    return imported(tmp_path_factory, "diffusion", ck.write_diffusion, "--control-points", "6", *LOOSE_FIT)
+
+
+@pytest.fixture(scope="module")
+def diffusion_ddpm(tmp_path_factory) -> Imported:
+    """A DDPM Diffusion Policy (LeRobot's default scheduler) imported with ``--scheduler ddim
+    --inference-steps 4``: LeRobot's reference is the same checkpoint with those two config fields set."""
+    return imported(
+        tmp_path_factory,
+        "diffusion-ddpm",
+        lambda d: ck.write_diffusion(d, seed=2, scheduler="DDPM"),
+        "--scheduler", "ddim", "--inference-steps", "4", *LOOSE_FIT,
+        overrides={"noise_scheduler_type": "DDIM", "num_inference_steps": 4},
+    )
 
 
 def test_the_act_package_declares_lerobots_chunk(act) -> None:
-    _, package = act
-    spec = PolicySpec.read(package)
+    spec = PolicySpec.read(act.package)
     assert spec.raw_chunk.chunk_steps == ck.ACT_CHUNK and spec.raw_chunk.start_steps == 0
     assert spec.raw_chunk.noise is None
     assert (spec.history_steps, spec.horizon_steps, spec.num_control_points) == (0, ck.ACT_CHUNK, 8)
@@ -147,16 +184,16 @@ def test_the_act_package_declares_lerobots_chunk(act) -> None:
 
 
 def test_the_diffusion_package_declares_lerobots_slice_and_noise(diffusion) -> None:
-    _, package = diffusion
-    spec = PolicySpec.read(package)
+    spec = PolicySpec.read(diffusion.package)
     assert spec.raw_chunk.chunk_steps == ck.DP_ACTION_STEPS and spec.raw_chunk.start_steps == 0
     assert spec.raw_chunk.noise == (ck.DP_HORIZON, ck.ACTION_DIM)
     assert spec.state_history == ck.DP_OBS_STEPS
 
 
-@pytest.mark.parametrize("kind", ["act", "diffusion"])
+@pytest.mark.parametrize("kind", ["act", "diffusion", "diffusion_ddpm"])
 def test_served_chunks_equal_lerobots_predict_action_chunk(kind, request, abp_server) -> None:
-    ckpt, package = request.getfixturevalue(kind)
+    policy: Imported = request.getfixturevalue(kind)
+    package = policy.package
     spec = PolicySpec.read(package)
     server = abp_server(package)
     worst_chunk = worst_points = 0.0
@@ -165,7 +202,7 @@ def test_served_chunks_equal_lerobots_predict_action_chunk(kind, request, abp_se
             state, image = observations(spec, 100 + case)
             seed = 7 + case
             noise = server_noise(seed, *spec.raw_chunk.noise) if spec.raw_chunk.noise else None
-            reference = lerobot_chunk(ckpt, state, image, noise)
+            reference = lerobot_chunk(policy.ckpt, state, image, noise, policy.overrides)
             assert reference.shape == (spec.raw_chunk.chunk_steps, spec.action_dim)
             ours = package_chunk(package, spec, state, image, noise)
             worst_chunk = max(worst_chunk, float(np.max(np.abs(ours - reference))))
@@ -181,11 +218,10 @@ def test_served_chunks_equal_lerobots_predict_action_chunk(kind, request, abp_se
 
 def test_the_diffusion_chunk_follows_the_noise(diffusion) -> None:
     """Two seeds, two chunks: the noise input reaches the loop (and LeRobot agrees for both)."""
-    ckpt, package = diffusion
-    spec = PolicySpec.read(package)
+    spec = PolicySpec.read(diffusion.package)
     state, image = observations(spec, 5)
-    chunks = [package_chunk(package, spec, state, image, server_noise(s, *spec.raw_chunk.noise)) for s in (1, 2)]
+    chunks = [package_chunk(diffusion.package, spec, state, image, server_noise(s, *spec.raw_chunk.noise)) for s in (1, 2)]
     assert np.max(np.abs(chunks[0] - chunks[1])) > 1e-3
     for s, chunk in zip((1, 2), chunks):
-        reference = lerobot_chunk(ckpt, state, image, server_noise(s, *spec.raw_chunk.noise))
+        reference = lerobot_chunk(diffusion.ckpt, state, image, server_noise(s, *spec.raw_chunk.noise))
         assert np.max(np.abs(chunk - reference)) <= CHUNK_TOLERANCE
