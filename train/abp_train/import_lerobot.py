@@ -356,6 +356,10 @@ def main(argv: list[str] | None = None) -> int:
     except ImportRefused as e:
         print(f"import_lerobot: {e}", file=sys.stderr)
         return 1
+    except Exception as e:  # noqa: BLE001 - the last guard: one line, never a traceback
+        first = str(e).strip().splitlines()[0] if str(e).strip() else ""
+        print(f"import_lerobot: unexpected {type(e).__name__} while importing {args.checkpoint}: {first}", file=sys.stderr)
+        return 1
     return 0
 
 

@@ -187,27 +187,61 @@ def _load_config(directory: Path, policy_type: str, overrides: dict):
     return config
 
 
+def _weights_mismatch(directory: Path, policy_class, config) -> str:
+    """What differs between the weights file and the network config.json builds (names and shapes)."""
+    from safetensors import safe_open
+
+    try:
+        expected = {k: tuple(v.shape) for k, v in policy_class(config).state_dict().items()}
+        with safe_open(str(directory / WEIGHTS_FILE), framework="pt") as f:
+            found = {k: tuple(f.get_slice(k).get_shape()) for k in f.keys()}
+    except Exception as e:  # noqa: BLE001 - an unreadable file: say so
+        return f"{type(e).__name__}: {str(e).strip().splitlines()[0] if str(e).strip() else ''}"
+    missing = sorted(set(expected) - set(found))
+    extra = sorted(set(found) - set(expected))
+    shaped = sorted(k for k in set(expected) & set(found) if expected[k] != found[k])
+    parts = []
+    if shaped:
+        k = shaped[0]
+        parts.append(f"{len(shaped)} of another shape (first {k}: {list(found[k])} in the file, {list(expected[k])} by config.json)")
+    if missing:
+        parts.append(f"{len(missing)} missing (first {missing[0]})")
+    if extra:
+        parts.append(f"{len(extra)} unexpected (first {extra[0]})")
+    return "; ".join(parts) or "the tensors match by name and shape"
+
+
 def _load_policy(directory: Path, config):
     from lerobot.policies.factory import get_policy_class
 
+    policy_class = get_policy_class(config.type)
     try:
         with contextlib.redirect_stdout(io.StringIO()):
-            policy = get_policy_class(config.type).from_pretrained(directory, config=config, strict=True)
-    except Exception as e:  # noqa: BLE001 - safetensors / torch errors: the weights do not fit the config
-        first = str(e).strip().splitlines()[0] if str(e).strip() else type(e).__name__
-        raise ImportRefused(f"{WEIGHTS_FILE} does not load into the {config.type} policy of config.json: {first}") from None
+            policy = policy_class.from_pretrained(directory, config=config, strict=True)
+    except Exception:  # noqa: BLE001 - safetensors / torch errors: the weights do not fit the config
+        why = _weights_mismatch(directory, policy_class, config)
+        raise ImportRefused(f"{WEIGHTS_FILE} does not load into the {config.type} policy of config.json: {why}") from None
     return policy.eval()
 
 
 def _load_pipeline(directory: Path, filename: str, allowed: tuple[str, ...]):
     from lerobot.processor import PolicyProcessorPipeline
 
+    steps = _read_json(directory / filename).get("steps")
+    if not isinstance(steps, list) or not all(isinstance(step, dict) for step in steps):
+        raise ImportRefused(f"{filename} has no list of steps")
+    for step in steps:
+        state_file = step.get("state_file")
+        if state_file is not None and not (directory / str(state_file)).is_file():
+            raise ImportRefused(
+                f"{filename}: the {step.get('registry_name')} step's statistics file {state_file} is missing: "
+                "the checkpoint has no normalization statistics"
+            )
     try:
         pipeline = PolicyProcessorPipeline.from_pretrained(directory, config_filename=filename)
     except Exception as e:  # noqa: BLE001 - a missing state file, a bad step: all refuse the checkpoint
         first = str(e).strip().splitlines()[0] if str(e).strip() else type(e).__name__
         raise ImportRefused(f"{filename} does not load: {first}") from None
-    steps = json.loads((directory / filename).read_text()).get("steps", [])
     for step in steps:
         name = step.get("registry_name") or step.get("class")
         if name not in allowed:
@@ -242,6 +276,14 @@ def _feature_map(step, key: str, feature_type: str, shape: tuple[int, ...], inve
     if missing:
         raise ImportRefused(f"{filename}: {key} is normalized {mode} but its statistics lack {', '.join(missing)}")
     lo, hi = (np.asarray(stats[s], dtype=np.float64) for s in needed)
+    # Vectors: one value per dimension; images: one per channel [3, 1, 1], or one for all channels.
+    sizes = {1, shape[0]} if feature_type == "VISUAL" else {int(np.prod(shape))}
+    if lo.size not in sizes or hi.size not in sizes:
+        raise ImportRefused(f"{filename}: the {mode} statistics of {key} have {lo.size} values, the feature needs {shape[0]}")
+    if feature_type == "VISUAL":
+        lo, hi = (np.broadcast_to(v.reshape(-1, 1, 1), shape).copy() for v in (lo, hi))
+    else:
+        lo, hi = lo.reshape(shape), hi.reshape(shape)
     if not (np.all(np.isfinite(lo)) and np.all(np.isfinite(hi))):
         raise ImportRefused(f"{filename}: the {mode} statistics of {key} are not finite")
     eps = float(step.eps)
@@ -255,11 +297,6 @@ def _feature_map(step, key: str, feature_type: str, shape: tuple[int, ...], inve
     if inverse:  # (tensor + 1) / 2 * denom + low
         return Affine(denom / 2.0, denom / 2.0 + lo)
     return Affine(2.0 / denom, -2.0 * lo / denom - 1.0)  # 2 (tensor - low) / denom - 1
-
-
-def _image_shape(scale: np.ndarray) -> np.ndarray:
-    """Image statistics are per channel, [3, 1, 1] (or a scalar): as [3, 1, 1] for [B, 3, H, W]."""
-    return np.broadcast_to(np.asarray(scale, dtype=np.float64).reshape(-1, 1, 1), (3, 1, 1)).copy()
 
 
 def load_checkpoint(directory: Path, overrides: dict | None = None) -> LerobotCheckpoint:
@@ -294,8 +331,7 @@ def load_checkpoint(directory: Path, overrides: dict | None = None) -> LerobotCh
     state_dim = int(config.robot_state_feature.shape[0])
     input_norm = {STATE_KEY: _feature_map(normalizer, STATE_KEY, "STATE", (state_dim,), False, PREPROCESSOR_JSON)}
     for key in config.image_features:
-        m = _feature_map(normalizer, key, "VISUAL", (3, 1, 1), False, PREPROCESSOR_JSON)
-        input_norm[key] = Affine(_image_shape(m.scale), _image_shape(m.shift))
+        input_norm[key] = _feature_map(normalizer, key, "VISUAL", (3, 1, 1), False, PREPROCESSOR_JSON)
     action_dim = int(config.action_feature.shape[0])
     action_denorm = _feature_map(unnormalizer, ACTION_KEY, "ACTION", (action_dim,), True, POSTPROCESSOR_JSON)
     stats = {}

@@ -44,6 +44,14 @@ def no_state_stats(d: Path) -> None:
     ck.write_act(d, stats=stats)
 
 
+def short_state_stats(d: Path) -> None:
+    """Saved with 5 values per statistic of the 7-D state."""
+    shutil.rmtree(d)
+    stats = ck.dataset_stats(0)
+    stats["observation.state"] = {k: v[:5] for k, v in stats["observation.state"].items()}
+    ck.write_act(d, stats=stats)
+
+
 def no_stats_file(d: Path) -> None:
     next(d.glob("policy_preprocessor_step_*_normalizer_processor.safetensors")).unlink()
 
@@ -84,12 +92,17 @@ def nothing(d: Path) -> None:
 #: (breakage, the refusal's words, extra flags).
 CASES = {
     "no_state_stats": (no_state_stats, "observation.state is normalized MEAN_STD but its statistics lack mean, std", ()),
-    "no_stats_file": (no_stats_file, "policy_preprocessor.json does not load", ()),
+    "short_state_stats": (short_state_stats, "MEAN_STD statistics of observation.state have 5 values, the feature needs 7", ()),
+    "no_stats_file": (no_stats_file, "statistics file policy_preprocessor_step_3_normalizer_processor.safetensors is missing", ()),
     "unsupported_type": (unsupported_type, "config.json type 'vqbet' is not supported", ()),
     "newer_config": (newer_config, "config.json is not a LeRobot 0.4.4 act config", ()),
     "pre_04_layout": (pre_04_layout, "is a LeRobot checkpoint from before 0.4", ()),
     "no_weights": (no_weights, "model.safetensors is missing", ()),
-    "mismatched_weights": (mismatched_weights, "model.safetensors does not load into the act policy of config.json", ()),
+    "mismatched_weights": (
+        mismatched_weights,
+        "does not load into the act policy of config.json: 57 of another shape (first model.action_head.weight: [7, 64] in the file, [7, 32] by config.json)",
+        (),
+    ),
     "ddpm": (ddpm, "samples with DDPM, which draws fresh noise inside every step", ()),
     "scheduler_flag_on_act": (
         nothing,
