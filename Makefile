@@ -225,7 +225,7 @@ deploy-check: ort mujoco venv $(DEPLOY_PY)/.ok
 	  && $(GOENV_DEPLOY) $(GO) build -o $(HELM_RENDER) .
 	ABP_HELM_RENDER=$(HELM_RENDER) PYTHONPATH=$(DEPLOY_PY) $(PY) -m pytest -q deploy/tests
 
-test: ort mujoco venv lint check-oracle deploy-check test-rust test-rerun test-python test-wheel test-soak
+test: ort mujoco venv lint check-oracle deploy-check test-rust test-rerun test-python test-lerobot test-wheel test-soak
 	@echo "make test: all checks passed"
 
 ## The DiT-sized chunk per layout and precision against PyTorch eager (README "Server"; ~10 minutes).
