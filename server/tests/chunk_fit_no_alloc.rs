@@ -1,52 +1,19 @@
 //! The fit step of a raw-chunk package allocates nothing per request: `ChunkFit::fit` (denormalize,
 //! the least-squares product through the pseudo-inverse precomputed at load, the residual) on the
-//! buffers sized once. A counting global allocator records allocations made on this thread while
-//! counting is on.
+//! buffers sized once. `abp-alloc-count`'s counting global allocator records the allocations made on
+//! this thread.
 
-// A GlobalAlloc implementation is unsafe by definition; it only forwards to the system allocator.
-#![allow(unsafe_code)]
 // Test code: unexpected errors should fail the test loudly.
 #![allow(clippy::unwrap_used, clippy::expect_used)]
 
-use std::alloc::{GlobalAlloc, Layout, System};
-use std::cell::Cell;
 use std::path::Path;
 
+use abp_alloc_count::allocations_in;
 use abp_server::engine::chunk_fit::ChunkFit;
 use abp_server::package::ModelPackage;
 
-thread_local! {
-    static COUNTING: Cell<bool> = const { Cell::new(false) };
-    static ALLOCATIONS: Cell<usize> = const { Cell::new(0) };
-}
-
-struct CountingAllocator;
-
-unsafe impl GlobalAlloc for CountingAllocator {
-    unsafe fn alloc(&self, layout: Layout) -> *mut u8 {
-        if COUNTING.with(Cell::get) {
-            ALLOCATIONS.with(|a| a.set(a.get() + 1));
-        }
-        // SAFETY: forwarded unchanged to the system allocator.
-        unsafe { System.alloc(layout) }
-    }
-
-    unsafe fn dealloc(&self, ptr: *mut u8, layout: Layout) {
-        // SAFETY: forwarded unchanged to the system allocator that made the allocation.
-        unsafe { System.dealloc(ptr, layout) }
-    }
-}
-
 #[global_allocator]
-static GLOBAL: CountingAllocator = CountingAllocator;
-
-fn allocations_in(f: impl FnOnce()) -> usize {
-    ALLOCATIONS.with(|a| a.set(0));
-    COUNTING.with(|c| c.set(true));
-    f();
-    COUNTING.with(|c| c.set(false));
-    ALLOCATIONS.with(Cell::get)
-}
+static ALLOCATOR: abp_alloc_count::Counting = abp_alloc_count::Counting;
 
 #[test]
 fn fitting_a_chunk_allocates_nothing() {

@@ -1,50 +1,16 @@
 //! The hot-path calls that promise to allocate nothing really allocate nothing: `Spline::eval_into`,
 //! `Spline::derivative_into`, `ChunkFitter::fit_into` and `CcrSolver::refit_into` (after warm-up).
-//! A counting global allocator records allocations made on this thread while counting is on.
+//! `abp-alloc-count`'s counting global allocator records the allocations made on this thread.
 
-// A GlobalAlloc implementation is unsafe by definition; it only forwards to the system allocator.
-#![allow(unsafe_code)]
 // Test code: unexpected errors should fail the test loudly.
 #![allow(clippy::unwrap_used, clippy::expect_used)]
 
-use std::alloc::{GlobalAlloc, Layout, System};
-use std::cell::Cell;
-
+use abp_alloc_count::allocations_in;
 use abp_spline::{BSplineBasis, CcrConfig, CcrSolver, ChunkFitter};
 use nalgebra::DMatrix;
 
-thread_local! {
-    static COUNTING: Cell<bool> = const { Cell::new(false) };
-    static ALLOCATIONS: Cell<usize> = const { Cell::new(0) };
-}
-
-struct CountingAllocator;
-
-unsafe impl GlobalAlloc for CountingAllocator {
-    unsafe fn alloc(&self, layout: Layout) -> *mut u8 {
-        if COUNTING.with(Cell::get) {
-            ALLOCATIONS.with(|a| a.set(a.get() + 1));
-        }
-        // SAFETY: forwarded unchanged to the system allocator.
-        unsafe { System.alloc(layout) }
-    }
-
-    unsafe fn dealloc(&self, ptr: *mut u8, layout: Layout) {
-        // SAFETY: forwarded unchanged to the system allocator that made the allocation.
-        unsafe { System.dealloc(ptr, layout) }
-    }
-}
-
 #[global_allocator]
-static GLOBAL: CountingAllocator = CountingAllocator;
-
-fn allocations_in(f: impl FnOnce()) -> usize {
-    ALLOCATIONS.with(|a| a.set(0));
-    COUNTING.with(|c| c.set(true));
-    f();
-    COUNTING.with(|c| c.set(false));
-    ALLOCATIONS.with(Cell::get)
-}
+static ALLOCATOR: abp_alloc_count::Counting = abp_alloc_count::Counting;
 
 #[test]
 fn hot_paths_do_not_allocate() {
@@ -65,10 +31,10 @@ fn hot_paths_do_not_allocate() {
         .map(|&m| history.rows(0, m).into_owned())
         .collect();
 
-    // Sanity check of the counter itself.
+    // Sanity check of the counter itself: one allocation and its free.
     assert_eq!(
         allocations_in(|| drop(std::hint::black_box(vec![1u8; 16]))),
-        1
+        2
     );
     let count = allocations_in(|| {
         for k in 0..100 {

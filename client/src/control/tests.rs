@@ -329,48 +329,9 @@ fn loop_runs_exact_ticks_on_absolute_deadlines() {
     }
 }
 
-/// Counts heap allocations made on the thread that armed the counter.
-mod alloc_counter {
-    #![allow(unsafe_code)] // a counting GlobalAlloc must implement the unsafe trait; it only forwards to System
-    use std::alloc::{GlobalAlloc, Layout, System};
-    use std::cell::Cell;
-
-    thread_local! {
-        static ARMED: Cell<bool> = const { Cell::new(false) };
-        static COUNT: Cell<u64> = const { Cell::new(0) };
-    }
-
-    pub struct Counting;
-
-    unsafe impl GlobalAlloc for Counting {
-        unsafe fn alloc(&self, layout: Layout) -> *mut u8 {
-            if ARMED.with(Cell::get) {
-                COUNT.with(|c| c.set(c.get() + 1));
-            }
-            // SAFETY: forwards the caller's layout to the system allocator unchanged.
-            unsafe { System.alloc(layout) }
-        }
-        unsafe fn dealloc(&self, ptr: *mut u8, layout: Layout) {
-            if ARMED.with(Cell::get) {
-                COUNT.with(|c| c.set(c.get() + 1));
-            }
-            // SAFETY: `ptr` came from `alloc` above with this layout.
-            unsafe { System.dealloc(ptr, layout) }
-        }
-    }
-
-    /// Runs `f` and returns how many allocations and frees it made on this thread.
-    pub fn count<F: FnOnce()>(f: F) -> u64 {
-        COUNT.with(|c| c.set(0));
-        ARMED.with(|a| a.set(true));
-        f();
-        ARMED.with(|a| a.set(false));
-        COUNT.with(Cell::get)
-    }
-}
-
+/// Counts heap allocations and frees made on this thread (`abp-alloc-count`).
 #[global_allocator]
-static ALLOCATOR: alloc_counter::Counting = alloc_counter::Counting;
+static ALLOCATOR: abp_alloc_count::Counting = abp_alloc_count::Counting;
 
 #[test]
 fn anchored_to_measured_the_history_holds_the_joints_read_not_the_commands() {
@@ -431,7 +392,9 @@ fn ticks_allocate_nothing(anchor: CcrAnchor) {
         // The test keeps every plan alive, as the link does, so a switch only moves reference counts.
         kept.push(Arc::clone(&plan));
         r.plans.store(Some(plan));
-        let n = alloc_counter::count(|| r.controller.tick(k, tick_time(k), timing()).unwrap());
+        let n = abp_alloc_count::allocations_in(|| {
+            r.controller.tick(k, tick_time(k), timing()).unwrap()
+        });
         assert_eq!(n, 0, "tick {k} ({anchor}) allocated or freed {n} times");
     }
     assert_eq!(r.live.chunk_switches.load(Ordering::Relaxed), 39);
