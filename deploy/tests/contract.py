@@ -23,6 +23,8 @@ REPO = Path(__file__).resolve().parents[2]
 BIN_DIR = Path(os.environ.get("ABP_BIN_DIR", REPO / "target" / "debug"))
 # The path the server serves Prometheus text on; a running server is scraped there.
 METRICS_PATH = "/metrics"
+# Accept header that asks the metrics endpoint for OpenMetrics (without one it answers the classic text).
+OPENMETRICS_ACCEPT = "application/openmetrics-text; version=1.0.0"
 # Stdout line with which abp-server announces the metrics address it bound (tests/src/lib.rs reads it too).
 METRICS_ADDR_PREFIX = "abp-server: metrics listening on "
 # How long a binary may take to print its help or config, and the server to come up, in seconds.
@@ -141,7 +143,8 @@ def policy_service_name() -> str:
 
 @functools.cache
 def scraped_metrics() -> str:
-    """The Prometheus text of a running abp-server (the oracle model on free loopback ports)."""
+    """The OpenMetrics text of a running abp-server (the oracle model on free loopback ports): asked for
+    as Prometheus asks, so that `# TYPE` names each family without its `_total`."""
     cmd = [binary("abp-server"), "--model", REPO / "models" / "oracle", "--plaintext"]
     cmd += ["--listen", "127.0.0.1:0", "--metrics", "127.0.0.1:0"]
     proc = subprocess.Popen([str(c) for c in cmd], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
@@ -164,7 +167,8 @@ def scraped_metrics() -> str:
             proc.kill()
             _, err = proc.communicate(timeout=COMMAND_TIMEOUT_S)
             raise AssertionError(f"abp-server announced no metrics address:\n{''.join(lines)}{err}")
-        with urllib.request.urlopen(f"http://{found[0]}{METRICS_PATH}", timeout=COMMAND_TIMEOUT_S) as r:
+        request = urllib.request.Request(f"http://{found[0]}{METRICS_PATH}", headers={"Accept": OPENMETRICS_ACCEPT})
+        with urllib.request.urlopen(request, timeout=COMMAND_TIMEOUT_S) as r:
             if r.status != 200:
                 raise AssertionError(f"GET {METRICS_PATH}: HTTP {r.status}")
             return r.read().decode()

@@ -1,6 +1,14 @@
-//! One bounded `GET /metrics` endpoint for both binaries: the server's `--metrics-listen` port and
-//! the client's `--metrics` port serve their OpenMetrics text through [`serve`], which knows nothing
-//! of either one's metrics: the caller hands it a [`Render`] (a closure returning the text).
+//! One bounded `GET /metrics` endpoint for both binaries: the server's `--metrics` port and the
+//! client's `--metrics` port serve their metrics through [`serve`], which knows nothing of either
+//! one's families: the caller hands it a [`Render`] (a closure returning the text in the
+//! [`Format`] asked for).
+//!
+//! Each scrape is answered in the format its `Accept` header prefers ([`Format::negotiate`]):
+//! OpenMetrics 1.0.0 for Prometheus, which asks for it first, the classic text format 0.0.4 for
+//! everyone else (`promtool check metrics`, a bare `curl`, older scrapers). Both texts come from
+//! `prometheus-client`'s own encoders ([`encode`]). What every binary exports besides its own
+//! families is here too: the conventional `process_*` series ([`process::ProcessCollector`]) and
+//! `abp_build_info` ([`BuildInfo`]).
 //!
 //! The endpoint is bounded against a hostile or broken peer: at most [`Bounds::max_connections`]
 //! connections at once (a newcomer beyond them closes the oldest, so peers that open connections and
@@ -11,15 +19,21 @@
 //! is at most `max_connections` sockets and a few kilobytes each, on whatever runtime runs
 //! [`serve`].
 
+mod build_info;
+mod format;
+pub mod process;
 #[cfg(feature = "testing")]
 pub mod testing;
+
+pub use build_info::{BUILD_INFO, BuildInfo};
+pub use format::{Format, OPENMETRICS_CONTENT_TYPE, TEXT_CONTENT_TYPE, encode};
 
 use std::collections::VecDeque;
 use std::sync::Arc;
 use std::time::Duration;
 
 use axum::Router;
-use axum::http::{StatusCode, header};
+use axum::http::{HeaderMap, StatusCode, header};
 use axum::response::IntoResponse;
 use axum::routing::get;
 use hyper_util::rt::{TokioIo, TokioTimer};
@@ -27,9 +41,6 @@ use hyper_util::service::TowerToHyperService;
 use tokio::sync::Semaphore;
 use tokio_util::sync::CancellationToken;
 
-/// Content type of the OpenMetrics text format, the one both binaries answer with.
-pub const OPENMETRICS_CONTENT_TYPE: &str =
-    "application/openmetrics-text; version=1.0.0; charset=utf-8";
 /// The route served.
 pub const METRICS_PATH: &str = "/metrics";
 /// Default connections served at once; a scraper needs one, an operator's curl another.
@@ -76,30 +87,34 @@ impl Default for Bounds {
     }
 }
 
-/// What renders the metrics text at each scrape; an empty string means encoding failed (answered
-/// 500). Any `Fn() -> String` closure is one.
+/// What renders the metrics text at each scrape, in the format negotiated; an empty string means
+/// encoding failed (answered 500). Any `Fn(Format) -> String` closure is one, typically
+/// `move |format| abp_metrics_http::encode(&registry, format)`.
 pub trait Render: Send + Sync + 'static {
-    /// The whole OpenMetrics text of this scrape.
-    fn render(&self) -> String;
+    /// The whole text of this scrape in `format`.
+    fn render(&self, format: Format) -> String;
 }
 
 impl<F> Render for F
 where
-    F: Fn() -> String + Send + Sync + 'static,
+    F: Fn(Format) -> String + Send + Sync + 'static,
 {
-    fn render(&self) -> String {
-        self()
+    fn render(&self, format: Format) -> String {
+        self(format)
     }
 }
 
-/// The routes: `GET /metrics` only (axum answers 404 elsewhere and 405 for other methods).
+/// The routes: `GET /metrics` only (axum answers 404 elsewhere and 405 for other methods). The
+/// answer says `Vary: Accept`, since its format depends on that header.
 fn router<R: Render>(render: Arc<R>) -> Router {
     Router::new().route(
         METRICS_PATH,
-        get(move || {
+        get(move |headers: HeaderMap| {
             let render = Arc::clone(&render);
             async move {
-                let body = render.render();
+                let accept = headers.get(header::ACCEPT).and_then(|v| v.to_str().ok());
+                let format = Format::negotiate(accept);
+                let body = render.render(format);
                 if body.is_empty() {
                     (
                         StatusCode::INTERNAL_SERVER_ERROR,
@@ -110,7 +125,10 @@ fn router<R: Render>(render: Arc<R>) -> Router {
                 } else {
                     (
                         StatusCode::OK,
-                        [(header::CONTENT_TYPE, OPENMETRICS_CONTENT_TYPE)],
+                        [
+                            (header::CONTENT_TYPE, format.content_type()),
+                            (header::VARY, "accept"),
+                        ],
                         body,
                     )
                         .into_response()

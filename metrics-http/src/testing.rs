@@ -77,10 +77,27 @@ pub fn connect(addr: SocketAddr) -> io::Result<TcpStream> {
     Ok(s)
 }
 
-/// One `GET /metrics` on a new connection: the whole raw response.
+/// One `GET /metrics` on a new connection, without an `Accept` header: the whole raw response.
 pub fn scrape(addr: SocketAddr) -> io::Result<String> {
     let mut s = connect(addr)?;
     s.write_all(GET_METRICS)?;
+    let mut raw = String::new();
+    s.read_to_string(&mut raw)?;
+    Ok(raw)
+}
+
+/// `Accept` value that asks for OpenMetrics, as Prometheus does.
+pub const ACCEPT_OPENMETRICS: &str = "application/openmetrics-text; version=1.0.0";
+/// `Accept` value that asks for the classic text format, as `promtool` users and older scrapers do.
+pub const ACCEPT_TEXT: &str = "text/plain; version=0.0.4";
+
+/// One `GET /metrics` with `Accept: accept` on a new connection: the whole raw response.
+pub fn scrape_accepting(addr: SocketAddr, accept: &str) -> io::Result<String> {
+    let mut s = connect(addr)?;
+    write!(
+        s,
+        "GET /metrics HTTP/1.1\r\nHost: x\r\nAccept: {accept}\r\nConnection: close\r\n\r\n"
+    )?;
     let mut raw = String::new();
     s.read_to_string(&mut raw)?;
     Ok(raw)

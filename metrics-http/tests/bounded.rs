@@ -7,31 +7,79 @@
 use std::net::TcpStream;
 use std::time::{Duration, Instant};
 
-use abp_metrics_http::testing::{Endpoint, closed_by_server, connect, exchange, scrape};
-use abp_metrics_http::{Bounds, HEADER_READ_TIMEOUT, MAX_CONNECTIONS, serve};
+use abp_metrics_http::testing::{
+    ACCEPT_OPENMETRICS, ACCEPT_TEXT, Endpoint, closed_by_server, connect, exchange, scrape,
+    scrape_accepting,
+};
+use abp_metrics_http::{Bounds, Format, HEADER_READ_TIMEOUT, MAX_CONNECTIONS, serve};
 
-/// The text every scrape of the test endpoint returns.
-const TEXT: &str = "# TYPE test_ticks counter\ntest_ticks_total 0\n# EOF\n";
+/// The text an OpenMetrics scrape of the test endpoint returns.
+const OPENMETRICS: &str = "# TYPE test_ticks counter\ntest_ticks_total 0\n# EOF\n";
+/// The text a classic scrape of the test endpoint returns.
+const TEXT: &str = "# TYPE test_ticks_total counter\ntest_ticks_total 0\n";
 
-fn start_with(render: impl Fn() -> String + Send + Sync + 'static) -> Endpoint {
+fn start_with(render: impl Fn(Format) -> String + Send + Sync + 'static) -> Endpoint {
     Endpoint::spawn(move |listener, stop| serve(listener, render, Bounds::DEFAULT, stop)).unwrap()
 }
 
 fn start() -> Endpoint {
-    start_with(|| TEXT.to_owned())
+    start_with(|format| match format {
+        Format::OpenMetrics => OPENMETRICS.to_owned(),
+        Format::Text => TEXT.to_owned(),
+    })
+}
+
+#[test]
+fn answers_in_the_format_the_accept_header_prefers() {
+    let endpoint = start();
+    let addr = endpoint.addr();
+    let cases = [
+        (
+            Some(ACCEPT_OPENMETRICS),
+            OPENMETRICS,
+            "application/openmetrics-text; version=1.0.0; charset=utf-8",
+        ),
+        (
+            Some(ACCEPT_TEXT),
+            TEXT,
+            "text/plain; version=0.0.4; charset=utf-8",
+        ),
+        (
+            Some("*/*"),
+            TEXT,
+            "text/plain; version=0.0.4; charset=utf-8",
+        ),
+        (None, TEXT, "text/plain; version=0.0.4; charset=utf-8"),
+    ];
+    for (accept, body, content_type) in cases {
+        let raw = match accept {
+            Some(accept) => scrape_accepting(addr, accept).unwrap(),
+            None => scrape(addr).unwrap(),
+        };
+        assert!(raw.starts_with("HTTP/1.1 200"), "{accept:?}: {raw:.300}");
+        assert!(
+            raw.contains(&format!("content-type: {content_type}\r\n")),
+            "{accept:?}: {raw:.300}"
+        );
+        assert!(raw.contains("vary: accept\r\n"), "{accept:?}: {raw:.300}");
+        assert!(
+            raw.ends_with(&format!("\r\n\r\n{body}")),
+            "{accept:?}: {raw}"
+        );
+    }
 }
 
 #[test]
 fn answers_get_metrics_and_nothing_else() {
     let endpoint = start();
     let addr = endpoint.addr();
-    let raw = scrape(addr).unwrap();
+    let raw = scrape_accepting(addr, ACCEPT_OPENMETRICS).unwrap();
     assert!(raw.starts_with("HTTP/1.1 200"), "{raw:.300}");
     assert!(
         raw.contains("content-type: application/openmetrics-text; version=1.0.0; charset=utf-8"),
         "{raw:.300}"
     );
-    assert!(raw.ends_with(TEXT), "{raw}");
+    assert!(raw.ends_with(OPENMETRICS), "{raw}");
     let close = "Host: x\r\nConnection: close\r\n\r\n";
     let status = |req: String| exchange(addr, req.as_bytes()).unwrap();
     assert!(status(format!("GET /nope HTTP/1.1\r\n{close}")).contains(" 404"));
@@ -45,7 +93,7 @@ fn answers_get_metrics_and_nothing_else() {
 
 #[test]
 fn an_empty_rendering_is_a_500_not_an_empty_200() {
-    let endpoint = start_with(String::new);
+    let endpoint = start_with(|_| String::new());
     let raw = scrape(endpoint.addr()).unwrap();
     assert!(raw.starts_with("HTTP/1.1 500"), "{raw:.300}");
     assert!(raw.contains("content-type: text/plain"), "{raw:.300}");

@@ -542,7 +542,7 @@ mod tests {
         assert!(status.message().contains("--max-body-bytes-in-flight"));
         assert!(next(&mut b).await.is_none());
         assert_eq!(budget.in_flight_bytes(), 0);
-        let text = metrics.encode();
+        let text = metrics.encode(abp_metrics_http::Format::OpenMetrics);
         assert!(
             text.contains("abp_rejected_total{reason=\"body_budget\"} 1"),
             "{text}"

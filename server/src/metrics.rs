@@ -2,22 +2,24 @@
 //! by the bounded endpoint both binaries share (`abp_metrics_http`, [`serve`]). Their label values
 //! are declared in [`crate::labels`].
 //!
-//! Besides the `abp_` families, every scrape reads the process's CPU time (`getrusage`, all threads)
-//! as the conventional `process_cpu_seconds_total`, and `abp_cpu_cores` says how many cores the process
-//! may run on: a load tester turns the two into "cores busy" over a run.
+//! Each scrape is answered in OpenMetrics or the classic text format, as its `Accept` header asks
+//! ([`Metrics::encode`]). Besides the `abp_` families, every scrape reads the conventional
+//! `process_*` series (CPU time, resident and virtual memory, open and maximum file descriptors,
+//! start time: [`abp_metrics_http::process`]) and carries `abp_build_info{binary="abp-server"}`;
+//! `abp_cpu_cores` says how many cores the process may run on: a load tester turns it and
+//! `process_cpu_seconds_total` into "cores busy" over a run.
 
 use std::net::SocketAddr;
 use std::sync::Arc;
 
-use abp_metrics_http::Bounds;
-use prometheus_client::collector::Collector;
-use prometheus_client::encoding::{DescriptorEncoder, EncodeLabelSet, EncodeMetric};
-use prometheus_client::metrics::counter::ConstCounter;
+use abp_metrics_http::process::ProcessCollector;
+use abp_metrics_http::{Bounds, BuildInfo, Format};
+use prometheus_client::encoding::EncodeLabelSet;
 use prometheus_client::metrics::counter::Counter;
 use prometheus_client::metrics::family::Family;
 use prometheus_client::metrics::gauge::Gauge;
 use prometheus_client::metrics::histogram::{Histogram, exponential_buckets};
-use prometheus_client::registry::Registry;
+use prometheus_client::registry::{Registry, Unit};
 use tokio::net::TcpListener;
 use tokio_util::sync::CancellationToken;
 
@@ -30,6 +32,11 @@ pub const METRICS_BOUNDS: Bounds = Bounds {
     max_connections: 16,
     ..Bounds::DEFAULT
 };
+/// `abp_build_info` of this binary.
+pub const BUILD_INFO: BuildInfo = BuildInfo {
+    binary: "abp-server",
+    version: env!("CARGO_PKG_VERSION"),
+};
 /// Batch size buckets: powers of two up to 256.
 const BATCH_SIZE_BUCKETS: [f64; 9] = [1.0, 2.0, 4.0, 8.0, 16.0, 32.0, 64.0, 128.0, 256.0];
 /// Smallest latency bucket: 50 µs.
@@ -41,40 +48,6 @@ const LATENCY_BUCKETS: u16 = 16;
 /// Fit residual buckets, action units: decades from 1e-7 (float32 round-off of an exact fit) to 1,
 /// written out so that the bucket labels are the round numbers.
 const RESIDUAL_BUCKETS: [f64; 8] = [1e-7, 1e-6, 1e-5, 1e-4, 1e-3, 1e-2, 1e-1, 1.0];
-
-/// Name of the process CPU time counter (the name every Prometheus client library uses), without the
-/// `_total` suffix the encoder adds.
-pub const PROCESS_CPU_SECONDS: &str = "process_cpu_seconds";
-
-/// Reads the process's user + system CPU time at each scrape.
-#[derive(Debug, Clone, Copy, Default)]
-pub struct ProcessCpuCollector;
-
-/// User + system CPU seconds of this process so far, all threads (`getrusage(RUSAGE_SELF)`); `None`
-/// if the call fails.
-pub fn process_cpu_seconds() -> Option<f64> {
-    use nix::sys::resource::{UsageWho, getrusage};
-    let usage = getrusage(UsageWho::RUSAGE_SELF).ok()?;
-    let secs = |t: nix::sys::time::TimeVal| t.tv_sec() as f64 + t.tv_usec() as f64 / 1e6;
-    Some(secs(usage.user_time()) + secs(usage.system_time()))
-}
-
-impl Collector for ProcessCpuCollector {
-    fn encode(&self, mut encoder: DescriptorEncoder) -> Result<(), std::fmt::Error> {
-        // A failed call leaves the series out of this scrape rather than reporting a wrong value.
-        let Some(seconds) = process_cpu_seconds() else {
-            return Ok(());
-        };
-        let counter = ConstCounter::new(seconds);
-        let metric = encoder.encode_descriptor(
-            PROCESS_CPU_SECONDS,
-            "Total user and system CPU time spent in seconds",
-            None,
-            counter.metric_type(),
-        )?;
-        counter.encode(metric)
-    }
-}
 
 /// Labels of a request counter.
 #[derive(Debug, Clone, Hash, PartialEq, Eq, EncodeLabelSet)]
@@ -171,8 +144,8 @@ impl Metrics {
         let (streams_in_flight, requests_in_flight) = (Gauge::default(), Gauge::default());
         let residual_histogram = || Histogram::new(RESIDUAL_BUCKETS);
         let (fit_residual_rms, fit_residual_max) = (residual_histogram(), residual_histogram());
-        // The `abp_` families in a prefixed sub-registry; the process collector at the root, so that
-        // its series keep their conventional unprefixed name.
+        // The `abp_` families in a prefixed sub-registry; the process and build collectors at the
+        // root, so that their series keep their conventional names.
         let mut root = Registry::default();
         let registry = root.sub_registry_with_prefix("abp");
         registry.register("requests", "Requests received, by method", requests.clone());
@@ -201,19 +174,22 @@ impl Metrics {
             "Requests per executed batch",
             batch_size.clone(),
         );
-        registry.register(
-            "queue_wait_seconds",
+        registry.register_with_unit(
+            "queue_wait",
             "Time from admission to the start of the batch",
+            Unit::Seconds,
             queue_wait_seconds.clone(),
         );
-        registry.register(
-            "encode_seconds",
+        registry.register_with_unit(
+            "encode",
             "Encoder time per batch",
+            Unit::Seconds,
             encode_seconds.clone(),
         );
-        registry.register(
-            "denoise_seconds",
+        registry.register_with_unit(
+            "denoise",
             "Time of the K velocity runs per batch",
+            Unit::Seconds,
             denoise_seconds.clone(),
         );
         registry.register(
@@ -243,7 +219,8 @@ impl Metrics {
             "Cores this process may run on (affinity and quota), for CPU use as a fraction",
             cpu_cores.clone(),
         );
-        root.register_collector(Box::new(ProcessCpuCollector));
+        root.register_collector(Box::new(ProcessCollector));
+        root.register_collector(Box::new(BUILD_INFO));
         let metrics = Metrics {
             registry: root,
             cpu_cores,
@@ -322,13 +299,10 @@ impl Metrics {
             .inc();
     }
 
-    /// The metrics in OpenMetrics text.
-    pub fn encode(&self) -> String {
-        let mut out = String::new();
-        if prometheus_client::encoding::text::encode(&mut out, &self.registry).is_err() {
-            out.clear();
-        }
-        out
+    /// The metrics in `format`'s text (empty if encoding failed, which the endpoint answers with
+    /// HTTP 500).
+    pub fn encode(&self, format: Format) -> String {
+        abp_metrics_http::encode(&self.registry, format)
     }
 }
 
@@ -339,7 +313,8 @@ pub async fn bind(addr: SocketAddr) -> std::io::Result<TcpListener> {
 
 /// Serves `GET /metrics` on `listener` within [`METRICS_BOUNDS`] until `shutdown` is cancelled.
 pub async fn serve(listener: TcpListener, metrics: Arc<Metrics>, shutdown: CancellationToken) {
-    abp_metrics_http::serve(listener, move || metrics.encode(), METRICS_BOUNDS, shutdown).await;
+    let render = move |format| metrics.encode(format);
+    abp_metrics_http::serve(listener, render, METRICS_BOUNDS, shutdown).await;
 }
 
 #[cfg(test)]
@@ -349,7 +324,7 @@ mod tests {
 
     #[test]
     fn known_series_start_at_zero() {
-        let text = Metrics::new().encode();
+        let text = Metrics::new().encode(Format::OpenMetrics);
         for series in [
             "abp_requests_total{method=\"stream_predict\"} 0",
             "abp_errors_total{method=\"predict\",code=\"unauthenticated\"} 0",
@@ -365,28 +340,49 @@ mod tests {
     }
 
     #[test]
-    fn process_cpu_time_and_cores_are_exported() {
-        let text = Metrics::new().encode();
+    fn process_series_build_info_and_cores_are_exported() {
+        let text = Metrics::new().encode(Format::OpenMetrics);
         let value = |name: &str| {
             text.lines()
                 .find_map(|l| l.strip_prefix(name)?.strip_prefix(' ')?.parse::<f64>().ok())
                 .unwrap_or_else(|| panic!("{name} missing from\n{text}"))
         };
-        assert!(
-            text.contains("# TYPE process_cpu_seconds counter"),
-            "{text}"
-        );
+        for line in [
+            "# TYPE process_cpu_seconds counter",
+            "# UNIT process_cpu_seconds seconds",
+            "# UNIT process_resident_memory_bytes bytes",
+            "# TYPE process_open_fds gauge",
+            "# UNIT process_start_time_seconds seconds",
+            "# UNIT abp_queue_wait_seconds seconds",
+        ] {
+            assert!(text.contains(line), "{line} missing from\n{text}");
+        }
         assert!(value("process_cpu_seconds_total") >= 0.0);
+        assert!(value("process_resident_memory_bytes") > 0.0);
+        assert!(value("process_open_fds") <= value("process_max_fds"));
         let cores = std::thread::available_parallelism().map_or(1, |n| n.get());
         assert_eq!(value("abp_cpu_cores"), cores as f64);
-        // CPU time only grows: burn some and scrape again.
-        let first = process_cpu_seconds().unwrap();
-        let mut x = 0u64;
-        for i in 0..20_000_000u64 {
-            x = x.wrapping_mul(31).wrapping_add(i);
+        let build = format!(
+            "abp_build_info{{binary=\"abp-server\",version=\"{}\",",
+            env!("CARGO_PKG_VERSION")
+        );
+        assert!(text.contains(&build), "{build} missing from\n{text}");
+    }
+
+    #[test]
+    fn the_classic_format_names_each_sample_s_family() {
+        let text = Metrics::new().encode(Format::Text);
+        for line in [
+            "# TYPE abp_requests_total counter",
+            "# TYPE process_cpu_seconds_total counter",
+            "# TYPE abp_queue_wait_seconds histogram",
+        ] {
+            assert!(text.contains(line), "{line} missing from\n{text}");
         }
-        std::hint::black_box(x);
-        assert!(process_cpu_seconds().unwrap() >= first);
+        assert!(
+            !text.contains("# UNIT") && !text.contains("# EOF"),
+            "{text}"
+        );
     }
 
     #[test]
@@ -395,7 +391,7 @@ mod tests {
         m.request("predict");
         m.error("predict", tonic::Code::InvalidArgument);
         m.batch_size.observe(3.0);
-        let text = m.encode();
+        let text = m.encode(Format::OpenMetrics);
         assert!(
             text.contains("abp_requests_total{method=\"predict\"} 1"),
             "{text}"

@@ -9,7 +9,9 @@ use std::net::TcpStream;
 use std::sync::Arc;
 use std::time::{Duration, Instant};
 
-use abp_metrics_http::testing::{Endpoint, closed_by_server, connect, scrape};
+use abp_metrics_http::testing::{
+    ACCEPT_OPENMETRICS, ACCEPT_TEXT, Endpoint, closed_by_server, connect, scrape, scrape_accepting,
+};
 use abp_server::metrics::{self, METRICS_BOUNDS, Metrics};
 
 /// The server's endpoint, its metrics fresh, on its own thread.
@@ -19,9 +21,9 @@ fn start() -> Endpoint {
 }
 
 #[test]
-fn answers_as_before_with_the_openmetrics_content_type() {
+fn answers_openmetrics_to_prometheus_and_the_classic_text_to_everyone_else() {
     let endpoint = start();
-    let raw = scrape(endpoint.addr()).unwrap();
+    let raw = scrape_accepting(endpoint.addr(), ACCEPT_OPENMETRICS).unwrap();
     assert!(raw.starts_with("HTTP/1.1 200"), "{raw:.300}");
     assert!(
         raw.contains("content-type: application/openmetrics-text; version=1.0.0; charset=utf-8"),
@@ -31,7 +33,24 @@ fn answers_as_before_with_the_openmetrics_content_type() {
         raw.contains("abp_rejected_total{reason=\"body_budget\"} 0"),
         "{raw}"
     );
+    assert!(raw.contains("# TYPE abp_rejected counter\n"), "{raw}");
     assert!(raw.trim_end().ends_with("# EOF"), "{raw}");
+    for raw in [
+        scrape(endpoint.addr()).unwrap(),
+        scrape_accepting(endpoint.addr(), ACCEPT_TEXT).unwrap(),
+    ] {
+        assert!(raw.starts_with("HTTP/1.1 200"), "{raw:.300}");
+        assert!(
+            raw.contains("content-type: text/plain; version=0.0.4; charset=utf-8"),
+            "{raw:.300}"
+        );
+        assert!(raw.contains("# TYPE abp_rejected_total counter\n"), "{raw}");
+        assert!(
+            raw.contains("abp_rejected_total{reason=\"body_budget\"} 0"),
+            "{raw}"
+        );
+        assert!(!raw.contains("# EOF"), "{raw}");
+    }
 }
 
 #[test]

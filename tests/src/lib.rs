@@ -48,6 +48,9 @@ const HEALTH_POLL_INTERVAL: Duration = Duration::from_millis(50);
 pub const EXIT_TIMEOUT: Duration = Duration::from_secs(20);
 /// Stdout line prefix with which `abp-server` announces its bound gRPC address.
 pub const GRPC_ADDR_PREFIX: &str = "abp-server: grpc listening on ";
+/// `Accept` header of the harness's scrapes: OpenMetrics, as Prometheus asks for it (the endpoint
+/// answers the classic text format to a scrape that does not ask).
+pub const OPENMETRICS_ACCEPT: &str = "application/openmetrics-text; version=1.0.0";
 /// Stdout line prefix with which `abp-server` announces its bound metrics address.
 pub const METRICS_ADDR_PREFIX: &str = "abp-server: metrics listening on ";
 
@@ -522,7 +525,7 @@ impl ServerProcess {
         Ok(HealthClient::new(self.channel().await?))
     }
 
-    /// The Prometheus text served at `/metrics`.
+    /// The OpenMetrics text served at `/metrics` (asked for as Prometheus asks).
     pub async fn metrics_text(&self) -> Result<String, HarnessError> {
         let addr = self.metrics_addr;
         tokio::task::spawn_blocking(move || http_get(addr, "/metrics"))
@@ -607,7 +610,7 @@ fn http_get(addr: SocketAddr, path: &str) -> Result<String, HarnessError> {
         .map_err(err)?;
     write!(
         stream,
-        "GET {path} HTTP/1.1\r\nHost: {addr}\r\nConnection: close\r\n\r\n"
+        "GET {path} HTTP/1.1\r\nHost: {addr}\r\nAccept: {OPENMETRICS_ACCEPT}\r\nConnection: close\r\n\r\n"
     )
     .map_err(err)?;
     let mut raw = String::new();

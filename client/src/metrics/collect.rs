@@ -9,6 +9,7 @@ use prometheus_client::encoding::{DescriptorEncoder, EncodeMetric};
 use prometheus_client::metrics::MetricType;
 use prometheus_client::metrics::counter::ConstCounter;
 use prometheus_client::metrics::gauge::ConstGauge;
+use prometheus_client::registry::Unit;
 
 use super::MetricsSources;
 use super::labels::{DROP_REASONS, HELD_REASONS, refusal_codes};
@@ -94,9 +95,9 @@ impl Collector for RunCollector {
             load(&live.missed_deadlines),
         )?;
         let metric = encoder.encode_descriptor(
-            "tick_period_error_seconds",
+            "tick_period_error",
             "|tick interval - nominal period|",
-            None,
+            Some(&Unit::Seconds),
             MetricType::Histogram,
         )?;
         s.ticks.period_error_seconds.encode(metric)?;
@@ -147,9 +148,9 @@ impl Collector for RunCollector {
             load(&c.inferences),
         )?;
         let metric = encoder.encode_descriptor(
-            "round_trip_seconds",
+            "round_trip",
             "Request sent to response received",
-            None,
+            Some(&Unit::Seconds),
             MetricType::Histogram,
         )?;
         s.link.round_trip_seconds.encode(metric)?;
@@ -219,9 +220,9 @@ impl Collector for RunCollector {
 
         // The cameras.
         let mut family = encoder.encode_descriptor(
-            "image_age_seconds",
+            "image_age",
             "Age of each camera image sent, at the tick whose observation carries it",
-            None,
+            Some(&Unit::Seconds),
             MetricType::Histogram,
         )?;
         for camera in &s.images.cameras {

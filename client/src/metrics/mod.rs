@@ -1,6 +1,10 @@
 //! Prometheus metrics of a run, served by `abp-client run --metrics ADDR` at `GET /metrics` (the
 //! server's `prometheus-client` crate, naming rules and bounded endpoint, `abp_metrics_http`; every
-//! family is `abp_client_*`, counters end in `_total`, durations are `_seconds` histograms).
+//! family of the run is `abp_client_*`, counters end in `_total`, durations are `_seconds`
+//! histograms with a `# UNIT`). Each scrape is answered in OpenMetrics or the classic text format,
+//! as its `Accept` header asks; besides the run's families it carries the conventional `process_*`
+//! series (CPU time, memory, file descriptors, start time) and `abp_build_info{binary="abp-client"}`
+//! ([`abp_metrics_http::process`], [`abp_metrics_http::BuildInfo`]).
 //!
 //! Nothing here runs on the control tick. Each figure is kept where it already happens, by the thread
 //! it happens on, and read at scrape time:
@@ -27,6 +31,8 @@ pub mod serve;
 
 use std::sync::Arc;
 
+use abp_metrics_http::process::ProcessCollector;
+use abp_metrics_http::{BuildInfo, Format};
 use prometheus_client::registry::Registry;
 
 use crate::control::LiveStats;
@@ -38,6 +44,11 @@ pub use serve::{MetricsError, MetricsServer};
 
 /// Prefix of every family (`abp_client_ticks_total`, ...).
 pub const PREFIX: &str = "abp_client";
+/// `abp_build_info` of this binary.
+pub const BUILD_INFO: BuildInfo = BuildInfo {
+    binary: "abp-client",
+    version: env!("CARGO_PKG_VERSION"),
+};
 /// Stdout prefix of the line with which `abp-client run` announces the bound metrics address (as
 /// the server's `abp-server: metrics listening on `).
 pub const METRICS_ADDR_LINE: &str = "abp-client: metrics listening on ";
@@ -79,22 +90,21 @@ pub struct ClientMetrics {
 }
 
 impl ClientMetrics {
-    /// Registers every family under [`PREFIX`], read from `sources` at each scrape.
+    /// Registers every family of the run under [`PREFIX`], read from `sources` at each scrape, and
+    /// the process and build series at the root (their conventional names, no prefix).
     pub fn new(sources: MetricsSources) -> Self {
         let mut root = Registry::default();
         root.sub_registry_with_prefix(PREFIX)
             .register_collector(Box::new(collect::RunCollector::new(sources)));
+        root.register_collector(Box::new(ProcessCollector));
+        root.register_collector(Box::new(BUILD_INFO));
         Self { registry: root }
     }
 
-    /// The metrics in OpenMetrics text (empty if encoding failed, which the endpoint answers with
+    /// The metrics in `format`'s text (empty if encoding failed, which the endpoint answers with
     /// HTTP 500).
-    pub fn encode(&self) -> String {
-        let mut out = String::new();
-        if prometheus_client::encoding::text::encode(&mut out, &self.registry).is_err() {
-            out.clear();
-        }
-        out
+    pub fn encode(&self, format: Format) -> String {
+        abp_metrics_http::encode(&self.registry, format)
     }
 }
 
@@ -155,7 +165,7 @@ pub(crate) mod tests {
 
     #[test]
     fn every_family_and_every_known_label_value_is_there_from_the_start_at_zero() {
-        let text = ClientMetrics::new(fresh_sources()).encode();
+        let text = ClientMetrics::new(fresh_sources()).encode(Format::OpenMetrics);
         let zero = |family: &str, n: usize| {
             let lines = samples(&text, family);
             assert_eq!(lines.len(), n, "{family}: {lines:?}\n{text}");
@@ -207,6 +217,10 @@ pub(crate) mod tests {
             "abp_client_images_withheld_total{camera=\"wrist\"} 0",
             "abp_client_image_age_seconds_count{camera=\"left\"} 0",
             "# TYPE abp_client_round_trip_seconds histogram",
+            "# UNIT abp_client_round_trip_seconds seconds",
+            "# UNIT abp_client_tick_period_error_seconds seconds",
+            "# UNIT abp_client_image_age_seconds seconds",
+            "# UNIT process_resident_memory_bytes bytes",
             "# TYPE abp_client_ticks counter",
             "# TYPE abp_client_info gauge",
         ] {
@@ -220,13 +234,17 @@ pub(crate) mod tests {
             "{}",
             info[0]
         );
-        // Every sample is of an `abp_client_` family.
+        // Every sample is of an `abp_client_` family, but the process and build series.
         assert!(
             text.lines()
                 .filter(|l| !l.starts_with('#'))
-                .all(|l| l.starts_with("abp_client_")),
+                .all(|l| l.starts_with("abp_client_")
+                    || l.starts_with("process_")
+                    || l.starts_with("abp_build_info{binary=\"abp-client\",")),
             "{text}"
         );
+        assert!(text.contains("process_open_fds "), "{text}");
+        assert_eq!(samples(&text, "abp_build_info").len(), 1, "{text}");
     }
 
     #[test]
@@ -251,7 +269,7 @@ pub(crate) mod tests {
         sources.link.round_trip_seconds.observe(0.002);
         sources.images.cameras[1].age_seconds.observe(0.03);
         sources.images.cameras[1].stale.store(6, Ordering::Relaxed);
-        let text = metrics.encode();
+        let text = metrics.encode(Format::OpenMetrics);
         for series in [
             "abp_client_ticks_total 42",
             "abp_client_held_ticks_total{reason=\"starved\"} 5",

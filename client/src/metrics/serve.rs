@@ -1,4 +1,4 @@
-//! The `--metrics` endpoint: `GET /metrics` in OpenMetrics text, served by the bounded endpoint the
+//! The `--metrics` endpoint: `GET /metrics` in OpenMetrics or classic text (by `Accept`), served by the bounded endpoint the
 //! server shares (`abp_metrics_http`), on its own OS thread with a one-thread tokio runtime, apart
 //! from the control thread and the policy link.
 //!
@@ -79,7 +79,7 @@ impl MetricsServer {
                 runtime.block_on(async move {
                     match tokio::net::TcpListener::from_std(listener) {
                         Ok(listener) => {
-                            let render = move || metrics.encode();
+                            let render = move |format| metrics.encode(format);
                             abp_metrics_http::serve(listener, render, Bounds::DEFAULT, token).await;
                         }
                         Err(e) => tracing::error!("metrics endpoint on {addr} stopped: {e}"),
@@ -154,8 +154,11 @@ mod tests {
         let server = MetricsServer::spawn(listener, Arc::new(metrics)).unwrap();
         let addr = server.local_addr();
         let mut s = TcpStream::connect(addr).unwrap();
-        s.write_all(b"GET /metrics HTTP/1.1\r\nHost: x\r\nConnection: close\r\n\r\n")
-            .unwrap();
+        s.write_all(
+            b"GET /metrics HTTP/1.1\r\nHost: x\r\nAccept: application/openmetrics-text\r\n\
+              Connection: close\r\n\r\n",
+        )
+        .unwrap();
         let mut raw = String::new();
         s.read_to_string(&mut raw).unwrap();
         assert!(raw.starts_with("HTTP/1.1 200"), "{raw:.300}");

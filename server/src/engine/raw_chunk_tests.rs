@@ -366,7 +366,7 @@ fn the_batcher_exports_each_requests_fit_residual_as_a_metric() {
         assert_eq!(chunk.control_points.data.len(), N * D);
     }
     batcher.shutdown();
-    let text = metrics.encode();
+    let text = metrics.encode(abp_metrics_http::Format::OpenMetrics);
     assert_eq!(series(&text, "abp_fit_residual_rms_count"), 3.0);
     assert_eq!(series(&text, "abp_fit_residual_max_count"), 3.0);
     let (rms, max): (f64, f64) = cases

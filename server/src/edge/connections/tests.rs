@@ -55,7 +55,7 @@ fn a_full_ip_evicts_its_own_longest_idle_connection_never_one_with_a_stream() {
         ConnRefusal::PerIp
     );
     assert!(!other_ip.is_closed());
-    let text = t.metrics.encode();
+    let text = t.metrics.encode(abp_metrics_http::Format::OpenMetrics);
     assert!(
         text.contains("abp_connections_evicted_total{reason=\"capacity\"} 2"),
         "{text}"
@@ -189,7 +189,7 @@ fn only_connections_idle_for_the_timeout_are_reaped() {
     assert_eq!(t.reap_idle(t0 + s(15)), 1);
     assert!(young.is_closed() && !busy.is_closed());
     assert_eq!(t.len(), 1);
-    let text = t.metrics.encode();
+    let text = t.metrics.encode(abp_metrics_http::Format::OpenMetrics);
     assert!(text.contains("abp_connections_open 1"), "{text}");
     assert!(
         text.contains("abp_connections_evicted_total{reason=\"idle\"} 2"),
