@@ -207,7 +207,10 @@ test-wheel: ort mujoco wheel
 ## compose file, the Dockerfiles and the systemd unit, and validates the manifests against the Kubernetes
 ## JSON schemas (kubernetes-validate, PyPI) and the systemd unit with systemd-analyze. Flags, config keys
 ## and metric names come from the debug binaries (--help, --print-config, a running server's /metrics),
-## built here. Installs Go and systemd-analyze (Debian golang-go, systemd) if they are missing.
+## built here. The monitoring files (deploy/prometheus, deploy/grafana) and both metrics endpoints are
+## checked with Debian's promtool and a real Prometheus against a live server and client
+## (deploy/tests/test_prometheus.py). Installs Go, systemd-analyze and Prometheus (Debian golang-go,
+## systemd, prometheus) if they are missing (as root; otherwise the line to run).
 GO            ?= go
 GOENV_DEPLOY  := GOCACHE=$(CACHE)/go-build GOPATH=$(CACHE)/go
 HELM_RENDER   := $(CACHE)/bin/helm-render
@@ -219,7 +222,10 @@ deploy-check: ort mujoco venv $(DEPLOY_PY)/.ok
 	$(CARGO) build --workspace --bins --quiet
 	@missing=""; command -v $(GO) >/dev/null || missing="golang-go"; \
 	  command -v systemd-analyze >/dev/null || missing="$$missing systemd"; \
-	  if [ -n "$$missing" ]; then apt-get update -qq && DEBIAN_FRONTEND=noninteractive apt-get install -y -qq $$missing; fi
+	  { command -v promtool && command -v prometheus; } >/dev/null || missing="$$missing prometheus"; \
+	  if [ -n "$$missing" ]; then \
+	    if [ "$$(id -u)" = 0 ]; then apt-get update -qq && DEBIAN_FRONTEND=noninteractive apt-get install -y -qq $$missing; \
+	    else echo "deploy-check needs Debian's$$missing: sudo apt-get install$$missing"; exit 1; fi; fi
 	cd deploy/helm/render && unformatted=$$(gofmt -l .) && { test -z "$$unformatted" || { echo "gofmt: $$unformatted"; exit 1; }; } \
 	  && $(GOENV_DEPLOY) $(GO) vet ./... && $(GOENV_DEPLOY) $(GO) test -count=1 ./... \
 	  && $(GOENV_DEPLOY) $(GO) build -o $(HELM_RENDER) .

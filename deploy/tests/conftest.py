@@ -1,8 +1,9 @@
-"""Fixtures for the deployment checks: the Go chart renderer, built once per session."""
+"""Fixtures for the deployment checks: the Go chart renderer, built once per session, and a live fleet."""
 
 from __future__ import annotations
 
 import sys
+from collections.abc import Iterator
 from pathlib import Path
 
 import pytest
@@ -15,6 +16,7 @@ if DEPLOY_PY.is_dir() and str(DEPLOY_PY) not in sys.path:
     sys.path.append(str(DEPLOY_PY))
 
 import chart  # noqa: E402
+import fleet as fleet_mod  # noqa: E402
 
 
 @pytest.fixture(scope="session")
@@ -23,3 +25,13 @@ def renderer(tmp_path_factory: pytest.TempPathFactory) -> Path:
         return chart.build_renderer(tmp_path_factory.mktemp("render"))
     except RuntimeError as e:  # no Go: fail loudly, never skip
         pytest.fail(str(e))
+
+
+@pytest.fixture(scope="session")
+def fleet() -> Iterator[fleet_mod.Fleet]:
+    """A live abp-server and abp-client (sim arm) on loopback, shared by the monitoring checks."""
+    live = fleet_mod.Fleet()
+    try:
+        yield live
+    finally:
+        live.close()

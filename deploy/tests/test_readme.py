@@ -6,12 +6,16 @@ import re
 
 import chart
 import contract
+import fleet as fleet_mod
 
 
-def test_readme_names_only_metrics_the_server_registers() -> None:
+def test_readme_names_only_metrics_the_server_or_the_client_registers(fleet: fleet_mod.Fleet) -> None:
     text = (contract.REPO / "deploy" / "README.md").read_text()
-    registered = contract.metric_names()
+    _, client = fleet_mod.scrape(fleet.client_metrics, fleet_mod.PROMETHEUS_ACCEPT)
+    registered = contract.metric_names() | fleet_mod.family_names(client)
     suffixes = ("_total", "_bucket", "_sum", "_count")
+    # Recorded series (`level:metric:operations`, rules.yml) are not families: checked by test_prometheus.
+    text = re.sub(r"\b\w+:\w+:\w+", "", text)
     named = set(re.findall(r"\babp_[a-z_]+", text))
     assert len(named) >= 8
     for name in named:
