@@ -192,7 +192,9 @@ check-oracle: venv
 	  echo "models/raw-chunk-oracle is up to date" || \
 	  { echo "models/raw-chunk-oracle is stale: run \`make oracle\` and commit it"; exit 1; }
 
-test-python: venv-torch wheel
+## train/'s tests; tests/official_import serves the imported paper policy with the real abp-server.
+test-python: ort venv-torch wheel
+	$(CARGO) build -p abp-server --bins --quiet
 	cd train && $(PY) -m pytest -q
 
 ## The abpolicy package: its stubs match the proto, then its tests (parity with scipy and a numpy CCR,

@@ -15,6 +15,7 @@ from __future__ import annotations
 import importlib.util
 import json
 import os
+import shutil
 import subprocess
 import sys
 from collections.abc import Callable, Iterator
@@ -30,9 +31,13 @@ STANDIN = HERE / "standin"
 STANDIN_SITE = HERE / "standin_site"
 #: A real checkout to test against instead of the stand-in (by hand; see train/README.md).
 REAL_CHECKOUT = os.environ.get("ABP_OFFICIAL_CHECKOUT")
+#: With a real checkout: ``1`` uses its own configs/cage.yaml and assets/dataset_stats.json, a
+#: dinov2-base-shaped backbone (:data:`PAPER_BACKBONE_CONFIG`), six DiT blocks and 640 x 480 frames
+#: (the paper's policy at full size, random weights) instead of the small policy.
+PAPER_SIZE = os.environ.get("ABP_OFFICIAL_PAPER_SIZE") == "1"
 CAMERAS = "cam_high_left,cam_high_right"
 #: Camera frames (width x height) larger than the crop in one direction, so the crop and the resize matter.
-CAMERA_W, CAMERA_H = 96, 72
+CAMERA_W, CAMERA_H = (640, 480) if PAPER_SIZE else (96, 72)
 
 #: A small config with the keys the importer reads: crop 72 x 72 of the 96 x 72 frame, resized to 56
 #: (4 x 4 patches of 14), P = 4, H = 12, N = 6, 4 states of history, 10 steps, obs_dim 32.
@@ -63,6 +68,12 @@ model:
 BACKBONE_CONFIG = {
     "model_type": "dinov2", "hidden_size": 32, "num_hidden_layers": 3, "num_attention_heads": 2,
     "mlp_ratio": 2, "patch_size": 14, "image_size": 98, "num_channels": 3,
+}
+#: facebook/dinov2-base's architecture (hidden 768, 12 blocks of 12 heads, patch 14, 518 px grid).
+PAPER_BACKBONE_CONFIG = {
+    "model_type": "dinov2", "hidden_size": 768, "num_hidden_layers": 12, "num_attention_heads": 12,
+    "mlp_ratio": 4, "patch_size": 14, "image_size": 518, "num_channels": 3, "layerscale_value": 1.0,
+    "layer_norm_eps": 1e-6, "hidden_act": "gelu", "qkv_bias": True, "use_swiglu_ffn": False,
 }
 #: Action statistics of a 7-dimensional arm (6 joints, gripper), before the config's 1.05 factor.
 STATS = {
@@ -122,6 +133,8 @@ class SmallPolicy:
     stats: Path
     backbone: Path
     checkpoint: Path
+    #: ``CondDiT`` blocks of the checkpoint (the importer reads the count from the weights).
+    blocks: int = 2
 
     def import_args(self, out: Path) -> list:
         """The importer's arguments for this policy (checkout under test, the small camera)."""
@@ -132,18 +145,27 @@ class SmallPolicy:
 
     def side_args(self) -> list:
         """``official_side.py``'s common arguments."""
-        return ["--code", checkout(), "--config", self.config, "--backbone", self.backbone, "--cameras", CAMERAS]
+        return ["--code", checkout(), "--config", self.config, "--backbone", self.backbone, "--cameras", CAMERAS,
+                "--blocks", self.blocks]
 
 
 @pytest.fixture(scope="session")
 def small_policy(tmp_path_factory) -> SmallPolicy:
     """Config, statistics, backbone config and a seeded random-weight checkpoint of the official CAGE."""
     root = tmp_path_factory.mktemp("official")
-    (root / "cage.yaml").write_text(SMALL_CONFIG)
-    (root / "dataset_stats.json").write_text(json.dumps(STATS))
+    if PAPER_SIZE:
+        assert REAL_CHECKOUT, "ABP_OFFICIAL_PAPER_SIZE=1 needs ABP_OFFICIAL_CHECKOUT"
+        shutil.copy(checkout() / "configs" / "cage.yaml", root / "cage.yaml")
+        shutil.copy(checkout() / "assets" / "dataset_stats.json", root / "dataset_stats.json")
+    else:
+        (root / "cage.yaml").write_text(SMALL_CONFIG)
+        (root / "dataset_stats.json").write_text(json.dumps(STATS))
     (root / "backbone").mkdir()
-    (root / "backbone" / "config.json").write_text(json.dumps(BACKBONE_CONFIG))
-    policy = SmallPolicy(root, root / "cage.yaml", root / "dataset_stats.json", root / "backbone", root / "final_model_0.bin")
+    (root / "backbone" / "config.json").write_text(json.dumps(PAPER_BACKBONE_CONFIG if PAPER_SIZE else BACKBONE_CONFIG))
+    policy = SmallPolicy(
+        root, root / "cage.yaml", root / "dataset_stats.json", root / "backbone", root / "final_model_0.bin",
+        blocks=6 if PAPER_SIZE else 2,
+    )
     run_side("checkpoint", *policy.side_args(), "--out", policy.checkpoint, "--seed", "3")
     return policy
 

@@ -15,10 +15,11 @@ import json
 
 import numpy as np
 import pytest
+import yaml
 
 from abp_train.package import PolicySpec
 from abpolicy.client import PolicyClient
-from conftest import CAMERA_H, CAMERA_W, CAMERAS, STATS, checkout, run_import, run_side
+from conftest import CAMERA_H, CAMERA_W, CAMERAS, checkout, run_import, run_side
 
 #: |served control points - the official loop's|, action units (ranges of about 1 to 2.4 units).
 #: Measured: 2.4e-7 on the stand-in, 3.6e-7 on the official classes (float32 on both sides; the two
@@ -38,13 +39,16 @@ def package(small_policy, tmp_path_factory):
     return out
 
 
-def test_the_package_declares_the_official_layout(package) -> None:
+def test_the_package_declares_the_official_layout(package, small_policy) -> None:
     spec = PolicySpec.read(package)
-    assert (spec.degree, spec.num_control_points, spec.history_steps, spec.horizon_steps) == (3, 6, 4, 12)
-    assert (spec.state_history, spec.state_dim, spec.sampler_steps) == (4, 7, 10)
+    cfg = yaml.safe_load(small_policy.config.read_text())
+    stats = json.loads(small_policy.stats.read_text())["action"]
+    want = (cfg["b_spline_k"], cfg["b_spline_ctrl_n"], cfg["action_history_horizon"], cfg["action_horizon"])
+    assert (spec.degree, spec.num_control_points, spec.history_steps, spec.horizon_steps) == want
+    assert (spec.state_history, spec.state_dim, spec.sampler_steps) == (cfg["qpos_obs_horizon"], 7, cfg["denoise_infer_steps"])
     assert spec.cameras == [{"name": c, "width": CAMERA_W, "height": CAMERA_H} for c in CAMERAS.split(",")]
-    lo = np.asarray(STATS["action"]["min"]) * 1.05
-    hi = np.asarray(STATS["action"]["max"]) * 1.05
+    lo = np.asarray(stats["min"]) * cfg["stats_scale_factor"]
+    hi = np.asarray(stats["max"]) * cfg["stats_scale_factor"]
     np.testing.assert_allclose(spec.action_min, lo, rtol=1e-7)
     np.testing.assert_allclose(spec.action_max, hi, rtol=1e-7)
     # The official normalizer takes the action range for the joint state too.
