@@ -22,8 +22,9 @@ from abpolicy.client import PolicyClient
 from conftest import CAMERA_H, CAMERA_W, CAMERAS, checkout, run_import, run_side
 
 #: |served control points - the official loop's|, action units (ranges of about 1 to 2.4 units).
-#: Measured: 2.4e-7 on the stand-in, 3.6e-7 on the official classes (float32 on both sides; the two
-#: differ in the image resize's order of operations and the step sizes' rounding, nothing else).
+#: Measured: 4.8e-7 on the stand-in, 9.5e-7 on the official classes (small config) and 2.9e-6 on the
+#: official classes at the paper's size (float32 on both sides; they differ in the order of operations
+#: of the image resize and the kernels, and in the rounding of the step sizes, nothing else).
 POINTS_TOLERANCE = 1e-5
 CASES = 3
 CALL_TIMEOUT_S = 60.0
