@@ -15,7 +15,7 @@ from pathlib import Path
 import pytest
 import torch
 
-from conftest import STANDIN, STATS, run_import
+from .conftest import STANDIN, STATS, run_import
 
 
 def _checkout_copy(tmp: Path) -> Path:

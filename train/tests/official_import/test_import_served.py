@@ -19,7 +19,7 @@ import yaml
 
 from abp_train.package import PolicySpec
 from abpolicy.client import PolicyClient
-from conftest import CAMERA_H, CAMERA_W, CAMERAS, checkout, run_import, run_side
+from .conftest import CAMERA_H, CAMERA_W, CAMERAS, checkout, run_import, run_side
 
 #: |served control points - the official loop's|, action units (ranges of about 1 to 2.4 units).
 #: Measured: 4.8e-7 on the stand-in, 9.5e-7 on the official classes (small config) and 2.9e-6 on the
