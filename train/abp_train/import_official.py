@@ -117,7 +117,8 @@ def check_spline(classes: OfficialClasses, cfg: OfficialConfig) -> None:
     fitter = classes.BSplineFitter(T=total, k=cfg.b_spline_k, n_ctrl=cfg.b_spline_ctrl_n)
     theirs = np.asarray(getattr(fitter, "t", None), dtype=np.float64)
     end = float(total - 1)
-    ours = np.concatenate([[0.0] * cfg.b_spline_k, np.linspace(0.0, end, cfg.b_spline_ctrl_n - cfg.b_spline_k + 1), [end] * cfg.b_spline_k])
+    inner = np.linspace(0.0, end, cfg.b_spline_ctrl_n - cfg.b_spline_k + 1)
+    ours = np.concatenate([[0.0] * cfg.b_spline_k, inner, [end] * cfg.b_spline_k])
     if theirs.shape != ours.shape or not np.allclose(theirs, ours, rtol=0, atol=1e-9):
         raise ImportRefused(f"spline: the official BSplineFitter's knots {theirs.tolist()} are not abp's {ours.tolist()}")
 
@@ -241,28 +242,38 @@ def import_official(args: argparse.Namespace) -> str:
     """Load, check, export and write; returns the summary (ImportRefused: why nothing was written)."""
     import torch
 
-    from .official_policy import OBS_EMB, QPOS_EMB, CameraGeometry, EncoderGraph, VelocityGraph, build_backbone, build_policy, load_state_dict
+    from .official_policy import (
+        OBS_EMB,
+        QPOS_EMB,
+        CameraGeometry,
+        EncoderGraph,
+        VelocityGraph,
+        build_backbone,
+        build_policy,
+        load_state_dict,
+    )
 
     if not (np.isfinite(args.control_rate) and args.control_rate > 0):
         raise ImportRefused(f"--control-rate {args.control_rate} must be a positive number")
+    cameras = [c for c in args.cameras.split(",") if c]
+    if not cameras or len(set(cameras)) != len(cameras):
+        raise ImportRefused(f"--cameras {args.cameras!r}: expected distinct comma-separated names")
+    width, height = _camera_size(args.camera_size)
+    # The cheap checks first: the checkout, the config, the statistics, the spline and the backbone's source.
     classes = load_classes(args.code)
     cfg = read_config(args.config)
     lo, hi = read_action_range(args.stats, cfg.action_dim, cfg.stats_scale_factor)
     check_spline(classes, cfg)
-    state_dict = load_state_dict(args.checkpoint)
+    if cfg.img_crop[0] > height or cfg.img_crop[1] > width:
+        raise ImportRefused(f"img_crop {list(cfg.img_crop)} (height, width) does not fit the {width}x{height} camera frame")
     backbone_dir, note = _backbone_dir(cfg, args.backbone)
+    state_dict = load_state_dict(args.checkpoint)
     torch.manual_seed(0)
     backbone = build_backbone(backbone_dir, cfg.image_backbone_used_layers)
-    cameras = [c for c in args.cameras.split(",") if c]
-    if not cameras or len(set(cameras)) != len(cameras):
-        raise ImportRefused(f"--cameras {args.cameras!r}: expected distinct comma-separated names")
     policy = build_policy(classes, cfg, backbone, cameras, state_dict, args.checkpoint)
     state_dim = int(getattr(getattr(policy, "qpos_encoder", None), "dim_in", cfg.action_dim))
     spec = make_spec(args, cfg, lo, hi, state_dim)
     check_normalizer(classes, spec)
-    width, height = spec.cameras[0]["width"], spec.cameras[0]["height"]
-    if cfg.img_crop[0] > height or cfg.img_crop[1] > width:
-        raise ImportRefused(f"img_crop {list(cfg.img_crop)} (height, width) does not fit the {width}x{height} camera frame")
     geometry = CameraGeometry(width, height, cfg.img_crop)
     encoder = EncoderGraph(policy, cameras, geometry, cfg.img_size).eval()
     velocity = VelocityGraph(policy).eval()

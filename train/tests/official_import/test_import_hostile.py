@@ -2,8 +2,9 @@
 
 Each case breaks one input of an otherwise good import (``small_policy`` and the stand-in checkout): a
 checkout without the expected classes or modules, or whose class takes other arguments; a config without
-a key the official script reads, a raw-action policy or another image encoder; statistics without the action range or of the wrong size; a missing or
-foreign checkpoint, or weights of another config; a hub id for the image backbone without a local copy.
+a key the official script reads, a raw-action policy or another image encoder; statistics without the
+action range, of the wrong size or with an empty range; a missing or foreign checkpoint, or weights of
+another config; a camera frame smaller than the crop; a hub id for the image backbone without a local copy.
 """
 
 from __future__ import annotations
@@ -96,6 +97,10 @@ def _checkpoint_not_a_state_dict(tmp, args):
     args["--checkpoint"] = tmp / "ckpt.bin"
 
 
+def _camera_smaller_than_the_crop(tmp, args):
+    args["--camera-size"] = "64x48"
+
+
 def _hub_backbone(tmp, args):
     del args["--backbone"]
 
@@ -115,6 +120,7 @@ CASES = {
     "missing checkpoint": (_missing_checkpoint, "no such checkpoint file"),
     "checkpoint not a state dict": (_checkpoint_not_a_state_dict, "not a PyTorch state dict"),
     "checkpoint of another policy": (_checkpoint_without_a_block_weight, "the weights do not fit the config's policy"),
+    "camera smaller than the crop": (_camera_smaller_than_the_crop, "img_crop [72, 72] (height, width) does not fit the 64x48 camera frame"),
     "hub backbone without --backbone": (_hub_backbone, "is a hub id and this import is offline: pass --backbone DIR"),
 }
 
