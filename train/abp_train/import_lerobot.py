@@ -22,7 +22,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import logging
 import shutil
 import sys
 import tempfile
@@ -31,6 +30,7 @@ from pathlib import Path
 
 import numpy as np
 
+from .import_cli import run_import
 from .lerobot_checkpoint import (
     ACTION_KEY,
     IMAGE_KEY_PREFIX,
@@ -347,20 +347,7 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
 def main(argv: list[str] | None = None) -> int:
     """CLI: one summary line on success; one error line and exit 1 when the checkpoint is refused."""
     args = parse_args(argv)
-    # The exporter logs every op schema it lacks annotations for and every fold it skips: not the user's news.
-    for name in ("torch.onnx", "torch.onnx._internal.exporter._schemas", "onnxscript"):
-        logging.getLogger(name).setLevel(logging.ERROR)
-    warnings.filterwarnings("ignore", category=FutureWarning)
-    try:
-        print(import_checkpoint(args))
-    except ImportRefused as e:
-        print(f"import_lerobot: {e}", file=sys.stderr)
-        return 1
-    except Exception as e:  # noqa: BLE001 - the last guard: one line, never a traceback
-        first = str(e).strip().splitlines()[0] if str(e).strip() else ""
-        print(f"import_lerobot: unexpected {type(e).__name__} while importing {args.checkpoint}: {first}", file=sys.stderr)
-        return 1
-    return 0
+    return run_import("import_lerobot", args.checkpoint, lambda: import_checkpoint(args))
 
 
 if __name__ == "__main__":

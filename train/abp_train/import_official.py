@@ -35,7 +35,6 @@ says so in one line.
 from __future__ import annotations
 
 import argparse
-import logging
 import shutil
 import sys
 import tempfile
@@ -44,6 +43,7 @@ from pathlib import Path
 
 import numpy as np
 
+from .import_cli import run_import
 from .official_checkout import ImportRefused, OfficialClasses, load_classes
 from .official_config import OfficialConfig, read_action_range, read_config
 from .package import ENCODER_ONNX, IMAGES_INPUT, STATE_INPUT, T_INPUT, V_OUTPUT, VELOCITY_ONNX, X_INPUT, PolicySpec
@@ -335,19 +335,7 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
 def main(argv: list[str] | None = None) -> int:
     """CLI: the backbone line and a summary line on success; one error line and exit 1 when refused."""
     args = parse_args(argv)
-    for name in ("torch.onnx", "torch.onnx._internal.exporter._schemas", "onnxscript"):
-        logging.getLogger(name).setLevel(logging.ERROR)
-    warnings.filterwarnings("ignore", category=FutureWarning)
-    try:
-        print(import_official(args))
-    except ImportRefused as e:
-        print(f"import_official: {e}", file=sys.stderr)
-        return 1
-    except Exception as e:  # noqa: BLE001 - the last guard: one line, never a traceback
-        first = str(e).strip().splitlines()[0] if str(e).strip() else ""
-        print(f"import_official: unexpected {type(e).__name__} while importing {args.checkpoint}: {first}", file=sys.stderr)
-        return 1
-    return 0
+    return run_import("import_official", args.checkpoint, lambda: import_official(args))
 
 
 if __name__ == "__main__":

@@ -27,6 +27,8 @@ from pathlib import Path
 
 import numpy as np
 
+from .import_cli import ImportRefused
+
 #: The LeRobot release this importer reads (train/requirements-lerobot.txt pins it).
 SUPPORTED_LEROBOT_VERSION = "0.4.4"
 #: Policy ``type`` values of config.json that can be imported.
@@ -54,10 +56,6 @@ MODE_STATS = {
     "QUANTILES": ("q01", "q99"),
     "QUANTILE10": ("q10", "q90"),
 }
-
-
-class ImportRefused(Exception):
-    """A checkpoint this importer cannot serve faithfully; the message is the one line to print."""
 
 
 @dataclass

@@ -16,9 +16,7 @@ import sys
 from dataclasses import dataclass
 from pathlib import Path
 
-
-class ImportRefused(Exception):
-    """An input the importer cannot use; the message is the one line the CLI prints."""
+from .import_cli import ImportRefused
 
 
 #: Module (dotted, relative to the checkout) -> class -> the constructor arguments the importer passes.

@@ -8,27 +8,16 @@
 
 from __future__ import annotations
 
-import importlib.util
 import subprocess
 import sys
-from collections.abc import Callable, Iterator
 from pathlib import Path
 
-import pytest
 
 TRAIN = Path(__file__).resolve().parents[2]
 REPO = TRAIN.parent
 sys.path.insert(0, str(Path(__file__).resolve().parent))  # checkpoints.py
-
-
-def _harness():
-    spec = importlib.util.spec_from_file_location("abp_server_harness", REPO / "python" / "tests" / "conftest.py")
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module
-
-
-HARNESS = _harness()
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # served_package.py
+from served_package import abp_server  # noqa: E402,F401 - the fixture, offered to these tests
 
 
 def run_import(*args: str | Path) -> subprocess.CompletedProcess:
@@ -40,18 +29,3 @@ def run_import(*args: str | Path) -> subprocess.CompletedProcess:
         text=True,
         timeout=900,
     )
-
-
-@pytest.fixture(scope="module")
-def abp_server() -> Iterator[Callable[[Path], object]]:
-    """Starts ``abp-server --plaintext`` on a package; every server is stopped after the module."""
-    started = []
-
-    def start(package: Path):
-        server = HARNESS.AbpServer(package, ["--plaintext"])
-        started.append(server)
-        return server
-
-    yield start
-    for server in started:
-        server.stop()

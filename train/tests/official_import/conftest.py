@@ -12,13 +12,11 @@
 
 from __future__ import annotations
 
-import importlib.util
 import json
 import os
 import shutil
 import subprocess
 import sys
-from collections.abc import Callable, Iterator
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -85,14 +83,8 @@ STATS = {
 }
 
 
-def _harness():
-    spec = importlib.util.spec_from_file_location("abp_server_harness", REPO / "python" / "tests" / "conftest.py")
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module
-
-
-HARNESS = _harness()
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # served_package.py
+from served_package import abp_server  # noqa: E402,F401 - the fixture, offered to these tests
 
 
 def checkout() -> Path:
@@ -168,18 +160,3 @@ def small_policy(tmp_path_factory) -> SmallPolicy:
     )
     run_side("checkpoint", *policy.side_args(), "--out", policy.checkpoint, "--seed", "3")
     return policy
-
-
-@pytest.fixture(scope="module")
-def abp_server() -> Iterator[Callable[[Path], object]]:
-    """Starts ``abp-server --plaintext`` on a package; every server is stopped after the module."""
-    started = []
-
-    def start(package: Path):
-        server = HARNESS.AbpServer(package, ["--plaintext"])
-        started.append(server)
-        return server
-
-    yield start
-    for server in started:
-        server.stop()
