@@ -2,7 +2,7 @@
 //! privileged-state policy; `models/turntable-vision`, the two-camera policy; and the packages of
 //! `make paper`: the BiAP ablation `turntable-p0`, the raw-action baseline `turntable-raw`, and the
 //! push and stack policies with their raw-action baselines; `models/mujoco-lift-vision`, the MuJoCo
-//! world's pixel policy) served by
+//! world's pixel policy, and its raw-action baseline `mujoco-lift-vision-raw`) served by
 //! `abp-server` answers the recorded observations of its `parity_requests.json` with the control
 //! points the PyTorch sampler gave for the same seeds (the server's ChaCha8 noise, reproduced by
 //! `abp_train.noise`), to 1e-4 in normalized action units. `parity_expected.json` is written at export
@@ -176,7 +176,8 @@ async fn served_mujoco_package_matches_its_pytorch_sampler() {
 }
 
 /// The packages of `make paper` besides `models/turntable`: P = 0, a degree-1 raw-action chunk of 40
-/// points, and the push and stack tasks' extra goal tensors all go through the same server path.
+/// points (also the MuJoCo world's pixel baseline), and the push and stack tasks' extra goal tensors all
+/// go through the same server path.
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn served_paper_packages_match_their_pytorch_samplers() {
     for name in [
@@ -186,6 +187,7 @@ async fn served_paper_packages_match_their_pytorch_samplers() {
         "push-raw",
         "stack",
         "stack-raw",
+        "mujoco-lift-vision-raw",
     ] {
         served_package_matches_its_pytorch_sampler(name, "auto").await;
     }

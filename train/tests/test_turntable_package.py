@@ -1,6 +1,6 @@
 """The committed turntable packages (models/turntable, models/turntable-vision, and the packages of
 ``make paper``: turntable-p0, turntable-raw, push, push-raw, stack, stack-raw; and the MuJoCo world's
-mujoco-lift-vision) against their PyTorch sampler's recorded answers.
+mujoco-lift-vision and mujoco-lift-vision-raw) against their PyTorch sampler's recorded answers.
 
 ``parity_expected.json`` holds what ``python -m abp_train.sample --checkpoint CKPT`` gave
 for ``parity_requests.json`` when the package was exported (the checkpoint itself is not committed); the
@@ -23,7 +23,7 @@ from abp_train.sample import load_requests, reference_with_package
 from conftest import REPO
 
 PACKAGES = ["turntable", "turntable-vision", "turntable-p0", "turntable-raw", "push", "push-raw", "stack",
-            "stack-raw", "mujoco-lift-vision"]
+            "stack-raw", "mujoco-lift-vision", "mujoco-lift-vision-raw"]
 
 
 @pytest.mark.parametrize("name", PACKAGES)
