@@ -18,7 +18,6 @@ import argparse
 import logging
 import sys
 import time
-import warnings
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -28,6 +27,7 @@ from torch import nn
 
 from .flow import euler_sample
 from .layout import per_step_sample, sessions
+from .onnx_export import EXAMPLE_BATCH, batch_dim, export_onnx
 from .model import ABPolicyModel, Condition, condition_names
 from .package import (
     ENCODER_ONNX,
@@ -40,10 +40,6 @@ from .package import (
 
 log = logging.getLogger("abp_train.export")
 
-#: Largest batch the exported graphs are declared for (the batch dimension is symbolic below it).
-MAX_EXPORT_BATCH = 4096
-#: Batch of the example inputs used for tracing (not 0 or 1, which torch.export would specialize).
-EXAMPLE_BATCH = 2
 #: Tolerance of the ONNX-vs-PyTorch parity check (absolute, in normalized units / action units).
 PARITY_TOLERANCE = 1e-4
 
@@ -102,27 +98,13 @@ def _raw_extras(model: ABPolicyModel, inputs: list[torch.Tensor], spec: PolicySp
 
 def _export(module: nn.Module, args: tuple, path: Path, input_names: list[str], output_names: list[str]) -> None:
     """Dynamo export with a symbolic batch dimension on every input; weights stored inside the file."""
-    batch = torch.export.Dim("batch", min=1, max=MAX_EXPORT_BATCH)
+    batch = batch_dim()
     # The forward signatures are (first, [second,] *rest): a non-empty varargs group is one nested entry.
     n_fixed = 2 if isinstance(module, VelocityGraph) else 1
     dynamic = tuple({0: batch} for _ in range(n_fixed))
     if len(args) > n_fixed:
         dynamic += (tuple({0: batch} for _ in args[n_fixed:]),)
-    with warnings.catch_warnings():
-        # All inputs share one batch Dim on purpose; the exporter warns that it keeps one name for them.
-        warnings.filterwarnings("ignore", message=".*will not be used, since it shares the same shape constraints")
-        program = torch.onnx.export(
-            module,
-            args,
-            input_names=input_names,
-            output_names=output_names,
-            dynamic_shapes=dynamic,
-            dynamo=True,
-            external_data=False,
-            optimize=True,
-            verbose=False,
-        )
-    program.save(str(path), external_data=False)
+    export_onnx(module, args, path, input_names, output_names, dynamic)
 
 
 def check_spec_matches_model(model: ABPolicyModel, spec: PolicySpec) -> None:

@@ -25,12 +25,12 @@ import json
 import shutil
 import sys
 import tempfile
-import warnings
 from pathlib import Path
 
 import numpy as np
 
 from .import_cli import run_import
+from .onnx_export import EXAMPLE_BATCH, export_onnx
 from .lerobot_checkpoint import (
     ACTION_KEY,
     IMAGE_KEY_PREFIX,
@@ -46,9 +46,6 @@ from .package import ACTIONS_OUTPUT, CHUNK_ONNX, IMAGES_INPUT, NOISE_INPUT, STAT
 PARITY_TOLERANCE = 1e-4
 #: Batch sizes of the parity check (the exported batch axis is symbolic).
 PARITY_BATCHES = (1, 3)
-#: Batch of the example inputs used for tracing (not 0 or 1, which torch.export would specialize).
-EXAMPLE_BATCH = 2
-MAX_EXPORT_BATCH = 4096
 #: Seed of abp-server's load-time probe noise (server/src/engine.rs PROBE_SEED) and its grey level.
 PROBE_SEED = 0
 PROBE_GREY = 0.5
@@ -169,23 +166,8 @@ def export_chunk(module, spec: PolicySpec, path: Path) -> None:
     """Dynamo export of the chunk module with a symbolic batch axis; weights inside the file."""
     import torch
 
-    names = input_names(spec)
     args = tuple(torch.from_numpy(a) for a in example_inputs(spec, EXAMPLE_BATCH, np.random.default_rng(0)))
-    batch = torch.export.Dim("batch", min=1, max=MAX_EXPORT_BATCH)
-    with warnings.catch_warnings():
-        warnings.filterwarnings("ignore", message=".*will not be used, since it shares the same shape constraints")
-        program = torch.onnx.export(
-            module,
-            args,
-            input_names=names,
-            output_names=[ACTIONS_OUTPUT],
-            dynamic_shapes=tuple({0: batch} for _ in names),
-            dynamo=True,
-            external_data=False,
-            optimize=True,
-            verbose=False,
-        )
-    program.save(str(path), external_data=False)
+    export_onnx(module, args, path, input_names(spec), [ACTIONS_OUTPUT])
 
 
 def _session(path: Path):

@@ -44,6 +44,7 @@ from pathlib import Path
 import numpy as np
 
 from .import_cli import run_import
+from .onnx_export import EXAMPLE_BATCH, export_onnx
 from .official_checkout import ImportRefused, OfficialClasses, load_classes
 from .official_config import OfficialConfig, read_action_range, read_config
 from .package import ENCODER_ONNX, IMAGES_INPUT, STATE_INPUT, T_INPUT, V_OUTPUT, VELOCITY_ONNX, X_INPUT, PolicySpec
@@ -53,8 +54,6 @@ PARITY_TOLERANCE = 1e-4
 #: Their normalizer vs abp's min-max formula on probe states, normalized units.
 NORMALIZER_TOLERANCE = 1e-5
 PARITY_BATCHES = (1, 3)
-EXAMPLE_BATCH = 2
-MAX_EXPORT_BATCH = 4096
 #: The official script's camera names, frame size and control rate (written in the script, not the config).
 DEFAULT_CAMERAS = "cam_high_left,cam_high_right"
 DEFAULT_CAMERA_SIZE = "640x480"
@@ -174,16 +173,10 @@ def make_spec(args: argparse.Namespace, cfg: OfficialConfig, lo: np.ndarray, hi:
 
 
 def _export(module, args: tuple, path: Path, inputs: list[str], outputs: list[str]) -> None:
-    import torch
-
-    batch = torch.export.Dim("batch", min=1, max=MAX_EXPORT_BATCH)
+    """:func:`export_onnx` with every warning of their modules' tracing silenced (not the user's news)."""
     with warnings.catch_warnings():
         warnings.filterwarnings("ignore")
-        program = torch.onnx.export(
-            module, args, input_names=inputs, output_names=outputs,
-            dynamic_shapes=tuple({0: batch} for _ in args), dynamo=True, external_data=False, optimize=True, verbose=False,
-        )
-    program.save(str(path), external_data=False)
+        export_onnx(module, args, path, inputs, outputs)
 
 
 def example_observation(spec: PolicySpec, batch: int, gen) -> tuple:
