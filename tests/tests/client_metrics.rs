@@ -36,6 +36,9 @@ const HELD: [&str; 3] = ["starved", "first_plan", "sync_wait"];
 const DROPPED: [&str; 3] = ["stale", "refused", "invalid"];
 /// How often the test scrapes.
 const SCRAPE_EVERY: Duration = Duration::from_millis(250);
+/// The most time between two answered scrapes of the outage run, s: under the link's down time
+/// after the freeze (about 2 s), so that a scrape sees it.
+const MAX_SCRAPE_GAP_S: f64 = 1.5;
 
 /// Starts `abp-client run` against `url` with `--metrics 127.0.0.1:0` (control thread at
 /// `SCHED_FIFO` `priority`, 0 = normal) and returns it with the address it announced on stdout (the
@@ -229,8 +232,18 @@ async fn metrics_follow_a_run_through_an_outage_and_end_at_the_report() {
     let report: RunReport = serde_json::from_slice(&std::fs::read(&report_path).unwrap()).unwrap();
     print_report("metrics run", &report);
     assert_eq!(report.error, None);
-    println!("{} scrapes", scrapes.len());
-    assert!(scrapes.len() >= 30, "only {} scrapes", scrapes.len());
+    // What the checks below need is a scrape inside every stretch that matters, the link's ~2 s down
+    // after the freeze among them, not a count: a loaded CI machine gave 29 scrapes where an idle one
+    // gives about 45, every gap still well under a second.
+    let max_gap = scrapes
+        .windows(2)
+        .map(|w| w[1].0 - w[0].0)
+        .fold(0.0_f64, f64::max);
+    println!("{} scrapes, largest gap {max_gap:.2} s", scrapes.len());
+    assert!(
+        max_gap <= MAX_SCRAPE_GAP_S,
+        "a {max_gap:.2} s gap between scrapes"
+    );
 
     // Every scrape has every series; counters never go down.
     let series_of = |name: &str| -> Vec<(f64, f64)> {
