@@ -7,6 +7,7 @@ use abp_client::SessionBuilder;
 use abp_client::config::{
     Cli, Command, ENV_PREFIX, PiperCommand, RunArgs, check_writable, resolve,
 };
+use abp_logging::LineKind;
 use abp_piper::PiperConfig;
 use anyhow::Context;
 
@@ -22,7 +23,10 @@ fn main() -> std::process::ExitCode {
     match result {
         Ok(code) => code,
         Err(e) => {
-            eprintln!("abp-client: {}", abp_logging::error_chain(e.as_ref()));
+            abp_logging::fatal(&format!(
+                "abp-client: {}",
+                abp_logging::error_chain(e.as_ref())
+            ));
             std::process::ExitCode::FAILURE
         }
     }
@@ -84,7 +88,7 @@ fn run(args: &RunArgs) -> anyhow::Result<std::process::ExitCode> {
             let _ = std::io::stdout().flush();
         }
         let spec = session.spec();
-        eprintln!(
+        let banner = format!(
             "abp-client: {} {} from {} (D = {}, N = {}, P = {}, H = {}, {} Hz), {} {}",
             spec.name,
             spec.version,
@@ -97,7 +101,9 @@ fn run(args: &RunArgs) -> anyhow::Result<std::process::ExitCode> {
             plan.session.mode.as_str(),
             plan.session.merge.mode().as_str()
         );
-        let tty = std::io::stderr().is_terminal();
+        abp_logging::operator_line(LineKind::Banner, &banner);
+        // A terminal gets the status rewritten in place, except in JSON: one record a line there.
+        let tty = std::io::stderr().is_terminal() && !abp_logging::is_json();
         let mut ticker = plan.status_interval.map(tokio::time::interval);
         let ctrl_c = tokio::signal::ctrl_c();
         tokio::pin!(ctrl_c);
@@ -106,7 +112,10 @@ fn run(args: &RunArgs) -> anyhow::Result<std::process::ExitCode> {
             tokio::select! {
                 r = &mut ctrl_c, if !stopping => {
                     if r.is_ok() {
-                        eprintln!("\nabp-client: stopping (Ctrl-C)");
+                        if tty {
+                            eprintln!();
+                        }
+                        abp_logging::operator_line(LineKind::Notice, "abp-client: stopping (Ctrl-C)");
                     }
                     session.stop();
                     stopping = true;
@@ -122,7 +131,7 @@ fn run(args: &RunArgs) -> anyhow::Result<std::process::ExitCode> {
                         if tty {
                             eprint!("\r{line}");
                         } else {
-                            eprintln!("{line}");
+                            abp_logging::operator_line(LineKind::Status, &line.to_string());
                         }
                         let _ = std::io::stderr().flush();
                     }
@@ -139,10 +148,13 @@ fn run(args: &RunArgs) -> anyhow::Result<std::process::ExitCode> {
         let json = serde_json::to_string_pretty(&report).context("encoding the report")?;
         std::fs::write(path, json)
             .with_context(|| format!("writing the report to {}", path.display()))?;
-        eprintln!("abp-client: report written to {}", path.display());
+        abp_logging::operator_line(
+            LineKind::Report,
+            &format!("abp-client: report written to {}", path.display()),
+        );
     }
     if let Some(e) = &report.error {
-        eprintln!("abp-client: the run ended early: {e}");
+        abp_logging::fatal(&format!("abp-client: the run ended early: {e}"));
         return Ok(std::process::ExitCode::FAILURE);
     }
     Ok(std::process::ExitCode::SUCCESS)

@@ -169,7 +169,8 @@ pub enum LoadtestError {
 }
 
 fn progress_bar() -> indicatif::ProgressBar {
-    if !std::io::stderr().is_terminal() {
+    // In JSON every stderr line is a record; a bar is not one.
+    if !std::io::stderr().is_terminal() || abp_logging::is_json() {
         return indicatif::ProgressBar::hidden();
     }
     let bar = indicatif::ProgressBar::new(1000);
@@ -216,7 +217,7 @@ pub fn run_command(args: &LoadtestArgs) -> Result<std::process::ExitCode, Loadte
                 let line = s.line();
                 // A hidden bar (stderr is not a terminal) prints nothing.
                 if bar.is_hidden() {
-                    eprintln!("{line}");
+                    abp_logging::operator_line(abp_logging::LineKind::Status, &line);
                 } else {
                     bar.println(line);
                 }
@@ -300,11 +301,15 @@ pub fn run_command(args: &LoadtestArgs) -> Result<std::process::ExitCode, Loadte
             what: format!("writing {}", path.display()),
             source,
         })?;
-        eprintln!("abp-loadtest: report written to {}", path.display());
+        abp_logging::operator_line(
+            abp_logging::LineKind::Report,
+            &format!("abp-loadtest: report written to {}", path.display()),
+        );
     }
     Ok(if held {
         std::process::ExitCode::SUCCESS
     } else {
+        abp_logging::fatal("abp-loadtest: the run did not hold (the table above says which limit)");
         std::process::ExitCode::FAILURE
     })
 }

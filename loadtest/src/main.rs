@@ -21,7 +21,7 @@ fn main() -> std::process::ExitCode {
     match run_command(&cli.args) {
         Ok(code) => code,
         Err(e) => {
-            eprintln!("abp-loadtest: {}", abp_logging::error_chain(&e));
+            abp_logging::fatal(&format!("abp-loadtest: {}", abp_logging::error_chain(&e)));
             std::process::ExitCode::FAILURE
         }
     }

@@ -287,7 +287,10 @@ fn main() -> std::process::ExitCode {
     match run(&args) {
         Ok(()) => std::process::ExitCode::SUCCESS,
         Err(e) => {
-            eprintln!("abp-repr: {}", abp_logging::error_chain(e.as_ref()));
+            abp_logging::fatal(&format!(
+                "abp-repr: {}",
+                abp_logging::error_chain(e.as_ref())
+            ));
             std::process::ExitCode::FAILURE
         }
     }

@@ -13,10 +13,16 @@ fn main() -> std::process::ExitCode {
     match run(&cli) {
         Ok(()) => std::process::ExitCode::SUCCESS,
         Err(e) => {
-            eprintln!(
+            // A failure before the settings were read (a config file it cannot parse) still answers
+            // in the format the command line or the environment asked for.
+            if !abp_logging::is_initialized() {
+                let env_var = format!("{}LOG_FORMAT", abp_server::config::ENV_PREFIX);
+                abp_logging::init(abp_logging::format_hint(&env_var), DEFAULT_LOG_FILTER);
+            }
+            abp_logging::fatal(&format!(
                 "abp-server: error: {}",
                 abp_logging::error_chain(e.as_ref())
-            );
+            ));
             std::process::ExitCode::FAILURE
         }
     }

@@ -330,6 +330,10 @@ impl TaskArgs {
 
 fn progress_bar(len: usize) -> ProgressBar {
     let bar = ProgressBar::new(len as u64);
+    if abp_logging::is_json() {
+        // Every stderr line is a JSON record in this format; a bar is not one.
+        bar.set_draw_target(indicatif::ProgressDrawTarget::hidden());
+    }
     if let Ok(style) = ProgressStyle::with_template(PROGRESS_TEMPLATE) {
         bar.set_style(style.progress_chars("=> "));
     }
@@ -526,7 +530,10 @@ fn main() -> ExitCode {
         Ok(()) => ExitCode::SUCCESS,
         Err(err) => {
             // One line: the error and its causes.
-            eprintln!("abp-sim: {}", abp_logging::error_chain(err.as_ref()));
+            abp_logging::fatal(&format!(
+                "abp-sim: {}",
+                abp_logging::error_chain(err.as_ref())
+            ));
             ExitCode::FAILURE
         }
     }

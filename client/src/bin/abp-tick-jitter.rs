@@ -61,13 +61,26 @@ struct Args {
     json: bool,
 }
 
-fn main() -> anyhow::Result<()> {
+fn main() -> std::process::ExitCode {
     let args = Args::parse();
     abp_logging::init(args.log_format, "warn");
+    match run(&args) {
+        Ok(()) => std::process::ExitCode::SUCCESS,
+        Err(e) => {
+            abp_logging::fatal(&format!(
+                "abp-tick-jitter: {}",
+                abp_logging::error_chain(e.as_ref())
+            ));
+            std::process::ExitCode::FAILURE
+        }
+    }
+}
+
+fn run(args: &Args) -> anyhow::Result<()> {
     let priority = (args.realtime_priority > 0).then_some(args.realtime_priority);
     let (period_error, wake_late, compute, ticks, realtime) = match &args.server {
-        Some(url) => session_run(&args, url, priority)?,
-        None => bare_run(&args, priority)?,
+        Some(url) => session_run(args, url, priority)?,
+        None => bare_run(args, priority)?,
     };
     if args.json {
         println!(
@@ -134,7 +147,7 @@ fn session_run(args: &Args, url: &str, priority: Option<u8>) -> anyhow::Result<F
         let session = SessionBuilder::new(config).robot(robot).start().await?;
         anyhow::Ok(session.finish().await?)
     })?;
-    eprintln!("{}", report.summary());
+    abp_logging::operator_line(abp_logging::LineKind::Report, &report.summary());
     Ok((
         report.tick_period_error_us,
         report.wake_latency_us,

@@ -374,9 +374,14 @@ pub fn run(args: &AnchorArgs) -> Result<()> {
             let cell = runtime.block_on(run_cell(args, world, anchor, &ticks_dir, |e| {
                 done += 1;
                 successes += usize::from(e.success());
-                eprint!("\r  {world}/{anchor}: {successes}/{done} episodes succeeded");
+                // Rewritten in place; not a line of its own, so not written in JSON.
+                if !abp_logging::is_json() {
+                    eprint!("\r  {world}/{anchor}: {successes}/{done} episodes succeeded");
+                }
             }))?;
-            eprintln!();
+            if !abp_logging::is_json() {
+                eprintln!();
+            }
             println!(
                 "  {}: {}/{} ({:.0}-{:.0} %), {:.0} s simulated in {:.0} s",
                 cell.id(),

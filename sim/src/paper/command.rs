@@ -157,6 +157,10 @@ pub fn run(args: &PaperArgs) -> Result<()> {
         args.jobs
     );
     let bar = ProgressBar::new(total as u64);
+    if abp_logging::is_json() {
+        // Every stderr line is a JSON record in this format; a bar is not one.
+        bar.set_draw_target(indicatif::ProgressDrawTarget::hidden());
+    }
     bar.set_style(
         ProgressStyle::with_template(
             "{bar:40} {pos}/{len} episodes  {msg}  [{elapsed_precise}, eta {eta}]",
