@@ -540,6 +540,7 @@ pub fn oracle_wire_spec() -> v1::PolicySpec {
         action_min: vec![-2.0; 7],
         action_max: vec![2.0; 7],
         max_request_bytes: 4 << 20,
+        open_streams: None,
     }
 }
 

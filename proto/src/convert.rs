@@ -188,6 +188,8 @@ impl From<&PolicySpec> for v1::PolicySpec {
             action_min: spec.action_min.clone(),
             action_max: spec.action_max.clone(),
             max_request_bytes: spec.max_request_bytes,
+            // Load, filled in by the server per call.
+            open_streams: None,
         }
     }
 }
@@ -349,6 +351,7 @@ impl From<Chunk> for v1::PredictResponse {
             )),
             model_version: chunk.model_version,
             timings: Some(chunk.timings.into()),
+            stream_ending: false,
         }
     }
 }
@@ -360,6 +363,7 @@ pub fn error_response(request_id: u64, model_version: &str, err: &ApiError) -> v
         result: Some(v1::predict_response::Result::Error(err.to_wire())),
         model_version: model_version.to_owned(),
         timings: None,
+        stream_ending: false,
     }
 }
 

@@ -333,13 +333,22 @@ fn describe_connections(p: &Prepared) -> String {
         String::new()
     };
     format!(
-        "abp-server: connections: max {}{lowered}, {} per IP, idle timeout {} s, TLS handshake timeout {} s, HTTP/2 keep-alive every {} s (timeout {} s)",
+        "abp-server: connections: max {}{lowered}, {} per IP, idle timeout {} s, TLS handshake timeout {} s, HTTP/2 keep-alive every {} s (timeout {} s), {}",
         l.max_connections,
         l.max_per_ip,
         l.idle_timeout.as_secs_f64(),
         c.tls_handshake_timeout.as_secs_f64(),
         c.http2_keepalive_interval.as_secs_f64(),
         c.http2_keepalive_timeout.as_secs_f64(),
+        c.max_age.map_or_else(
+            || "max age none".to_owned(),
+            |a| format!(
+                "max age {} s +/-{} % (grace {} s)",
+                a.max_age.as_secs_f64(),
+                crate::edge::age::AGE_JITTER * 100.0,
+                a.grace.as_secs_f64()
+            )
+        ),
     )
 }
 
@@ -420,14 +429,17 @@ pub async fn serve_on(
         .register_encoded_file_descriptor_set(tonic_health::pb::FILE_DESCRIPTOR_SET)
         .build_v1()
         .map_err(ServeError::Reflection)?;
-    let policy = PolicyServiceServer::new(PolicyServiceImpl::new(
-        spec,
-        input_ranges,
-        batcher.clone(),
-        metrics.clone(),
-        stop.clone(),
-        config.decode_threads,
-    ))
+    let policy = PolicyServiceServer::new(
+        PolicyServiceImpl::new(
+            spec,
+            input_ranges,
+            batcher.clone(),
+            metrics.clone(),
+            stop.clone(),
+            config.decode_threads,
+        )
+        .with_connection_age(config.connections.max_age),
+    )
     .max_decoding_message_size(config.max_request_bytes);
     let conn = &config.connections;
     let mut builder = tonic::transport::Server::builder()
@@ -436,6 +448,11 @@ pub async fn serve_on(
         .max_concurrent_streams(config.max_concurrent_streams_per_connection)
         .initial_stream_window_size(HTTP2_STREAM_WINDOW_BYTES)
         .initial_connection_window_size(HTTP2_CONNECTION_WINDOW_BYTES);
+    if let Some(age) = conn.max_age {
+        // GOAWAY at the earliest jittered deadline: no new stream opens on an aged connection, and
+        // the streams open on it end by their own deadline plus the grace (`edge::age`).
+        builder = builder.max_connection_age(age.goaway_after());
+    }
     if is_open_to_the_network(config.listen, tokens.is_some(), config.tls.as_ref()) {
         tracing::warn!(
             listen = %config.listen,

@@ -11,6 +11,7 @@ use std::net::SocketAddr;
 use std::path::PathBuf;
 use std::time::Duration;
 
+use crate::edge::ConnectionAge;
 use crate::package::layouts::LayoutChoice;
 use crate::runtime::Device;
 
@@ -22,10 +23,10 @@ pub use settings::{
     Cli, DEFAULT_DRAIN_TIMEOUT_S, DEFAULT_HTTP2_KEEPALIVE_INTERVAL_S,
     DEFAULT_HTTP2_KEEPALIVE_TIMEOUT_S, DEFAULT_IDLE_TIMEOUT_S, DEFAULT_LISTEN, DEFAULT_MAX_BATCH,
     DEFAULT_MAX_BODY_BYTES_IN_FLIGHT, DEFAULT_MAX_CONCURRENT_STREAMS_PER_CONNECTION,
-    DEFAULT_MAX_CONNECTIONS, DEFAULT_MAX_CONNECTIONS_PER_IP, DEFAULT_MAX_REQUEST_BYTES,
-    DEFAULT_MAX_STREAMS_PER_CLIENT, DEFAULT_MAX_WAIT_MS, DEFAULT_METRICS,
-    DEFAULT_TLS_HANDSHAKE_TIMEOUT_S, DEFAULT_WORKERS, ENV_PREFIX, QUEUE_BATCHES_PER_WORKER,
-    Settings,
+    DEFAULT_MAX_CONNECTION_AGE_GRACE_S, DEFAULT_MAX_CONNECTIONS, DEFAULT_MAX_CONNECTIONS_PER_IP,
+    DEFAULT_MAX_REQUEST_BYTES, DEFAULT_MAX_STREAMS_PER_CLIENT, DEFAULT_MAX_WAIT_MS,
+    DEFAULT_METRICS, DEFAULT_TLS_HANDSHAKE_TIMEOUT_S, DEFAULT_WORKERS, ENV_PREFIX,
+    QUEUE_BATCHES_PER_WORKER, Settings,
 };
 
 /// Longest accepted `max_wait_ms`: a batch window longer than this would starve a 30 Hz robot.
@@ -149,6 +150,8 @@ pub struct ConnectionSettings {
     pub http2_keepalive_interval: Duration,
     /// Wait for a ping's acknowledgement before closing the connection.
     pub http2_keepalive_timeout: Duration,
+    /// Maximum connection age and its grace (rebalancing); `None`: connections live forever.
+    pub max_age: Option<ConnectionAge>,
 }
 
 /// The transport from the merged settings: TLS files or an explicit plaintext.
@@ -183,6 +186,24 @@ fn seconds(flag: &str, s: f64) -> Result<Duration, ConfigError> {
     Ok(Duration::from_secs_f64(s))
 }
 
+/// The maximum connection age: the age in (0, a day], the grace in [0, a day].
+fn connection_age(s: &Settings) -> Result<Option<ConnectionAge>, ConfigError> {
+    let grace_s = s.max_connection_age_grace_s;
+    if !(0.0..=MAX_CONNECTION_TIMEOUT_S).contains(&grace_s) {
+        return Err(ConfigError::Invalid(format!(
+            "--max-connection-age-grace-s {grace_s} must be a number of seconds in 0..={MAX_CONNECTION_TIMEOUT_S}"
+        )));
+    }
+    s.max_connection_age_s
+        .map(|age_s| {
+            Ok(ConnectionAge {
+                max_age: seconds("max-connection-age-s", age_s)?,
+                grace: Duration::from_secs_f64(grace_s),
+            })
+        })
+        .transpose()
+}
+
 /// The connection settings, with range checks.
 fn connections(s: &Settings) -> Result<ConnectionSettings, ConfigError> {
     if s.max_connections == 0 || s.max_connections_per_ip == 0 {
@@ -200,6 +221,7 @@ fn connections(s: &Settings) -> Result<ConnectionSettings, ConfigError> {
             s.http2_keepalive_interval_s,
         )?,
         http2_keepalive_timeout: seconds("http2-keepalive-timeout-s", s.http2_keepalive_timeout_s)?,
+        max_age: connection_age(s)?,
     })
 }
 

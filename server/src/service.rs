@@ -3,7 +3,10 @@
 //! `Predict` answers with a gRPC status on refusal. `StreamPredict` answers every request in order
 //! (a bounded number of them in flight per stream) and puts refusals in-band, so one bad request
 //! does not end a robot's session. On shutdown, streams stop reading, answer what is in flight and
-//! end with UNAVAILABLE so clients reconnect elsewhere.
+//! end with UNAVAILABLE so clients reconnect elsewhere. With a maximum connection age
+//! (`crate::edge::age`), a stream past its connection's deadline flags its responses
+//! `stream_ending` and ends cleanly after the grace; `GetPolicySpec` reports the open streams so
+//! that a moving client can pick the least-loaded replica.
 
 use std::pin::Pin;
 use std::sync::Arc;
@@ -15,10 +18,13 @@ use abp_proto::v1;
 use abp_proto::v1::policy_service_server::PolicyService;
 use futures::{Stream, StreamExt};
 use tokio_util::sync::CancellationToken;
+use tonic::transport::server::TlsConnectInfo;
 use tonic::{Request, Response, Status, Streaming};
 
 use crate::batcher::Batcher;
+use crate::edge::age::{ConnectionAge, StreamDeadline, age_limited};
 use crate::edge::audit::decode_refusal;
+use crate::edge::connections::ConnInfo;
 use crate::edge::limits::ClientHandle;
 use crate::labels::{PREDICT, STREAM_PREDICT as STREAM};
 use crate::metrics::Metrics;
@@ -43,6 +49,8 @@ pub struct PolicyServiceImpl {
     /// One permit per request whose JPEG images may decode at once: the decodes run on blocking
     /// threads, and the rest wait here (asynchronously) instead of piling up threads.
     decode_permits: Arc<tokio::sync::Semaphore>,
+    /// Maximum connection age of the streams; `None`: they live as long as the client wants.
+    age: Option<ConnectionAge>,
 }
 
 impl PolicyServiceImpl {
@@ -65,7 +73,30 @@ impl PolicyServiceImpl {
             metrics,
             shutdown,
             decode_permits: Arc::new(tokio::sync::Semaphore::new(decode_threads.max(1))),
+            age: None,
         }
+    }
+
+    /// The service with `age` applied to every `StreamPredict` stream (see `crate::edge::age`).
+    #[must_use]
+    pub fn with_connection_age(mut self, age: Option<ConnectionAge>) -> Self {
+        self.age = age;
+        self
+    }
+
+    /// The deadline of a stream on the connection `req` came on (accepted now when unknown, as for a
+    /// server on a listener of its own that tracks no connections).
+    fn stream_deadline<T>(&self, req: &Request<T>) -> Option<StreamDeadline> {
+        let age = self.age?;
+        let ext = req.extensions();
+        let accepted = ext
+            .get::<ConnInfo>()
+            .or_else(|| {
+                ext.get::<TlsConnectInfo<ConnInfo>>()
+                    .map(TlsConnectInfo::get_ref)
+            })
+            .map_or_else(std::time::Instant::now, |c| c.entry.accepted_at());
+        Some(age.deadline(accepted, rand::random::<f64>()))
     }
 
     /// Validates and runs one request.
@@ -122,7 +153,10 @@ impl PolicyService for PolicyServiceImpl {
         &self,
         _req: Request<v1::GetPolicySpecRequest>,
     ) -> Result<Response<v1::PolicySpec>, Status> {
-        Ok(Response::new((*self.wire_spec).clone()))
+        let mut spec = (*self.wire_spec).clone();
+        spec.open_streams =
+            Some(u32::try_from(self.metrics.streams_in_flight.get().max(0)).unwrap_or(u32::MAX));
+        Ok(Response::new(spec))
     }
 
     async fn predict(
@@ -146,13 +180,17 @@ impl PolicyService for PolicyServiceImpl {
         req: Request<Streaming<v1::PredictRequest>>,
     ) -> Result<Response<Self::StreamPredictStream>, Status> {
         let guard = Arc::new(StreamGuard::new(self.metrics.clone()));
+        let deadline = self.stream_deadline(&req);
         // Set by the limits layer (`crate::edge::limits`): each message is charged to the client's request rate.
         let client = req.extensions().get::<ClientHandle>().cloned();
         let this = self.clone();
         let stop = self.shutdown.clone();
+        // The age's cut: no request is read past the deadline plus the grace (`edge::age`).
+        let cut = CancellationToken::new();
         let answers = req
             .into_inner()
             .take_until(stop.clone().cancelled_owned())
+            .take_until(cut.clone().cancelled_owned())
             .map(move |item| {
                 let this = this.clone();
                 let _guard = guard.clone();
@@ -187,6 +225,10 @@ impl PolicyService for PolicyServiceImpl {
                 }
             })
             .buffered(MAX_IN_FLIGHT_PER_STREAM);
+        let answers: ResponseStream = match deadline {
+            Some(d) => Box::pin(age_limited(answers, d, cut)),
+            None => Box::pin(answers),
+        };
         let farewell = futures::stream::once(async move { stop.is_cancelled() }).filter_map(
             |stopped| async move {
                 stopped.then(|| Err(Status::unavailable("server is shutting down")))

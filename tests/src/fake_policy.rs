@@ -138,6 +138,7 @@ impl FakeService {
             )),
             model_version: spec.model_version.clone(),
             timings: None,
+            stream_ending: false,
         })
     }
 }

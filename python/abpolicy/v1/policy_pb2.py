@@ -24,43 +24,43 @@ _sym_db = _symbol_database.Default()
 
 
 
-DESCRIPTOR = _descriptor_pool.Default().AddSerializedFile(b'\n\x18\x61\x62policy/v1/policy.proto\x12\x0b\x61\x62policy.v1\"\x16\n\x14GetPolicySpecRequest\"\xeb\x02\n\nPolicySpec\x12\x12\n\nmodel_name\x18\x01 \x01(\t\x12\x15\n\rmodel_version\x18\x02 \x01(\t\x12\x12\n\naction_dim\x18\x03 \x01(\r\x12\x14\n\x0c\x61\x63tion_names\x18\x04 \x03(\t\x12\'\n\x06spline\x18\x05 \x01(\x0b\x32\x17.abpolicy.v1.SplineSpec\x12\x17\n\x0f\x63ontrol_rate_hz\x18\x06 \x01(\x01\x12\x31\n\x0bobservation\x18\x07 \x01(\x0b\x32\x1c.abpolicy.v1.ObservationSpec\x12\x12\n\nrefit_dims\x18\x08 \x03(\r\x12\x15\n\rdefault_steps\x18\t \x01(\r\x12%\n\x03\x63\x63r\x18\n \x01(\x0b\x32\x18.abpolicy.v1.CcrDefaults\x12\x12\n\naction_min\x18\x0b \x03(\x02\x12\x12\n\naction_max\x18\x0c \x03(\x02\x12\x19\n\x11max_request_bytes\x18\r \x01(\x04\"u\n\nSplineSpec\x12\x0e\n\x06\x64\x65gree\x18\x01 \x01(\r\x12\x1a\n\x12num_control_points\x18\x02 \x01(\r\x12\x15\n\rhistory_steps\x18\x03 \x01(\r\x12\x15\n\rhorizon_steps\x18\x04 \x01(\r\x12\r\n\x05knots\x18\x05 \x03(\x01\"\x8e\x01\n\x0fObservationSpec\x12\x11\n\tstate_dim\x18\x01 \x01(\r\x12\x15\n\rstate_history\x18\x02 \x01(\r\x12(\n\x07\x63\x61meras\x18\x03 \x03(\x0b\x32\x17.abpolicy.v1.CameraSpec\x12\'\n\x06\x65xtras\x18\x04 \x03(\x0b\x32\x17.abpolicy.v1.TensorSpec\"9\n\nCameraSpec\x12\x0c\n\x04name\x18\x01 \x01(\t\x12\r\n\x05width\x18\x02 \x01(\r\x12\x0e\n\x06height\x18\x03 \x01(\r\")\n\nTensorSpec\x12\x0c\n\x04name\x18\x01 \x01(\t\x12\r\n\x05shape\x18\x02 \x03(\r\"8\n\x0b\x43\x63rDefaults\x12\x0e\n\x06n_free\x18\x01 \x01(\r\x12\x19\n\x11last_point_weight\x18\x02 \x01(\x01\"\xc1\x01\n\x0ePredictRequest\x12\x12\n\nrequest_id\x18\x01 \x01(\x04\x12\r\n\x05state\x18\x02 \x03(\x02\x12(\n\x06images\x18\x03 \x03(\x0b\x32\x18.abpolicy.v1.CameraImage\x12(\n\x06\x65xtras\x18\x04 \x03(\x0b\x32\x18.abpolicy.v1.NamedTensor\x12\x11\n\x04seed\x18\x05 \x01(\x04H\x00\x88\x01\x01\x12\x12\n\x05steps\x18\x06 \x01(\rH\x01\x88\x01\x01\x42\x07\n\x05_seedB\x08\n\x06_steps\"v\n\x0b\x43\x61meraImage\x12\x0c\n\x04name\x18\x01 \x01(\t\x12\r\n\x05width\x18\x02 \x01(\r\x12\x0e\n\x06height\x18\x03 \x01(\r\x12,\n\x08\x65ncoding\x18\x04 \x01(\x0e\x32\x1a.abpolicy.v1.ImageEncoding\x12\x0c\n\x04\x64\x61ta\x18\x05 \x01(\x0c\"8\n\x0bNamedTensor\x12\x0c\n\x04name\x18\x01 \x01(\t\x12\r\n\x05shape\x18\x02 \x03(\r\x12\x0c\n\x04\x64\x61ta\x18\x03 \x03(\x02\"\xd5\x01\n\x0fPredictResponse\x12\x12\n\nrequest_id\x18\x01 \x01(\x04\x12\x34\n\x0e\x63ontrol_points\x18\x02 \x01(\x0b\x32\x1a.abpolicy.v1.ControlPointsH\x00\x12*\n\x05\x65rror\x18\x03 \x01(\x0b\x32\x19.abpolicy.v1.PredictErrorH\x00\x12\x15\n\rmodel_version\x18\x04 \x01(\t\x12+\n\x07timings\x18\x05 \x01(\x0b\x32\x1a.abpolicy.v1.ServerTimingsB\x08\n\x06result\"E\n\rControlPoints\x12\x12\n\nnum_points\x18\x01 \x01(\r\x12\x12\n\naction_dim\x18\x02 \x01(\r\x12\x0c\n\x04\x64\x61ta\x18\x03 \x03(\x02\"-\n\x0cPredictError\x12\x0c\n\x04\x63ode\x18\x01 \x01(\x05\x12\x0f\n\x07message\x18\x02 \x01(\t\"s\n\rServerTimings\x12\x15\n\rqueue_wait_ms\x18\x01 \x01(\x01\x12\x11\n\tencode_ms\x18\x02 \x01(\x01\x12\x12\n\ndenoise_ms\x18\x03 \x01(\x01\x12\x10\n\x08total_ms\x18\x04 \x01(\x01\x12\x12\n\nbatch_size\x18\x05 \x01(\r*a\n\rImageEncoding\x12\x1e\n\x1aIMAGE_ENCODING_UNSPECIFIED\x10\x00\x12\x17\n\x13IMAGE_ENCODING_RGB8\x10\x01\x12\x17\n\x13IMAGE_ENCODING_JPEG\x10\x02\x32\xf2\x01\n\rPolicyService\x12K\n\rGetPolicySpec\x12!.abpolicy.v1.GetPolicySpecRequest\x1a\x17.abpolicy.v1.PolicySpec\x12\x44\n\x07Predict\x12\x1b.abpolicy.v1.PredictRequest\x1a\x1c.abpolicy.v1.PredictResponse\x12N\n\rStreamPredict\x12\x1b.abpolicy.v1.PredictRequest\x1a\x1c.abpolicy.v1.PredictResponse(\x01\x30\x01\x62\x06proto3')
+DESCRIPTOR = _descriptor_pool.Default().AddSerializedFile(b'\n\x18\x61\x62policy/v1/policy.proto\x12\x0b\x61\x62policy.v1\"\x16\n\x14GetPolicySpecRequest\"\x97\x03\n\nPolicySpec\x12\x12\n\nmodel_name\x18\x01 \x01(\t\x12\x15\n\rmodel_version\x18\x02 \x01(\t\x12\x12\n\naction_dim\x18\x03 \x01(\r\x12\x14\n\x0c\x61\x63tion_names\x18\x04 \x03(\t\x12\'\n\x06spline\x18\x05 \x01(\x0b\x32\x17.abpolicy.v1.SplineSpec\x12\x17\n\x0f\x63ontrol_rate_hz\x18\x06 \x01(\x01\x12\x31\n\x0bobservation\x18\x07 \x01(\x0b\x32\x1c.abpolicy.v1.ObservationSpec\x12\x12\n\nrefit_dims\x18\x08 \x03(\r\x12\x15\n\rdefault_steps\x18\t \x01(\r\x12%\n\x03\x63\x63r\x18\n \x01(\x0b\x32\x18.abpolicy.v1.CcrDefaults\x12\x12\n\naction_min\x18\x0b \x03(\x02\x12\x12\n\naction_max\x18\x0c \x03(\x02\x12\x19\n\x11max_request_bytes\x18\r \x01(\x04\x12\x19\n\x0copen_streams\x18\x14 \x01(\rH\x00\x88\x01\x01\x42\x0f\n\r_open_streams\"u\n\nSplineSpec\x12\x0e\n\x06\x64\x65gree\x18\x01 \x01(\r\x12\x1a\n\x12num_control_points\x18\x02 \x01(\r\x12\x15\n\rhistory_steps\x18\x03 \x01(\r\x12\x15\n\rhorizon_steps\x18\x04 \x01(\r\x12\r\n\x05knots\x18\x05 \x03(\x01\"\x8e\x01\n\x0fObservationSpec\x12\x11\n\tstate_dim\x18\x01 \x01(\r\x12\x15\n\rstate_history\x18\x02 \x01(\r\x12(\n\x07\x63\x61meras\x18\x03 \x03(\x0b\x32\x17.abpolicy.v1.CameraSpec\x12\'\n\x06\x65xtras\x18\x04 \x03(\x0b\x32\x17.abpolicy.v1.TensorSpec\"9\n\nCameraSpec\x12\x0c\n\x04name\x18\x01 \x01(\t\x12\r\n\x05width\x18\x02 \x01(\r\x12\x0e\n\x06height\x18\x03 \x01(\r\")\n\nTensorSpec\x12\x0c\n\x04name\x18\x01 \x01(\t\x12\r\n\x05shape\x18\x02 \x03(\r\"8\n\x0b\x43\x63rDefaults\x12\x0e\n\x06n_free\x18\x01 \x01(\r\x12\x19\n\x11last_point_weight\x18\x02 \x01(\x01\"\xc1\x01\n\x0ePredictRequest\x12\x12\n\nrequest_id\x18\x01 \x01(\x04\x12\r\n\x05state\x18\x02 \x03(\x02\x12(\n\x06images\x18\x03 \x03(\x0b\x32\x18.abpolicy.v1.CameraImage\x12(\n\x06\x65xtras\x18\x04 \x03(\x0b\x32\x18.abpolicy.v1.NamedTensor\x12\x11\n\x04seed\x18\x05 \x01(\x04H\x00\x88\x01\x01\x12\x12\n\x05steps\x18\x06 \x01(\rH\x01\x88\x01\x01\x42\x07\n\x05_seedB\x08\n\x06_steps\"v\n\x0b\x43\x61meraImage\x12\x0c\n\x04name\x18\x01 \x01(\t\x12\r\n\x05width\x18\x02 \x01(\r\x12\x0e\n\x06height\x18\x03 \x01(\r\x12,\n\x08\x65ncoding\x18\x04 \x01(\x0e\x32\x1a.abpolicy.v1.ImageEncoding\x12\x0c\n\x04\x64\x61ta\x18\x05 \x01(\x0c\"8\n\x0bNamedTensor\x12\x0c\n\x04name\x18\x01 \x01(\t\x12\r\n\x05shape\x18\x02 \x03(\r\x12\x0c\n\x04\x64\x61ta\x18\x03 \x03(\x02\"\xec\x01\n\x0fPredictResponse\x12\x12\n\nrequest_id\x18\x01 \x01(\x04\x12\x34\n\x0e\x63ontrol_points\x18\x02 \x01(\x0b\x32\x1a.abpolicy.v1.ControlPointsH\x00\x12*\n\x05\x65rror\x18\x03 \x01(\x0b\x32\x19.abpolicy.v1.PredictErrorH\x00\x12\x15\n\rmodel_version\x18\x04 \x01(\t\x12+\n\x07timings\x18\x05 \x01(\x0b\x32\x1a.abpolicy.v1.ServerTimings\x12\x15\n\rstream_ending\x18\t \x01(\x08\x42\x08\n\x06result\"E\n\rControlPoints\x12\x12\n\nnum_points\x18\x01 \x01(\r\x12\x12\n\naction_dim\x18\x02 \x01(\r\x12\x0c\n\x04\x64\x61ta\x18\x03 \x03(\x02\"-\n\x0cPredictError\x12\x0c\n\x04\x63ode\x18\x01 \x01(\x05\x12\x0f\n\x07message\x18\x02 \x01(\t\"s\n\rServerTimings\x12\x15\n\rqueue_wait_ms\x18\x01 \x01(\x01\x12\x11\n\tencode_ms\x18\x02 \x01(\x01\x12\x12\n\ndenoise_ms\x18\x03 \x01(\x01\x12\x10\n\x08total_ms\x18\x04 \x01(\x01\x12\x12\n\nbatch_size\x18\x05 \x01(\r*a\n\rImageEncoding\x12\x1e\n\x1aIMAGE_ENCODING_UNSPECIFIED\x10\x00\x12\x17\n\x13IMAGE_ENCODING_RGB8\x10\x01\x12\x17\n\x13IMAGE_ENCODING_JPEG\x10\x02\x32\xf2\x01\n\rPolicyService\x12K\n\rGetPolicySpec\x12!.abpolicy.v1.GetPolicySpecRequest\x1a\x17.abpolicy.v1.PolicySpec\x12\x44\n\x07Predict\x12\x1b.abpolicy.v1.PredictRequest\x1a\x1c.abpolicy.v1.PredictResponse\x12N\n\rStreamPredict\x12\x1b.abpolicy.v1.PredictRequest\x1a\x1c.abpolicy.v1.PredictResponse(\x01\x30\x01\x62\x06proto3')
 
 _globals = globals()
 _builder.BuildMessageAndEnumDescriptors(DESCRIPTOR, _globals)
 _builder.BuildTopDescriptorsAndMessages(DESCRIPTOR, 'abpolicy.v1.policy_pb2', _globals)
 if not _descriptor._USE_C_DESCRIPTORS:
   DESCRIPTOR._loaded_options = None
-  _globals['_IMAGEENCODING']._serialized_start=1680
-  _globals['_IMAGEENCODING']._serialized_end=1777
+  _globals['_IMAGEENCODING']._serialized_start=1747
+  _globals['_IMAGEENCODING']._serialized_end=1844
   _globals['_GETPOLICYSPECREQUEST']._serialized_start=41
   _globals['_GETPOLICYSPECREQUEST']._serialized_end=63
   _globals['_POLICYSPEC']._serialized_start=66
-  _globals['_POLICYSPEC']._serialized_end=429
-  _globals['_SPLINESPEC']._serialized_start=431
-  _globals['_SPLINESPEC']._serialized_end=548
-  _globals['_OBSERVATIONSPEC']._serialized_start=551
-  _globals['_OBSERVATIONSPEC']._serialized_end=693
-  _globals['_CAMERASPEC']._serialized_start=695
-  _globals['_CAMERASPEC']._serialized_end=752
-  _globals['_TENSORSPEC']._serialized_start=754
-  _globals['_TENSORSPEC']._serialized_end=795
-  _globals['_CCRDEFAULTS']._serialized_start=797
-  _globals['_CCRDEFAULTS']._serialized_end=853
-  _globals['_PREDICTREQUEST']._serialized_start=856
-  _globals['_PREDICTREQUEST']._serialized_end=1049
-  _globals['_CAMERAIMAGE']._serialized_start=1051
-  _globals['_CAMERAIMAGE']._serialized_end=1169
-  _globals['_NAMEDTENSOR']._serialized_start=1171
-  _globals['_NAMEDTENSOR']._serialized_end=1227
-  _globals['_PREDICTRESPONSE']._serialized_start=1230
-  _globals['_PREDICTRESPONSE']._serialized_end=1443
-  _globals['_CONTROLPOINTS']._serialized_start=1445
-  _globals['_CONTROLPOINTS']._serialized_end=1514
-  _globals['_PREDICTERROR']._serialized_start=1516
-  _globals['_PREDICTERROR']._serialized_end=1561
-  _globals['_SERVERTIMINGS']._serialized_start=1563
-  _globals['_SERVERTIMINGS']._serialized_end=1678
-  _globals['_POLICYSERVICE']._serialized_start=1780
-  _globals['_POLICYSERVICE']._serialized_end=2022
+  _globals['_POLICYSPEC']._serialized_end=473
+  _globals['_SPLINESPEC']._serialized_start=475
+  _globals['_SPLINESPEC']._serialized_end=592
+  _globals['_OBSERVATIONSPEC']._serialized_start=595
+  _globals['_OBSERVATIONSPEC']._serialized_end=737
+  _globals['_CAMERASPEC']._serialized_start=739
+  _globals['_CAMERASPEC']._serialized_end=796
+  _globals['_TENSORSPEC']._serialized_start=798
+  _globals['_TENSORSPEC']._serialized_end=839
+  _globals['_CCRDEFAULTS']._serialized_start=841
+  _globals['_CCRDEFAULTS']._serialized_end=897
+  _globals['_PREDICTREQUEST']._serialized_start=900
+  _globals['_PREDICTREQUEST']._serialized_end=1093
+  _globals['_CAMERAIMAGE']._serialized_start=1095
+  _globals['_CAMERAIMAGE']._serialized_end=1213
+  _globals['_NAMEDTENSOR']._serialized_start=1215
+  _globals['_NAMEDTENSOR']._serialized_end=1271
+  _globals['_PREDICTRESPONSE']._serialized_start=1274
+  _globals['_PREDICTRESPONSE']._serialized_end=1510
+  _globals['_CONTROLPOINTS']._serialized_start=1512
+  _globals['_CONTROLPOINTS']._serialized_end=1581
+  _globals['_PREDICTERROR']._serialized_start=1583
+  _globals['_PREDICTERROR']._serialized_end=1628
+  _globals['_SERVERTIMINGS']._serialized_start=1630
+  _globals['_SERVERTIMINGS']._serialized_end=1745
+  _globals['_POLICYSERVICE']._serialized_start=1847
+  _globals['_POLICYSERVICE']._serialized_end=2089
 # @@protoc_insertion_point(module_scope)

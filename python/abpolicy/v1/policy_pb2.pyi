@@ -21,7 +21,7 @@ class GetPolicySpecRequest(_message.Message):
     def __init__(self) -> None: ...
 
 class PolicySpec(_message.Message):
-    __slots__ = ("model_name", "model_version", "action_dim", "action_names", "spline", "control_rate_hz", "observation", "refit_dims", "default_steps", "ccr", "action_min", "action_max", "max_request_bytes")
+    __slots__ = ("model_name", "model_version", "action_dim", "action_names", "spline", "control_rate_hz", "observation", "refit_dims", "default_steps", "ccr", "action_min", "action_max", "max_request_bytes", "open_streams")
     MODEL_NAME_FIELD_NUMBER: _ClassVar[int]
     MODEL_VERSION_FIELD_NUMBER: _ClassVar[int]
     ACTION_DIM_FIELD_NUMBER: _ClassVar[int]
@@ -35,6 +35,7 @@ class PolicySpec(_message.Message):
     ACTION_MIN_FIELD_NUMBER: _ClassVar[int]
     ACTION_MAX_FIELD_NUMBER: _ClassVar[int]
     MAX_REQUEST_BYTES_FIELD_NUMBER: _ClassVar[int]
+    OPEN_STREAMS_FIELD_NUMBER: _ClassVar[int]
     model_name: str
     model_version: str
     action_dim: int
@@ -48,7 +49,8 @@ class PolicySpec(_message.Message):
     action_min: _containers.RepeatedScalarFieldContainer[float]
     action_max: _containers.RepeatedScalarFieldContainer[float]
     max_request_bytes: int
-    def __init__(self, model_name: _Optional[str] = ..., model_version: _Optional[str] = ..., action_dim: _Optional[int] = ..., action_names: _Optional[_Iterable[str]] = ..., spline: _Optional[_Union[SplineSpec, _Mapping]] = ..., control_rate_hz: _Optional[float] = ..., observation: _Optional[_Union[ObservationSpec, _Mapping]] = ..., refit_dims: _Optional[_Iterable[int]] = ..., default_steps: _Optional[int] = ..., ccr: _Optional[_Union[CcrDefaults, _Mapping]] = ..., action_min: _Optional[_Iterable[float]] = ..., action_max: _Optional[_Iterable[float]] = ..., max_request_bytes: _Optional[int] = ...) -> None: ...
+    open_streams: int
+    def __init__(self, model_name: _Optional[str] = ..., model_version: _Optional[str] = ..., action_dim: _Optional[int] = ..., action_names: _Optional[_Iterable[str]] = ..., spline: _Optional[_Union[SplineSpec, _Mapping]] = ..., control_rate_hz: _Optional[float] = ..., observation: _Optional[_Union[ObservationSpec, _Mapping]] = ..., refit_dims: _Optional[_Iterable[int]] = ..., default_steps: _Optional[int] = ..., ccr: _Optional[_Union[CcrDefaults, _Mapping]] = ..., action_min: _Optional[_Iterable[float]] = ..., action_max: _Optional[_Iterable[float]] = ..., max_request_bytes: _Optional[int] = ..., open_streams: _Optional[int] = ...) -> None: ...
 
 class SplineSpec(_message.Message):
     __slots__ = ("degree", "num_control_points", "history_steps", "horizon_steps", "knots")
@@ -143,18 +145,20 @@ class NamedTensor(_message.Message):
     def __init__(self, name: _Optional[str] = ..., shape: _Optional[_Iterable[int]] = ..., data: _Optional[_Iterable[float]] = ...) -> None: ...
 
 class PredictResponse(_message.Message):
-    __slots__ = ("request_id", "control_points", "error", "model_version", "timings")
+    __slots__ = ("request_id", "control_points", "error", "model_version", "timings", "stream_ending")
     REQUEST_ID_FIELD_NUMBER: _ClassVar[int]
     CONTROL_POINTS_FIELD_NUMBER: _ClassVar[int]
     ERROR_FIELD_NUMBER: _ClassVar[int]
     MODEL_VERSION_FIELD_NUMBER: _ClassVar[int]
     TIMINGS_FIELD_NUMBER: _ClassVar[int]
+    STREAM_ENDING_FIELD_NUMBER: _ClassVar[int]
     request_id: int
     control_points: ControlPoints
     error: PredictError
     model_version: str
     timings: ServerTimings
-    def __init__(self, request_id: _Optional[int] = ..., control_points: _Optional[_Union[ControlPoints, _Mapping]] = ..., error: _Optional[_Union[PredictError, _Mapping]] = ..., model_version: _Optional[str] = ..., timings: _Optional[_Union[ServerTimings, _Mapping]] = ...) -> None: ...
+    stream_ending: bool
+    def __init__(self, request_id: _Optional[int] = ..., control_points: _Optional[_Union[ControlPoints, _Mapping]] = ..., error: _Optional[_Union[PredictError, _Mapping]] = ..., model_version: _Optional[str] = ..., timings: _Optional[_Union[ServerTimings, _Mapping]] = ..., stream_ending: _Optional[bool] = ...) -> None: ...
 
 class ControlPoints(_message.Message):
     __slots__ = ("num_points", "action_dim", "data")

@@ -70,6 +70,10 @@ pub const DEFAULT_MAX_BODY_BYTES_IN_FLIGHT: usize = 256 * 1024 * 1024;
 pub const DEFAULT_HTTP2_KEEPALIVE_INTERVAL_S: f64 = 30.0;
 /// Default time to wait for a keep-alive ping's acknowledgement before closing, in seconds.
 pub const DEFAULT_HTTP2_KEEPALIVE_TIMEOUT_S: f64 = 10.0;
+/// Default time a stream told to move (`max_connection_age_s`) goes on being served, in seconds:
+/// far more than a client needs to open its next stream (milliseconds on a LAN), short enough that
+/// a client that ignores the flag moves soon after.
+pub const DEFAULT_MAX_CONNECTION_AGE_GRACE_S: f64 = 10.0;
 
 abp_config::settings! {
     /// Every setting of the server, merged from defaults < `--config` file < `ABP_SERVER_*` < flags
@@ -248,6 +252,20 @@ abp_config::settings! {
         /// Seconds to wait for a keep-alive acknowledgement before closing.
         http2_keepalive_timeout_s: f64 = DEFAULT_HTTP2_KEEPALIVE_TIMEOUT_S => flag {
             /// Seconds to wait for a keep-alive ping's acknowledgement before closing.
+            #[arg(long, value_name = "S")]
+        };
+        /// Mean seconds a connection lives before its streams are told to move (rebalancing); unset: forever.
+        max_connection_age_s?: f64 => flag {
+            /// Mean seconds a gRPC connection lives (jittered +/-10 % per connection): then its streams'
+            /// responses carry `stream_ending`, the client opens its next stream on the least-loaded
+            /// replica, and the connection is sent GOAWAY. Unset: connections live forever (a fleet never
+            /// rebalances onto a restarted or added replica).
+            #[arg(long, value_name = "S")]
+        };
+        /// Seconds a stream told to move goes on being served before the server ends it.
+        max_connection_age_grace_s: f64 = DEFAULT_MAX_CONNECTION_AGE_GRACE_S => flag {
+            /// Seconds a stream past its connection's age goes on being served before the server ends it
+            /// (status OK); 0 ends it right after its first flagged response.
             #[arg(long, value_name = "S")]
         };
         /// Range widths beyond policy.json's ranges that inputs and outputs may reach (0: off).

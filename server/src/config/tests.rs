@@ -46,6 +46,7 @@ fn connection_settings_have_defaults_flags_win_and_bad_values_are_refused() {
             tls_handshake_timeout: Duration::from_secs_f64(DEFAULT_TLS_HANDSHAKE_TIMEOUT_S),
             http2_keepalive_interval: Duration::from_secs_f64(DEFAULT_HTTP2_KEEPALIVE_INTERVAL_S),
             http2_keepalive_timeout: Duration::from_secs_f64(DEFAULT_HTTP2_KEEPALIVE_TIMEOUT_S),
+            max_age: None,
         }
     );
     let file = "max_connections = 100\nmax_connections_per_ip = 10\nidle_timeout_s = 5.0\n\
@@ -81,6 +82,50 @@ fn connection_settings_have_defaults_flags_win_and_bad_values_are_refused() {
     ] {
         let args = [&base[..], bad].concat();
         assert!(merge(&args, "").is_err(), "{bad:?}");
+    }
+}
+
+#[test]
+fn connection_age_is_off_by_default_and_its_grace_may_be_zero() {
+    let base = ["--model", "m", "--plaintext"];
+    assert_eq!(merge(&base, "").unwrap().connections.max_age, None);
+    let c = merge(&base, "max_connection_age_s = 300.0\n").unwrap();
+    assert_eq!(
+        c.connections.max_age,
+        Some(ConnectionAge {
+            max_age: Duration::from_secs(300),
+            grace: Duration::from_secs_f64(DEFAULT_MAX_CONNECTION_AGE_GRACE_S),
+        })
+    );
+    let flags = [
+        &base[..],
+        &[
+            "--max-connection-age-s",
+            "0.02",
+            "--max-connection-age-grace-s",
+            "0",
+        ],
+    ]
+    .concat();
+    let c = merge(&flags, "max_connection_age_s = 300.0\n").unwrap();
+    assert_eq!(
+        c.connections.max_age,
+        Some(ConnectionAge {
+            max_age: Duration::from_millis(20),
+            grace: Duration::ZERO,
+        })
+    );
+    for bad in [
+        &["--max-connection-age-s", "0"][..],
+        &["--max-connection-age-s=-5"],
+        &["--max-connection-age-s", "NaN"],
+        &["--max-connection-age-s", "1e30"],
+        &["--max-connection-age-grace-s=-1"],
+        &["--max-connection-age-grace-s", "NaN"],
+    ] {
+        let args = [&base[..], bad].concat();
+        let err = merge_err(&args, "");
+        assert!(err.contains("--max-connection-age"), "{bad:?}: {err}");
     }
 }
 

@@ -8,11 +8,14 @@
 //! - [`audit`]: the `audit` tracing target and `abp_rejected_total{reason}`, the one place every
 //!   refusal (of a call, a message or a connection) is recorded ([`Audit`]).
 //! - [`connections`]: the gRPC port's accept loop, connection table, caps, eviction and idle reap.
+//! - [`age`]: the maximum connection age ([`ConnectionAge`]): the jittered deadline at which a
+//!   stream is told to move to another replica, and the grace after which it ends.
 //! - [`files`]: bounded reads of the edge's files and [`SecurityError`].
 //!
 //! Imports run one way: `audit` over `crate::metrics` and `crate::labels`; `connections` over
 //! `audit`; `auth` and `limits` over both; [`layers`] here stacks them for `crate::app`.
 
+pub mod age;
 pub mod audit;
 pub mod auth;
 pub mod connections;
@@ -22,6 +25,7 @@ pub mod tls;
 
 use std::sync::Arc;
 
+pub use age::ConnectionAge;
 pub use audit::Audit;
 pub use auth::{AuthLayer, TokenStore};
 pub use files::SecurityError;

@@ -17,6 +17,8 @@ pub struct ConnEntry {
     pub(super) peer: SocketAddr,
     pub(super) ip: IpAddr,
     pub(super) epoch: Instant,
+    /// When the connection was accepted (its age counts from here).
+    pub(super) accepted: Instant,
     pub(super) open_streams: AtomicUsize,
     /// Milliseconds after `epoch` at which the connection last had no open stream.
     pub(super) idle_since_ms: AtomicU64,
@@ -33,6 +35,11 @@ impl ConnEntry {
     /// The peer's address.
     pub fn peer(&self) -> SocketAddr {
         self.peer
+    }
+
+    /// When the connection was accepted: its age (`crate::edge::age`) counts from here.
+    pub fn accepted_at(&self) -> Instant {
+        self.accepted
     }
 
     /// HTTP/2 streams (calls) open on this connection now.

@@ -214,6 +214,7 @@ impl ConnectionTable {
             peer,
             ip,
             epoch: self.epoch,
+            accepted: now,
             open_streams: AtomicUsize::new(0),
             idle_since_ms: AtomicU64::new(millis_since(self.epoch, now)),
             close: CancellationToken::new(),
