@@ -553,6 +553,7 @@ fn build_report(
             last_inference_s: load(&r.ticks.last_inference_us) as f64 / 1e6,
             reconnects: load(&c.reconnects),
             failovers: load(&c.failovers),
+            rebalances: load(&c.rebalances),
             round_trip_p99_ms: robot_rtt_p99,
         };
         report.responses += load(&c.responses);
@@ -563,6 +564,7 @@ fn build_report(
         report.starved_ticks += figures.starved_ticks;
         report.reconnects += figures.reconnects;
         report.failovers += figures.failovers;
+        report.rebalances += figures.rebalances;
         report.stream_breaks += load(&c.stream_breaks);
         report.response_timeouts += load(&c.response_timeouts);
         report.connect_failures += load(&c.connect_failures);

@@ -72,6 +72,8 @@ pub struct RobotFigures {
     pub reconnects: u64,
     /// Sessions re-established on another replica.
     pub failovers: u64,
+    /// Sessions moved to the least-loaded replica when the server asked (its maximum connection age).
+    pub rebalances: u64,
     /// Round trip p99, ms.
     pub round_trip_p99_ms: f64,
 }
@@ -145,6 +147,8 @@ pub struct LoadReport {
     pub reconnects: u64,
     /// Sessions re-established on another replica.
     pub failovers: u64,
+    /// Sessions moved to the least-loaded replica when the server asked, all robots.
+    pub rebalances: u64,
     /// Stale chunks, all robots.
     pub stale: u64,
     /// Starved ticks, all robots.
@@ -237,6 +241,7 @@ impl LoadReport {
             "| reconnects / failovers | {} / {} |",
             self.reconnects, self.failovers
         );
+        let _ = writeln!(t, "| rebalances | {} |", self.rebalances);
         let _ = writeln!(
             t,
             "| stale chunks / starved ticks | {} / {} |",

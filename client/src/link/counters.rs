@@ -53,6 +53,10 @@ pub struct LinkCounters {
     pub ccr_max_residual_bits: AtomicU64,
     /// Sessions established on another replica than the previous session's.
     pub failovers: AtomicU64,
+    /// Sessions replaced because the server flagged `stream_ending` (its maximum connection age):
+    /// the next one was opened before the old one ended, on the least-loaded replica (not counted
+    /// as reconnects, breaks or failovers).
+    pub rebalances: AtomicU64,
     /// Errors by gRPC status code (index = code): failed calls, broken streams and in-band refusals.
     pub grpc_errors: [AtomicU64; GRPC_CODES],
     /// In-band refusals by the server (the `error_responses`), by gRPC status code (index = code;

@@ -25,7 +25,7 @@ mod stream;
 pub mod transport;
 pub mod transport_flags;
 
-pub use connect::{Connection, endpoint, fetch_spec_from};
+pub use connect::{Connection, endpoint, fetch_least_loaded, fetch_spec_from};
 pub use counters::{LinkCounters, LinkShared};
 
 use std::sync::Arc;
@@ -204,6 +204,9 @@ impl SentRequest {
 enum SessionEnd {
     Shutdown,
     Broken,
+    /// The server flagged `stream_ending`: the next session goes to the connection the move opened
+    /// (`None` when opening it failed: reconnect as usual, without holding the replica down).
+    Move(Option<Box<(ModelSpec, Connection)>>),
 }
 
 /// The link task's state.

@@ -1,5 +1,13 @@
 //! The link's streaming session: one `StreamPredict` stream at a time with one request in flight,
 //! replaced with capped exponential backoff when it breaks or falls silent, until shutdown.
+//!
+//! Rebalancing: a response flagged `stream_ending` (the server's maximum connection age) starts a
+//! move beside the running stream: the least-loaded replica is connected and its spec checked
+//! ([`fetch_least_loaded`]) while the old stream goes on serving. At the first response after the
+//! new connection is ready (nothing in flight on the old stream then) the session ends and the
+//! next one opens its stream on that connection at once, so the arm never waits on a reconnect. A
+//! server whose grace is 0 ends the old stream right after the flagged response; the request sent
+//! on it is lost and the move is awaited (milliseconds) while the queued chunk keeps the arm going.
 
 use crate::spec::SpecError;
 use crate::telemetry::NoteLevel;
@@ -13,8 +21,14 @@ use tonic::transport::Channel;
 
 use super::{
     Connection, Link, LinkError, ProtocolViolation, RESPONSE_TIMEOUT_MARGIN, RPC_TIMEOUT, Served,
-    SessionEnd, fetch_spec_from,
+    SessionEnd, fetch_least_loaded, fetch_spec_from,
 };
+use crate::spec::ModelSpec;
+
+/// A move in progress: the connection to the least-loaded replica being opened.
+type Move = std::pin::Pin<
+    Box<dyn std::future::Future<Output = Result<(ModelSpec, Connection), LinkError>> + Send>,
+>;
 
 impl Link {
     /// Runs until `shutdown`, or until the control loop drops its observation channel.
@@ -25,6 +39,8 @@ impl Link {
         let counters = &counters.counters;
         let mut backoff = self.config.backoff_initial;
         let mut sessions: u64 = 0;
+        // The previous session ended in a move: the next one is not a reconnect.
+        let mut moved = false;
         loop {
             if shutdown.is_cancelled() {
                 break;
@@ -38,7 +54,13 @@ impl Link {
                 Ok(conn) => {
                     sessions += 1;
                     let url = conn.target.url.clone();
-                    if sessions > 1 {
+                    if std::mem::take(&mut moved) {
+                        counters.rebalances.fetch_add(1, Ordering::Relaxed);
+                        tracing::info!(
+                            "policy link moved from {} to {url} (the server's maximum connection age)",
+                            self.last_target.as_deref().unwrap_or("?")
+                        );
+                    } else if sessions > 1 {
                         counters.reconnects.fetch_add(1, Ordering::Relaxed);
                         if self.last_target.as_deref() != Some(url.as_str()) {
                             counters.failovers.fetch_add(1, Ordering::Relaxed);
@@ -52,7 +74,9 @@ impl Link {
                     }
                     self.last_target = Some(url.clone());
                     counters.connected.store(true, Ordering::Relaxed);
-                    let (end, served) = self.session(conn.channel, &shutdown).await;
+                    let (end, served) = self
+                        .session(conn.channel, conn.reports_load, &shutdown)
+                        .await;
                     counters.connected.store(false, Ordering::Relaxed);
                     if served {
                         backoff = self.config.backoff_initial;
@@ -82,6 +106,22 @@ impl Link {
             };
             match ended {
                 SessionEnd::Shutdown => break,
+                SessionEnd::Move(next) => {
+                    moved = true;
+                    channel = match next {
+                        Some(next) => {
+                            let (spec, conn) = *next;
+                            match self.check_contract(&spec) {
+                                Ok(()) => Some(conn),
+                                Err(e) => {
+                                    tracing::warn!("policy link: {e}; reconnecting");
+                                    None
+                                }
+                            }
+                        }
+                        None => None,
+                    };
+                }
                 // A healthy stream broke and other replicas exist: fail over at once.
                 SessionEnd::Broken if fail_over_now => {}
                 SessionEnd::Broken => {
@@ -124,7 +164,13 @@ impl Link {
             Some(&self.ctx.shared),
         )
         .await?;
-        if !self.spec.same_contract(&spec) {
+        self.check_contract(&spec)?;
+        Ok(channel)
+    }
+
+    /// Checks that `spec`, fetched for a new session, has the contract the link was built for.
+    fn check_contract(&self, spec: &ModelSpec) -> Result<(), LinkError> {
+        if !self.spec.same_contract(spec) {
             self.ctx
                 .shared
                 .counters
@@ -146,10 +192,32 @@ impl Link {
                 spec.version
             );
         }
-        Ok(channel)
+        Ok(())
     }
 
-    /// One stream session; returns how it ended and whether any chunk was served.
+    /// Starts connecting to the least-loaded replica for a stream leaving the current one.
+    fn start_move(&self) -> Move {
+        let (pool, shared) = (Arc::clone(&self.ctx.servers), Arc::clone(&self.ctx.shared));
+        let current = self.last_target.clone().unwrap_or_default();
+        tracing::debug!("policy stream to {current}: the server asks it to move");
+        Box::pin(async move { fetch_least_loaded(&pool, &current, Some(&shared)).await })
+    }
+
+    /// The end of a session whose move finished with `done`.
+    fn moved(done: Result<(ModelSpec, Connection), LinkError>) -> SessionEnd {
+        match done {
+            Ok(next) => SessionEnd::Move(Some(Box::new(next))),
+            Err(e) => {
+                tracing::warn!(
+                    "policy link: moving to the least-loaded replica: {e}; reconnecting"
+                );
+                SessionEnd::Move(None)
+            }
+        }
+    }
+
+    /// One stream session; returns how it ended and whether any chunk was served. `reports_load`:
+    /// the server reported its load, so a clean end of a stream that answered is a request to move.
     ///
     /// The first observation is queued before the call is awaited: a server may send its response
     /// headers only with its first reply (grpc-python does), and waiting for headers first would
@@ -157,6 +225,7 @@ impl Link {
     async fn session(
         &mut self,
         channel: Channel,
+        reports_load: bool,
         shutdown: &CancellationToken,
     ) -> (SessionEnd, bool) {
         let shared = Arc::clone(&self.ctx.shared);
@@ -211,6 +280,13 @@ impl Link {
         counters.requests.fetch_add(1, Ordering::Relaxed);
         counters.sent(in_flight.t_sent);
         let mut served = false;
+        // Rebalancing: the flag was seen; the move in progress; the connection it opened.
+        let mut ending = false;
+        let mut mover: Option<Move> = None;
+        let mut ready: Option<Result<(ModelSpec, Connection), LinkError>> = None;
+        // Whether this stream answered at all: a clean end before any answer is a break (no
+        // tight loop of moves against a server that ends every stream at once).
+        let mut answered = false;
         let broken = |cause: &str, served: bool| {
             counters.stream_breaks.fetch_add(1, Ordering::Relaxed);
             counters.abandon();
@@ -222,9 +298,40 @@ impl Link {
             let message = tokio::select! {
                 () = shutdown.cancelled() => return (SessionEnd::Shutdown, served),
                 r = tokio::time::timeout(response_timeout, responses.message()) => r,
+                // `message` is cancel-safe: the stream keeps its state for the next call.
+                done = async {
+                    match mover.as_mut() {
+                        Some(m) => m.await,
+                        None => std::future::pending().await,
+                    }
+                }, if mover.is_some() => {
+                    mover = None;
+                    ready = Some(done);
+                    continue;
+                }
             };
             let response = match message {
                 Ok(Ok(Some(response))) => response,
+                Ok(Ok(None)) if ending || (reports_load && answered) => {
+                    // The grace is over (or 0; or the cut came with nothing in flight, so no flag):
+                    // the request in flight here is lost; go where the move leads.
+                    counters.abandon();
+                    if !ending {
+                        mover = Some(self.start_move());
+                    }
+                    let next = match (ready.take(), mover.take()) {
+                        (Some(done), _) => done,
+                        (None, Some(m)) => tokio::select! {
+                            () = shutdown.cancelled() => return (SessionEnd::Shutdown, served),
+                            done = m => done,
+                        },
+                        (None, None) => Err(LinkError::Unreachable {
+                            url: server.clone(),
+                            reason: "no move in progress".to_owned(),
+                        }),
+                    };
+                    return (Self::moved(next), served);
+                }
                 Ok(Ok(None)) => return broken("the server closed the stream", served),
                 Ok(Err(status)) => {
                     counters.count_grpc_error(status.code() as i32);
@@ -238,6 +345,11 @@ impl Link {
                     return broken(&format!("no response within {response_timeout:?}"), served);
                 }
             };
+            answered = true;
+            if response.stream_ending && !ending {
+                ending = true;
+                mover = Some(self.start_move());
+            }
             match self.handle_response(response, in_flight) {
                 Ok(Served::Plan) => served = true,
                 Ok(unserved) => {
@@ -252,12 +364,21 @@ impl Link {
                 }
                 Err(ProtocolViolation(cause)) => return broken(&cause, served),
             }
+            // Nothing is in flight on the old stream now: switch if the move is ready.
+            if let Some(done) = ready.take() {
+                return (Self::moved(done), served);
+            }
             let Some(obs) = self.next_observation(shutdown).await else {
                 return (SessionEnd::Shutdown, served);
             };
             in_flight = self.in_flight(&obs);
             let request = self.request(&obs, in_flight.id);
             if tx.send(request).await.is_err() {
+                if ending || (reports_load && answered) {
+                    // The server ended the stream for its age before this request went out: the
+                    // next read says how it ended.
+                    continue;
+                }
                 return broken("the request stream closed", served);
             }
             counters.requests.fetch_add(1, Ordering::Relaxed);

@@ -194,6 +194,12 @@ impl Collector for RunCollector {
         )?;
         counter(
             &mut encoder,
+            "rebalances",
+            "Policy sessions moved to the least-loaded replica when the server asked (its maximum connection age)",
+            load(&c.rebalances),
+        )?;
+        counter(
+            &mut encoder,
             "connect_failures",
             "Failed connection attempts to the policy server",
             load(&c.connect_failures),
