@@ -336,6 +336,18 @@ impl ServerProcess {
         Self::launch(model_dir, &with_plaintext(extra_args), None, None).await
     }
 
+    /// [`ServerProcess::start`] with the gRPC port at `listen` (a test that brings a replica up at
+    /// an address a client pool already names, or restarts one where it was).
+    pub async fn start_at(
+        model_dir: &Path,
+        listen: SocketAddr,
+        extra_args: &[&str],
+    ) -> Result<Self, HarnessError> {
+        let listen = listen.to_string();
+        let args = [&["--listen", listen.as_str()][..], extra_args].concat();
+        Self::launch(model_dir, &with_plaintext(&args), None, None).await
+    }
+
     /// Starts a TLS server (`extra_args` carry `--tls-cert`, `--tls-key`, ...) and waits for
     /// SERVING over TLS; `client_tls` (the CA to trust, a client identity for mutual TLS) is used
     /// for the health probe and every channel [`ServerProcess::channel`] makes.
@@ -381,9 +393,16 @@ impl ServerProcess {
                 c
             }
         };
+        // A `--listen` of the caller's replaces the harness's own (flags may not repeat).
+        let listen = if extra_args.contains(&"--listen") {
+            &[][..]
+        } else {
+            &["--listen", "127.0.0.1:0"][..]
+        };
         cmd.arg("--model")
             .arg(model_dir)
-            .args(["--listen", "127.0.0.1:0", "--metrics", "127.0.0.1:0"])
+            .args(listen)
+            .args(["--metrics", "127.0.0.1:0"])
             .args(extra_args)
             .stdin(Stdio::null())
             .stdout(Stdio::piped())

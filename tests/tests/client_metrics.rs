@@ -112,6 +112,7 @@ fn assert_every_series_present(text: &str) {
         "abp_client_responses_out_of_range_total",
         "abp_client_ccr_fallbacks_total",
         "abp_client_reconnects_total",
+        "abp_client_rebalances_total",
         "abp_client_connect_failures_total",
         "abp_client_stream_breaks_total",
         "abp_client_response_timeouts_total",
