@@ -11,6 +11,10 @@
 //!   `unrolled` (`abp-server --layout`), measured interleaved;
 //! - `ABP_BENCH_MIN_RUNS`: fewest timed runs per batch size and layout (default 10);
 //! - `ABP_BENCH_DEVICE`: `cpu` (default), `cuda` or `tensorrt` (`scripts/gpu-check.sh`);
+//! - `ABP_BENCH_IO_BINDING`: `1` (default) binds the conditions once per chunk, `0` passes them at
+//!   every step (`io_binding` in the server's config);
+//! - `ABP_BENCH_CUDA_GRAPH`: `1` replays the unrolled graph as CUDA graphs (`--cuda-graph`; CUDA and
+//!   the unrolled layout only);
 //! - `ABP_BENCH_LABEL`: a prefix for the layout names (e.g. the package's precision);
 //! - `ABP_BENCH_JSON`: also write the medians to this file (for `scripts/bench-sampling.sh`);
 //! - `ORT_DYLIB_PATH`: the ONNX Runtime library (default: the repository cache).
@@ -86,6 +90,7 @@ struct Row {
     runs: usize,
     median_ms: f64,
     p90_ms: f64,
+    p99_ms: f64,
     encode_ms: f64,
     denoise_ms: f64,
 }
@@ -151,6 +156,8 @@ fn main() {
     let label =
         std::env::var("ABP_BENCH_LABEL").map_or_else(|_| String::new(), |l| format!("{l} "));
     let max_batch = batches.iter().copied().max().unwrap_or(1);
+    let io_binding = env_or("ABP_BENCH_IO_BINDING", 1u8) != 0;
+    let cuda_graph = env_or("ABP_BENCH_CUDA_GRAPH", 0u8) != 0;
     let mut runners: Vec<(String, PolicyRunner)> = layouts
         .iter()
         .map(|&layout| {
@@ -160,6 +167,8 @@ fn main() {
                 device_id: 0,
                 intra_threads: threads,
                 layout,
+                io_binding,
+                cuda_graph,
             };
             let runner = PolicyRunner::new(
                 &runtime,
@@ -200,6 +209,7 @@ fn main() {
                 runs: sorted.len(),
                 median_ms: percentile(&sorted, 0.5),
                 p90_ms: percentile(&sorted, 0.9),
+                p99_ms: percentile(&sorted, 0.99),
                 encode_ms,
                 denoise_ms,
             });
@@ -230,7 +240,8 @@ fn main() {
             .map(|r| {
                 serde_json::json!({
                     "layout": r.layout, "batch": r.batch, "runs": r.runs, "median_ms": r.median_ms,
-                    "p90_ms": r.p90_ms, "threads": threads, "steps": steps, "device": device_name,
+                    "p90_ms": r.p90_ms, "p99_ms": r.p99_ms, "io_binding": io_binding,
+                    "cuda_graph": cuda_graph, "threads": threads, "steps": steps, "device": device_name,
                     "model": model.display().to_string(),
                 })
             })

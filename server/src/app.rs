@@ -172,6 +172,8 @@ pub fn prepare(config: ServerConfig) -> Result<Prepared, ServeError> {
         device_id: config.device_id,
         intra_threads: config.intra_threads,
         layout: config.layout,
+        io_binding: config.io_binding,
+        cuda_graph: config.cuda_graph,
     };
     let seeds = Arc::new(SeedSource::from_entropy());
     let runners = (0..config.workers)

@@ -83,6 +83,10 @@ pub struct ServerConfig {
     pub steps: Option<u32>,
     /// Which graph layout the workers run.
     pub layout: LayoutChoice,
+    /// Bind the graphs' inputs and outputs (conditions bound once per chunk).
+    pub io_binding: bool,
+    /// Replay the unrolled graph as CUDA graphs (checked: CUDA, unrolled, I/O binding).
+    pub cuda_graph: bool,
     /// Explicit ONNX Runtime library.
     pub ort_lib: Option<PathBuf>,
     /// Worker threads.
@@ -171,6 +175,35 @@ fn tls(s: &Settings) -> Result<Option<TlsFiles>, ConfigError> {
         (None, None) if s.plaintext => Ok(None),
         (None, None) => Err(ConfigError::Invalid(NO_TLS_MESSAGE.into())),
     }
+}
+
+/// The one line a `cuda_graph` start on the CPU device is refused with.
+pub const CUDA_GRAPH_CPU_MESSAGE: &str = "--cuda-graph needs --device cuda: CUDA graphs are captured and replayed by the CUDA execution provider, and the CPU device has none";
+
+/// `cuda_graph`, refused where it cannot run: the CPU device, a layout other than `unrolled`
+/// (their K step runs per chunk feed the host's Euler update, and ONNX Runtime replays a graph only
+/// on fixed input addresses and shapes), or without I/O binding (the fixed addresses are bound
+/// buffers).
+fn cuda_graph(s: &Settings) -> Result<bool, ConfigError> {
+    if !s.cuda_graph {
+        return Ok(false);
+    }
+    if s.device != Device::Cuda {
+        return Err(ConfigError::Invalid(CUDA_GRAPH_CPU_MESSAGE.into()));
+    }
+    if s.layout != LayoutChoice::Unrolled {
+        return Err(ConfigError::Invalid(format!(
+            "--cuda-graph needs --layout unrolled (got {}): ONNX Runtime replays a CUDA graph only on              fixed input addresses and shapes, which the per-step and hoisted layouts, K runs per chunk              around the host's Euler update, do not keep",
+            s.layout
+        )));
+    }
+    if !s.io_binding {
+        return Err(ConfigError::Invalid(
+            "--cuda-graph needs io_binding = true: the graph's fixed input addresses are the bound buffers"
+                .into(),
+        ));
+    }
+    Ok(true)
 }
 
 /// A duration in seconds: positive, at most a day.
@@ -321,6 +354,8 @@ impl ServerConfig {
             max_wait: Duration::from_secs_f64(s.max_wait_ms / 1e3),
             steps: s.steps,
             layout: s.layout,
+            io_binding: s.io_binding,
+            cuda_graph: cuda_graph(&s)?,
             ort_lib: s.ort_lib,
             workers: s.workers,
             queue_capacity: s

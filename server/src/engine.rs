@@ -3,10 +3,14 @@
 //! for the step count, denormalize) on buffers allocated once for the largest batch.
 //!
 //! - [`check`]: the graphs' inputs and outputs against `policy.json` and each other;
+//! - [`binding`]: I/O binding, the conditions kept on the device and bound once per chunk;
 //! - [`denoiser`]: what a denoising layout does; [`per_step`], [`hoisted`], [`unrolled`]: the layouts;
 //! - [`chunk_fit`]: a raw-chunk package's step in their place, the least-squares fit of its chunk
 //!   graph's output onto the spline (the chunk graph runs where the encoder does).
 
+pub mod binding;
+#[cfg(test)]
+mod binding_tests;
 pub mod check;
 pub mod chunk_fit;
 pub mod denoiser;
@@ -19,7 +23,8 @@ pub mod unrolled;
 use std::borrow::Cow;
 use std::time::Instant;
 
-use ort::session::{Session, SessionInputValue};
+use ort::memory::MemoryInfo;
+use ort::session::{IoBinding, Session, SessionInputValue};
 use ort::value::{DynValue, TensorRef};
 
 use crate::package::layouts::Selected;
@@ -28,6 +33,7 @@ use crate::package::{IMAGES_INPUT, ModelPackage, PackageError, STATE_INPUT};
 use crate::runtime::{OrtRuntime, RuntimeError, SessionOptions};
 use crate::sampler::{MinMax, SeedSource, fill_noise};
 use crate::validate::ValidRequest;
+use binding::{BindCounts, bind_host, device_memory, host_memory};
 use chunk_fit::{ChunkFit, FitResidual};
 use denoiser::{Denoiser, ort_error};
 
@@ -125,6 +131,11 @@ enum Head {
 pub struct PolicyRunner {
     /// The encoder of a flow package, the chunk graph of a raw-chunk package.
     encoder: Session,
+    /// With I/O binding (flow packages): the encoder's binding, its outputs bound to the device.
+    encoder_binding: Option<IoBinding>,
+    /// Where each encoder output goes, rebound before each run (ONNX Runtime keeps the last
+    /// run's output buffer bound, whose batch size may not be this run's).
+    encoder_outputs: Vec<(String, MemoryInfo<'static>)>,
     head: Head,
     state_norm: MinMax,
     action_norm: MinMax,
@@ -178,6 +189,21 @@ impl PolicyRunner {
                 dir: pkg.dir.clone(),
                 message,
             })?;
+        // CUDA graphs for sample.onnx alone (`unrolled::Unrolled` keeps its inputs at fixed
+        // addresses); the other graphs run on inputs that move.
+        let (sample_opts, opts) = (
+            opts,
+            &SessionOptions {
+                cuda_graph: false,
+                ..opts.clone()
+            },
+        );
+        if sample_opts.cuda_graph && selected.unrolled_steps.is_none() {
+            return Err(RunnerError::Layout {
+                dir: pkg.dir.clone(),
+                message: "--cuda-graph needs the unrolled layout (sample.onnx), which this package or layout choice does not run".into(),
+            });
+        }
         let encoder = runtime.session(&pkg.encoder_path(), opts)?;
         let conditions = check::check_encoder(pkg, &encoder)?;
         let Selected {
@@ -188,35 +214,62 @@ impl PolicyRunner {
             let schedule = runtime.session(&pkg.schedule_path(), opts)?;
             let step = runtime.session(&pkg.step_path(), opts)?;
             let io = check::check_hoisted(pkg, &schedule, &step, &conditions)?;
-            Box::new(hoisted::Hoisted::new(
-                schedule,
-                step,
-                io,
-                sample_shape,
-                max_batch,
-            ))
+            Box::new(
+                hoisted::Hoisted::new(schedule, step, io, sample_shape, max_batch, opts.io_binding)
+                    .map_err(|e| RunnerError::Runtime(RuntimeError::Ort(e)))?,
+            )
         } else {
             let velocity = runtime.session(&pkg.velocity_path(), opts)?;
             check::check_velocity(pkg, &velocity, &conditions)?;
-            Box::new(per_step::PerStep::new(velocity, sample_shape, max_batch))
+            Box::new(
+                per_step::PerStep::new(velocity, sample_shape, max_batch, opts.io_binding)
+                    .map_err(|e| RunnerError::Runtime(RuntimeError::Ort(e)))?,
+            )
         };
         let unrolled = match unrolled_steps {
             Some(steps) => {
-                let sample = runtime.session(&pkg.sample_path(), opts)?;
+                let sample = runtime.session(&pkg.sample_path(), sample_opts)?;
                 let names = check::check_sample(pkg, &sample, &conditions)?;
-                Some(unrolled::Unrolled::new(sample, steps, names, sample_shape))
+                let ort_err = |e: ort::Error| RunnerError::Runtime(RuntimeError::Ort(e));
+                let mut u =
+                    unrolled::Unrolled::new(sample, steps, names, sample_shape, opts.io_binding)
+                        .map_err(ort_err)?;
+                if sample_opts.cuda_graph {
+                    u.use_fixed_buffers(device_memory(sample_opts).map_err(ort_err)?)
+                        .map_err(ort_err)?;
+                }
+                Some(u)
             }
             None => None,
         };
+        let encoder_binding = if opts.io_binding {
+            let ort_err = |e: ort::Error| RunnerError::Runtime(RuntimeError::Ort(e));
+            let binding = encoder.create_binding().map_err(ort_err)?;
+            let (host, device) = (
+                host_memory().map_err(ort_err)?,
+                device_memory(opts).map_err(ort_err)?,
+            );
+            let outputs = conditions
+                .iter()
+                .map(|c| {
+                    let on_host = stepper.host_conditions().contains(&c.name);
+                    (
+                        c.name.clone(),
+                        if on_host { &host } else { &device }.clone(),
+                    )
+                })
+                .collect();
+            Some((binding, outputs))
+        } else {
+            None
+        };
         let head = Head::Flow { stepper, unrolled };
-        Ok(Self::with_head(
-            pkg,
-            encoder,
-            head,
-            sample_shape,
-            max_batch,
-            seeds,
-        ))
+        let mut runner = Self::with_head(pkg, encoder, head, sample_shape, max_batch, seeds);
+        if let Some((binding, outputs)) = encoder_binding {
+            runner.encoder_binding = Some(binding);
+            runner.encoder_outputs = outputs;
+        }
+        Ok(runner)
     }
 
     /// The runner around its first graph and head, buffers allocated for `max_batch` requests.
@@ -245,6 +298,8 @@ impl PolicyRunner {
         let sample_len = sample_shape[0] * sample_shape[1];
         PolicyRunner {
             encoder,
+            encoder_binding: None,
+            encoder_outputs: Vec::new(),
             head,
             state_norm: pkg.state_norm.clone(),
             action_norm: pkg.action_norm.clone(),
@@ -377,6 +432,35 @@ impl PolicyRunner {
         Ok(encoded)
     }
 
+    /// What went into the denoising graphs since the runner was built, summed over its layouts: the
+    /// seam of the tests that I/O binding hands the conditions over once per chunk.
+    pub fn bind_counts(&self) -> BindCounts {
+        match &self.head {
+            Head::Flow { stepper, unrolled } => unrolled
+                .as_ref()
+                .map_or(stepper.counts(), |u| stepper.counts().plus(u.counts())),
+            Head::Chunk { .. } => BindCounts::default(),
+        }
+    }
+
+    /// Switches the unrolled layout to the fixed per-batch-size buffers of `--cuda-graph`, here on
+    /// host memory: the CPU test of that path.
+    #[cfg(test)]
+    pub(crate) fn use_fixed_buffers(&mut self) {
+        if let Head::Flow {
+            unrolled: Some(u), ..
+        } = &mut self.head
+        {
+            u.use_fixed_buffers(host_memory().expect("host memory info"))
+                .expect("fixed buffers");
+        }
+    }
+
+    /// Whether the runner binds its graphs' inputs and outputs (`SessionOptions::io_binding`).
+    pub fn io_binding(&self) -> bool {
+        self.encoder_binding.is_some()
+    }
+
     /// The largest batch the buffers hold.
     pub fn max_batch(&self) -> usize {
         self.max_batch
@@ -412,6 +496,9 @@ impl PolicyRunner {
 
     /// Runs the encoder on the first `b` requests' buffers; returns the condition tensors.
     fn encode(&mut self, b: usize) -> Result<Vec<(String, DynValue)>, EngineError> {
+        if self.encoder_binding.is_some() {
+            return self.encode_bound(b);
+        }
         let ort_err = ort_error("encoder");
         let mut inputs: Vec<(Cow<'_, str>, SessionInputValue<'_>)> =
             Vec::with_capacity(2 + self.extras.len());
@@ -454,6 +541,54 @@ impl PolicyRunner {
             ));
         }
         let outputs = self.encoder.run(inputs).map_err(&ort_err)?;
+        Ok(outputs
+            .into_iter()
+            .map(|(name, value)| (name.to_owned(), value))
+            .collect())
+    }
+}
+
+impl PolicyRunner {
+    /// [`Self::encode`] through the encoder's binding: inputs copied in once, outputs left where
+    /// [`PolicyRunner::new`] bound them (the device, or host memory for what a layout reads there).
+    fn encode_bound(&mut self, b: usize) -> Result<Vec<(String, DynValue)>, EngineError> {
+        let ort_err = ort_error("encoder");
+        let Some(binding) = self.encoder_binding.as_mut() else {
+            return Err(EngineError::BadBatch("the encoder is not bound".into()));
+        };
+        for (name, memory) in &self.encoder_outputs {
+            binding
+                .bind_output_to_device(name.as_str(), memory)
+                .map_err(&ort_err)?;
+        }
+        let state_shape = [b, self.state_shape[0], self.state_shape[1]];
+        bind_host(
+            binding,
+            STATE_INPUT,
+            &state_shape,
+            &self.state[..b * self.state_len],
+        )
+        .map_err(&ort_err)?;
+        if self.image_len > 0 {
+            let mut shape = Vec::with_capacity(1 + self.image_shape.len());
+            shape.push(b);
+            shape.extend_from_slice(&self.image_shape);
+            bind_host(
+                binding,
+                IMAGES_INPUT,
+                &shape,
+                &self.images[..b * self.image_len],
+            )
+            .map_err(&ort_err)?;
+        }
+        for ((name, shape), data) in self.extra_shapes.iter().zip(&self.extras) {
+            let per: usize = shape.iter().product();
+            let mut full = Vec::with_capacity(1 + shape.len());
+            full.push(b);
+            full.extend_from_slice(shape);
+            bind_host(binding, name, &full, &data[..b * per]).map_err(&ort_err)?;
+        }
+        let outputs = self.encoder.run_binding(binding).map_err(&ort_err)?;
         Ok(outputs
             .into_iter()
             .map(|(name, value)| (name.to_owned(), value))

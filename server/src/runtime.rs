@@ -91,6 +91,9 @@ pub enum RuntimeError {
         #[source]
         source: ort::Error,
     },
+    /// CUDA graphs were asked of the CPU device.
+    #[error("{}", crate::config::CUDA_GRAPH_CPU_MESSAGE)]
+    CudaGraphOnCpu,
     /// Any other ONNX Runtime failure.
     #[error("ONNX Runtime: {0}")]
     Ort(#[source] ort::Error),
@@ -127,6 +130,11 @@ pub struct SessionOptions {
     pub intra_threads: usize,
     /// Which of the package's layouts the workers run.
     pub layout: crate::package::layouts::LayoutChoice,
+    /// Bind the graphs' inputs and outputs (`crate::engine::binding`): the encoder's conditions stay
+    /// on the device and go to the denoising graph once per chunk instead of once per step.
+    pub io_binding: bool,
+    /// Capture the unrolled graph as CUDA graphs (`cuda_graph` in the config, checked there).
+    pub cuda_graph: bool,
 }
 
 /// A loaded ONNX Runtime.
@@ -163,8 +171,12 @@ impl OrtRuntime {
         Ok(RUNTIME.get_or_init(|| OrtRuntime { env, library }).clone())
     }
 
-    /// Builds one session for `graph` on the chosen execution provider.
+    /// Builds one session for `graph` on the chosen execution provider (CUDA graphs enabled in the
+    /// CUDA provider when `opts.cuda_graph`: the engine asks it for `sample.onnx` alone).
     pub fn session(&self, graph: &Path, opts: &SessionOptions) -> Result<Session, RuntimeError> {
+        if opts.cuda_graph && opts.device == Device::Cpu {
+            return Err(RuntimeError::CudaGraphOnCpu);
+        }
         let mut builder = Session::builder(&self.env)
             .map_err(RuntimeError::Ort)?
             .with_optimization_level(GraphOptimizationLevel::Level3)
@@ -207,6 +219,7 @@ fn providers(opts: &SessionOptions) -> Vec<(&'static str, ExecutionProviderDispa
                 "CUDA",
                 ep::CUDA::default()
                     .with_device_id(opts.device_id)
+                    .with_cuda_graph(opts.cuda_graph)
                     .build()
                     .error_on_failure(),
             ));
@@ -237,6 +250,8 @@ pub(crate) mod tests {
             device_id: 0,
             intra_threads: 1,
             layout: Default::default(),
+            io_binding: true,
+            cuda_graph: false,
         }
     }
 

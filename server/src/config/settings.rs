@@ -148,6 +148,19 @@ abp_config::settings! {
             /// Graph layout: auto (the fastest the package has), per-step, hoisted or unrolled.
             #[arg(long, value_enum)]
         };
+        /// Bind the graphs' inputs and outputs (I/O binding): the encoder's conditions stay on the
+        /// device and go to the denoising graph once per chunk, not at every step. `false` passes
+        /// every input to every run (the path the binding is tested against).
+        io_binding: bool = true;
+        /// With `device = "cuda"` and `layout = "unrolled"`: capture `sample.onnx` as CUDA graphs
+        /// (one per batch size) and replay them. ONNX Runtime's CUDA graphs need every input and
+        /// output at a fixed device address (I/O binding into buffers kept per batch size) and fixed
+        /// shapes; the per-step and hoisted layouts run K graphs per chunk on the host's Euler
+        /// update, so only the unrolled layout can, and the CPU device has no CUDA graphs.
+        cuda_graph: bool = false => switch {
+            /// Replay sample.onnx as CUDA graphs, one per batch size (needs --device cuda --layout unrolled).
+            #[arg(long)]
+        };
         /// ONNX Runtime library; unset: `ORT_DYLIB_PATH`, else the repository's `.cache`.
         ort_lib?: PathBuf => flag {
             /// ONNX Runtime shared library (else ORT_DYLIB_PATH, else the repository's .cache).

@@ -602,3 +602,36 @@ fn the_readme_table_documents_every_key_and_no_other() {
         assert_eq!(row.flags, flags, "{row:?}");
     }
 }
+
+#[test]
+fn cuda_graph_is_refused_where_it_cannot_run_in_one_line() {
+    let base = ["--model", "m", "--plaintext", "--cuda-graph"];
+    // The default device is the CPU.
+    assert_eq!(merge_err(&base, ""), CUDA_GRAPH_CPU_MESSAGE);
+    let cuda: Vec<&str> = base.iter().copied().chain(["--device", "cuda"]).collect();
+    for layout in ["auto", "per-step", "hoisted"] {
+        let args: Vec<&str> = cuda.iter().copied().chain(["--layout", layout]).collect();
+        let msg = merge_err(&args, "");
+        assert!(
+            msg.starts_with(&format!(
+                "--cuda-graph needs --layout unrolled (got {layout}):"
+            )),
+            "{msg}"
+        );
+        assert!(!msg.contains('\n'));
+    }
+    let unrolled: Vec<&str> = cuda
+        .iter()
+        .copied()
+        .chain(["--layout", "unrolled"])
+        .collect();
+    assert_eq!(
+        merge_err(&unrolled, "io_binding = false"),
+        "--cuda-graph needs io_binding = true: the graph's fixed input addresses are the bound buffers"
+    );
+    let c = merge(&unrolled, "").unwrap();
+    assert!(c.cuda_graph && c.io_binding);
+    // Off by default; io_binding on by default and a file key.
+    let c = merge(&["--model", "m", "--plaintext"], "io_binding = false").unwrap();
+    assert!(!c.cuda_graph && !c.io_binding);
+}

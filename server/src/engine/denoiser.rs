@@ -5,6 +5,7 @@ use ort::session::SessionOutputs;
 use ort::value::DynValue;
 
 use super::EngineError;
+use super::binding::BindCounts;
 
 /// The encoder's outputs of one batch, by name.
 pub type Conditions = [(String, DynValue)];
@@ -16,6 +17,15 @@ pub trait Denoiser: Send {
 
     /// Whether it runs batches of `steps` steps.
     fn supports(&self, steps: u32) -> bool;
+
+    /// What went into the denoising graphs since the layout was built (the upload-once seam).
+    fn counts(&self) -> BindCounts;
+
+    /// The encoder outputs this layout reads on the host: with I/O binding the encoder writes these
+    /// to host memory and the others to the device's.
+    fn host_conditions(&self) -> &[String] {
+        &[]
+    }
 
     /// Integrates `x` (`b` samples, row-major `[b, N, D]`: the noise on entry, the normalized sample on
     /// exit) with `steps` Euler steps on the grid `t_i = i / K`.

@@ -5,10 +5,11 @@
 
 use std::borrow::Cow;
 
-use ort::session::{Session, SessionInputValue};
+use ort::session::{IoBinding, Session, SessionInputValue};
 use ort::value::{DynValue, TensorRef};
 
 use super::EngineError;
+use super::binding::{BindCounts, bind_host, bind_value, host_memory};
 use super::check::HoistedIo;
 use super::denoiser::{Conditions, Denoiser, condition, copy_output, ort_error};
 use crate::package::{T_INPUT, V_OUTPUT, X_INPUT};
@@ -18,6 +19,9 @@ use crate::sampler::flow_times;
 pub struct Hoisted {
     schedule: Session,
     step: Session,
+    /// With I/O binding: the step graph's binding, `v` bound to host memory.
+    binding: Option<IoBinding>,
+    counts: BindCounts,
     io: HoistedIo,
     /// `[N, D]` of one sample.
     sample_shape: [usize; 2],
@@ -30,25 +34,36 @@ pub struct Hoisted {
 }
 
 impl Hoisted {
-    /// The layout on checked sessions, with buffers for `max_batch` samples.
+    /// The layout on checked sessions, with buffers for `max_batch` samples; `io_binding` binds the
+    /// step's conditions once per chunk (see [`super::binding`]).
     pub fn new(
         schedule: Session,
         step: Session,
         io: HoistedIo,
         sample_shape: [usize; 2],
         max_batch: usize,
-    ) -> Self {
+        io_binding: bool,
+    ) -> Result<Self, ort::Error> {
         let tiled = vec![Vec::new(); io.schedule_conditions.len()];
-        Hoisted {
+        let binding = if io_binding {
+            let mut binding = step.create_binding()?;
+            binding.bind_output_to_device(V_OUTPUT, &host_memory()?)?;
+            Some(binding)
+        } else {
+            None
+        };
+        Ok(Hoisted {
             schedule,
             step,
+            binding,
+            counts: BindCounts::default(),
             io,
             sample_shape,
             t_rows: Vec::new(),
             t: vec![0.0; max_batch],
             tiled,
             v: vec![0.0; max_batch * sample_shape[0] * sample_shape[1]],
-        }
+        })
     }
 
     /// Runs the schedule for `steps` step times of `b` requests; returns its outputs in
@@ -105,6 +120,7 @@ impl Hoisted {
                     .into(),
             ));
         }
+        self.counts.conditions += self.io.schedule_conditions.len() as u64;
         let mut outputs = self.schedule.run(inputs).map_err(&ort_err)?;
         self.io
             .handed
@@ -134,6 +150,14 @@ impl Denoiser for Hoisted {
         true
     }
 
+    fn counts(&self) -> BindCounts {
+        self.counts
+    }
+
+    fn host_conditions(&self) -> &[String] {
+        &self.io.schedule_conditions
+    }
+
     fn denoise(
         &mut self,
         x: &mut [f32],
@@ -155,6 +179,37 @@ impl Denoiser for Hoisted {
         let sample_shape = [b, self.sample_shape[0], self.sample_shape[1]];
         let dt = 1.0 / steps as f32;
         let v = &mut self.v[..x.len()];
+        self.counts.samples += 1;
+        if let Some(binding) = &mut self.binding {
+            // The last chunk's `v` buffer stays bound, of its batch size: bind the output afresh.
+            binding
+                .bind_output_to_device(V_OUTPUT, &host_memory().map_err(&ort_err)?)
+                .map_err(&ort_err)?;
+            for name in &self.io.step_conditions {
+                bind_value(binding, name, condition(conditions, name)?).map_err(&ort_err)?;
+            }
+            self.counts.conditions += self.io.step_conditions.len() as u64;
+            for (i, t) in flow_times(steps).enumerate() {
+                bind_host(binding, X_INPUT, &sample_shape, x).map_err(&ort_err)?;
+                self.counts.per_step += 1;
+                if self.io.step_takes_t {
+                    self.t[..b].fill(t);
+                    bind_host(binding, T_INPUT, &[b], &self.t[..b]).map_err(&ort_err)?;
+                    self.counts.per_step += 1;
+                }
+                for ((data, shape, len), (name, _)) in views.iter().zip(&self.io.handed) {
+                    bind_host(binding, name, shape, &data[i * len..(i + 1) * len])
+                        .map_err(&ort_err)?;
+                    self.counts.per_step += 1;
+                }
+                let outputs = self.step.run_binding(binding).map_err(&ort_err)?;
+                copy_output(&outputs, "step", V_OUTPUT, &sample_shape, v)?;
+                for (xi, vi) in x.iter_mut().zip(v.iter()) {
+                    *xi += dt * vi;
+                }
+            }
+            return Ok(());
+        }
         for (i, t) in flow_times(steps).enumerate() {
             let mut inputs: Vec<(Cow<'_, str>, SessionInputValue<'_>)> =
                 Vec::with_capacity(2 + views.len() + self.io.step_conditions.len());
@@ -188,6 +243,8 @@ impl Denoiser for Hoisted {
                     SessionInputValue::from(condition(conditions, name)?),
                 ));
             }
+            self.counts.conditions += self.io.step_conditions.len() as u64;
+            self.counts.per_step += (1 + usize::from(self.io.step_takes_t) + views.len()) as u64;
             let outputs = self.step.run(inputs).map_err(&ort_err)?;
             copy_output(&outputs, "step", V_OUTPUT, &sample_shape, v)?;
             for (xi, vi) in x.iter_mut().zip(v.iter()) {
