@@ -25,7 +25,7 @@ MUJOCO_LIB     := $(MUJOCO_LIB_DIR)/libmujoco.so
 export MUJOCO_DYNAMIC_LINK_DIR := $(MUJOCO_LIB_DIR)
 export LD_LIBRARY_PATH := $(MUJOCO_LIB_DIR)$(if $(LD_LIBRARY_PATH),:$(LD_LIBRARY_PATH))
 
-.PHONY: help demo check-mujoco-demo paper test ort mujoco mesa check-mujoco-client venv venv-torch venv-lerobot wheel build lint test-rust test-rerun test-python test-lerobot test-wheel test-soak soak bench bench-python bench-sampling repr fixtures clean oracle check-oracle deploy-check check-circles
+.PHONY: help demo check-mujoco-demo paper test ort mujoco mesa check-mujoco-client venv venv-torch venv-lerobot wheel build lint test-rust test-rerun test-python test-lerobot test-wheel test-soak soak bench bench-python bench-sampling gpu-check-dry-run repr fixtures clean oracle check-oracle deploy-check check-circles
 
 help:
 	@echo "make demo   - the vision turntable policy on loopback: 20 episodes async+ccr, out/demo.png (WORLD=mujoco: the MuJoCo world's)"
@@ -34,6 +34,7 @@ help:
 	@echo "make wheel  - build the abpolicy Python package (python/) and install it into train/.venv"
 	@echo "make bench-python - abpolicy calls per second from Python against scipy and numpy"
 	@echo "make bench-sampling - the DiT-sized chunk per graph layout and precision against PyTorch eager"
+	@echo "make gpu-check-dry-run - every step of scripts/gpu-check.sh on the CPU, tiny settings (prints its table)"
 	@echo "make oracle - regenerate models/oracle and models/oracle-vision (checked by make test)"
 	@echo "make repr   - the representation tables (paper Tables 2 and 3) on $(DATA)"
 	@echo "make paper  - every closed-loop table and figure of the paper in virtual time: out/paper/report.md (WORLD=mujoco: the MuJoCo world's)"
@@ -239,6 +240,10 @@ test: ort mujoco venv lint check-oracle deploy-check test-rust test-rerun test-p
 ## The DiT-sized chunk per layout and precision against PyTorch eager (README "Server"; ~10 minutes).
 bench-sampling: ort mujoco venv-torch
 	scripts/bench-sampling.sh
+
+## Every step of scripts/gpu-check.sh on the CPU provider with tiny settings (not part of `make test`).
+gpu-check-dry-run: ort venv-torch
+	GPU_CHECK_DRY_RUN=1 scripts/gpu-check.sh
 
 ## abpolicy from Python against scipy/numpy (README "Python"): a markdown table on stdout.
 bench-python: wheel

@@ -40,6 +40,9 @@ BENCH_BATCH_SIZES = (1, 4, 16, 64)
 BENCH_WEIGHT_STD = 0.02
 #: Seed of the random weights.
 BENCH_SEED = 1234
+#: The tiny variant's sizes (hidden, depth, heads, tokens): the same graphs at a size a dry run of
+#: ``scripts/gpu-check.sh`` exports and times in seconds on a CPU.
+TINY_SIZES = (64, 1, 2, 16)
 
 
 def bench_config(
@@ -131,13 +134,14 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--no-check", action="store_true", help="skip the ONNX-vs-PyTorch parity check")
     parser.add_argument("--time-only", action="store_true", help="only time the package already in --out")
     parser.add_argument("--repeats", type=int, default=5, help="timed runs per batch size (median reported)")
+    parser.add_argument("--tiny", action="store_true", help="hidden 64, 1 block, 16 tokens (dry runs, not figures)")
     args = parser.parse_args(argv)
     logging.basicConfig(level=logging.WARNING, format="%(message)s")
     logging.getLogger("abp_train").setLevel(logging.INFO)
     if args.time_only:
         _print_timings(args.out, args.threads, args.repeats)
         return 0
-    model = build_bench_model()
+    model = build_bench_model(bench_config(*TINY_SIZES) if args.tiny else None)
     spec = bench_spec(args.steps)
     n_params = sum(p.numel() for p in model.parameters())
     print(f"DiT bench model: {n_params / 1e6:.1f}M parameters, {model.encoder.num_tokens} condition tokens")

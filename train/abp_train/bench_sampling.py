@@ -24,25 +24,37 @@ import numpy as np
 WARMUP = 2
 
 
-def time_eager(batch_sizes: list[int], threads: int, seconds: float, min_runs: int, steps: int) -> list[dict]:
-    """Median milliseconds per chunk in PyTorch eager for each batch size."""
+def time_eager(
+    batch_sizes: list[int],
+    threads: int,
+    seconds: float,
+    min_runs: int,
+    steps: int,
+    device: str = "cpu",
+    tiny: bool = False,
+) -> list[dict]:
+    """Median (and p99) milliseconds per chunk in PyTorch eager for each batch size, on ``device``
+    (``cuda``: the chunk's time includes a synchronize, as the server's includes the copy back)."""
     import torch
 
-    from .bench_model import build_bench_model
+    from .bench_model import TINY_SIZES, bench_config, build_bench_model
     from .flow import sample_control_points
 
     torch.set_num_threads(threads)
-    model = build_bench_model()
+    model = build_bench_model(bench_config(*TINY_SIZES) if tiny else None).to(device)
     cfg = model.cfg
     gen = torch.Generator().manual_seed(0)
+    sync = torch.cuda.synchronize if device.startswith("cuda") else (lambda: None)
     rows = []
     for b in batch_sizes:
-        state = torch.rand((b, cfg.state_history, cfg.state_dim), generator=gen) * 2 - 1
-        z = torch.randn((b, cfg.num_control_points, cfg.action_dim), generator=gen)
+        state = (torch.rand((b, cfg.state_history, cfg.state_dim), generator=gen) * 2 - 1).to(device)
+        z = torch.randn((b, cfg.num_control_points, cfg.action_dim), generator=gen).to(device)
 
         def chunk():
             with torch.no_grad():
-                return sample_control_points(model, model.encode(state), z, steps)
+                out = sample_control_points(model, model.encode(state), z, steps)
+            sync()
+            return out
 
         for _ in range(WARMUP):
             chunk()
@@ -52,7 +64,8 @@ def time_eager(batch_sizes: list[int], threads: int, seconds: float, min_runs: i
             chunk()
             times.append((time.perf_counter() - t0) * 1e3)
         rows.append({"layout": "pytorch-eager", "batch": b, "runs": len(times), "median_ms": float(np.median(times)),
-                     "threads": threads, "steps": steps})
+                     "p99_ms": float(np.percentile(times, 99)), "threads": threads, "steps": steps,
+                     "device": device})
     return rows
 
 
@@ -95,12 +108,14 @@ def main(argv: list[str] | None = None) -> int:
     eager.add_argument("--seconds", type=float, default=2.0)
     eager.add_argument("--min-runs", type=int, default=5)
     eager.add_argument("--steps", type=int, default=10)
+    eager.add_argument("--device", default="cpu", help="torch device, e.g. cuda")
+    eager.add_argument("--tiny", action="store_true", help="the tiny bench model (dry runs)")
     rep = sub.add_parser("report", help="print the table of several rounds' JSON files")
     rep.add_argument("files", type=Path, nargs="+")
     args = parser.parse_args(argv)
     if args.command == "eager":
         batches = [int(b) for b in args.batches.split(",")]
-        rows = time_eager(batches, args.threads, args.seconds, args.min_runs, args.steps)
+        rows = time_eager(batches, args.threads, args.seconds, args.min_runs, args.steps, args.device, args.tiny)
         args.out.write_text(json.dumps(rows, indent=2))
         return 0
     print(report(args.files))
