@@ -33,3 +33,12 @@ def test_a_missing_contender_is_a_dash_not_a_made_up_number(tmp_path: Path) -> N
     lines = report([f]).splitlines()
     assert lines[2] == "| 2 | 1 | 250 ms | — | — |"
     assert lines[3] == "| 2 | 16 | — | 900 ms | — |"
+
+
+def test_eager_times_the_tiny_model_on_the_named_device_with_its_p99() -> None:
+    from abp_train.bench_sampling import time_eager
+
+    rows = time_eager([1, 2], threads=1, seconds=0.0, min_runs=3, steps=2, device="cpu", tiny=True)
+    assert [(r["batch"], r["runs"], r["device"], r["steps"]) for r in rows] == [(1, 3, "cpu", 2), (2, 3, "cpu", 2)]
+    for r in rows:
+        assert 0 < r["median_ms"] <= r["p99_ms"]
