@@ -41,6 +41,9 @@ use denoiser::{Denoiser, ort_error};
 /// be the same at every start).
 const PROBE_SEED: u64 = 0;
 
+/// Why a runner refuses `cuda_graph` for a package or layout that never runs `sample.onnx`.
+const CUDA_GRAPH_LAYOUT_MESSAGE: &str = "--cuda-graph needs the unrolled layout (sample.onnx), which this package or layout choice does not run";
+
 /// Why a batch could not be run.
 #[derive(Debug, thiserror::Error)]
 pub enum EngineError {
@@ -114,12 +117,12 @@ enum Head {
         /// Runs any step count: hoisted or per-step.
         stepper: Box<dyn Denoiser>,
         /// Runs its own step count in one call, when the package has it and it was chosen.
-        unrolled: Option<unrolled::Unrolled>,
+        unrolled: Option<Box<unrolled::Unrolled>>,
     },
     /// A raw-chunk package: the first graph returns the chunk, fitted onto the spline.
     Chunk {
         /// The fit, its buffers sized once.
-        fit: ChunkFit,
+        fit: Box<ChunkFit>,
         /// Per request of the last batch.
         residuals: Vec<FitResidual>,
         /// Where the chunk lies and the residual of the load-time probe, for the start-up line.
@@ -170,11 +173,17 @@ impl PolicyRunner {
         let spec = &pkg.spec;
         let max_batch = max_batch.max(1);
         let sample_shape = [spec.num_control_points(), spec.action_dim()];
+        if opts.cuda_graph && pkg.raw_chunk.is_some() {
+            return Err(RunnerError::Layout {
+                dir: pkg.dir.clone(),
+                message: CUDA_GRAPH_LAYOUT_MESSAGE.into(),
+            });
+        }
         if let Some(raw) = &pkg.raw_chunk {
             let chunk = runtime.session(&pkg.chunk_path(), opts)?;
             check::check_chunk(pkg, raw, &chunk)?;
             let head = Head::Chunk {
-                fit: ChunkFit::new(raw, spec.action_dim()),
+                fit: Box::new(ChunkFit::new(raw, spec.action_dim())),
                 residuals: Vec::with_capacity(max_batch),
                 summary: String::new(),
             };
@@ -201,7 +210,7 @@ impl PolicyRunner {
         if sample_opts.cuda_graph && selected.unrolled_steps.is_none() {
             return Err(RunnerError::Layout {
                 dir: pkg.dir.clone(),
-                message: "--cuda-graph needs the unrolled layout (sample.onnx), which this package or layout choice does not run".into(),
+                message: CUDA_GRAPH_LAYOUT_MESSAGE.into(),
             });
         }
         let encoder = runtime.session(&pkg.encoder_path(), opts)?;
@@ -238,7 +247,7 @@ impl PolicyRunner {
                     u.use_fixed_buffers(device_memory(sample_opts).map_err(ort_err)?)
                         .map_err(ort_err)?;
                 }
-                Some(u)
+                Some(Box::new(u))
             }
             None => None,
         };

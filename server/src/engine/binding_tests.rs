@@ -143,12 +143,18 @@ fn cuda_graphs_are_refused_on_the_cpu_in_one_line() {
         layout: LayoutChoice::Hoisted,
         ..opts
     };
-    let err = PolicyRunner::new(&runtime(), &pkg, &opts, 1, Default::default())
-        .err()
-        .unwrap();
-    assert!(
-        err.to_string()
-            .ends_with("--cuda-graph needs the unrolled layout (sample.onnx), which this package or layout choice does not run"),
-        "{err}"
-    );
+    let raw = ModelPackage::load(
+        &crate::package::tests::oracle_dir().join("../raw-chunk-oracle"),
+        None,
+    )
+    .unwrap();
+    for (pkg, opts) in [(&pkg, &opts), (&raw, &opts)] {
+        let err = PolicyRunner::new(&runtime(), pkg, opts, 1, Default::default())
+            .err()
+            .unwrap();
+        assert!(
+            err.to_string().ends_with(CUDA_GRAPH_LAYOUT_MESSAGE),
+            "{err}"
+        );
+    }
 }
