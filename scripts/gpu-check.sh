@@ -58,7 +58,8 @@ die() { say "$*"; exit 1; }
 if [[ "$MODE" == prepare ]]; then
     CARGO_TARGET_DIR="${CARGO_TARGET_DIR:-$ROOT/target}"
     cargo build -q --release -p abp-server --bin abp-server -p abp-loadtest --bin abp-loadtest
-    cargo bench -q -p abp-server --bench batch_latency --bench image_decode --no-run 2>&1 | tail -n 3 >&2
+    # The release profile, not `cargo bench`'s: the bench profile rebuilds every dependency.
+    cargo build -q --release -p abp-server --bench batch_latency --bench image_decode
     mkdir -p "$BUNDLE/bin"
     cp "$CARGO_TARGET_DIR/release/abp-server" "$CARGO_TARGET_DIR/release/abp-loadtest" "$BUNDLE/bin/"
     for b in batch_latency image_decode; do
