@@ -156,7 +156,8 @@ fn main() {
     let label =
         std::env::var("ABP_BENCH_LABEL").map_or_else(|_| String::new(), |l| format!("{l} "));
     let max_batch = batches.iter().copied().max().unwrap_or(1);
-    let io_binding = env_or("ABP_BENCH_IO_BINDING", 1u8) != 0;
+    // As the server's `io_binding` default: bound on CUDA, plain on the CPU.
+    let io_binding = env_or("ABP_BENCH_IO_BINDING", u8::from(device == Device::Cuda)) != 0;
     let cuda_graph = env_or("ABP_BENCH_CUDA_GRAPH", 0u8) != 0;
     let mut runners: Vec<(String, PolicyRunner)> = layouts
         .iter()

@@ -200,7 +200,7 @@ fn cuda_graph(s: &Settings) -> Result<bool, ConfigError> {
             s.layout
         )));
     }
-    if !s.io_binding {
+    if s.io_binding == Some(false) {
         return Err(ConfigError::Invalid(
             "--cuda-graph needs io_binding = true: the graph's fixed input addresses are the bound buffers"
                 .into(),
@@ -376,7 +376,7 @@ impl ServerConfig {
             max_wait: Duration::from_secs_f64(s.max_wait_ms / 1e3),
             steps: s.steps,
             layout: s.layout,
-            io_binding: s.io_binding,
+            io_binding: s.io_binding.unwrap_or(s.device == Device::Cuda),
             cuda_graph: cuda_graph(&s)?,
             ort_lib: s.ort_lib,
             workers: s.workers,

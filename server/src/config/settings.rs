@@ -153,9 +153,11 @@ abp_config::settings! {
             #[arg(long, value_enum)]
         };
         /// Bind the graphs' inputs and outputs (I/O binding): the encoder's conditions stay on the
-        /// device and go to the denoising graph once per chunk, not at every step. `false` passes
-        /// every input to every run (the path the binding is tested against).
-        io_binding: bool = true;
+        /// device and go to the denoising graph once per chunk, not at every step. Unset: on with
+        /// `device = "cuda"`, off on the CPU, where there is no upload to save and the bound path
+        /// copies the host inputs (ort rc.15) and allocates more per chunk. `false` passes every
+        /// input to every run (the path the binding is tested against).
+        io_binding?: bool;
         /// With `device = "cuda"` and `layout = "unrolled"`: capture `sample.onnx` as CUDA graphs
         /// (one per batch size) and replay them. ONNX Runtime's CUDA graphs need every input and
         /// output at a fixed device address (I/O binding into buffers kept per batch size) and fixed

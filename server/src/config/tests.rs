@@ -676,7 +676,13 @@ fn cuda_graph_is_refused_where_it_cannot_run_in_one_line() {
     );
     let c = merge(&unrolled, "").unwrap();
     assert!(c.cuda_graph && c.io_binding);
-    // Off by default; io_binding on by default and a file key.
+    // Off by default; io_binding on by default on CUDA only, and a file key.
+    let c = merge(&["--model", "m", "--plaintext"], "").unwrap();
+    assert!(!c.cuda_graph && !c.io_binding);
+    let c = merge(&["--model", "m", "--plaintext"], "io_binding = true").unwrap();
+    assert!(c.io_binding);
+    let c = merge(&["--model", "m", "--plaintext", "--device", "cuda"], "").unwrap();
+    assert!(c.io_binding && !c.cuda_graph);
     let c = merge(&["--model", "m", "--plaintext"], "io_binding = false").unwrap();
     assert!(!c.cuda_graph && !c.io_binding);
 }
