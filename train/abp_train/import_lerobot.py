@@ -14,8 +14,12 @@ line and writes nothing.
   ``n_action_steps`` actions from the observation's tick. A DDPM checkpoint draws fresh noise inside every
   step and is refused unless ``--scheduler ddim`` samples it with LeRobot's DDIM scheduler (eta 0) instead.
 
-The package's spline is P = 0, H = H' (the chunk's length), N = ``--control-points``; its normalization
-ranges are the statistics' min / max (mean +- 3 std where a feature has no min / max).
+The package's spline is P = 0, H = H' (the chunk's length), N = ``--control-points``, cubic; its
+normalization ranges are the statistics' min / max (mean +- 3 std where a feature has no min / max).
+``--degree 1 --control-points H'`` makes the spline a polyline through every raw action (its knots fall on
+the action steps, so each control point is the action itself): the package executes LeRobot's chunk as
+it is, the baseline of executing raw (a cubic with N = H' interpolates too, but its control points swing
+far outside the action range on an uneven chunk, and the client refuses those).
 """
 
 from __future__ import annotations
@@ -49,8 +53,9 @@ PARITY_BATCHES = (1, 3)
 #: Seed of abp-server's load-time probe noise (server/src/engine.rs PROBE_SEED) and its grey level.
 PROBE_SEED = 0
 PROBE_GREY = 0.5
-#: Spline degree of every package.
+#: Spline degree of a package (``--degree``): cubic, or 1 (a polyline, with N = H' the raw chunk itself).
 DEGREE = 3
+DEGREES = (1, 3)
 #: Default control points (at most the chunk's length).
 DEFAULT_CONTROL_POINTS = 8
 #: Default bounds on the probe's fit residual, as fractions of the narrowest action range.
@@ -108,8 +113,9 @@ def make_spec(ckpt: LerobotCheckpoint, args: argparse.Namespace) -> PolicySpec:
     """policy.json of the imported package."""
     chunk_steps, noise, history = chunk_shape(ckpt)
     n = args.control_points or min(DEFAULT_CONTROL_POINTS, chunk_steps)
-    if not DEGREE + 1 <= n <= chunk_steps:
-        raise ImportRefused(f"--control-points {n} must be in {DEGREE + 1}..={chunk_steps} (the chunk's length)")
+    degree = args.degree
+    if not degree + 1 <= n <= chunk_steps:
+        raise ImportRefused(f"--control-points {n} must be in {degree + 1}..={chunk_steps} (the chunk's length)")
     state_min, state_max = _range(ckpt.stats, STATE_KEY, ckpt.state_dim)
     action_min, action_max = _range(ckpt.stats, ACTION_KEY, ckpt.action_dim)
     narrowest = float(np.min(action_max - action_min))
@@ -120,7 +126,7 @@ def make_spec(ckpt: LerobotCheckpoint, args: argparse.Namespace) -> PolicySpec:
         name=args.name or args.out.name,
         version=args.version,
         action_names=names,
-        degree=DEGREE,
+        degree=degree,
         num_control_points=n,
         history_steps=0,
         horizon_steps=chunk_steps,
@@ -317,6 +323,8 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
     p.add_argument("--version", default="1.0.0", help="policy version (default 1.0.0)")
     p.add_argument("--rate-hz", type=float, default=30.0, help="the training data's frame rate (LeRobot's fps; default 30)")
     p.add_argument("--control-points", type=int, help=f"N of the package's spline (default min({DEFAULT_CONTROL_POINTS}, chunk length))")
+    p.add_argument("--degree", type=int, choices=DEGREES, default=DEGREE,
+                   help="spline degree (default 3; 1 with --control-points = chunk length executes the raw chunk)")
     p.add_argument("--fit-max-rms", type=float, help="raw_chunk.fit.max_rms, action units (default 5 %% of the narrowest action range)")
     p.add_argument("--fit-max-abs", type=float, help="raw_chunk.fit.max_abs, action units (default 25 %% of the narrowest action range)")
     p.add_argument("--action-names", help="comma-separated action names (default action_0, action_1, ...)")

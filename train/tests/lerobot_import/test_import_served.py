@@ -157,6 +157,14 @@ def act(tmp_path_factory) -> Imported:
 
 
 @pytest.fixture(scope="module")
+def act_raw(tmp_path_factory) -> Imported:
+    """The same ACT imported as its raw chunk: degree 1, N = the chunk's 16 steps (a control point a step)."""
+    return imported(
+        tmp_path_factory, "act-raw", ck.write_act, "--degree", "1", "--control-points", str(ck.ACT_CHUNK), *LOOSE_FIT
+    )
+
+
+@pytest.fixture(scope="module")
 def diffusion(tmp_path_factory) -> Imported:
     """Diffusion Policy (horizon 16, n_obs_steps 2, n_action_steps 8, DDIM 10 steps) with N = 6."""
     return imported(tmp_path_factory, "diffusion", ck.write_diffusion, "--control-points", "6", *LOOSE_FIT)
@@ -183,6 +191,22 @@ def test_the_act_package_declares_lerobots_chunk(act) -> None:
     assert spec.state_history == 1 and spec.cameras == [{"name": ck.CAMERA, "width": ck.IMAGE_HW, "height": ck.IMAGE_HW}]
 
 
+def test_the_raw_act_package_is_a_polyline_through_every_action(act_raw) -> None:
+    spec = PolicySpec.read(act_raw.package)
+    assert (spec.degree, spec.num_control_points, spec.horizon_steps) == (1, ck.ACT_CHUNK, ck.ACT_CHUNK)
+    assert spec.raw_chunk.chunk_steps == ck.ACT_CHUNK and spec.raw_chunk.start_steps == 0
+
+
+def test_a_degree_without_enough_control_points_is_refused(tmp_path) -> None:
+    """Degree 3 needs at least 4 control points: one line, exit 1, no package."""
+    ckpt = ck.write_act(tmp_path / "pretrained_model")
+    out = tmp_path / "pkg"
+    result = run_import("--checkpoint", ckpt, "--out", out, "--degree", "3", "--control-points", "3")
+    assert result.returncode == 1
+    assert result.stderr.strip().splitlines()[-1].endswith("--control-points 3 must be in 4..=16 (the chunk's length)")
+    assert not out.exists()
+
+
 def test_the_diffusion_package_declares_lerobots_slice_and_noise(diffusion) -> None:
     spec = PolicySpec.read(diffusion.package)
     assert spec.raw_chunk.chunk_steps == ck.DP_ACTION_STEPS and spec.raw_chunk.start_steps == 0
@@ -190,7 +214,7 @@ def test_the_diffusion_package_declares_lerobots_slice_and_noise(diffusion) -> N
     assert spec.state_history == ck.DP_OBS_STEPS
 
 
-@pytest.mark.parametrize("kind", ["act", "diffusion", "diffusion_ddpm"])
+@pytest.mark.parametrize("kind", ["act", "act_raw", "diffusion", "diffusion_ddpm"])
 def test_served_chunks_equal_lerobots_predict_action_chunk(kind, request, abp_server) -> None:
     policy: Imported = request.getfixturevalue(kind)
     package = policy.package
@@ -208,6 +232,10 @@ def test_served_chunks_equal_lerobots_predict_action_chunk(kind, request, abp_se
             worst_chunk = max(worst_chunk, float(np.max(np.abs(ours - reference))))
             served = stream.predict(state, images={ck.CAMERA: image}, seed=seed)
             expected = scipy_points(spec, reference)
+            if spec.degree == 1:
+                # A polyline with a knot on every step: its control points are the chunk itself.
+                assert expected.shape == reference.shape
+                np.testing.assert_allclose(expected, reference, rtol=0, atol=1e-12)
             worst_points = max(worst_points, float(np.max(np.abs(served.control_points - expected))))
             # The chunk varies with the observation: the comparison is not of constants.
             assert np.ptp(reference, axis=0).max() > 1e-2
