@@ -25,7 +25,7 @@ MUJOCO_LIB     := $(MUJOCO_LIB_DIR)/libmujoco.so
 export MUJOCO_DYNAMIC_LINK_DIR := $(MUJOCO_LIB_DIR)
 export LD_LIBRARY_PATH := $(MUJOCO_LIB_DIR)$(if $(LD_LIBRARY_PATH),:$(LD_LIBRARY_PATH))
 
-.PHONY: help demo check-mujoco-demo paper test ort mujoco mesa check-mujoco-client venv venv-torch venv-lerobot wheel build lint test-rust test-rerun test-python test-lerobot test-wheel test-soak soak bench bench-python bench-sampling repr fixtures clean oracle check-oracle deploy-check check-circles
+.PHONY: help demo check-mujoco-demo paper lerobot-act test ort mujoco mesa check-mujoco-client venv venv-torch venv-lerobot wheel build lint test-rust test-rerun test-python test-lerobot test-wheel test-soak soak bench bench-python bench-sampling repr fixtures clean oracle check-oracle deploy-check check-circles
 
 help:
 	@echo "make demo   - the vision turntable policy on loopback: 20 episodes async+ccr, out/demo.png (WORLD=mujoco: the MuJoCo world's)"
@@ -272,6 +272,15 @@ check-mujoco-demo: ort mujoco
 ## 3, 4, Figure 3, CCR anchored to measured vs commanded joints) into docs/paper-results-mujoco.md.
 paper: ort mujoco $(if $(filter 1,$(TRAIN)),wheel venv-torch)
 	WORLD="$(WORLD)" scripts/paper.sh
+
+## Issue 30 item 3, not part of `make test`: expert lifts written as a LeRobot v3.0 dataset with LeRobot's
+## own API, a small ACT trained on the CPU with lerobot-train, imported (raw and fitted), served by the real
+## abp-server and evaluated in virtual time, raw vs fitted + CCR, async and sync (scripts/lerobot-act.sh
+## says its stages and settings; STAGES=..., EVAL_EPISODES=... pick them). Its table is in
+## docs/paper-results.md, "Beyond the paper: a LeRobot ACT".
+lerobot-act: ort mujoco venv-lerobot
+	$(CARGO) build --release --quiet -p abp-server -p abp-sim
+	LR=$(LR_VENV) scripts/lerobot-act.sh
 
 ## Soak (not part of `make test`): release abp-server (restarted every 5 min), abp-proxy (latency, two
 ## outages), 64 abp-loadtest mock robots and one abp-client for 30 minutes; fails on growth of RSS, fds,
