@@ -89,7 +89,7 @@ impl Split {
     }
 
     /// Waits for the exit (killing the process past [`HANG`]) and returns its status and stderr.
-    fn wait(mut self) -> (ExitStatus, String) {
+    fn wait(&mut self) -> (ExitStatus, String) {
         let deadline = Instant::now() + HANG;
         let status = loop {
             if let Some(s) = self.child.try_wait().unwrap() {
@@ -104,6 +104,16 @@ impl Split {
         };
         let stderr = self.stderr.recv_timeout(HANG).unwrap();
         (status, stderr)
+    }
+}
+
+impl Drop for Split {
+    /// A test that fails midway leaves no process behind.
+    fn drop(&mut self) {
+        if matches!(self.child.try_wait(), Ok(None)) {
+            let _ = self.child.kill();
+            let _ = self.child.wait();
+        }
     }
 }
 
@@ -151,7 +161,7 @@ fn server(args: &[&str]) -> Command {
 #[test]
 fn a_server_and_a_client_run_write_only_json_on_stderr_through_a_clean_shutdown() {
     let model = oracle_model_dir();
-    let srv = Split::spawn(server(&["--log-format", "json", "--plaintext"]).args([
+    let mut srv = Split::spawn(server(&["--log-format", "json", "--plaintext"]).args([
         "--model".as_ref(),
         model.as_os_str(),
         "--listen".as_ref(),
@@ -162,7 +172,7 @@ fn a_server_and_a_client_run_write_only_json_on_stderr_through_a_clean_shutdown(
     let addr = srv.stdout_after(abp_tests::GRPC_ADDR_PREFIX);
     let dir = tempfile::tempdir().unwrap();
     let report = dir.path().join("report.json");
-    let client = Split::spawn(
+    let mut client = Split::spawn(
         Command::new(binary("abp-client"))
             .args(["--log-format", "json", "run", "--robot", "sim"])
             .args(["--server", &format!("http://{addr}")])
