@@ -20,6 +20,8 @@ const HANG: Duration = Duration::from_secs(90);
 const CLIENT_RUN_S: &str = "2";
 /// The client's status interval, seconds.
 const STATUS_INTERVAL_S: &str = "0.5";
+/// Stdout lines kept for [`Split::stdout_after`]; the binaries print a handful.
+const STDOUT_LINES_KEPT: usize = 256;
 /// The client's `(D = 7 ...)` goal for the oracle model: any reachable joint set.
 const GOAL: &str = "0.4,0.8,-0.6,0.3,0.2,-0.3,0.0";
 
@@ -52,14 +54,15 @@ impl Split {
             .stderr(Stdio::piped())
             .spawn()
             .unwrap();
-        let (out_tx, stdout) = mpsc::channel();
+        let (out_tx, stdout) = mpsc::sync_channel(STDOUT_LINES_KEPT);
         let out = child.stdout.take().unwrap();
         std::thread::spawn(move || {
             for line in BufReader::new(out).lines().map_while(Result::ok) {
-                let _ = out_tx.send(line);
+                // Past the bound a line is dropped, never blocking the process on a full pipe.
+                let _ = out_tx.try_send(line);
             }
         });
-        let (err_tx, stderr) = mpsc::channel();
+        let (err_tx, stderr) = mpsc::sync_channel(1);
         let mut err = child.stderr.take().unwrap();
         std::thread::spawn(move || {
             let mut text = String::new();
