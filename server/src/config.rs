@@ -180,8 +180,9 @@ fn tls(s: &Settings) -> Result<Option<TlsFiles>, ConfigError> {
     }
 }
 
-/// The one line a `cuda_graph` start on the CPU device is refused with.
-pub const CUDA_GRAPH_CPU_MESSAGE: &str = "--cuda-graph needs --device cuda: CUDA graphs are captured and replayed by the CUDA execution provider, and the CPU device has none";
+/// The one line a `cuda_graph` start on the CPU device is refused with (the runtime's, which owns
+/// the devices; re-exported so the settings' checks and their tests name it here too).
+pub use crate::runtime::CUDA_GRAPH_CPU_MESSAGE;
 
 /// `cuda_graph`, refused where it cannot run: the CPU device, a layout other than `unrolled`
 /// (their K step runs per chunk feed the host's Euler update, and ONNX Runtime replays a graph only

@@ -51,6 +51,9 @@ impl std::fmt::Display for Device {
     }
 }
 
+/// The one line a `cuda_graph` start on the CPU device is refused with.
+pub const CUDA_GRAPH_CPU_MESSAGE: &str = "--cuda-graph needs --device cuda: CUDA graphs are captured and replayed by the CUDA execution provider, and the CPU device has none";
+
 /// Why ONNX Runtime could not be set up.
 #[derive(Debug, thiserror::Error)]
 pub enum RuntimeError {
@@ -92,7 +95,7 @@ pub enum RuntimeError {
         source: ort::Error,
     },
     /// CUDA graphs were asked of the CPU device.
-    #[error("{}", crate::config::CUDA_GRAPH_CPU_MESSAGE)]
+    #[error("{}", CUDA_GRAPH_CPU_MESSAGE)]
     CudaGraphOnCpu,
     /// Any other ONNX Runtime failure.
     #[error("ONNX Runtime: {0}")]
