@@ -109,6 +109,15 @@ def chunk_shape(ckpt: LerobotCheckpoint) -> tuple[int, tuple[int, int] | None, i
     return int(cfg.n_action_steps), (int(cfg.horizon), ckpt.action_dim), int(cfg.n_obs_steps)
 
 
+#: CCR's free control points in an imported package. LeRobot's chunks start at the observation (P = 0), so
+#: the executed window ``[0, u_sw)`` holds only the actions commanded between the observation and the
+#: switch: one at the shortest round trip. With the last free point held by the penalty (w > 0), n_free - 1
+#: samples determine the free points, so 2 is what one sample can refit. With the default 4 no chunk of
+#: a 15 ms round trip could be refitted: the client ran every one as predicted (449 of 449 in two
+#: episodes of the ACT of docs/paper-results.md) and gave the episodes up as faults.
+IMPORTED_CCR_N_FREE = 2
+
+
 def make_spec(ckpt: LerobotCheckpoint, args: argparse.Namespace) -> PolicySpec:
     """policy.json of the imported package."""
     chunk_steps, noise, history = chunk_shape(ckpt)
@@ -140,6 +149,7 @@ def make_spec(ckpt: LerobotCheckpoint, args: argparse.Namespace) -> PolicySpec:
         cameras=_cameras(ckpt),
         sampler_steps=1,
         refit_dims=list(range(ckpt.action_dim)),
+        ccr_n_free=min(IMPORTED_CCR_N_FREE, n),
         raw_chunk=RawChunk(
             chunk_steps=chunk_steps,
             rate_hz=args.rate_hz,

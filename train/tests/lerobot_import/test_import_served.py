@@ -35,6 +35,7 @@ from scipy.interpolate import make_lsq_spline
 import checkpoints as ck
 from abp_train.noise import server_noise
 from abp_train.package import PolicySpec
+from abpolicy import Basis, SplineError, ccr_refit
 from abpolicy.client import PolicyClient
 from conftest import run_import
 
@@ -189,6 +190,23 @@ def test_the_act_package_declares_lerobots_chunk(act) -> None:
     assert spec.raw_chunk.noise is None
     assert (spec.history_steps, spec.horizon_steps, spec.num_control_points) == (0, ck.ACT_CHUNK, 8)
     assert spec.state_history == 1 and spec.cameras == [{"name": ck.CAMERA, "width": ck.IMAGE_HW, "height": ck.IMAGE_HW}]
+
+
+def test_one_executed_action_refits_an_imported_chunk(act) -> None:
+    """P = 0: at the shortest round trip the executed window holds one action, at u = 0. The package's
+    n_free must be solvable from it (the client runs an unsolvable chunk as predicted)."""
+    spec = PolicySpec.read(act.package)
+    assert (spec.ccr_n_free, spec.ccr_last_point_weight) == (2, 0.05)
+    basis = Basis.for_chunk(spec.degree, spec.num_control_points, spec.horizon_steps)
+    rng = np.random.default_rng(0)
+    predicted = rng.uniform(-1.0, 1.0, (spec.num_control_points, ck.ACTION_DIM))
+    executed = predicted[:1] + 0.1  # the first control point is the chunk's value at u = 0 (clamped)
+    refit = ccr_refit(basis, predicted, [0.0], executed, n_free=spec.ccr_n_free,
+                      last_point_weight=spec.ccr_last_point_weight)
+    # Continuity: the refitted chunk starts at the executed action (the one sample, fitted exactly).
+    np.testing.assert_allclose(np.asarray(refit.control_points)[0], executed[0], atol=1e-9)
+    with pytest.raises(SplineError):
+        ccr_refit(basis, predicted, [0.0], executed, n_free=4, last_point_weight=spec.ccr_last_point_weight)
 
 
 def test_the_raw_act_package_is_a_polyline_through_every_action(act_raw) -> None:
