@@ -80,9 +80,14 @@ pub enum HarnessError {
 }
 
 /// Path of the `abp-server` binary built into the same target directory as the running test.
+pub fn server_binary() -> Result<PathBuf, HarnessError> {
+    workspace_binary("abp-server")
+}
+
+/// Path of the workspace binary `name` built into the same target directory as the running test.
 ///
 /// Test executables live in `target/<profile>/deps/`; the binary sits in `target/<profile>/`.
-pub fn server_binary() -> Result<PathBuf, HarnessError> {
+pub fn workspace_binary(name: &str) -> Result<PathBuf, HarnessError> {
     let exe =
         std::env::current_exe().map_err(|e| HarnessError::Process(format!("current_exe: {e}")))?;
     let profile_dir = exe
@@ -97,7 +102,7 @@ pub fn server_binary() -> Result<PathBuf, HarnessError> {
         .ok_or_else(|| {
             HarnessError::Process(format!("unexpected test executable path {}", exe.display()))
         })?;
-    let bin = profile_dir.join("abp-server");
+    let bin = profile_dir.join(name);
     if bin.is_file() {
         Ok(bin)
     } else {

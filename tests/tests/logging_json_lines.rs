@@ -27,16 +27,7 @@ const GOAL: &str = "0.4,0.8,-0.6,0.3,0.2,-0.3,0.0";
 
 /// A binary of this workspace in the profile directory the tests were built in.
 fn binary(name: &str) -> PathBuf {
-    let exe = std::env::current_exe().unwrap();
-    let deps = exe.parent().unwrap();
-    let dir = if deps.ends_with("deps") {
-        deps.parent().unwrap()
-    } else {
-        deps
-    };
-    let bin = dir.join(name);
-    assert!(bin.is_file(), "{} not built", bin.display());
-    bin
+    abp_tests::workspace_binary(name).unwrap_or_else(|e| panic!("{e}"))
 }
 
 /// A spawned binary with its stdout lines streamed and its stderr read whole at exit.
