@@ -70,7 +70,10 @@ impl Link {
                 });
                 return false;
             }
-            let window = self.executed_window(t_ref, u_sw, period);
+            let mut window = self.executed_window(t_ref, u_sw, period);
+            if matches!(self.config.mode, ExecutionMode::Sync) && window.u.is_empty() {
+                window = self.held_at_switch(u_sw);
+            }
             let placement = Placement {
                 id: sent.id,
                 t_ref,
@@ -189,6 +192,20 @@ impl Link {
         ExecutedWindow {
             u: rows.iter().map(|r| r.0).collect(),
             values,
+        }
+    }
+
+    /// The CCR window of a sync chunk whose `[0, u_sw)` holds no tick (P = 0: a chunk that starts
+    /// at its observation, as LeRobot's do): the arm waited for it, so at the switch it stands where
+    /// the last tick left it, and that sample pins the chunk's start there. Without it CCR would have
+    /// nothing to solve and every such chunk would switch in with the policy's jump.
+    fn held_at_switch(&self, u_sw: f64) -> ExecutedWindow {
+        let dim = self.ctx.history.dim();
+        let snap = &self.snapshot;
+        let last = snap.len().saturating_sub(1);
+        ExecutedWindow {
+            u: vec![u_sw],
+            values: DMatrix::from_row_slice(1, dim, snap.row(last, dim)),
         }
     }
 

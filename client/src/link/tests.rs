@@ -28,7 +28,31 @@ fn link_with_observations(
     Arc<ExecutedHistory>,
     watch::Sender<Observation>,
 ) {
-    let spec = ModelSpec::from_wire(oracle_wire_spec()).unwrap();
+    link_with_spec(mode, exec, oracle_wire_spec())
+}
+
+/// The oracle's spec with chunks that start at their observation (P = 0, H = 40: the same knots),
+/// as an imported LeRobot package's do; CCR re-solves 2 points, as the importer writes.
+fn p0_wire_spec() -> v1::PolicySpec {
+    let mut wire = oracle_wire_spec();
+    let spline = wire.spline.as_mut().unwrap();
+    spline.history_steps = 0;
+    spline.horizon_steps = 40;
+    wire.ccr.as_mut().unwrap().n_free = 2;
+    wire
+}
+
+fn link_with_spec(
+    mode: MergeMode,
+    exec: ExecutionMode,
+    wire: v1::PolicySpec,
+) -> (
+    Link,
+    Arc<ArcSwapOption<Plan>>,
+    Arc<ExecutedHistory>,
+    watch::Sender<Observation>,
+) {
+    let spec = ModelSpec::from_wire(wire).unwrap();
     let plans = Arc::new(ArcSwapOption::empty());
     let history = Arc::new(ExecutedHistory::new(256, 7));
     let (obs_tx, obs_rx) = watch::channel(Observation::empty(8, 7));
@@ -202,6 +226,45 @@ fn sync_places_the_chunk_start_at_the_switch_tick() {
     assert_eq!(
         plan.trajectory.t_ref,
         tick_time(11) + Duration::from_secs_f64(PERIOD_S)
+    );
+}
+
+#[test]
+fn sync_ccr_with_p0_starts_the_chunk_where_the_arm_waited() {
+    let (mut link, plans, history, _obs) =
+        link_with_spec(MergeMode::Ccr, ExecutionMode::Sync, p0_wire_spec());
+    run_ticks(&history, 0..12, 0.25);
+    // The policy's chunk starts 0.35 away from where the arm holds.
+    link.place(
+        oracle_chunk(0.6, 1.0),
+        InFlight {
+            id: 5,
+            t_obs: tick_time(11),
+            t_sent: tick_time(11),
+            sync_request: 3,
+        },
+    );
+    let plan = plans.load_full().unwrap();
+    assert_abs_diff_eq!(plan.switch_u, 0.0, epsilon = 1e-12);
+    let counters = &link.ctx.shared.counters;
+    assert_eq!(counters.ccr_fallbacks.load(Ordering::Relaxed), 0);
+    let mut out = [0.0; 7];
+    let mut scratch = [0.0; 7 * 8];
+    plan.sample_into(tick_time(12), &mut out, &mut scratch)
+        .unwrap();
+    // One sample, two free points, the second held by its penalty: the refit meets the sample exactly.
+    for &v in &out[..6] {
+        assert_abs_diff_eq!(v, 0.25, epsilon = 1e-9);
+    }
+    // The gripper is not refitted: it starts where the policy put it.
+    let raw = abp_spline::Spline::new(link.spec.basis().unwrap(), oracle_chunk(0.6, 1.0)).unwrap();
+    let mut raw_out = [0.0; 7];
+    raw.eval_into(0.0, &mut raw_out).unwrap();
+    assert_abs_diff_eq!(out[6], raw_out[6], epsilon = 1e-12);
+    assert!(
+        (raw_out[0] - 0.25).abs() > 0.3,
+        "the raw chunk starts at {}",
+        raw_out[0]
     );
 }
 
