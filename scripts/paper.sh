@@ -7,7 +7,8 @@
 # out/paper/results.json and out/paper/paper-figures/*.png, and fails if a cell's success rate moved
 # outside the 95 % interval of the committed results (docs/paper-results.json), when the episode counts
 # match. A run that passes regenerates docs/paper-results.md, docs/paper-results.json and
-# docs/paper-figures/ (what is committed). The servers are stopped on every exit path.
+# docs/paper-figures/ (what is committed), keeping the sections marked as written by hand
+# (scripts/lib/keep_sections.py). The servers are stopped on every exit path.
 #
 # WORLD=mujoco runs the same experiments where physics is real (the MuJoCo world), with its pixel
 # policies (models/mujoco-lift-vision and its raw-action baseline models/mujoco-lift-vision-raw): Table 1
@@ -112,7 +113,9 @@ fi
 # Only a full run replaces the committed report (a shorter one is not comparable cell by cell).
 if [[ "$UPDATE_DOCS" == 1 && "$EPISODES" == 100 && "$FIGURE_EPISODES" == 100 ]]; then
     mkdir -p "docs/$FIGURES"
-    cp "$REPORT" "$DOC.md"
+    # Sections written by hand (marked "kept", e.g. a LeRobot ACT's table) survive the new report.
+    python3 scripts/lib/keep_sections.py "$DOC.md" "$REPORT" >"$OUT/doc.md"
+    mv "$OUT/doc.md" "$DOC.md"
     cp "$OUT/results.json" "$DOC.json"
     cp "$OUT/$FIGURES"/*.png "docs/$FIGURES/"
     echo "paper: $DOC.md, $DOC.json and docs/$FIGURES/ updated"
