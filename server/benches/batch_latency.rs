@@ -170,6 +170,7 @@ fn main() {
                 layout,
                 io_binding,
                 cuda_graph,
+                noise_scale: 1.0,
             };
             let runner = PolicyRunner::new(
                 &runtime,

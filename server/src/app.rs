@@ -174,6 +174,7 @@ pub fn prepare(config: ServerConfig) -> Result<Prepared, ServeError> {
         layout: config.layout,
         io_binding: config.io_binding,
         cuda_graph: config.cuda_graph,
+        noise_scale: config.noise_scale,
     };
     let seeds = Arc::new(SeedSource::from_entropy());
     let runners = (0..config.workers)

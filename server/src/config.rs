@@ -25,8 +25,8 @@ pub use settings::{
     DEFAULT_MAX_BODY_BYTES_IN_FLIGHT, DEFAULT_MAX_CONCURRENT_STREAMS_PER_CONNECTION,
     DEFAULT_MAX_CONNECTION_AGE_GRACE_S, DEFAULT_MAX_CONNECTIONS, DEFAULT_MAX_CONNECTIONS_PER_IP,
     DEFAULT_MAX_REQUEST_BYTES, DEFAULT_MAX_STREAMS_PER_CLIENT, DEFAULT_MAX_WAIT_MS,
-    DEFAULT_METRICS, DEFAULT_TLS_HANDSHAKE_TIMEOUT_S, DEFAULT_WORKERS, ENV_PREFIX,
-    QUEUE_BATCHES_PER_WORKER, Settings,
+    DEFAULT_METRICS, DEFAULT_NOISE_SCALE, DEFAULT_TLS_HANDSHAKE_TIMEOUT_S, DEFAULT_WORKERS,
+    ENV_PREFIX, QUEUE_BATCHES_PER_WORKER, Settings,
 };
 
 /// Longest accepted `max_wait_ms`: a batch window longer than this would starve a 30 Hz robot.
@@ -82,6 +82,8 @@ pub struct ServerConfig {
     pub max_wait: Duration,
     /// Default steps override.
     pub steps: Option<u32>,
+    /// Scale of the sampler's initial noise (1: as trained).
+    pub noise_scale: f32,
     /// Which graph layout the workers run.
     pub layout: LayoutChoice,
     /// Bind the graphs' inputs and outputs (conditions bound once per chunk).
@@ -285,6 +287,12 @@ impl ServerConfig {
                 s.max_batch
             )));
         }
+        if !(0.0..=1.0).contains(&s.noise_scale) {
+            return Err(ConfigError::Invalid(format!(
+                "--noise-scale {} must be in 0..=1 (1 samples the policy as trained)",
+                s.noise_scale
+            )));
+        }
         if !(0.0..=MAX_WAIT_LIMIT_MS).contains(&s.max_wait_ms) {
             return Err(ConfigError::Invalid(format!(
                 "--max-wait-ms {} must be in 0..={MAX_WAIT_LIMIT_MS}",
@@ -376,6 +384,7 @@ impl ServerConfig {
             max_batch: s.max_batch,
             max_wait: Duration::from_secs_f64(s.max_wait_ms / 1e3),
             steps: s.steps,
+            noise_scale: s.noise_scale as f32,
             layout: s.layout,
             io_binding: s.io_binding.unwrap_or(s.device == Device::Cuda),
             cuda_graph: cuda_graph(&s)?,

@@ -158,6 +158,8 @@ pub struct PolicyRunner {
     /// Shape and values of a raw-chunk graph's `noise` input (`None`, empty: it takes none).
     noise_shape: Option<[usize; 2]>,
     noise: Vec<f32>,
+    /// Every request's initial noise is multiplied by this (`SessionOptions::noise_scale`).
+    noise_scale: f32,
 }
 
 impl PolicyRunner {
@@ -188,6 +190,7 @@ impl PolicyRunner {
                 summary: String::new(),
             };
             let mut runner = Self::with_head(pkg, chunk, head, sample_shape, max_batch, seeds);
+            runner.noise_scale = opts.noise_scale;
             runner.probe(pkg, raw)?;
             return Ok(runner);
         }
@@ -274,6 +277,7 @@ impl PolicyRunner {
         };
         let head = Head::Flow { stepper, unrolled };
         let mut runner = Self::with_head(pkg, encoder, head, sample_shape, max_batch, seeds);
+        runner.noise_scale = opts.noise_scale;
         if let Some((binding, outputs)) = encoder_binding {
             runner.encoder_binding = Some(binding);
             runner.encoder_outputs = outputs;
@@ -334,6 +338,7 @@ impl PolicyRunner {
             x: vec![0.0; max_batch * sample_len],
             noise_shape,
             noise: vec![0.0; max_batch * noise_len],
+            noise_scale: 1.0,
         }
     }
 
@@ -657,11 +662,15 @@ impl BatchExecutor for PolicyRunner {
                 buf[i * per..(i + 1) * per].copy_from_slice(data);
             }
             let seed = r.seed.unwrap_or_else(|| self.seeds.next_seed());
-            if matches!(self.head, Head::Chunk { .. }) {
+            let z = if matches!(self.head, Head::Chunk { .. }) {
                 let per = self.noise_len();
-                fill_noise(seed, &mut self.noise[i * per..(i + 1) * per]);
+                &mut self.noise[i * per..(i + 1) * per]
             } else {
-                fill_noise(seed, &mut self.x[i * sample_len..(i + 1) * sample_len]);
+                &mut self.x[i * sample_len..(i + 1) * sample_len]
+            };
+            fill_noise(seed, z);
+            if self.noise_scale != 1.0 {
+                z.iter_mut().for_each(|v| *v *= self.noise_scale);
             }
         }
 
@@ -790,6 +799,33 @@ mod tests {
                     );
                 }
             }
+        }
+    }
+
+    #[test]
+    fn at_noise_scale_0_a_flow_policy_answers_one_chunk_per_observation() {
+        // models/turntable: a trained flow policy, whose chunk depends on the noise at scale 1.
+        let pkg = ModelPackage::load(&oracle_dir().join("../turntable"), None).unwrap();
+        let request = |seed: u64| ValidRequest {
+            request_id: seed,
+            state: (0..28).map(|i| 0.1 * (i % 7) as f32).collect(),
+            images: vec![],
+            extras: vec![vec![0.25, 0.0, 0.02, 0.0, 0.0, 0.05]],
+            seed: Some(seed),
+            steps: 10,
+        };
+        let batch = [request(1), request(2)];
+        let half = pkg.spec.num_control_points() * pkg.spec.action_dim();
+        let mut out = Vec::new();
+        for (scale, same) in [(1.0f32, false), (0.0, true)] {
+            let opts = SessionOptions {
+                noise_scale: scale,
+                ..cpu_options()
+            };
+            let mut runner =
+                PolicyRunner::new(&runtime(), &pkg, &opts, 2, Default::default()).unwrap();
+            runner.execute(&batch, 10, &mut out).unwrap();
+            assert_eq!(out[..half] == out[half..], same, "scale {scale}");
         }
     }
 

@@ -138,6 +138,8 @@ pub struct SessionOptions {
     pub io_binding: bool,
     /// Capture the unrolled graph as CUDA graphs (`cuda_graph` in the config, checked there).
     pub cuda_graph: bool,
+    /// Scale of the sampler's initial noise (`noise_scale` in the config, in [0, 1]).
+    pub noise_scale: f32,
 }
 
 /// A loaded ONNX Runtime.
@@ -255,6 +257,7 @@ pub(crate) mod tests {
             layout: Default::default(),
             io_binding: true,
             cuda_graph: false,
+            noise_scale: 1.0,
         }
     }
 

@@ -42,6 +42,7 @@ fn allocations_per_chunk(layout: LayoutChoice, io_binding: bool) -> u64 {
         layout,
         io_binding,
         cuda_graph: false,
+        noise_scale: 1.0,
     };
     let runtime = OrtRuntime::init(None).expect("ONNX Runtime: run `make ort`");
     let mut runner = PolicyRunner::new(&runtime, &pkg, &opts, 4, Default::default()).unwrap();

@@ -13,6 +13,8 @@ use crate::runtime::Device;
 
 /// Environment variables with this prefix set settings: `ABP_SERVER_MAX_BATCH=8` sets `max_batch`.
 pub const ENV_PREFIX: &str = "ABP_SERVER_";
+/// The sampler's initial noise as trained: standard normal, unscaled.
+pub const DEFAULT_NOISE_SCALE: f64 = 1.0;
 /// Default gRPC address: every interface, the robots connect over the network.
 pub const DEFAULT_LISTEN: SocketAddr = SocketAddr::new(IpAddr::V4(Ipv4Addr::UNSPECIFIED), 50051);
 /// Default metrics address.
@@ -141,6 +143,13 @@ abp_config::settings! {
         max_wait_ms: f64 = DEFAULT_MAX_WAIT_MS => flag {
             /// Longest wait for more requests after a batch's first, in milliseconds.
             #[arg(long, value_name = "X")]
+        };
+        /// Scale of the sampler's initial noise, in [0, 1]: 1 samples the policy as trained (the
+        /// paper's); lower values draw chunks nearer the flow's centre, so chunks asked a tick apart
+        /// differ less (0: one chunk per observation, whatever the seed).
+        noise_scale: f64 = DEFAULT_NOISE_SCALE => flag {
+            /// Scale of the sampler's initial noise, 0..=1 (1: as trained; 0: one chunk per observation).
+            #[arg(long, value_name = "S")]
         };
         /// Default denoising steps; unset: policy.json's `sampler.steps`.
         steps?: u32 => flag {

@@ -522,6 +522,9 @@ fn absurd_numeric_settings_are_refused_with_their_bounds() {
     let base = ["--model", "m", "--plaintext"];
     for (bad, flag) in [
         (&["--max-wait-ms", "NaN"][..], "--max-wait-ms"),
+        (&["--noise-scale", "NaN"], "--noise-scale"),
+        (&["--noise-scale", "1.5"], "--noise-scale"),
+        (&["--noise-scale=-0.1"], "--noise-scale"),
         (&["--max-wait-ms", "1e9"], "--max-wait-ms"),
         (&["--max-batch", "1000000"], "--max-batch"),
         (&["--max-message-bytes", "0"], "--max-message-bytes"),

@@ -205,7 +205,27 @@ fn a_non_polynomial_chunk_is_served_as_scipys_least_squares_fit_and_residual() {
 #[test]
 fn the_noise_input_is_seeded_per_request_and_reaches_the_chunk() {
     // noise_gain 1: the chunk is the cubic plus the request's seeded standard normal noise.
-    let mut runner = runner(&package_dir(), 2).unwrap();
+    let runner = runner(&package_dir(), 2).unwrap();
+    check_noisy_chunks(runner, 1.0);
+}
+
+#[test]
+fn the_servers_noise_scale_multiplies_every_requests_noise() {
+    // The chunk is the cubic plus the scaled noise; at scale 0 it is the cubic, whatever the seed.
+    for scale in [0.25f32, 0.0] {
+        let pkg = ModelPackage::load(&package_dir(), None).unwrap();
+        let opts = SessionOptions {
+            noise_scale: scale,
+            ..cpu_options()
+        };
+        let runner = PolicyRunner::new(&runtime(), &pkg, &opts, 2, Default::default()).unwrap();
+        check_noisy_chunks(runner, scale);
+    }
+}
+
+/// Serves two requests (seeds 7 and 8, noise gain 1) and checks each against the fit of the cubic
+/// plus `scale` times its seeded noise, computed here from the documented generator.
+fn check_noisy_chunks(mut runner: PolicyRunner, scale: f32) {
     let state = [0.25, -0.5];
     let coef = [0.1, -0.2, 0.3, 0.0, -0.1, 0.2, 0.05, -0.05];
     let batch = [
@@ -228,7 +248,7 @@ fn the_noise_input_is_seeded_per_request_and_reaches_the_chunk() {
                         + (0..4)
                             .map(|k| coef[k * D + d] * x.powi(k as i32))
                             .sum::<f64>()
-                        + f64::from(noise[j * D + d])
+                        + f64::from(noise[j * D + d] * scale)
                 })
             })
             .collect();
@@ -240,12 +260,13 @@ fn the_noise_input_is_seeded_per_request_and_reaches_the_chunk() {
                 "seed {seed}: {got} vs {want}"
             );
         }
-        // Noise is not a cubic: the residual is of the noise's order.
-        assert!(
-            runner.fit_residuals()[b].rms > 0.3,
-            "{:?}",
-            runner.fit_residuals()
-        );
+        // Noise is not a cubic: the residual is of the noise's order (none without noise).
+        let rms = runner.fit_residuals()[b].rms;
+        if scale == 0.0 {
+            assert!(rms < 5e-7, "{:?}", runner.fit_residuals());
+        } else {
+            assert!(rms > 0.3 * f64::from(scale), "{:?}", runner.fit_residuals());
+        }
     }
 }
 
