@@ -32,6 +32,7 @@ pub use crate::error::EvalError;
 use abp_client::OpenedCamera;
 use abp_client::control::ExecutionMode;
 use abp_client::link::extras::{Extras, ExtrasSchedule};
+use abp_client::link::noise::RequestNoise;
 use abp_client::link::transport::ServerPool;
 use abp_client::merge::{MergeMode, MergeSettings};
 use abp_client::report::{JumpStats, RunReport};
@@ -122,6 +123,8 @@ pub struct EvalConfig {
     pub execute_horizon: Option<usize>,
     /// Denoising steps per request (`None`: the model's default).
     pub steps: Option<u32>,
+    /// New noise per request (the paper's sampling) or one noise repeated.
+    pub noise: RequestNoise,
     /// How long each session waits for the server at start-up.
     pub startup_timeout: Duration,
     /// Rate of the rendered cameras of a vision model, frames per second.
@@ -182,6 +185,7 @@ impl EvalConfig {
             request_interval: None,
             execute_horizon: None,
             steps: None,
+            noise: RequestNoise::Fresh,
             startup_timeout: DEFAULT_STARTUP_TIMEOUT,
             camera_fps: DEFAULT_SIM_CAMERA_FPS,
             record_frames: None,
@@ -529,6 +533,8 @@ pub struct EvalSettings {
     pub mode: String,
     /// Merge mode.
     pub merge: String,
+    /// Request noise: `fresh` or `repeat`.
+    pub noise: String,
     /// Served model name.
     pub model: String,
     /// Served model version.
@@ -568,6 +574,7 @@ fn session_config(
         // An evaluation shares the machine with the server: no real-time priority asked for.
         realtime_priority: None,
         seed: Some(derive_seed(seed, EVAL_REQUEST_SEED_STREAM)),
+        noise: config.noise,
         steps: config.steps,
         backoff_initial: BACKOFF_INITIAL,
         backoff_max: BACKOFF_MAX,
@@ -720,6 +727,7 @@ pub async fn run_eval(
             timeout_s: config.timeout_s,
             mode: config.mode.as_str().to_owned(),
             merge: config.merge.mode().as_str().to_owned(),
+            noise: config.noise.as_str().to_owned(),
             model,
             model_version,
         },

@@ -34,6 +34,7 @@ use std::path::PathBuf;
 use std::process::ExitCode;
 
 use abp_client::control::ExecutionMode;
+use abp_client::link::noise::RequestNoise;
 use abp_client::merge::{MergeMode, MergeSettings};
 use abp_client::telemetry::RerunConfig;
 use abp_sim::eval::{EvalConfig, EvalEnd, run_eval};
@@ -162,6 +163,10 @@ struct EvalArgs {
     /// Merge mode.
     #[arg(long, value_enum, default_value_t = MergeMode::Ccr)]
     merge: MergeMode,
+    /// Request noise: fresh per request (the paper's sampling) or one noise repeated, so chunks asked a
+    /// tick apart differ only as their observations do.
+    #[arg(long, value_enum, default_value_t = RequestNoise::Fresh)]
+    noise: RequestNoise,
     /// `--merge fusion`: the cross-fade window, chunk steps (default the client's, 8).
     #[arg(long)]
     fusion_window: Option<f64>,
@@ -776,6 +781,7 @@ fn eval(args: &EvalArgs) -> Result<()> {
         rate_hz: args.task.rate,
         timeout_s: args.task.timeout_s,
         mode: args.mode,
+        noise: args.noise,
         merge: merge_of(args.merge, args.fusion_window)?,
         execute_horizon: args.execute_horizon,
         steps: args.steps,

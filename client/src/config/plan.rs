@@ -107,6 +107,7 @@ pub(super) fn session_config(
         execute_horizon: s.execute_horizon,
         realtime_priority: (s.realtime_priority > 0).then_some(s.realtime_priority),
         seed: s.seed,
+        noise: s.noise,
         steps: s.steps,
         backoff_initial: Duration::from_millis(s.backoff_initial_ms),
         backoff_max: Duration::from_millis(s.backoff_max_ms),

@@ -14,6 +14,7 @@ use super::drivers::RobotKind;
 use crate::camera::preprocess::DEFAULT_JPEG_QUALITY;
 use crate::control::ExecutionMode;
 use crate::link::images::DEFAULT_MAX_IMAGE_AGE;
+use crate::link::noise::RequestNoise;
 use crate::link::transport_flags::TransportArgs;
 use crate::link::{BACKOFF_INITIAL, BACKOFF_MAX, DEFAULT_ACTION_RANGE_MARGIN};
 use crate::merge::MergeMode;
@@ -176,6 +177,12 @@ abp_config::settings! {
         seed?: u64 => flag {
             /// Seed base of the requests' noise (request id is added).
             #[arg(long, value_name = "N")]
+        };
+        /// New noise per request (`fresh`) or the same noise for every request (`repeat`).
+        noise: RequestNoise = RequestNoise::default() => flag {
+            /// Noise of each request: fresh (seed + request id, as the paper samples) or repeat (the
+            /// seed base, or 0, every time: chunks asked a tick apart differ only as their observations do).
+            #[arg(long, value_enum)]
         };
         /// Denoising steps per request; unset: the model's.
         steps?: u32 => flag {

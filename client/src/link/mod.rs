@@ -20,6 +20,7 @@ mod connect;
 mod counters;
 pub mod extras;
 pub mod images;
+pub mod noise;
 mod placement;
 mod stream;
 pub mod transport;
@@ -146,8 +147,10 @@ pub struct LinkConfig {
     pub merge: MergeSettings,
     /// Control loop period, s.
     pub period_s: f64,
-    /// Seed base: request `id` is sent with seed `seed + id` (`None`: server-chosen noise).
+    /// Seed base of the requests' noise (`None`: server-chosen, or the repeat default).
     pub seed: Option<u64>,
+    /// Whether each request asks for new noise or repeats one.
+    pub noise: noise::RequestNoise,
     /// Denoising steps per request (`None`: the model's default).
     pub steps: Option<u32>,
     /// First reconnect delay.
@@ -398,7 +401,7 @@ impl Link {
                     abp_proto::domain::Tensor { name, shape, data }
                 })
                 .collect(),
-            seed: self.config.seed.map(|s| s.wrapping_add(id)),
+            seed: self.config.noise.seed_for(self.config.seed, id),
             steps: self.config.steps,
         }
         .into()

@@ -74,6 +74,7 @@ fn link_with_spec(
         merge: MergeSettings::defaults_for(mode),
         period_s: PERIOD_S,
         seed: None,
+        noise: noise::RequestNoise::Fresh,
         steps: None,
         backoff_initial: BACKOFF_INITIAL,
         backoff_max: BACKOFF_MAX,

@@ -535,6 +535,7 @@ fn wire(parts: Wiring, start_camera: StartCamera<'_>) -> Result<Assembled, Clien
             merge: config.merge.clone(),
             period_s,
             seed: config.seed,
+            noise: config.noise,
             steps: config.steps,
             backoff_initial: config.backoff_initial,
             backoff_max: config.backoff_max,

@@ -37,6 +37,8 @@ pub struct SessionConfig {
     pub realtime_priority: Option<u8>,
     /// Seed base for request noise.
     pub seed: Option<u64>,
+    /// New noise per request, or one repeated (`crate::link::noise`).
+    pub noise: crate::link::noise::RequestNoise,
     /// Denoising steps per request.
     pub steps: Option<u32>,
     /// First reconnect delay.
@@ -78,6 +80,7 @@ impl Default for SessionConfig {
             execute_horizon: None,
             realtime_priority: None,
             seed: None,
+            noise: crate::link::noise::RequestNoise::Fresh,
             steps: None,
             backoff_initial: crate::link::BACKOFF_INITIAL,
             backoff_max: crate::link::BACKOFF_MAX,
