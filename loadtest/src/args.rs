@@ -63,6 +63,15 @@ pub struct LoadtestArgs {
     /// Any extra tensor: NAME=V,V,...; repeatable (missing extras are zeros).
     #[arg(long = "extra", allow_hyphen_values = true)]
     pub extra: Vec<String>,
+    /// Camera frames of a model with cameras: `generated` (deterministic, different per robot and
+    /// frame, encoded once up front) or a replay directory of .jpg/.png files (`DIR/<camera>/` when it
+    /// exists, else `DIR`), resized to the spec's camera size.
+    #[arg(long, default_value = "generated")]
+    pub frames: super::frames::FramesArg,
+    /// How the frames go on the wire: JPEG (the client's default, quality 90) or raw RGB8 (no decode
+    /// on the server; a JPEG run minus an RGB8 run is the decode's cost).
+    #[arg(long, value_enum, default_value_t = super::frames::FrameEncoding::Jpeg)]
+    pub frame_encoding: super::frames::FrameEncoding,
     /// Write the report (or the capacity search) to this JSON file.
     #[arg(long)]
     pub report: Option<PathBuf>,
@@ -144,6 +153,8 @@ impl LoadtestArgs {
                 .map(MetricsUrl::parse)
                 .transpose()
                 .map_err(|e| ClientError::Config(format!("--metrics: {e}")))?,
+            frames: self.frames.clone(),
+            frame_encoding: self.frame_encoding,
         })
     }
 }

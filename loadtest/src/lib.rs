@@ -3,6 +3,7 @@
 //! flight, always the newest observation), to measure what a server (or a set of replicas) sustains.
 //!
 //! - [`mock`]: one mock robot (tick task + link task on the tokio runtime);
+//! - [`frames`]: the camera frames the robots send (generated or a replay directory), encoded once;
 //! - [`rule`]: when a run holds (99 % of the demanded requests served within the budget, no robot
 //!   starved longer than one chunk) and which limit it reached (queue, CPU, budget, latency);
 //! - [`scrape`]: the server's CPU time from its `/metrics`, bounded in time and size;
@@ -19,6 +20,7 @@
 //! shows as starved ticks when it does not.
 
 pub mod args;
+pub mod frames;
 pub mod mock;
 pub mod report;
 pub mod rule;
@@ -41,6 +43,7 @@ use abp_client::merge::MergeMode;
 use abp_client::session::fetch_spec_with_retry;
 use abp_client::spec::ModelSpec;
 use abp_robot::clock::{Clock, MonotonicClock};
+use frames::{FrameEncoding, FrameLibrary, FramesArg};
 use mock::{MockRobot, RobotSettings};
 use report::{CapacityReport, CapacityStep, LoadReport, Quantiles, RobotFigures};
 use rule::{CpuUse, WindowCounts};
@@ -81,6 +84,10 @@ pub struct LoadConfig {
     pub warmup: Duration,
     /// The server's `/metrics`, for its CPU use (`None`: CPU reported as unknown).
     pub metrics: Option<MetricsUrl>,
+    /// Where the camera frames come from (a model without cameras sends none).
+    pub frames: FramesArg,
+    /// How the frames go on the wire.
+    pub frame_encoding: FrameEncoding,
 }
 
 /// The default round-trip budget: the round trip the trajectory horizon allows before the arm starves,
@@ -164,9 +171,21 @@ pub async fn connect(
     let (spec, _conn) = fetch_spec_with_retry(servers, config.startup_timeout).await?;
     let extras = extras_for(&spec, &config.extras);
     spec.check_fits(&abp_piper::profile(), &extras)?;
-    // Mock robots send no images yet: a camera model is refused here, by name, not by the server.
-    spec.check_cameras([])?;
     Ok((spec, extras))
+}
+
+/// The frames of `spec`'s cameras from `config.frames` (a replay directory is read and resized here).
+///
+/// # Errors
+/// [`ClientError::Config`] with the one-line reason ([`frames::FramesError`]).
+pub fn frame_library(spec: &ModelSpec, config: &LoadConfig) -> Result<FrameLibrary, ClientError> {
+    let cameras: Vec<(String, u32, u32)> = spec
+        .cameras
+        .iter()
+        .map(|c| (c.name.clone(), c.width, c.height))
+        .collect();
+    FrameLibrary::prepare(&config.frames, config.frame_encoding, &cameras)
+        .map_err(|e| ClientError::Config(e.to_string()))
 }
 
 /// Runs `config.robots` mock robots against `servers` (must be called inside a multi-thread tokio
@@ -204,6 +223,7 @@ where
 {
     validate(config)?;
     let (spec, extras) = connect(&servers, config).await?;
+    let library = Arc::new(frame_library(&spec, config)?);
     let budget = config.budget.unwrap_or_else(|| default_budget(&spec));
     let clock: Arc<dyn Clock> = Arc::new(MonotonicClock::new());
     let settings = RobotSettings {
@@ -216,6 +236,7 @@ where
         backoff_initial: abp_client::link::BACKOFF_INITIAL,
         backoff_max: abp_client::link::BACKOFF_MAX,
         clock: Arc::clone(&clock),
+        frames: Arc::clone(&library),
     };
     let shutdown = CancellationToken::new();
     let period = Duration::from_secs_f64(1.0 / config.rate_hz);
@@ -287,7 +308,7 @@ where
         robot.join().await;
     }
     let window = opened.map(|o| (o, closed));
-    Ok(build_report(
+    let mut report = build_report(
         &robots,
         &servers,
         &spec,
@@ -295,7 +316,37 @@ where
         budget,
         elapsed,
         window.as_ref(),
-    ))
+    );
+    add_image_figures(&mut report, &robots, &library);
+    Ok(report)
+}
+
+/// The images of the run: what each request carried (count, bytes) and the observations held back.
+fn add_image_figures(report: &mut LoadReport, robots: &[MockRobot], library: &FrameLibrary) {
+    let (mut bytes, mut observations, mut stale) = (0u64, 0u64, 0u64);
+    for r in robots {
+        observations += r.images.observations.load(Ordering::Relaxed);
+        stale += r.images.stale_image_ticks.load(Ordering::Relaxed);
+        bytes += r
+            .images
+            .cameras
+            .iter()
+            .map(|c| c.bytes.load(Ordering::Relaxed))
+            .sum::<u64>();
+    }
+    report.frames = library.describe();
+    report.frame_encoding = match library.encoding() {
+        FrameEncoding::Jpeg => "jpeg",
+        FrameEncoding::Rgb8 => "rgb8",
+    }
+    .to_owned();
+    report.images_per_request = library.images_per_request();
+    report.image_bytes_per_request = if observations == 0 {
+        0.0
+    } else {
+        bytes as f64 / observations as f64
+    };
+    report.stale_image_ticks = stale;
 }
 
 /// Counters of one robot at one edge of the measured window.

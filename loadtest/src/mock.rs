@@ -15,6 +15,7 @@ use tokio_util::sync::CancellationToken;
 
 use abp_client::control::{ExecutionMode, LiveStats, TickTiming};
 use abp_client::link::LinkShared;
+use abp_client::link::images::ImageTelemetry;
 use abp_client::link::extras::{Extras, ExtrasSchedule};
 use abp_client::link::transport::ServerPool;
 use abp_client::merge::{MergeMode, MergeSettings};
@@ -23,6 +24,8 @@ use abp_client::spec::ModelSpec;
 use abp_client::{SessionBuilder, SessionConfig};
 use abp_robot::clock::Clock;
 use abp_robot::{Robot, RobotError, RobotProfile};
+
+use crate::frames::FrameLibrary;
 
 /// An arm that is exactly where it was last told to be (no dynamics, no noise): costs nothing per tick.
 #[derive(Debug, Clone)]
@@ -103,6 +106,9 @@ pub struct MockRobot {
     pub link: Arc<LinkShared>,
     /// What the tick task measures.
     pub ticks: Arc<TickStats>,
+    /// The images the link sent (counts and bytes per camera) and the observations it held back for
+    /// an image too old.
+    pub images: Arc<ImageTelemetry>,
     tasks: Vec<tokio::task::JoinHandle<()>>,
 }
 
@@ -127,6 +133,8 @@ pub struct RobotSettings {
     pub backoff_max: Duration,
     /// The shared clock.
     pub clock: Arc<dyn Clock>,
+    /// The camera frames every robot sends ([`crate::frames`]).
+    pub frames: Arc<FrameLibrary>,
 }
 
 impl MockRobot {
@@ -151,9 +159,19 @@ impl MockRobot {
             seed: Some(index as u64 * 1_000_003),
             backoff_initial: settings.backoff_initial,
             backoff_max: settings.backoff_max,
+            image_encoding: settings.frames.encoding().output(),
             ..SessionConfig::default()
         };
         let period_s = 1.0 / settings.rate_hz;
+        // The frames are encoded here, before the robot ticks, off the runtime's worker threads; each
+        // camera then plays its pool at the tick rate on the client's own capture thread.
+        let library = Arc::clone(&settings.frames);
+        let frame_period = Duration::from_secs_f64(period_s);
+        let cameras =
+            tokio::task::spawn_blocking(move || library.sources_for(index, frame_period))
+                .await
+                .map_err(|e| abp_client::ClientError::Config(format!("frames: {e}")))?
+                .map_err(|e| abp_client::ClientError::Config(e.to_string()))?;
         let arm = MockArm::new(abp_piper::profile(), &[0.0; 7]);
         // The session's own wiring, with the spec fetched once for all the robots, their one clock,
         // no recorder thread per robot, and the tick run here rather than on a control thread.
@@ -162,6 +180,7 @@ impl MockRobot {
             .spec(settings.spec.clone())
             .clock(Arc::clone(&settings.clock))
             .robot(Box::new(arm))
+            .cameras(cameras)
             .record(false)
             .on_time_limit(settings.budget)
             .assemble()
@@ -172,6 +191,7 @@ impl MockRobot {
             plans: plan_probe,
             live,
             link_shared,
+            images,
             ..
         } = parts;
         let tick_stats = Arc::new(TickStats::default());
@@ -250,6 +270,7 @@ impl MockRobot {
             live,
             link: link_shared,
             ticks: tick_stats,
+            images,
             tasks: vec![tick_task],
         })
     }

@@ -85,6 +85,17 @@ pub struct LoadReport {
     pub servers: String,
     /// Model name and version.
     pub model: String,
+    /// Where the camera frames came from ([`crate::frames`]; no images for a model without cameras).
+    pub frames: String,
+    /// How they went on the wire (`jpeg`, `rgb8`).
+    pub frame_encoding: String,
+    /// Images each request carried (one per camera of the spec).
+    pub images_per_request: usize,
+    /// Mean bytes of images per request sent (all cameras together).
+    pub image_bytes_per_request: f64,
+    /// Ticks whose observation a robot held back because an image was missing or too old (whole run;
+    /// the start-up's wait for the first frames included).
+    pub stale_image_ticks: u64,
     /// Robots run.
     pub robots: usize,
     /// Run length including the ramp and the warm-up, s.
@@ -180,6 +191,17 @@ impl LoadReport {
             self.robots, self.rate_hz, self.duration_s, self.servers, self.model
         );
         let _ = writeln!(t, "| figure | value |\n|---|---|");
+        if self.images_per_request > 0 {
+            let _ = writeln!(
+                t,
+                "| images | {} a request, {:.0} bytes a request ({}, {}); {} ticks held back for a missing or old image |",
+                self.images_per_request,
+                self.image_bytes_per_request,
+                self.frame_encoding,
+                self.frames,
+                self.stale_image_ticks
+            );
+        }
         let _ = writeln!(
             t,
             "| served / demanded (window {:.1} s) | {} / {} = **{:.2} %** (holds from {MIN_SERVED_PERCENT} %; {} refused, {} over the budget) |",
@@ -356,6 +378,10 @@ pub struct CapacityStep {
     pub requests_per_s: f64,
     /// Mean server batch size.
     pub batch_size_mean: f64,
+    /// Images each request carried.
+    pub images_per_request: usize,
+    /// Mean bytes of images per request.
+    pub image_bytes_per_request: f64,
     /// Whether it held.
     pub holds: bool,
     /// Why it did not hold.
@@ -372,6 +398,8 @@ impl CapacityStep {
             served_percent: r.served_percent,
             round_trip_p50_ms: r.round_trip_ms.p50,
             round_trip_p99_ms: r.round_trip_ms.p99,
+            images_per_request: r.images_per_request,
+            image_bytes_per_request: r.image_bytes_per_request,
             cpu: r.cpu,
             refused: r.refused,
             longest_unserved_ms: r.longest_unserved_ms,

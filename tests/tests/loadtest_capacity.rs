@@ -31,6 +31,8 @@ fn config(metrics: Option<MetricsUrl>) -> LoadConfig {
         startup_timeout: Duration::from_secs(10),
         warmup: Duration::from_millis(500),
         metrics,
+        frames: Default::default(),
+        frame_encoding: Default::default(),
     }
 }
 

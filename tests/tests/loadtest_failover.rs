@@ -44,6 +44,8 @@ async fn robots_fail_over_when_a_replica_dies() {
         startup_timeout: Duration::from_secs(10),
         warmup: abp_loadtest::DEFAULT_WARMUP,
         metrics: None,
+        frames: Default::default(),
+        frame_encoding: Default::default(),
     };
     let pid = Pid::from_raw(i32::try_from(a.pid().unwrap()).unwrap());
     let killer = async move {

@@ -43,6 +43,8 @@ fn config(startup_timeout: Duration) -> LoadConfig {
         startup_timeout,
         warmup: abp_loadtest::DEFAULT_WARMUP,
         metrics: None,
+        frames: Default::default(),
+        frame_encoding: Default::default(),
     }
 }
 

@@ -43,6 +43,8 @@ fn load_config(robots: usize, duration: Duration) -> LoadConfig {
         startup_timeout: Duration::from_secs(10),
         warmup: abp_loadtest::DEFAULT_WARMUP,
         metrics: None,
+        frames: Default::default(),
+        frame_encoding: Default::default(),
     }
 }
 
