@@ -3,6 +3,8 @@ accounting. Fast and without processes: `train/.venv/bin/python -m pytest -q scr
 
 import math
 import random
+
+import pytest
 import sys
 from pathlib import Path
 
@@ -205,3 +207,32 @@ def test_metrics_text_is_parsed():
     m = soak.parse_metrics('# HELP x\nabp_streams_in_flight 65\nabp_requests_total{method="stream_predict"} 10\n'
                            'abp_requests_total{method="predict"} 2\n# EOF\n')
     assert m["abp_streams_in_flight"] == 65 and soak.metric_sum(m, "abp_requests_total") == 12
+
+
+def test_vision_picks_the_camera_policy_and_a_small_fleet_unless_told():
+    a = soak.argparse.Namespace(vision=True, model=None, robots=None)
+    soak.resolve_defaults(a)
+    assert (a.model.name, a.robots) == ("turntable-vision", 4)
+    a = soak.argparse.Namespace(vision=False, model=None, robots=None)
+    soak.resolve_defaults(a)
+    assert (a.model.name, a.robots) == ("turntable", 64)
+    a = soak.argparse.Namespace(vision=True, model=Path("/m"), robots=9)
+    soak.resolve_defaults(a)
+    assert (a.model, a.robots) == (Path("/m"), 9)
+
+
+def test_the_real_client_replays_each_cameras_own_frames(tmp_path):
+    model = soak.ROOT / "models/turntable-vision"
+    args = soak.client_camera_args(model, model / "parity_images", tmp_path)
+    assert args == ["--camera", f"front=replay:{tmp_path / 'front'}", "--camera", f"side=replay:{tmp_path / 'side'}"]
+    assert sorted(f.name for f in (tmp_path / "front").iterdir()) == [f"{i}.front.png" for i in range(6)]
+    assert soak.client_camera_args(soak.ROOT / "models/turntable", model / "parity_images", tmp_path) == []
+    with pytest.raises(RuntimeError, match="camera `front`"):
+        soak.client_camera_args(model, tmp_path / "nothing", tmp_path / "out")
+
+
+def test_a_camera_soak_fails_when_the_mock_robots_sent_no_images():
+    assert soak.image_checks({"images_per_request": 2, "image_bytes_per_request": 9154.0}, 2) == []
+    assert soak.image_checks({}, 0) == []
+    fails = soak.image_checks({"images_per_request": 0, "image_bytes_per_request": 0.0}, 2)
+    assert fails == ["mock robots sent 0 images a request, the model takes 2", "mock robots sent no image bytes"]
