@@ -148,9 +148,7 @@ impl FrameLibrary {
         let mut out = Vec::with_capacity(cameras.len());
         for (name, width, height) in cameras {
             let replay: Arc<[Arc<[u8]>]> = match source {
-                FramesArg::Replay(dir) => {
-                    load_replay(dir, name, *width, *height, encoding)?.into()
-                }
+                FramesArg::Replay(dir) => load_replay(dir, name, *width, *height, encoding)?.into(),
                 FramesArg::Generated => Arc::from(Vec::new()),
             };
             out.push(CameraFrames {
@@ -205,20 +203,16 @@ impl FrameLibrary {
             .map(|(k, c)| {
                 let frames: Arc<[Arc<[u8]>]> = if self.source == FramesArg::Generated {
                     let mut pool = Vec::with_capacity(POOL_FRAMES);
-                    let mut pre =
-                        Preprocessor::new(c.width, c.height, self.encoding.output()).map_err(
-                            |cause| FramesError::Encode {
-                                camera: c.name.clone(),
-                                cause,
-                            },
-                        )?;
+                    let mut pre = Preprocessor::new(c.width, c.height, self.encoding.output())
+                        .map_err(|cause| FramesError::Encode {
+                            camera: c.name.clone(),
+                            cause,
+                        })?;
                     for f in 0..POOL_FRAMES {
                         let raw = generated(c.width, c.height, index, k, f);
-                        pool.push(encode(&mut pre, &raw).map_err(|cause| {
-                            FramesError::Encode {
-                                camera: c.name.clone(),
-                                cause,
-                            }
+                        pool.push(encode(&mut pre, &raw).map_err(|cause| FramesError::Encode {
+                            camera: c.name.clone(),
+                            cause,
                         })?);
                     }
                     pool.into()
@@ -304,7 +298,11 @@ pub fn generated(width: u32, height: u32, robot: usize, camera: usize, f: usize)
             let noise = splitmix(seed ^ ((y * w + x) as u64)) as u8 >> 3; // 0..31
             let inside = x >= bx && x < bx + block && y >= by && y < by + block;
             for (c, t) in tint.iter().enumerate() {
-                let ramp = if c == 0 { x * 255 / w.max(1) } else { y * 255 / h.max(1) };
+                let ramp = if c == 0 {
+                    x * 255 / w.max(1)
+                } else {
+                    y * 255 / h.max(1)
+                };
                 let base = if inside { 255 - ramp } else { ramp };
                 data.push((base as u8 / 2).wrapping_add(t / 4).wrapping_add(noise));
             }
@@ -464,7 +462,8 @@ mod tests {
 
     #[test]
     fn generated_frames_are_spec_sized_jpegs_that_differ_per_robot_camera_and_frame() {
-        let lib = FrameLibrary::prepare(&FramesArg::Generated, FrameEncoding::Jpeg, &cams()).unwrap();
+        let lib =
+            FrameLibrary::prepare(&FramesArg::Generated, FrameEncoding::Jpeg, &cams()).unwrap();
         assert_eq!(lib.images_per_request(), 2);
         let period = Duration::from_millis(1);
         let a = pool_of(lib.sources_for(0, period).unwrap());
@@ -490,9 +489,9 @@ mod tests {
 
     #[test]
     fn rgb8_frames_are_exactly_three_bytes_a_pixel() {
-        let lib = FrameLibrary::prepare(&FramesArg::Generated, FrameEncoding::Rgb8, &cams()).unwrap();
+        let lib =
+            FrameLibrary::prepare(&FramesArg::Generated, FrameEncoding::Rgb8, &cams()).unwrap();
         let a = pool_of(lib.sources_for(0, Duration::from_millis(1)).unwrap());
         assert_eq!(a[0].len(), 96 * 96 * 3);
     }
-
 }

@@ -15,8 +15,8 @@ use tokio_util::sync::CancellationToken;
 
 use abp_client::control::{ExecutionMode, LiveStats, TickTiming};
 use abp_client::link::LinkShared;
-use abp_client::link::images::ImageTelemetry;
 use abp_client::link::extras::{Extras, ExtrasSchedule};
+use abp_client::link::images::ImageTelemetry;
 use abp_client::link::transport::ServerPool;
 use abp_client::merge::{MergeMode, MergeSettings};
 use abp_client::session::Assembled;
@@ -167,11 +167,10 @@ impl MockRobot {
         // camera then plays its pool at the tick rate on the client's own capture thread.
         let library = Arc::clone(&settings.frames);
         let frame_period = Duration::from_secs_f64(period_s);
-        let cameras =
-            tokio::task::spawn_blocking(move || library.sources_for(index, frame_period))
-                .await
-                .map_err(|e| abp_client::ClientError::Config(format!("frames: {e}")))?
-                .map_err(|e| abp_client::ClientError::Config(e.to_string()))?;
+        let cameras = tokio::task::spawn_blocking(move || library.sources_for(index, frame_period))
+            .await
+            .map_err(|e| abp_client::ClientError::Config(format!("frames: {e}")))?
+            .map_err(|e| abp_client::ClientError::Config(e.to_string()))?;
         let arm = MockArm::new(abp_piper::profile(), &[0.0; 7]);
         // The session's own wiring, with the spec fetched once for all the robots, their one clock,
         // no recorder thread per robot, and the tick run here rather than on a control thread.
