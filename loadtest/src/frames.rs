@@ -10,7 +10,8 @@
 //! Sources (`--frames`):
 //! - `generated` (the default): deterministic frames that differ per robot, per camera and per frame
 //!   (a gradient, a moving block and a fine texture, so a JPEG is as large as a textured scene's and no
-//!   two robots send the same bytes); [`POOL_FRAMES`] per robot and camera;
+//!   two robots send the same bytes); [`POOL_FRAMES`] per robot and camera (fewer for a camera larger
+//!   than 224 x 224, [`pool_frames`], so start-up and memory stay bounded per robot);
 //! - `DIR`: a replay directory of `.jpg`/`.jpeg`/`.png` files, taken in name order, at most
 //!   [`MAX_REPLAY_FRAMES`] of them. A camera reads `DIR/<camera>/` when that exists (the layout of
 //!   `abp-client --record-frames`), else the files of `DIR` named `*.<camera>.<ext>` when there are any
@@ -18,9 +19,11 @@
 //!   file of `DIR`. Frames of another size are **resized** to the
 //!   spec's, centre-cropped where the aspect differs, exactly as the client resizes a camera's frames
 //!   (the client never sends a camera frame at any other size than the spec's; refusing would only make
-//!   recordings of another size useless). A file that does not decode is skipped and counted; a
-//!   directory that is empty, cannot be read, or whose files all fail is refused in one line. The
-//!   frames are shared by all robots, each robot starting at another offset.
+//!   recordings of another size useless). A file that does not decode is skipped (one warning); a
+//!   directory that is empty or cannot be listed, a frame file that cannot be read (a FIFO, over
+//!   [`MAX_REPLAY_FILE_BYTES`]), or files that all fail to decode are refused in one line. The
+//!   frames are shared by all robots, each robot starting at another offset, and take at most
+//!   [`MAX_REPLAY_POOL_BYTES`] (more is refused).
 //!
 //! `--frame-encoding rgb8` sends the same pixels uncompressed: the server then converts without
 //! decoding, so the server CPU of a JPEG run minus that of an RGB8 run at the same load is what the
@@ -36,9 +39,15 @@ use abp_client::camera::{
     Preprocessor, RawFrame,
 };
 
-/// Frames encoded per robot and camera with `--frames generated` (each robot's frames cycle through
-/// these: at 30 Hz one repeats every 267 ms).
+/// Most frames encoded per robot and camera with `--frames generated` (each robot's frames cycle
+/// through these: at 30 Hz one repeats every 267 ms).
 pub const POOL_FRAMES: usize = 8;
+/// Raw pixel bytes one robot's pool of one camera may take (8 frames of 224 x 224 RGB): larger cameras
+/// get fewer frames ([`pool_frames`]), at least one, so that start-up time and memory stay bounded per
+/// robot whatever size a spec asks for.
+pub const POOL_PIXEL_BYTES: usize = POOL_FRAMES * 224 * 224 * 3;
+/// Most encoded bytes a replay directory's frames may take, all cameras together.
+pub const MAX_REPLAY_POOL_BYTES: usize = 256 * 1024 * 1024;
 /// Most files read per camera from a replay directory (the first ones in name order).
 pub const MAX_REPLAY_FRAMES: usize = 256;
 /// Most directory entries looked at in a replay directory.
@@ -146,9 +155,12 @@ impl FrameLibrary {
         cameras: &[(String, u32, u32)],
     ) -> Result<Self, FramesError> {
         let mut out = Vec::with_capacity(cameras.len());
+        let mut held_bytes = 0usize;
         for (name, width, height) in cameras {
             let replay: Arc<[Arc<[u8]>]> = match source {
-                FramesArg::Replay(dir) => load_replay(dir, name, *width, *height, encoding)?.into(),
+                FramesArg::Replay(dir) => {
+                    load_replay(dir, name, *width, *height, encoding, &mut held_bytes)?.into()
+                }
                 FramesArg::Generated => Arc::from(Vec::new()),
             };
             out.push(CameraFrames {
@@ -173,7 +185,14 @@ impl FrameLibrary {
     /// What the frames are, for the report (`generated ...`, `replay DIR ...`).
     pub fn describe(&self) -> String {
         match &self.source {
-            FramesArg::Generated => format!("generated ({POOL_FRAMES} per robot and camera)"),
+            FramesArg::Generated => format!(
+                "generated ({} per robot and camera)",
+                self.cameras
+                    .iter()
+                    .map(|c| pool_frames(c.width, c.height))
+                    .min()
+                    .unwrap_or(POOL_FRAMES)
+            ),
             FramesArg::Replay(dir) => format!(
                 "replay {} ({} frames per camera)",
                 dir.display(),
@@ -202,13 +221,14 @@ impl FrameLibrary {
             .enumerate()
             .map(|(k, c)| {
                 let frames: Arc<[Arc<[u8]>]> = if self.source == FramesArg::Generated {
-                    let mut pool = Vec::with_capacity(POOL_FRAMES);
+                    let count = pool_frames(c.width, c.height);
+                    let mut pool = Vec::with_capacity(count);
                     let mut pre = Preprocessor::new(c.width, c.height, self.encoding.output())
                         .map_err(|cause| FramesError::Encode {
                             camera: c.name.clone(),
                             cause,
                         })?;
-                    for f in 0..POOL_FRAMES {
+                    for f in 0..count {
                         let raw = generated(c.width, c.height, index, k, f);
                         pool.push(encode(&mut pre, &raw).map_err(|cause| FramesError::Encode {
                             camera: c.name.clone(),
@@ -240,6 +260,16 @@ impl FrameLibrary {
             })
             .collect()
     }
+}
+
+/// Frames in one robot's generated pool for a `width x height` camera: [`POOL_FRAMES`], fewer for a
+/// camera larger than 224 x 224 so the pool's pixels stay within [`POOL_PIXEL_BYTES`], at least 1.
+pub fn pool_frames(width: u32, height: u32) -> usize {
+    let frame = (width as usize)
+        .saturating_mul(height as usize)
+        .saturating_mul(3)
+        .max(1);
+    (POOL_PIXEL_BYTES / frame).clamp(1, POOL_FRAMES)
 }
 
 /// A camera that plays a pool of frames already at the spec's size and encoding, one per period,
@@ -343,6 +373,7 @@ fn load_replay(
     width: u32,
     height: u32,
     encoding: FrameEncoding,
+    held_bytes: &mut usize,
 ) -> Result<Vec<Arc<[u8]>>, FramesError> {
     let from = camera_dir(dir, name);
     let refuse = |reason: String| FramesError::Replay {
@@ -385,7 +416,16 @@ fn load_replay(
         let bytes = abp_files::read_bounded(path, MAX_REPLAY_FILE_BYTES)
             .map_err(|e| refuse(e.to_string()))?;
         match decode(&bytes).and_then(|raw| encode(&mut pre, &raw)) {
-            Ok(frame) => frames.push(frame),
+            Ok(frame) => {
+                *held_bytes = held_bytes.saturating_add(frame.len());
+                if *held_bytes > MAX_REPLAY_POOL_BYTES {
+                    return Err(refuse(format!(
+                        "its frames at the spec's size take more than {} MiB; replay fewer or smaller ones",
+                        MAX_REPLAY_POOL_BYTES >> 20
+                    )));
+                }
+                frames.push(frame);
+            }
             Err(e) => {
                 first_bad.get_or_insert_with(|| format!("{}: {e}", path.display()));
             }
@@ -485,6 +525,15 @@ mod tests {
             seen.insert(raw.data.clone());
         }
         assert_eq!(seen.len(), POOL_FRAMES);
+    }
+
+    #[test]
+    fn large_cameras_get_fewer_pool_frames_never_none() {
+        assert_eq!(pool_frames(96, 96), POOL_FRAMES);
+        assert_eq!(pool_frames(224, 224), POOL_FRAMES);
+        assert_eq!(pool_frames(448, 224), POOL_FRAMES / 2);
+        assert_eq!(pool_frames(640, 480), 1);
+        assert_eq!(pool_frames(4096, 4096), 1);
     }
 
     #[test]
