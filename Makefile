@@ -38,7 +38,7 @@ help:
 	@echo "make oracle - regenerate models/oracle and models/oracle-vision (checked by make test)"
 	@echo "make repr   - the representation tables (paper Tables 2 and 3) on $(DATA)"
 	@echo "make paper  - every closed-loop table and figure of the paper in virtual time: out/paper/report.md (WORLD=mujoco: the MuJoCo world's)"
-	@echo "make soak   - 30 min: server restarts, network outages, 64 mock robots + abp-client; out/soak/ (SOAK_ARGS=\"--duration 180 --restart-every 60\")"
+	@echo "make soak   - 30 min: server restarts, network outages, 64 mock robots + abp-client; out/soak/ (SOAK_ARGS=\"--duration 180 --restart-every 60\"; \"--vision\": the camera policy)"
 
 ## ONNX Runtime shared library, unpacked from the official wheel (the build downloads nothing else).
 ort: $(ORT_LIB)
@@ -290,7 +290,8 @@ lerobot-act: ort mujoco venv-lerobot
 ## Soak (not part of `make test`): release abp-server (restarted every 5 min), abp-proxy (latency, two
 ## outages), 64 abp-loadtest mock robots and one abp-client for 30 minutes; fails on growth of RSS, fds,
 ## threads or streams, on lost requests and on client limits. out/soak/{report.json,samples.csv,soak.png}.
-## Options go in SOAK_ARGS (scripts/soak.py --help); CARGO_TARGET_DIR is honoured.
+## Options go in SOAK_ARGS (scripts/soak.py --help); CARGO_TARGET_DIR is honoured. SOAK_ARGS="--vision": the
+## camera policy models/turntable-vision, every robot sending its cameras (4 mock robots by default).
 SOAK_BIN  := $(or $(CARGO_TARGET_DIR),$(CURDIR)/target)/release
 SOAK_ARGS ?=
 $(VENV)/.soak-ok: scripts/soak-requirements.txt $(VENV)/.ok
