@@ -9,7 +9,7 @@ What runs (release binaries; every child in its own process group, killed on eve
     the spec's 96 x 96, different per robot and frame; see loadtest/README.md), the real client the
     package's rendered frames (`parity_images/*.<camera>.png`, copied to out/soak/frames/<camera>/ and
     replayed with `--camera NAME=replay:DIR`). The fleet is then `--robots 4` by default (the vision
-    policy's inference costs about 6 ms of CPU a request: a 2-core host serves about a dozen robots);
+    policy's inference costs 4 to 7 ms of CPU a request: an idle 2-core host serves about ten robots);
   - `abp-proxy` (tests/src/bin/abp-proxy.rs: the end-to-end tests' in-process fault proxy as a process)
     between every robot and the server: `--latency-ms` +- `--jitter-ms` each way, and `--outages`
     outages of `--outage-s` s each (a silent network by default: `--outage-kind freeze`), placed at about
