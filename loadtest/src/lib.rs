@@ -184,6 +184,15 @@ pub fn frame_library(spec: &ModelSpec, config: &LoadConfig) -> Result<FrameLibra
         .iter()
         .map(|c| (c.name.clone(), c.width, c.height))
         .collect();
+    if cameras.is_empty()
+        && let FramesArg::Replay(dir) = &config.frames
+    {
+        tracing::warn!(
+            "--frames {}: model {} takes no camera, the robots send no images",
+            dir.display(),
+            spec.name
+        );
+    }
     FrameLibrary::prepare(&config.frames, config.frame_encoding, &cameras)
         .map_err(|e| ClientError::Config(e.to_string()))
 }
