@@ -52,7 +52,8 @@ def merge(old: str, new: str) -> str:
         if not section.endswith("\n\n"):
             section = section.rstrip("\n") + "\n\n"
         out.insert(at, section)
-    return "".join(out)
+    merged = "".join(out)
+    return merged.rstrip("\n") + "\n" if merged else merged
 
 
 def main(argv: list[str]) -> int:

@@ -33,8 +33,14 @@ def test_a_kept_section_whose_follower_is_gone_goes_to_the_end() -> None:
     assert k.merge(OLD, new) == (
         "# Results\n\n## Table 1\n\nnew 1\n\n"
         f"## Beyond the paper: an ACT\n{MARK}\n\nact text\n\n"
-        f"## Reading\n{MARK}\n\nreading text\n\n"
+        f"## Reading\n{MARK}\n\nreading text\n"
     )
+
+
+def test_regenerating_a_merged_document_changes_nothing() -> None:
+    new = "# Results\n\n## Table 1\n\nnew 1\n\n## The run\n\nnew run\n"
+    once = k.merge(OLD, new)
+    assert k.merge(once, new) == once
 
 
 def test_unmarked_old_sections_are_dropped_and_a_section_the_new_report_has_is_not_doubled() -> None:
