@@ -352,6 +352,7 @@ impl From<Chunk> for v1::PredictResponse {
             model_version: chunk.model_version,
             timings: Some(chunk.timings.into()),
             stream_ending: false,
+            advised_interval_ms: 0,
         }
     }
 }
@@ -364,6 +365,7 @@ pub fn error_response(request_id: u64, model_version: &str, err: &ApiError) -> v
         model_version: model_version.to_owned(),
         timings: None,
         stream_ending: false,
+        advised_interval_ms: 0,
     }
 }
 

@@ -145,20 +145,22 @@ class NamedTensor(_message.Message):
     def __init__(self, name: _Optional[str] = ..., shape: _Optional[_Iterable[int]] = ..., data: _Optional[_Iterable[float]] = ...) -> None: ...
 
 class PredictResponse(_message.Message):
-    __slots__ = ("request_id", "control_points", "error", "model_version", "timings", "stream_ending")
+    __slots__ = ("request_id", "control_points", "error", "model_version", "timings", "stream_ending", "advised_interval_ms")
     REQUEST_ID_FIELD_NUMBER: _ClassVar[int]
     CONTROL_POINTS_FIELD_NUMBER: _ClassVar[int]
     ERROR_FIELD_NUMBER: _ClassVar[int]
     MODEL_VERSION_FIELD_NUMBER: _ClassVar[int]
     TIMINGS_FIELD_NUMBER: _ClassVar[int]
     STREAM_ENDING_FIELD_NUMBER: _ClassVar[int]
+    ADVISED_INTERVAL_MS_FIELD_NUMBER: _ClassVar[int]
     request_id: int
     control_points: ControlPoints
     error: PredictError
     model_version: str
     timings: ServerTimings
     stream_ending: bool
-    def __init__(self, request_id: _Optional[int] = ..., control_points: _Optional[_Union[ControlPoints, _Mapping]] = ..., error: _Optional[_Union[PredictError, _Mapping]] = ..., model_version: _Optional[str] = ..., timings: _Optional[_Union[ServerTimings, _Mapping]] = ..., stream_ending: _Optional[bool] = ...) -> None: ...
+    advised_interval_ms: int
+    def __init__(self, request_id: _Optional[int] = ..., control_points: _Optional[_Union[ControlPoints, _Mapping]] = ..., error: _Optional[_Union[PredictError, _Mapping]] = ..., model_version: _Optional[str] = ..., timings: _Optional[_Union[ServerTimings, _Mapping]] = ..., stream_ending: _Optional[bool] = ..., advised_interval_ms: _Optional[int] = ...) -> None: ...
 
 class ControlPoints(_message.Message):
     __slots__ = ("num_points", "action_dim", "data")
