@@ -9,6 +9,7 @@
 use std::future::Future;
 use std::net::SocketAddr;
 use std::sync::Arc;
+use std::time::{Duration, Instant};
 
 use abp_proto::domain::PolicySpec;
 use abp_proto::v1::policy_service_server::PolicyServiceServer;
@@ -23,6 +24,7 @@ use crate::edge::{self, Audit, ClientLimits, SecurityError, TokenStore};
 use crate::engine::{PolicyRunner, RunnerError};
 use crate::metrics::{self, Metrics};
 use crate::package::layouts::Precision;
+use crate::pacing::{Pacing, PacingConfig};
 use crate::package::{ModelPackage, PackageError};
 use crate::ranges::InputRanges;
 use crate::runtime::{OrtRuntime, RuntimeError, SessionOptions};
@@ -193,7 +195,25 @@ pub fn prepare(config: ServerConfig) -> Result<Prepared, ServeError> {
         );
     }
     let metrics = Arc::new(Metrics::new());
-    let batcher = Batcher::start(
+    let pacing = config.pacing_max_interval.map(|max_interval| {
+        let rate_hz = pkg.spec.control_rate_hz;
+        let min_interval = if rate_hz.is_finite() && rate_hz > 0.0 {
+            Duration::from_secs_f64(1.0 / rate_hz).min(max_interval)
+        } else {
+            Duration::ZERO
+        };
+        Arc::new(Pacing::new(
+            PacingConfig {
+                min_interval,
+                max_interval,
+                workers: config.workers,
+                max_batch: config.max_batch,
+            },
+            Instant::now(),
+            metrics.advised_interval_seconds.clone(),
+        ))
+    });
+    let batcher = Batcher::start_paced(
         runners,
         BatcherConfig {
             max_batch: config.max_batch,
@@ -207,6 +227,7 @@ pub fn prepare(config: ServerConfig) -> Result<Prepared, ServeError> {
             ranges: pkg.output_ranges(config.range_margin),
         },
         metrics.clone(),
+        pacing,
     )
     .map_err(|source| ServeError::Io {
         what: "starting batch workers".into(),

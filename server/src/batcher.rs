@@ -7,7 +7,9 @@
 //! and answers every request through its own oneshot channel. Each request's control points are checked
 //! on their own (finite, inside the widened action range): a request whose rows are unusable fails
 //! alone and the rest of its batch is answered. A full queue refuses new requests with
-//! RESOURCE_EXHAUSTED instead of letting latency grow without bound.
+//! RESOURCE_EXHAUSTED instead of letting latency grow without bound. With pacing
+//! ([`Batcher::start_paced`]) every executed group is also reported to the [`Pacing`] estimator,
+//! whose advice the service puts in each stream response.
 
 use std::panic::AssertUnwindSafe;
 use std::sync::{Arc, Mutex, PoisonError, RwLock};
@@ -21,6 +23,7 @@ use tokio::sync::oneshot;
 
 use crate::engine::{BatchExecutor, EngineError};
 use crate::metrics::Metrics;
+use crate::pacing::{BatchSample, Pacing};
 use crate::ranges::OutputRanges;
 use crate::validate::ValidRequest;
 
@@ -63,6 +66,7 @@ pub struct Batcher {
     workers: Mutex<Vec<JoinHandle<()>>>,
     metrics: Arc<Metrics>,
     queue_capacity: usize,
+    pacing: Option<Arc<Pacing>>,
 }
 
 impl Batcher {
@@ -72,6 +76,18 @@ impl Batcher {
         config: BatcherConfig,
         shape: OutputShape,
         metrics: Arc<Metrics>,
+    ) -> std::io::Result<Self> {
+        Self::start_paced(executors, config, shape, metrics, None)
+    }
+
+    /// Starts one worker thread per executor, each reporting its batches to `pacing` (`None`: no
+    /// pacing advice).
+    pub fn start_paced<E: BatchExecutor>(
+        executors: Vec<E>,
+        config: BatcherConfig,
+        shape: OutputShape,
+        metrics: Arc<Metrics>,
+        pacing: Option<Arc<Pacing>>,
     ) -> std::io::Result<Self> {
         let capacity = config.queue_capacity.max(1);
         let (tx, rx) = crossbeam_channel::bounded::<Job>(capacity);
@@ -86,6 +102,7 @@ impl Batcher {
                 config,
                 shape: shape.clone(),
                 metrics: metrics.clone(),
+                pacing: pacing.clone(),
             };
             workers.push(
                 std::thread::Builder::new()
@@ -98,7 +115,13 @@ impl Batcher {
             workers: Mutex::new(workers),
             metrics,
             queue_capacity: capacity,
+            pacing,
         })
+    }
+
+    /// The chunk interval to advise each stream now, ms (0: no advice, or pacing is off).
+    pub fn advised_interval_ms(&self) -> u32 {
+        self.pacing.as_ref().map_or(0, |p| p.advised_ms())
     }
 
     /// Admits a request; its answer arrives on the returned channel. Refuses with
@@ -167,6 +190,7 @@ struct Worker<E> {
     config: BatcherConfig,
     shape: Arc<OutputShape>,
     metrics: Arc<Metrics>,
+    pacing: Option<Arc<Pacing>>,
 }
 
 impl<E: BatchExecutor> Worker<E> {
@@ -209,6 +233,22 @@ impl<E: BatchExecutor> Worker<E> {
         }))
         .unwrap_or_else(|_| Err(EngineError::BadOutput("the model panicked".into())));
         let done = Instant::now();
+        if let Some(pacing) = &self.pacing {
+            let queue_wait_sum = replies
+                .iter()
+                .map(|(_, admitted)| started.saturating_duration_since(*admitted))
+                .sum();
+            let open_streams = usize::try_from(self.metrics.streams_in_flight.get()).unwrap_or(0);
+            pacing.record(
+                BatchSample {
+                    at: done,
+                    size: b,
+                    service: done.saturating_duration_since(started),
+                    queue_wait_sum,
+                },
+                open_streams,
+            );
+        }
         let per = self.shape.num_points * self.shape.action_dim;
         match result {
             Ok(t) => {

@@ -49,6 +49,8 @@ pub const MAX_BODY_BYTES_IN_FLIGHT_LIMIT: usize = 64 << 30;
 pub const MAX_CONCURRENT_STREAMS_LIMIT: u32 = 10_000;
 /// Largest accepted `range_margin`, in range widths (beyond it the range checks mean nothing).
 pub const MAX_RANGE_MARGIN: f64 = 1000.0;
+/// Largest accepted `pacing_max_interval_ms`: a chunk every 10 s is no longer a control rate.
+pub const MAX_PACING_INTERVAL_MS: f64 = 10_000.0;
 
 /// Why the configuration is unusable.
 #[derive(Debug, thiserror::Error)]
@@ -121,6 +123,8 @@ pub struct ServerConfig {
     pub connections: ConnectionSettings,
     /// Range widths beyond the package's statistics that inputs and outputs may reach (0: off).
     pub range_margin: f64,
+    /// Longest chunk interval pacing advises (`crate::pacing`); `None`: pacing is off.
+    pub pacing_max_interval: Option<Duration>,
 }
 
 /// Where the TLS material lives (PEM files, read at start-up).
@@ -358,6 +362,15 @@ impl ServerConfig {
                 s.max_concurrent_streams_per_connection
             )));
         }
+        let max_ms = s.pacing_max_interval_ms;
+        if !(1.0..=MAX_PACING_INTERVAL_MS).contains(&max_ms) {
+            return Err(ConfigError::Invalid(format!(
+                "--pacing-max-interval-ms {max_ms} must be in 1..={MAX_PACING_INTERVAL_MS}"
+            )));
+        }
+        let pacing_max_interval = s
+            .pacing
+            .then(|| Duration::from_secs_f64(max_ms / 1e3));
         let tls = tls(&s)?;
         let connections = connections(&s)?;
         let drain_s = s.drain_timeout_s;
@@ -401,6 +414,7 @@ impl ServerConfig {
             max_requests_per_second_per_client: s.max_requests_per_second_per_client,
             range_margin,
             connections,
+            pacing_max_interval,
         })
     }
 }

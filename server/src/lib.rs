@@ -13,6 +13,8 @@
 //! - [`validate`]: checks an observation against the served spec; decodes JPEG and RGB8 images.
 //! - [`ranges`]: plausible input and output ranges from the package's statistics (batch isolation).
 //! - [`batcher`]: bounded queue, batch gathering across streams, worker OS threads, admission control.
+//! - [`pacing`]: the chunk interval each stream can be served at under load, from what the batcher
+//!   measures (`PredictResponse.advised_interval_ms`).
 //! - [`engine`]: one worker's ONNX sessions, the graph checks against `policy.json`, the batch run.
 //! - [`sampler`]: Euler flow sampling, seeded noise and min-max normalization (pure functions).
 //! - [`package`]: model package loading and `policy.json` checks.
@@ -21,7 +23,7 @@
 //! - [`labels`]: every label value the metrics carry, declared once.
 //!
 //! Imports run one way, top to bottom: `app` over `service` and `edge`, `service` over the
-//! batcher and the edge, the edge over `metrics`, `metrics` over `labels`.
+//! batcher and the edge, the batcher over `pacing`, the edge over `metrics`, `metrics` over `labels`.
 
 pub mod app;
 pub mod batcher;
@@ -32,6 +34,7 @@ pub mod engine;
 pub mod labels;
 pub mod metrics;
 pub mod package;
+pub mod pacing;
 pub mod ranges;
 pub mod runtime;
 pub mod sampler;

@@ -11,6 +11,7 @@
 
 use std::net::SocketAddr;
 use std::sync::Arc;
+use std::sync::atomic::AtomicU64;
 
 use abp_metrics_http::process::ProcessCollector;
 use abp_metrics_http::{Bounds, BuildInfo, Format};
@@ -111,6 +112,8 @@ pub struct Metrics {
     pub requests_in_flight: Gauge,
     /// Cores this process may run on (set once at start-up).
     pub cpu_cores: Gauge,
+    /// The chunk interval advised to every stream (`crate::pacing`), seconds; 0: no advice.
+    pub advised_interval_seconds: Gauge<f64, AtomicU64>,
 }
 
 fn latency_histogram() -> Histogram {
@@ -219,6 +222,13 @@ impl Metrics {
             "Cores this process may run on (affinity and quota), for CPU use as a fraction",
             cpu_cores.clone(),
         );
+        let advised_interval_seconds = Gauge::<f64, AtomicU64>::default();
+        registry.register_with_unit(
+            "advised_interval",
+            "Chunk interval advised to every stream under load (server-advised pacing); 0: no advice",
+            Unit::Seconds,
+            advised_interval_seconds.clone(),
+        );
         root.register_collector(Box::new(ProcessCollector));
         root.register_collector(Box::new(BUILD_INFO));
         let metrics = Metrics {
@@ -237,6 +247,7 @@ impl Metrics {
             fit_residual_max,
             streams_in_flight,
             requests_in_flight,
+            advised_interval_seconds,
         };
         metrics.create_known_series();
         metrics
@@ -417,6 +428,7 @@ mod tests {
             "streams_in_flight",
             "requests_in_flight",
             "connections_open",
+            "advised_interval_seconds",
         ] {
             assert!(
                 text.contains(&format!("abp_{name}")),

@@ -6,7 +6,8 @@
 //! end with UNAVAILABLE so clients reconnect elsewhere. With a maximum connection age
 //! (`crate::edge::age`), a stream past its connection's deadline flags its responses
 //! `stream_ending` and ends cleanly after the grace; `GetPolicySpec` reports the open streams so
-//! that a moving client can pick the least-loaded replica.
+//! that a moving client can pick the least-loaded replica. Under load each stream response carries
+//! the chunk interval the batcher's pacing advises (`crate::pacing`).
 
 use std::pin::Pin;
 use std::sync::Arc;
@@ -216,7 +217,12 @@ impl PolicyService for PolicyServiceImpl {
                         return Ok(error_response(id, &this.spec.model_version, &e));
                     }
                     Ok(match this.answer(req).await {
-                        Ok(chunk) => chunk.into(),
+                        Ok(chunk) => {
+                            let mut response = v1::PredictResponse::from(chunk);
+                            // Read as the chunk is answered: the advice for the stream's next request.
+                            response.advised_interval_ms = this.batcher.advised_interval_ms();
+                            response
+                        }
                         Err(e) => {
                             this.metrics.error(STREAM, e.code());
                             error_response(id, &this.spec.model_version, &e)

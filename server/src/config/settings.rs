@@ -290,6 +290,20 @@ abp_config::settings! {
             /// range checks; non-finite outputs are always refused).
             #[arg(long, value_name = "RANGES")]
         };
+        /// Server-advised pacing: under load, every stream response carries the chunk interval the
+        /// server can sustain for each stream (`advised_interval_ms`); `false`: never advised.
+        pacing: bool = true => flag {
+            /// Server-advised pacing (true/false): under load every stream response carries the chunk
+            /// interval the server can sustain for each open stream (PredictResponse.advised_interval_ms);
+            /// clients that honour it ask less often instead of queueing. false: never advised.
+            #[arg(long, value_name = "BOOL")]
+        };
+        /// Longest chunk interval pacing advises, in milliseconds.
+        pacing_max_interval_ms: f64 = crate::pacing::DEFAULT_MAX_INTERVAL_MS => flag {
+            /// Longest chunk interval pacing advises, in milliseconds (300: 3.3 chunks/s, above the 3 chunks/s
+            /// down to which async + CCR kept its success on the turntable); the shortest is one control period.
+            #[arg(long, value_name = "MS")]
+        };
         /// Log line format on stderr.
         log_format: abp_logging::LogFormat = abp_logging::LogFormat::default() => flag {
             /// Log line format on stderr: `text` (colour only on a terminal) or `json` (one object a line).

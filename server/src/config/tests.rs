@@ -130,6 +130,26 @@ fn connection_age_is_off_by_default_and_its_grace_may_be_zero() {
 }
 
 #[test]
+fn pacing_is_on_by_default_and_turned_off_by_its_key() {
+    let base = ["--model", "m", "--plaintext"];
+    assert_eq!(
+        merge(&base, "").unwrap().pacing_max_interval,
+        Some(Duration::from_millis(300))
+    );
+    let c = merge(&[&base[..], &["--pacing-max-interval-ms", "500"]].concat(), "").unwrap();
+    assert_eq!(c.pacing_max_interval, Some(Duration::from_millis(500)));
+    assert_eq!(merge(&base, "pacing = false\n").unwrap().pacing_max_interval, None);
+    // The flag wins over the file.
+    let c = merge(&[&base[..], &["--pacing", "true"]].concat(), "pacing = false\n").unwrap();
+    assert!(c.pacing_max_interval.is_some());
+    for bad in ["0", "0.5", "-1", "NaN", "1e30", "inf"] {
+        let args = [&base[..], &["--pacing-max-interval-ms", bad]].concat();
+        let err = merge_err(&args, "");
+        assert!(err.contains("--pacing-max-interval-ms"), "{bad}: {err}");
+    }
+}
+
+#[test]
 fn flags_win_over_the_file_and_defaults_fill_the_rest() {
     let file = "model = \"/m\"\nmax_batch = 8\nmax_wait_ms = 5.0\nworkers = 3\nlisten = \"127.0.0.1:7000\"\n";
     let c = merge(&["--max-batch", "32", "--steps", "4", "--plaintext"], file).unwrap();
