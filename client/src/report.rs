@@ -141,6 +141,10 @@ pub struct RunReport {
     pub stream_breaks: u64,
     /// Sessions ended by a silent stream.
     pub response_timeouts: u64,
+    /// Fresh observations not sent because the server's advised interval had not passed (pacing;
+    /// absent in reports written before it).
+    #[serde(default)]
+    pub paced_requests: u64,
     /// Plans taken over.
     pub chunk_switches: u64,
     /// Plans taken over after their planned tick.
@@ -290,6 +294,7 @@ pub fn build_report(inputs: ReportInputs<'_>) -> RunReport {
         connect_failures: load(&counters.connect_failures),
         stream_breaks: load(&counters.stream_breaks),
         response_timeouts: load(&counters.response_timeouts),
+        paced_requests: load(&counters.paced_requests),
         chunk_switches: load(&inputs.live.chunk_switches),
         late_switches: load(&inputs.live.late_switches),
         ccr_fallbacks: load(&counters.ccr_fallbacks),

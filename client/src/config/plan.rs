@@ -112,6 +112,7 @@ pub(super) fn session_config(
         backoff_max: Duration::from_millis(s.backoff_max_ms),
         startup_timeout,
         action_range_margin: s.action_range_margin,
+        server_pacing: s.server_pacing,
         max_link_down_share: s.max_link_down_share,
         cameras: cameras(s)?,
         image_encoding: encoding("image_encoding", s.image_encoding, s.jpeg_quality)?,

@@ -193,6 +193,13 @@ abp_config::settings! {
             /// either side.
             #[arg(long, value_name = "W")]
         };
+        /// Async mode: honour the server's advised interval between requests (server-advised pacing).
+        server_pacing: bool = true => flag {
+            /// Async mode: honour the chunk interval the server advises under load (true/false): wait at
+            /// least that long between requests, never so long that the plan runs out first. false asks
+            /// as soon as a chunk arrives whatever the server advises.
+            #[arg(long, value_name = "BOOL")]
+        };
         /// A run held without a plan for more than this share of its ticks fails (1: never).
         max_link_down_share: f64 = DEFAULT_MAX_LINK_DOWN_SHARE => flag {
             /// Fail the run (exit 1) when the arm held without a plan from the link (before the first plan,

@@ -2,7 +2,7 @@
 //! histograms that the link writes and the status line, the report and the metrics read.
 
 use std::sync::Mutex;
-use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
+use std::sync::atomic::{AtomicBool, AtomicU32, AtomicU64, Ordering};
 use std::time::Duration;
 
 use hdrhistogram::Histogram;
@@ -62,6 +62,11 @@ pub struct LinkCounters {
     /// In-band refusals by the server (the `error_responses`), by gRPC status code (index = code;
     /// out-of-range codes count as UNKNOWN).
     pub refused_by_code: [AtomicU64; GRPC_CODES],
+    /// Async mode: fresh observations not sent because the server's advised interval had not passed
+    /// since the last request (server-advised pacing), while the plan had time left.
+    pub paced_requests: AtomicU64,
+    /// The interval the server advised in its last response, ms (0: none).
+    pub advised_interval_ms: AtomicU32,
     /// Chunks taken over whose round trip was within [`LinkShared::on_time_limit`] (all of them when
     /// no limit is set): what a load test counts as served.
     pub plans_on_time: AtomicU64,

@@ -13,6 +13,8 @@
 //! - `connect`: the channel to a replica and the spec fetched from the pool;
 //! - `stream`: the streaming session loop, its reconnects and backoff;
 //! - `placement`: a chunk placed on the client clock, merged and handed to the tick;
+//! - [`pacing`]: server-advised pacing, the wait between requests the server asks for, bounded by
+//!   the plan's end;
 //! - this module: the link's state, its requests and the responses it reads (also stepped by the
 //!   caller in virtual time).
 
@@ -20,6 +22,7 @@ mod connect;
 mod counters;
 pub mod extras;
 pub mod images;
+pub mod pacing;
 mod placement;
 mod stream;
 pub mod transport;
@@ -49,6 +52,7 @@ use abp_proto::domain::CameraImage;
 use abp_robot::clock::Clock;
 use extras::{Extras, ExtrasSchedule};
 use images::ImageFeed;
+use pacing::Pacer;
 use transport::ServerPool;
 
 /// First reconnect delay.
@@ -156,6 +160,8 @@ pub struct LinkConfig {
     pub backoff_max: Duration,
     /// Control points beyond the spec's action range widened by this many range widths are refused.
     pub action_range_margin: f64,
+    /// Async mode: honour the server's advised interval between requests ([`pacing`]).
+    pub server_pacing: bool,
 }
 
 /// The channels the link talks through.
@@ -231,6 +237,8 @@ pub struct Link {
     images: Vec<CameraImage>,
     /// Where new chunks and link events also go (the Rerun logger), without waiting.
     telemetry: Option<TelemetryTx>,
+    /// Server-advised pacing of the requests.
+    pacer: Pacer,
 }
 
 impl Link {
@@ -246,7 +254,12 @@ impl Link {
         };
         let merger = Merger::new(config.merge.clone(), &model);
         let action_bounds = spec.action_bounds(config.action_range_margin);
+        let pacer = Pacer::new(
+            config.server_pacing && config.mode == ExecutionMode::Async,
+            config.period_s,
+        );
         Ok(Self {
+            pacer,
             action_bounds,
             config,
             spec,
@@ -287,6 +300,7 @@ impl Link {
             sync_request: obs.sync_request,
         };
         self.next_id += 1;
+        self.pacer.on_sent(sent.t_sent);
         sent
     }
 
@@ -310,10 +324,12 @@ impl Link {
         }
     }
 
-    /// The newest observation if it is worth sending: any newer tick (async), or a new chunk request
-    /// (sync), whose camera images are all fresh enough ([`ImageFeed::collect`] fills `self.images`);
+    /// The newest observation if it is worth sending: any newer tick (async) once the server's
+    /// advised interval allows ([`pacing`]), or a new chunk request (sync), whose camera images are
+    /// all fresh enough ([`ImageFeed::collect`] fills `self.images`);
     /// an observation held back for its images is skipped for the next tick's.
     fn poll_observation(&mut self) -> Option<Observation> {
+        let allowed = self.pacer.may_send(self.ctx.clock.now(), self.plan_end());
         let candidate = {
             let obs = self.ctx.observations.borrow_and_update();
             let fresh = obs.is_valid()
@@ -321,6 +337,16 @@ impl Link {
                     ExecutionMode::Async => self.last_sent_tick != Some(obs.tick),
                     ExecutionMode::Sync => obs.sync_request > self.last_sync_request,
                 };
+            if fresh && !allowed {
+                // Paced: this tick's observation is skipped; the next tick's is looked at again.
+                drop(obs);
+                self.ctx
+                    .shared
+                    .counters
+                    .paced_requests
+                    .fetch_add(1, Ordering::Relaxed);
+                return None;
+            }
             fresh.then(|| obs.clone())
         }?;
         // Never look at the same tick twice.
@@ -331,6 +357,13 @@ impl Link {
             .ok()?;
         self.last_sync_request = self.last_sync_request.max(candidate.sync_request);
         Some(candidate)
+    }
+
+    /// When the newest plan's chunk runs out, on the client clock (`None`: no plan yet).
+    fn plan_end(&self) -> Option<Duration> {
+        let t = &self.current.as_ref()?.trajectory;
+        let future_steps = t.domain_end() - t.history_steps;
+        Some(t.t_ref + Duration::try_from_secs_f64(future_steps * t.step_s).ok()?)
     }
 
     /// Virtual time: the request for the newest observation worth sending, if there is one now, and
@@ -418,6 +451,11 @@ impl Link {
         counters.in_flight_since_us.store(0, Ordering::Relaxed);
         let round_trip = arrival.saturating_sub(sent.t_sent);
         let round_trip_us = round_trip.as_micros() as u64;
+        self.pacer
+            .on_response(arrival, response.advised_interval_ms, round_trip);
+        counters
+            .advised_interval_ms
+            .store(response.advised_interval_ms, Ordering::Relaxed);
         shared.round_trip_seconds.observe(round_trip.as_secs_f64());
         if let Ok(mut h) = shared.round_trip_us.lock() {
             // Saturates at the histogram's bound instead of failing.

@@ -78,6 +78,7 @@ fn link_with_spec(
         backoff_initial: BACKOFF_INITIAL,
         backoff_max: BACKOFF_MAX,
         action_range_margin: DEFAULT_ACTION_RANGE_MARGIN,
+        server_pacing: true,
     };
     (
         Link::new(config, spec, ctx).unwrap(),

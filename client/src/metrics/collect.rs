@@ -223,6 +223,20 @@ impl Collector for RunCollector {
             MetricType::Gauge,
         )?;
         ConstGauge::new(i64::from(c.connected.load(Ordering::Relaxed))).encode(metric)?;
+        counter(
+            &mut encoder,
+            "paced_requests",
+            "Fresh observations not sent because the server's advised interval had not passed (server-advised pacing)",
+            load(&c.paced_requests),
+        )?;
+        let metric = encoder.encode_descriptor(
+            "advised_interval",
+            "Chunk interval the server advised in its last response (0: none)",
+            Some(&Unit::Seconds),
+            MetricType::Gauge,
+        )?;
+        ConstGauge::new(f64::from(c.advised_interval_ms.load(Ordering::Relaxed)) / 1e3)
+            .encode(metric)?;
 
         // The cameras.
         let mut family = encoder.encode_descriptor(

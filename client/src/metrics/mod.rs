@@ -189,6 +189,8 @@ pub(crate) mod tests {
             "abp_client_response_timeouts_total",
             "abp_client_stale_image_ticks_total",
             "abp_client_link_up",
+            "abp_client_paced_requests_total",
+            "abp_client_advised_interval_seconds",
             "abp_client_tick_period_error_seconds_count",
             "abp_client_tick_period_error_seconds_sum",
             "abp_client_round_trip_seconds_count",

@@ -539,6 +539,7 @@ fn wire(parts: Wiring, start_camera: StartCamera<'_>) -> Result<Assembled, Clien
             backoff_initial: config.backoff_initial,
             backoff_max: config.backoff_max,
             action_range_margin: config.action_range_margin,
+            server_pacing: config.server_pacing,
         },
         spec.clone(),
         LinkContext {

@@ -47,6 +47,9 @@ pub struct SessionConfig {
     pub startup_timeout: Duration,
     /// Control points beyond the model's action range widened by this many range widths are refused.
     pub action_range_margin: f64,
+    /// Async mode: honour the server's advised interval between requests (server-advised pacing,
+    /// `crate::link::pacing`); `false` asks as often as before whatever the server advises.
+    pub server_pacing: bool,
     /// A run whose share of ticks held without a plan from the link (waiting for the first plan, or
     /// starved) exceeds this fails (non-zero exit, `error` in the report); 1 never fails on it.
     pub max_link_down_share: f64,
@@ -83,6 +86,7 @@ impl Default for SessionConfig {
             backoff_max: crate::link::BACKOFF_MAX,
             startup_timeout: DEFAULT_STARTUP_TIMEOUT,
             action_range_margin: crate::link::DEFAULT_ACTION_RANGE_MARGIN,
+            server_pacing: true,
             max_link_down_share: DEFAULT_MAX_LINK_DOWN_SHARE,
             cameras: Vec::new(),
             image_encoding: OutputEncoding::Jpeg {
