@@ -91,6 +91,9 @@ pub struct LoadtestArgs {
     /// TLS and token.
     #[command(flatten)]
     pub transport: TransportArgs,
+    /// Server-advised pacing.
+    #[command(flatten)]
+    pub pacing: crate::pacing::PacingArgs,
 }
 
 fn seconds(what: &str, s: f64) -> Result<Duration, ClientError> {
@@ -134,6 +137,7 @@ impl LoadtestArgs {
             rate_hz: self.rate_hz,
             ramp: seconds("--ramp", self.ramp_s)?,
             merge: self.merge,
+            pacing: self.pacing.settings(self.rate_hz)?,
             extras,
             budget,
             startup_timeout: seconds("--startup-timeout", self.startup_timeout_s)?,

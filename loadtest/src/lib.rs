@@ -5,6 +5,7 @@
 //! - [`mock`]: one mock robot (tick task + link task on the tokio runtime);
 //! - [`rule`]: when a run holds (99 % of the demanded requests served within the budget, no robot
 //!   starved longer than one chunk) and which limit it reached (queue, CPU, budget, latency);
+//! - [`pacing`]: whether the robots honour the server's advised interval, and a paced robot's demand;
 //! - [`scrape`]: the server's CPU time from its `/metrics`, bounded in time and size;
 //! - [`report`]: the figures, as JSON and as a table;
 //! - [`snapshot`]: the run as a time series (cumulative counters, each window's round trips), for soaks;
@@ -20,6 +21,7 @@
 
 pub mod args;
 pub mod mock;
+pub mod pacing;
 pub mod report;
 pub mod rule;
 pub mod scrape;
@@ -71,6 +73,8 @@ pub struct LoadConfig {
     pub ramp: Duration,
     /// Merge mode of every robot.
     pub merge: MergeMode,
+    /// Server-advised pacing: honoured or ignored, and the chunk rate each robot demands.
+    pub pacing: pacing::PacingSettings,
     /// Extras given (missing ones of the model are filled in, see [`extras_for`]).
     pub extras: Extras,
     /// Round-trip budget (`None`: derived from the spec, [`default_budget`]).
@@ -213,6 +217,7 @@ where
         rate_hz: config.rate_hz,
         budget,
         merge: config.merge,
+        server_pacing: !config.pacing.ignore_advice,
         backoff_initial: abp_client::link::BACKOFF_INITIAL,
         backoff_max: abp_client::link::BACKOFF_MAX,
         clock: Arc::clone(&clock),
@@ -487,12 +492,14 @@ fn build_report(
 ) -> LoadReport {
     let period_ms = 1e3 / config.rate_hz;
     let window_s = window.map_or(0.0, |(o, c)| c.at.saturating_sub(o.at).as_secs_f64());
-    let demand_each = rule::demanded_per_robot(window_s, config.rate_hz);
+    let demand_each = rule::demanded_per_robot(window_s, config.pacing.demand_hz(config.rate_hz));
     let mut counts = WindowCounts {
         max_starved_ticks: rule::chunk_ticks(spec.horizon_steps, spec.step_s(), config.rate_hz),
         ..WindowCounts::default()
     };
     let budget_ms = budget.as_secs_f64() * 1e3;
+    // Chunks on time in the window, all robots, not capped at the demand (the paced robots' rate).
+    let mut on_time_total = 0u64;
     let mut rtt = empty_histogram(RTT_HISTOGRAM_MAX_US);
     let mut batches = empty_histogram(BATCH_HISTOGRAM_MAX);
     let mut codes = [0u64; GRPC_CODES];
@@ -530,6 +537,7 @@ fn build_report(
                 let on_time = b.on_time.saturating_sub(a.on_time);
                 let taken = b.inferences.saturating_sub(a.inferences);
                 counts.refused += b.refused.saturating_sub(a.refused);
+                on_time_total += on_time;
                 counts.over_budget += taken.saturating_sub(on_time);
                 counts.longest_starved_ticks = counts
                     .longest_starved_ticks
@@ -565,6 +573,10 @@ fn build_report(
         report.reconnects += figures.reconnects;
         report.failovers += figures.failovers;
         report.rebalances += figures.rebalances;
+        report.paced_requests += load(&c.paced_requests);
+        report.advised_interval_ms_max = report
+            .advised_interval_ms_max
+            .max(c.advised_interval_ms.load(Ordering::Relaxed));
         report.stream_breaks += load(&c.stream_breaks);
         report.response_timeouts += load(&c.response_timeouts);
         report.connect_failures += load(&c.connect_failures);
@@ -584,6 +596,9 @@ fn build_report(
         .requests
         .saturating_sub(report.responses + report.abandoned_requests);
     report.requests_per_s = report.requests as f64 / elapsed.as_secs_f64().max(1e-9);
+    report.demand_rate_hz = config.pacing.demand_hz(config.rate_hz);
+    report.served_chunks_per_robot_s =
+        on_time_total as f64 / (window_s.max(1e-9) * robots.len().max(1) as f64);
     report.round_trip_ms = Quantiles::of(&rtt, 1e3);
     report.batch_size = Quantiles::of(&batches, 1.0);
     let shared_host = config.metrics.as_ref().is_some_and(MetricsUrl::is_loopback);

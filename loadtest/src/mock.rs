@@ -121,6 +121,8 @@ pub struct RobotSettings {
     pub budget: Duration,
     /// Merge mode.
     pub merge: MergeMode,
+    /// Honour the server's advised interval between requests (server-advised pacing).
+    pub server_pacing: bool,
     /// Link settings template (the server name, backoff).
     pub backoff_initial: Duration,
     /// Longest reconnect delay.
@@ -151,6 +153,7 @@ impl MockRobot {
             seed: Some(index as u64 * 1_000_003),
             backoff_initial: settings.backoff_initial,
             backoff_max: settings.backoff_max,
+            server_pacing: settings.server_pacing,
             ..SessionConfig::default()
         };
         let period_s = 1.0 / settings.rate_hz;

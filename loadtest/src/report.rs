@@ -149,6 +149,15 @@ pub struct LoadReport {
     pub failovers: u64,
     /// Sessions moved to the least-loaded replica when the server asked, all robots.
     pub rebalances: u64,
+    /// Fresh observations the robots did not send because of the server's advised interval.
+    pub paced_requests: u64,
+    /// Largest interval the server advised in any robot's last response, ms (0: none).
+    pub advised_interval_ms_max: u32,
+    /// Chunks per second each robot demanded (the tick rate, or the paced demand).
+    pub demand_rate_hz: f64,
+    /// Chunks taken over within the budget per robot per second in the window (not capped at the
+    /// demand).
+    pub served_chunks_per_robot_s: f64,
     /// Stale chunks, all robots.
     pub stale: u64,
     /// Starved ticks, all robots.
@@ -242,6 +251,14 @@ impl LoadReport {
             self.reconnects, self.failovers
         );
         let _ = writeln!(t, "| rebalances | {} |", self.rebalances);
+        let _ = writeln!(
+            t,
+            "| pacing: advised (largest, last responses) / paced opportunities / served chunks per robot-s (demand) | {} ms / {} / {:.2} ({:.2}) |",
+            self.advised_interval_ms_max,
+            self.paced_requests,
+            self.served_chunks_per_robot_s,
+            self.demand_rate_hz
+        );
         let _ = writeln!(
             t,
             "| stale chunks / starved ticks | {} / {} |",
@@ -356,6 +373,10 @@ pub struct CapacityStep {
     pub requests_per_s: f64,
     /// Mean server batch size.
     pub batch_size_mean: f64,
+    /// Largest interval the server advised in any robot's last response, ms (0: none).
+    pub advised_interval_ms: u32,
+    /// Served chunks per robot per second in the window.
+    pub served_chunks_per_robot_s: f64,
     /// Whether it held.
     pub holds: bool,
     /// Why it did not hold.
@@ -378,6 +399,8 @@ impl CapacityStep {
             limit: r.limit,
             requests_per_s: r.requests_per_s,
             batch_size_mean: r.batch_size.mean,
+            advised_interval_ms: r.advised_interval_ms_max,
+            served_chunks_per_robot_s: r.served_chunks_per_robot_s,
             holds: r.holds,
             failed_because: r.failed_because.clone(),
         }
@@ -403,11 +426,13 @@ impl CapacityStep {
     /// One line of the progress output.
     pub fn line(&self) -> String {
         format!(
-            "{:5} robots: served {}/{} = {:6.2} %, rtt p50/p99 {:.2}/{:.2} ms, server CPU {}, refused {}, longest unserved {:.0} ms: {}",
+            "{:5} robots: served {}/{} = {:6.2} % ({:.2} chunks/robot-s, advised {} ms), rtt p50/p99 {:.2}/{:.2} ms, server CPU {}, refused {}, longest unserved {:.0} ms: {}",
             self.robots,
             self.served,
             self.demanded,
             self.served_percent,
+            self.served_chunks_per_robot_s,
+            self.advised_interval_ms,
             self.round_trip_p50_ms,
             self.round_trip_p99_ms,
             self.cpu_cell(),
@@ -451,16 +476,18 @@ impl CapacityReport {
         let mut steps: Vec<&CapacityStep> = self.steps.iter().collect();
         steps.sort_by_key(|s| s.robots);
         let mut t = String::from(
-            "| robots | served / demanded | rtt p50 / p99 ms | server CPU cores (share; shared host busy) | refused | longest unserved ms | holds | limit |\n|---:|---:|---:|---:|---:|---:|---|---|\n",
+            "| robots | served / demanded | chunks / robot-s | advised ms | rtt p50 / p99 ms | server CPU cores (share; shared host busy) | refused | longest unserved ms | holds | limit |\n|---:|---:|---:|---:|---:|---:|---:|---:|---|---|\n",
         );
         for s in steps {
             let _ = writeln!(
                 t,
-                "| {} | {} / {} = {:.2} % | {:.2} / {:.2} | {} | {} | {:.0} | {} | {} |",
+                "| {} | {} / {} = {:.2} % | {:.2} | {} | {:.2} / {:.2} | {} | {} | {:.0} | {} | {} |",
                 s.robots,
                 s.served,
                 s.demanded,
                 s.served_percent,
+                s.served_chunks_per_robot_s,
+                s.advised_interval_ms,
                 s.round_trip_p50_ms,
                 s.round_trip_p99_ms,
                 s.cpu_cell(),

@@ -6,7 +6,9 @@
 //! twice). So a robot at 30 Hz demands exactly one request per tick period of the measured window:
 //! `demanded = floor(window_s * rate_hz)` per robot, whatever the server does. A round trip longer
 //! than a tick period therefore costs demand: the robot could not send at the ticks it spent waiting,
-//! which is exactly what a fleet that wants a fresh chunk every tick loses.
+//! which is exactly what a fleet that wants a fresh chunk every tick loses. Robots that honour the
+//! server's advised interval (`crate::pacing`) demand `floor(window_s * demand_rate_hz)` instead
+//! (3 chunks per second by default): they degrade by rate, and are judged by the same rules.
 //!
 //! **Served.** A request answered with a chunk that the robot took over, within the round-trip budget
 //! (counted by the link as `plans_on_time`), during the measured window; capped at the robot's demand

@@ -26,6 +26,7 @@ fn config(metrics: Option<MetricsUrl>) -> LoadConfig {
         rate_hz: RATE_HZ,
         ramp: Duration::ZERO,
         merge: MergeMode::Ccr,
+        pacing: Default::default(),
         extras: Default::default(),
         budget: None,
         startup_timeout: Duration::from_secs(10),

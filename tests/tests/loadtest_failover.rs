@@ -39,6 +39,7 @@ async fn robots_fail_over_when_a_replica_dies() {
         rate_hz: RATE_HZ,
         ramp: Duration::ZERO,
         merge: MergeMode::Ccr,
+        pacing: Default::default(),
         extras: Default::default(),
         budget: None,
         startup_timeout: Duration::from_secs(10),

@@ -38,6 +38,7 @@ fn config(startup_timeout: Duration) -> LoadConfig {
         rate_hz: 30.0,
         ramp: Duration::ZERO,
         merge: MergeMode::Ccr,
+        pacing: Default::default(),
         extras: Default::default(),
         budget: None,
         startup_timeout,

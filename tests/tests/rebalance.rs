@@ -38,6 +38,7 @@ fn load_config(robots: usize, duration: Duration) -> LoadConfig {
         rate_hz: RATE_HZ,
         ramp: Duration::ZERO,
         merge: MergeMode::Ccr,
+        pacing: Default::default(),
         extras: Default::default(),
         budget: None,
         startup_timeout: Duration::from_secs(10),
