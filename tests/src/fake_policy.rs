@@ -8,6 +8,8 @@
 //!   the first reply is ready (grpc-python's default behaviour).
 //! - [`FakeBehaviour::die_after_responses`]: after that many responses in all, open streams end with
 //!   UNAVAILABLE and new streams are refused; `GetPolicySpec` keeps answering (a half-dead server).
+//! - [`FakeBehaviour::advise`] puts any `advised_interval_ms` in each response (pacing advice: 0,
+//!   absurd, flapping).
 
 use std::net::SocketAddr;
 use std::pin::Pin;
@@ -24,6 +26,9 @@ use tonic::{Request, Response, Status, Streaming};
 /// (from 0); `None`: do not answer it.
 pub type AnswerFn = Arc<dyn Fn(&v1::PredictRequest, u64) -> Option<Vec<f32>> + Send + Sync>;
 
+/// The `advised_interval_ms` of the response to the `n`-th request (from 0).
+pub type AdviseFn = Arc<dyn Fn(u64) -> u32 + Send + Sync>;
+
 /// How the fake server behaves.
 #[derive(Clone)]
 pub struct FakeBehaviour {
@@ -35,6 +40,8 @@ pub struct FakeBehaviour {
     pub headers_with_first_reply: bool,
     /// After this many responses, streams end with UNAVAILABLE and new ones are refused.
     pub die_after_responses: Option<u64>,
+    /// The pacing advice of each response (`None`: none).
+    pub advise: Option<AdviseFn>,
 }
 
 /// What the fake server saw and did.
@@ -139,6 +146,7 @@ impl FakeService {
             model_version: spec.model_version.clone(),
             timings: None,
             stream_ending: false,
+            advised_interval_ms: self.behaviour.advise.as_ref().map_or(0, |a| a(n)),
         })
     }
 }

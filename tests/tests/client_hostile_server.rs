@@ -87,6 +87,7 @@ fn behaviour(spec: v1::PolicySpec, answer: AnswerFn) -> FakeBehaviour {
         answer,
         headers_with_first_reply: false,
         die_after_responses: None,
+        advise: None,
     }
 }
 

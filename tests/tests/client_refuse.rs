@@ -139,6 +139,7 @@ async fn silent_oracle() -> abp_tests::fake_policy::FakePolicyServer {
         answer: std::sync::Arc::new(|_, _| None),
         headers_with_first_reply: false,
         die_after_responses: None,
+        advise: None,
     })
     .await
     .unwrap()
