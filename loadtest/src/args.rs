@@ -242,7 +242,7 @@ pub fn run_command(args: &LoadtestArgs) -> Result<std::process::ExitCode, Loadte
             "capacity: {} robots served at {} % or more of their {} Hz demand within {:.1} ms{}{}",
             capacity.capacity_robots,
             super::rule::MIN_SERVED_PERCENT,
-            config.rate_hz,
+            config.pacing.demand_hz(config.rate_hz),
             capacity.budget_ms,
             first_limit,
             if capacity.capped {

@@ -90,13 +90,22 @@ mod tests {
         let unpaced = args(true, None).settings(30.0).unwrap();
         assert_eq!(unpaced.demand_rate_hz, None);
         assert_eq!(unpaced.demand_hz(30.0), 30.0);
-        assert_eq!(args(true, Some(5.0)).settings(30.0).unwrap().demand_hz(30.0), 5.0);
+        assert_eq!(
+            args(true, Some(5.0))
+                .settings(30.0)
+                .unwrap()
+                .demand_hz(30.0),
+            5.0
+        );
     }
 
     #[test]
     fn a_demand_rate_outside_the_tick_rate_is_refused() {
         for hz in [0.0, -1.0, 31.0, f64::NAN, f64::INFINITY] {
-            let e = args(false, Some(hz)).settings(30.0).unwrap_err().to_string();
+            let e = args(false, Some(hz))
+                .settings(30.0)
+                .unwrap_err()
+                .to_string();
             assert!(e.contains("--demand-rate") && e.contains("(0, 30]"), "{e}");
         }
     }

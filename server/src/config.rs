@@ -368,9 +368,7 @@ impl ServerConfig {
                 "--pacing-max-interval-ms {max_ms} must be in 1..={MAX_PACING_INTERVAL_MS}"
             )));
         }
-        let pacing_max_interval = s
-            .pacing
-            .then(|| Duration::from_secs_f64(max_ms / 1e3));
+        let pacing_max_interval = s.pacing.then(|| Duration::from_secs_f64(max_ms / 1e3));
         let tls = tls(&s)?;
         let connections = connections(&s)?;
         let drain_s = s.drain_timeout_s;

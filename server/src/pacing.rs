@@ -284,7 +284,11 @@ mod tests {
     }
 
     /// Runs windows of (streams, n, size, service_ms, wait_ms) one after another.
-    fn run(e: &mut PacingEstimator, t0: Instant, windows: &[(usize, u32, usize, u64, u64)]) -> Vec<WindowFigures> {
+    fn run(
+        e: &mut PacingEstimator,
+        t0: Instant,
+        windows: &[(usize, u32, usize, u64, u64)],
+    ) -> Vec<WindowFigures> {
         windows
             .iter()
             .enumerate()
@@ -354,11 +358,20 @@ mod tests {
         let figures = run(
             &mut e,
             t0,
-            &[(128, 10, 16, 50, 50), (20, 10, 4, 25, 0), (10, 10, 4, 25, 0), (5, 10, 4, 25, 0)],
+            &[
+                (128, 10, 16, 50, 50),
+                (20, 10, 4, 25, 0),
+                (10, 10, 4, 25, 0),
+                (5, 10, 4, 25, 0),
+            ],
         );
         let capacities: Vec<f64> = figures.iter().map(|f| f.capacity_per_s).collect();
         assert_eq!(capacities, [640.0, 480.0, 400.0, 360.0]);
-        assert!(figures[1..].iter().all(|f| !f.loaded && (f.utilisation - 0.5).abs() < 1e-9));
+        assert!(
+            figures[1..]
+                .iter()
+                .all(|f| !f.loaded && (f.utilisation - 0.5).abs() < 1e-9)
+        );
         // Not loaded, yet still advised: 20 / (0.8 * 480) = 52 ms.
         let mut e = PacingEstimator::new(config(), t0);
         let advised: Vec<u32> = [

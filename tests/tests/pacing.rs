@@ -92,7 +92,10 @@ async fn a_loaded_server_advises_paced_robots_skip_and_old_clients_are_served_as
         "abp_advised_interval_seconds",
     )
     .unwrap();
-    assert!(gauge > 0.0 && gauge <= f64::from(MAX_ADVICE_MS) / 1e3, "{gauge}");
+    assert!(
+        gauge > 0.0 && gauge <= f64::from(MAX_ADVICE_MS) / 1e3,
+        "{gauge}"
+    );
 
     // Robots that ignore the field (an old client): advised all the same, never paced, answered.
     let unpaced = load(
@@ -130,7 +133,10 @@ async fn an_idle_server_and_a_server_with_pacing_off_advise_nothing() {
     )
     .await;
     every_request_answered(&alone);
-    assert_eq!((alone.advised_interval_ms_max, alone.paced_requests), (0, 0));
+    assert_eq!(
+        (alone.advised_interval_ms_max, alone.paced_requests),
+        (0, 0)
+    );
     drop(server);
     // Loaded, but pacing is off.
     let off = small_server(&["--pacing", "false"]).await;
@@ -140,7 +146,10 @@ async fn an_idle_server_and_a_server_with_pacing_off_advise_nothing() {
     )
     .await;
     every_request_answered(&loaded);
-    assert_eq!((loaded.advised_interval_ms_max, loaded.paced_requests), (0, 0));
+    assert_eq!(
+        (loaded.advised_interval_ms_max, loaded.paced_requests),
+        (0, 0)
+    );
     let gauge = metric_value(
         &off.metrics_text().await.unwrap(),
         "abp_advised_interval_seconds",
@@ -222,7 +231,12 @@ async fn never_starve(server: &FakePolicyServer) -> LoadReport {
     // A chunk lasts H / rate = 1.07 s: over the run's 6 s (warm-up included) each robot asked at
     // least once per chunk, less the first and last.
     for robot in &r.per_robot {
-        assert!(robot.requests >= 4, "robot {}: {} requests", robot.robot, robot.requests);
+        assert!(
+            robot.requests >= 4,
+            "robot {}: {} requests",
+            robot.robot,
+            robot.requests
+        );
     }
     r
 }

@@ -101,7 +101,8 @@ impl Pacer {
     /// never before the last send (`None`: nothing sent or answered yet).
     pub fn interval_passed_at(&self) -> Option<Duration> {
         let (sent, arrival) = (self.last_sent?, self.last_arrival?);
-        let srtt = Duration::try_from_secs_f64(self.srtt_s.unwrap_or(0.0)).unwrap_or(Duration::ZERO);
+        let srtt =
+            Duration::try_from_secs_f64(self.srtt_s.unwrap_or(0.0)).unwrap_or(Duration::ZERO);
         let from = arrival.saturating_sub(srtt).max(sent.min(arrival));
         Some(from.saturating_add(self.interval()))
     }
@@ -115,7 +116,8 @@ impl Pacer {
         let (Some(passed_at), Some(end)) = (self.interval_passed_at(), plan_end) else {
             return true;
         };
-        let half_period = Duration::try_from_secs_f64(self.period_s / 2.0).unwrap_or(Duration::ZERO);
+        let half_period =
+            Duration::try_from_secs_f64(self.period_s / 2.0).unwrap_or(Duration::ZERO);
         now.saturating_add(half_period) >= passed_at || now >= self.send_by(end)
     }
 }

@@ -136,14 +136,28 @@ fn pacing_is_on_by_default_and_turned_off_by_its_key() {
         merge(&base, "").unwrap().pacing_max_interval,
         Some(Duration::from_millis(300))
     );
-    let c = merge(&[&base[..], &["--pacing-max-interval-ms", "500"]].concat(), "").unwrap();
+    let c = merge(
+        &[&base[..], &["--pacing-max-interval-ms", "500"]].concat(),
+        "",
+    )
+    .unwrap();
     assert_eq!(c.pacing_max_interval, Some(Duration::from_millis(500)));
-    assert_eq!(merge(&base, "pacing = false\n").unwrap().pacing_max_interval, None);
+    assert_eq!(
+        merge(&base, "pacing = false\n")
+            .unwrap()
+            .pacing_max_interval,
+        None
+    );
     // The flag wins over the file.
-    let c = merge(&[&base[..], &["--pacing", "true"]].concat(), "pacing = false\n").unwrap();
+    let c = merge(
+        &[&base[..], &["--pacing", "true"]].concat(),
+        "pacing = false\n",
+    )
+    .unwrap();
     assert!(c.pacing_max_interval.is_some());
     for bad in ["0", "0.5", "-1", "NaN", "1e30", "inf"] {
-        let args = [&base[..], &["--pacing-max-interval-ms", bad]].concat();
+        let flag = format!("--pacing-max-interval-ms={bad}");
+        let args = [&base[..], &[flag.as_str()]].concat();
         let err = merge_err(&args, "");
         assert!(err.contains("--pacing-max-interval-ms"), "{bad}: {err}");
     }
