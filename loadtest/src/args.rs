@@ -100,6 +100,9 @@ pub struct LoadtestArgs {
     /// TLS and token.
     #[command(flatten)]
     pub transport: TransportArgs,
+    /// Server-advised pacing.
+    #[command(flatten)]
+    pub pacing: crate::pacing::PacingArgs,
 }
 
 fn seconds(what: &str, s: f64) -> Result<Duration, ClientError> {
@@ -143,6 +146,7 @@ impl LoadtestArgs {
             rate_hz: self.rate_hz,
             ramp: seconds("--ramp", self.ramp_s)?,
             merge: self.merge,
+            pacing: self.pacing.settings(self.rate_hz)?,
             extras,
             budget,
             startup_timeout: seconds("--startup-timeout", self.startup_timeout_s)?,
@@ -249,7 +253,7 @@ pub fn run_command(args: &LoadtestArgs) -> Result<std::process::ExitCode, Loadte
             "capacity: {} robots served at {} % or more of their {} Hz demand within {:.1} ms{}{}",
             capacity.capacity_robots,
             super::rule::MIN_SERVED_PERCENT,
-            config.rate_hz,
+            config.pacing.demand_hz(config.rate_hz),
             capacity.budget_ms,
             first_limit,
             if capacity.capped {

@@ -127,6 +127,8 @@ pub struct RobotSettings {
     pub budget: Duration,
     /// Merge mode.
     pub merge: MergeMode,
+    /// Honour the server's advised interval between requests (server-advised pacing).
+    pub server_pacing: bool,
     /// Link settings template (the server name, backoff).
     pub backoff_initial: Duration,
     /// Longest reconnect delay.
@@ -160,6 +162,7 @@ impl MockRobot {
             backoff_initial: settings.backoff_initial,
             backoff_max: settings.backoff_max,
             image_encoding: settings.frames.encoding().output(),
+            server_pacing: settings.server_pacing,
             ..SessionConfig::default()
         };
         let period_s = 1.0 / settings.rate_hz;

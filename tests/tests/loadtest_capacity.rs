@@ -10,7 +10,6 @@ use std::sync::Arc;
 use std::time::Duration;
 
 use abp_client::link::transport::ServerPool;
-use abp_client::merge::MergeMode;
 use abp_loadtest::rule::{self, Limit, WindowCounts};
 use abp_loadtest::scrape::MetricsUrl;
 use abp_loadtest::{LoadConfig, run_load};
@@ -21,18 +20,10 @@ const RATE_HZ: f64 = 30.0;
 
 fn config(metrics: Option<MetricsUrl>) -> LoadConfig {
     LoadConfig {
-        robots: ROBOTS,
-        duration: Duration::from_secs(2),
         rate_hz: RATE_HZ,
-        ramp: Duration::ZERO,
-        merge: MergeMode::Ccr,
-        extras: Default::default(),
-        budget: None,
-        startup_timeout: Duration::from_secs(10),
         warmup: Duration::from_millis(500),
         metrics,
-        frames: Default::default(),
-        frame_encoding: Default::default(),
+        ..LoadConfig::new(ROBOTS, Duration::from_secs(2))
     }
 }
 

@@ -9,7 +9,6 @@ use std::sync::Arc;
 use std::time::Duration;
 
 use abp_client::link::transport::ServerPool;
-use abp_client::merge::MergeMode;
 use abp_loadtest::{LoadConfig, run_load};
 use abp_tests::{ServerProcess, oracle_model_dir};
 use nix::sys::signal::{Signal, kill};
@@ -34,18 +33,8 @@ async fn robots_fail_over_when_a_replica_dies() {
     let servers = format!("{},{}", a.url(), b.url());
     let pool = Arc::new(ServerPool::plaintext(&servers).unwrap());
     let config = LoadConfig {
-        robots: ROBOTS,
-        duration: DURATION,
         rate_hz: RATE_HZ,
-        ramp: Duration::ZERO,
-        merge: MergeMode::Ccr,
-        extras: Default::default(),
-        budget: None,
-        startup_timeout: Duration::from_secs(10),
-        warmup: abp_loadtest::DEFAULT_WARMUP,
-        metrics: None,
-        frames: Default::default(),
-        frame_encoding: Default::default(),
+        ..LoadConfig::new(ROBOTS, DURATION)
     };
     let pid = Pid::from_raw(i32::try_from(a.pid().unwrap()).unwrap());
     let killer = async move {

@@ -13,7 +13,6 @@ use std::sync::Arc;
 use std::time::{Duration, Instant};
 
 use abp_client::link::transport::{Security, ServerPool};
-use abp_client::merge::MergeMode;
 use abp_loadtest::{LoadConfig, run_load};
 use abp_tests::{ServerProcess, oracle_model_dir};
 use rcgen::ExtendedKeyUsagePurpose;
@@ -33,18 +32,8 @@ fn write(dir: &Path, name: &str, text: &str) -> PathBuf {
 
 fn config(startup_timeout: Duration) -> LoadConfig {
     LoadConfig {
-        robots: ROBOTS,
-        duration: Duration::from_secs(2),
-        rate_hz: 30.0,
-        ramp: Duration::ZERO,
-        merge: MergeMode::Ccr,
-        extras: Default::default(),
-        budget: None,
         startup_timeout,
-        warmup: abp_loadtest::DEFAULT_WARMUP,
-        metrics: None,
-        frames: Default::default(),
-        frame_encoding: Default::default(),
+        ..LoadConfig::new(ROBOTS, Duration::from_secs(2))
     }
 }
 

@@ -12,7 +12,6 @@ use std::sync::Arc;
 use std::time::Duration;
 
 use abp_client::link::transport::ServerPool;
-use abp_client::merge::MergeMode;
 use abp_loadtest::frames::{FrameEncoding, FramesArg};
 use abp_loadtest::report::LoadReport;
 use abp_loadtest::{LoadConfig, run_load};
@@ -23,18 +22,10 @@ const ROBOTS: usize = 2;
 
 fn config(frames: FramesArg, frame_encoding: FrameEncoding) -> LoadConfig {
     LoadConfig {
-        robots: ROBOTS,
-        duration: Duration::from_secs(1),
-        rate_hz: 30.0,
-        ramp: Duration::ZERO,
-        merge: MergeMode::Ccr,
-        extras: Default::default(),
-        budget: None,
-        startup_timeout: Duration::from_secs(10),
         warmup: Duration::from_millis(300),
-        metrics: None,
         frames,
         frame_encoding,
+        ..LoadConfig::new(ROBOTS, Duration::from_secs(1))
     }
 }
 

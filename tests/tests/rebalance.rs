@@ -13,7 +13,6 @@ use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
 
 use abp_client::link::transport::ServerPool;
-use abp_client::merge::MergeMode;
 use abp_loadtest::report::LoadReport;
 use abp_loadtest::{LoadConfig, run_load};
 use abp_tests::{ServerProcess, metric_value, oracle_model_dir};
@@ -33,18 +32,8 @@ const MAX_IMBALANCE: f64 = 2.0;
 
 fn load_config(robots: usize, duration: Duration) -> LoadConfig {
     LoadConfig {
-        robots,
-        duration,
         rate_hz: RATE_HZ,
-        ramp: Duration::ZERO,
-        merge: MergeMode::Ccr,
-        extras: Default::default(),
-        budget: None,
-        startup_timeout: Duration::from_secs(10),
-        warmup: abp_loadtest::DEFAULT_WARMUP,
-        metrics: None,
-        frames: Default::default(),
-        frame_encoding: Default::default(),
+        ..LoadConfig::new(robots, duration)
     }
 }
 
