@@ -14,10 +14,10 @@ use std::sync::Arc;
 use std::time::Duration;
 
 use abp_client::link::transport::ServerPool;
+use abp_client::spec::oracle_wire_spec;
 use abp_loadtest::pacing::PacingSettings;
 use abp_loadtest::report::LoadReport;
 use abp_loadtest::{LoadConfig, run_load};
-use abp_proto::domain::{CcrDefaults, ObservationSpec, PolicySpec, SplineSpec, TensorSpec};
 use abp_proto::v1;
 use abp_tests::fake_policy::{FakeBehaviour, FakePolicyServer};
 use abp_tests::{ServerProcess, metric_value, repo_root};
@@ -150,48 +150,23 @@ async fn an_idle_server_and_a_server_with_pacing_off_advise_nothing() {
     assert_eq!(gauge, Some(0.0));
 }
 
-/// D, N, P, H, state history of the fake model (the oracle's shapes).
+/// D, N and state history of the fake model (the oracle's, as [`oracle_wire_spec`] states them).
 const D: usize = 7;
 const N: usize = 8;
-const P: usize = 8;
-const H: usize = 32;
 const STATE_HISTORY: usize = 8;
 
-/// A spec of the oracle's shapes over the Piper's joint range.
+/// The oracle's spec (its shapes) over the Piper's joint range.
 fn fake_spec() -> v1::PolicySpec {
     let p = abp_piper::profile();
     let f = |v: &[f64]| v.iter().map(|&x| x as f32).collect();
-    v1::PolicySpec::from(&PolicySpec {
+    v1::PolicySpec {
         model_name: "pacing-hostile".into(),
-        model_version: "1".into(),
         action_names: p.joint_names.clone(),
-        spline: SplineSpec {
-            degree: 3,
-            num_control_points: N,
-            history_steps: P,
-            horizon_steps: H,
-            knots: SplineSpec::clamped_uniform_knots(3, N, P + H),
-        },
-        control_rate_hz: RATE_HZ,
-        observation: ObservationSpec {
-            state_dim: D,
-            state_history: STATE_HISTORY,
-            cameras: vec![],
-            extras: vec![TensorSpec {
-                name: "goal".into(),
-                shape: vec![D],
-            }],
-        },
-        refit_dims: (0..6).collect(),
-        default_steps: 10,
-        ccr: CcrDefaults {
-            n_free: 4,
-            last_point_weight: 0.05,
-        },
         action_min: f(&p.position_min),
         action_max: f(&p.position_max),
         max_request_bytes: 1 << 20,
-    })
+        ..oracle_wire_spec()
+    }
 }
 
 /// A fake server that holds the arm where it is (every control point the newest state) and
