@@ -3,7 +3,8 @@
 //! `--max-connection-age-s` flags each stream `stream_ending` at its jittered age, the client opens
 //! its next stream on the least-loaded replica before the old one ends, and within two ages of B
 //! coming up the streams split between A and B, read from both servers' `abp_streams_in_flight`.
-//! No robot starves a tick, breaks a stream or fails over. The edge case: an age shorter than a
+//! No robot starves a tick, breaks a stream or fails over. The same when B is restarted (a rolling
+//! restart: SIGTERM, drain, start again): its robots move to A and come back within two ages. The edge case: an age shorter than a
 //! chunk's round trip with no grace, so every stream serves one chunk and ends.
 
 #![allow(clippy::unwrap_used, clippy::expect_used)] // a failed test should fail loudly
@@ -157,6 +158,99 @@ async fn streams_split_onto_a_replica_that_comes_up_within_two_ages() {
     // Every robot aged at least once on A (those that stayed, again later).
     assert!(report.per_robot.iter().all(|r| r.rebalances >= 1), "{json}");
     assert!(b_slot.lock().unwrap().is_some());
+}
+
+/// Polls both replicas until their streams add up to every robot and differ by at most
+/// [`MAX_IMBALANCE`], or `within` passes; the first such split's time, if any, and the last counts.
+async fn wait_for_split(
+    a: &ServerProcess,
+    b: &ServerProcess,
+    within: Duration,
+) -> (Option<Duration>, f64, f64) {
+    let start = Instant::now();
+    let (mut on_a, mut on_b) = (0.0, 0.0);
+    while start.elapsed() < within {
+        (on_a, on_b) = (streams(a).await, streams(b).await);
+        if on_a + on_b == ROBOTS as f64 && (on_a - on_b).abs() <= MAX_IMBALANCE {
+            return (Some(start.elapsed()), on_a, on_b);
+        }
+        tokio::time::sleep(Duration::from_millis(50)).await;
+    }
+    (None, on_a, on_b)
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn streams_return_to_a_restarted_replica_within_two_ages() {
+    let age_s = AGE.as_secs_f64().to_string();
+    let args = [
+        "--max-connection-age-s",
+        age_s.as_str(),
+        "--max-connection-age-grace-s",
+        GRACE_S,
+    ];
+    let a = ServerProcess::start(&oracle_model_dir(), &args)
+        .await
+        .unwrap();
+    let b_addr = free_addr();
+    let b = ServerProcess::start_at(&oracle_model_dir(), b_addr, &args)
+        .await
+        .unwrap();
+    let servers = format!("{},http://{b_addr}", a.url());
+    let pool = Arc::new(ServerPool::plaintext(&servers).unwrap());
+    let figures: Arc<Mutex<Vec<String>>> = Arc::default();
+    let notes = Arc::clone(&figures);
+    let a_ref = &a;
+    let during = async move {
+        let mut b = b;
+        let (first, on_a, on_b) = wait_for_split(a_ref, &b, AGE.mul_f64(3.0)).await;
+        assert!(
+            first.is_some(),
+            "never split before the restart: {on_a}/{on_b}"
+        );
+        // The rolling restart: B drains (SIGTERM) and exits; its robots move to A.
+        b.terminate().unwrap();
+        let gone = Instant::now();
+        while streams(a_ref).await < ROBOTS as f64 {
+            assert!(
+                gone.elapsed() < Duration::from_secs(5),
+                "B's robots never all reached A"
+            );
+            tokio::time::sleep(Duration::from_millis(20)).await;
+        }
+        let moved_in = gone.elapsed();
+        let b = ServerProcess::start_at(&oracle_model_dir(), b_addr, &args)
+            .await
+            .unwrap();
+        let (back, on_a, on_b) = wait_for_split(a_ref, &b, AGE.mul_f64(2.0 * 1.1)).await;
+        notes.lock().unwrap().push(format!(
+            "all {ROBOTS} on A {moved_in:?} after B's SIGTERM; back to {on_a}/{on_b} {back:?} after \
+             B restarted"
+        ));
+        assert!(
+            back.is_some(),
+            "two ages after B restarted: A {on_a}, B {on_b} streams"
+        );
+    };
+    let report = run_load(
+        Arc::clone(&pool),
+        &load_config(ROBOTS, Duration::from_secs(3)),
+        &mut |_| {},
+        during,
+    )
+    .await
+    .unwrap();
+    println!("{}", report.table());
+    for line in figures.lock().unwrap().iter() {
+        println!("{line}");
+    }
+    let json = serde_json::to_value(&report).unwrap();
+    // The drain ends B's streams cleanly: its robots move as after an age, and no tick starves.
+    assert_nobody_starved(&report);
+    assert_eq!(
+        report.requests,
+        report.responses + report.abandoned_requests,
+        "{json}"
+    );
 }
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
