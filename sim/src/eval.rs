@@ -575,6 +575,9 @@ fn session_config(
         realtime_priority: None,
         seed: Some(derive_seed(seed, EVAL_REQUEST_SEED_STREAM)),
         noise: config.noise,
+        // The server's advice follows its wall-clock load: in virtual time it would make a run depend
+        // on the machine, and the rate a policy answers at is modelled by `request_interval` instead.
+        server_pacing: config.network.is_none(),
         steps: config.steps,
         backoff_initial: BACKOFF_INITIAL,
         backoff_max: BACKOFF_MAX,
