@@ -25,7 +25,7 @@ MUJOCO_LIB     := $(MUJOCO_LIB_DIR)/libmujoco.so
 export MUJOCO_DYNAMIC_LINK_DIR := $(MUJOCO_LIB_DIR)
 export LD_LIBRARY_PATH := $(MUJOCO_LIB_DIR)$(if $(LD_LIBRARY_PATH),:$(LD_LIBRARY_PATH))
 
-.PHONY: help demo check-mujoco-demo paper lerobot-act test ort mujoco mesa check-mujoco-client venv venv-torch venv-lerobot wheel build lint test-rust test-rerun test-python test-lerobot test-wheel test-soak soak bench bench-python bench-sampling gpu-check-dry-run repr fixtures clean oracle check-oracle deploy-check check-circles
+.PHONY: help demo check-mujoco-demo paper lerobot-act test ort mujoco mesa check-mujoco-client venv venv-torch venv-lerobot wheel build lint test-rust test-rerun test-python test-lerobot test-wheel test-soak soak bench bench-python bench-sampling gpu-check-dry-run repr fixtures clean oracle check-oracle deploy-check check-circles docker-engine images image-check
 
 help:
 	@echo "make demo   - the vision turntable policy on loopback: 20 episodes async+ccr, out/demo.png (WORLD=mujoco: the MuJoCo world's)"
@@ -69,6 +69,27 @@ mesa:
 	@dpkg -s $(MESA_PACKAGES) >/dev/null 2>&1 || { \
 	  if [ "$$(id -u)" = 0 ]; then apt-get update -q >/dev/null && apt-get install -y -q $(MESA_PACKAGES) >/dev/null; \
 	  else echo "MuJoCo's camera needs Mesa's EGL: sudo apt-get install $(MESA_PACKAGES)"; exit 1; fi; }
+
+## Docker's engine and mmdebstrap (Debian's packages), installed when missing (as root; otherwise the line
+## to run). The engine itself must be running: `make images` says so in one line when it is not.
+DOCKER_PACKAGES := docker.io mmdebstrap
+docker-engine:
+	@dpkg -s $(DOCKER_PACKAGES) >/dev/null 2>&1 || { \
+	  if [ "$$(id -u)" = 0 ]; then apt-get update -q >/dev/null && DEBIAN_FRONTEND=noninteractive apt-get install -y -q --no-install-recommends $(DOCKER_PACKAGES) >/dev/null; \
+	  else echo "images need Docker and mmdebstrap: sudo apt-get install $(DOCKER_PACKAGES)"; exit 1; fi; }
+	@docker info >/dev/null 2>&1 || { echo "images: no Docker engine answers on $${DOCKER_HOST:-/var/run/docker.sock}: start dockerd"; exit 1; }
+
+## Runtime images of the release binaries and libonnxruntime (deploy/README.md "Images built here"):
+## abp-server:cpu, abp-client, abp-loadtest, on debian:bookworm-slim or, with no registry, on a base made
+## from Debian's packages. BIN_DIR=DIR takes binaries built elsewhere (no cargo build then).
+images: ort docker-engine
+	$(if $(BIN_DIR),,$(CARGO) build --release --quiet -p abp-server -p abp-client -p abp-loadtest)
+	$(if $(BIN_DIR),BIN_DIR=$(BIN_DIR)) scripts/images.sh build
+
+## The images on a real engine (not part of `make test`, ~30 s): the server on models/turntable-vision,
+## a sim client over a Docker network, /metrics and gRPC health from the host, drain on `docker stop`.
+image-check: venv docker-engine
+	PY=$(PY) scripts/images.sh check
 
 ## The robot-PC binary links no MuJoCo: abp-client's normal dependency tree names no mujoco crate.
 check-mujoco-client:
