@@ -12,7 +12,7 @@
 # check: see check() below. Every container, network and compose project it makes is removed on exit.
 #
 # Environment: BIN_DIR (target/release), ORT_LIB (the Makefile's ORT_DYLIB_PATH), PY (a Python with grpcio,
-# train/.venv), DOCKER (docker), BASE, CHECK_SECONDS (10), STOP_GRACE_S (40).
+# train/.venv), DOCKER (docker), BASE, STRIP_DEBUG (1), CHECK_SECONDS (10), STOP_GRACE_S (40).
 set -euo pipefail
 
 ROOT="$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)"
@@ -72,7 +72,7 @@ base_image() {
 # build_one NAME TAG BASE FILE...: builds deploy/docker/prebuilt/NAME.Dockerfile as TAG in a fresh
 # context holding only FILEs (each a path; a directory under the repository keeps its relative path).
 build_one() {
-    local name="$1" tag="$2" base="$3" ctx start f
+    local name="$1" tag="$2" base="$3" ctx start f old
     shift 3
     ctx="$(mktemp -d)"
     for f in "$@"; do
@@ -82,7 +82,17 @@ build_one() {
             cp "$f" "$ctx/"
         fi
     done
+    # The release profile keeps debug info (debug = 1, for profiling): 80-110 MB a binary. The image gets a
+    # copy without it (symbols stay, so backtraces still name functions); STRIP_DEBUG=0 keeps it.
+    if [[ "${STRIP_DEBUG:-1}" == 1 ]]; then
+        for f in "$ctx"/abp-server "$ctx"/abp-client "$ctx"/abp-loadtest; do
+            [[ -x "$f" ]] || continue
+            command -v strip >/dev/null || die "strip (binutils) is missing; install it or set STRIP_DEBUG=0"
+            strip --strip-debug "$f" || die "strip --strip-debug of $(basename "$f") failed"
+        done
+    fi
     cp "$ROOT/deploy/docker/prebuilt/$name.Dockerfile" "$ctx/Dockerfile"
+    old="$("$DOCKER" image inspect -f '{{.Id}}' "$tag" 2>/dev/null || true)"
     start=$SECONDS
     # The classic builder: BuildKit would fetch the dockerfile frontend or base metadata from a registry.
     # (Its deprecation notice goes to the log, which is shown only when the build fails.)
@@ -91,6 +101,10 @@ build_one() {
         "$ctx" >"$ctx.log" 2>&1 || { cat "$ctx.log" >&2; rm -rf "$ctx" "$ctx.log"; die "docker build of $tag failed"; }
     echo "images: $tag built in $((SECONDS - start)) s on $base: $(mb "$tag") MB (context $(du -sm "$ctx" | cut -f1) MB)"
     rm -rf "$ctx" "$ctx.log"
+    # A rebuild leaves the previous image untagged: remove it (it stays if a container still uses it).
+    if [[ -n "$old" && "$old" != "$("$DOCKER" image inspect -f '{{.Id}}' "$tag")" ]]; then
+        "$DOCKER" rmi "$old" >/dev/null 2>&1 || true
+    fi
 }
 
 build() {
@@ -102,7 +116,7 @@ build() {
     engine
     [[ "$(basename "$ORT_LIB")" == "libonnxruntime.so.$ORT_VERSION" ]] || die "$ORT_LIB is not libonnxruntime.so.$ORT_VERSION"
     VERSION="$("$BIN_DIR/abp-server" --version | awk '{print $2}')"
-    REVISION="$(git -C "$ROOT" rev-parse --short=12 HEAD 2>/dev/null || echo unknown)"
+    REVISION="$(git -C "$ROOT" describe --always --dirty --abbrev=12 2>/dev/null || echo unknown)"
     base="$(base_image)"
     build_one server "$SERVER_IMAGE" "$base" "$BIN_DIR/abp-server" "$ORT_LIB" \
         "$ROOT/deploy/docker/prebuilt/abp-health" "$ROOT/models/oracle"
