@@ -147,7 +147,7 @@ cleanup() {
 }
 
 # host_port CONTAINER_PORT: the 127.0.0.1 port the server's CONTAINER_PORT/tcp is published on.
-host_port() { "$DOCKER" port "$SERVER" "$1/tcp" | sed -n 's/^127\.0\.0\.1://p' | head -n 1; }
+host_port() { "$DOCKER" port "$SERVER" "$1/tcp" | sed -n 's/^127\.0\.0\.1://p;T;q'; }
 
 # grpc_health ADDR SERVICE: prints the status grpc.health.v1.Health/Check answers (raw protobuf bytes,
 # so only grpcio is needed: request field 1 = service name; response field 1 = status, 1 = SERVING).
@@ -224,7 +224,10 @@ check() {
 
     grpc_port="$(host_port 50051)" metrics_port="$(host_port 9464)"
     [[ -n "$grpc_port" && -n "$metrics_port" ]] || die "server ports are not published on 127.0.0.1"
-    curl -fsS "http://127.0.0.1:$metrics_port/metrics" | grep -q '^abp_build_info{binary="abp-server"' \
+    # To a file first: `curl | grep -q` under pipefail fails whenever grep stops reading early.
+    curl -fsS -o "$WORK/metrics.txt" "http://127.0.0.1:$metrics_port/metrics" \
+        || die "GET /metrics on 127.0.0.1:$metrics_port failed"
+    grep -q '^abp_build_info{binary="abp-server"' "$WORK/metrics.txt" \
         || die "/metrics on 127.0.0.1:$metrics_port does not answer abp_build_info"
     for i in "" abpolicy.v1.PolicyService; do
         status="$(grpc_health "127.0.0.1:$grpc_port" "$i")" || die "gRPC health of '$i' on 127.0.0.1:$grpc_port failed"
