@@ -147,7 +147,7 @@ cleanup() {
 }
 
 # host_port CONTAINER_PORT: the 127.0.0.1 port the server's CONTAINER_PORT/tcp is published on.
-host_port() { "$DOCKER" port "$SERVER" "$1/tcp" | sed -n 's/^127\.0\.0\.1://p;T;q'; }
+host_port() { "$DOCKER" port "$SERVER" "$1/tcp" | sed -n '0,/^127\.0\.0\.1:/s/^127\.0\.0\.1://p'; }
 
 # grpc_health ADDR SERVICE: prints the status grpc.health.v1.Health/Check answers (raw protobuf bytes,
 # so only grpcio is needed: request field 1 = service name; response field 1 = status, 1 = SERVING).
