@@ -191,10 +191,14 @@ compose_note() {
 check() {
     local i state grpc_port metrics_port status ticks starved start stop_s code breaks
     engine
-    for i in "$SERVER_IMAGE" "$CLIENT_IMAGE"; do
+    for i in "$SERVER_IMAGE" "$CLIENT_IMAGE" "$LOADTEST_IMAGE"; do
         "$DOCKER" image inspect "$i" >/dev/null 2>&1 || die "image $i is missing: run make images first"
     done
     "$PY" -c 'import grpc' 2>/dev/null || die "$PY has no grpcio (make venv)"
+    # The load tester's image starts, read-only, at the version of $BIN_DIR's binary (when that is there).
+    i="$("$DOCKER" run --rm --read-only --cap-drop ALL "$LOADTEST_IMAGE" --version)" || die "the $LOADTEST_IMAGE container failed"
+    [[ "$i" == "$("$BIN_DIR/abp-loadtest" --version 2>/dev/null || echo "$i")" ]] || die "$LOADTEST_IMAGE is '$i', $BIN_DIR/abp-loadtest is another version"
+    echo "check: $LOADTEST_IMAGE runs read-only: $i"
     trap cleanup EXIT
     trap 'exit 130' INT TERM
     WORK="$(mktemp -d)"
