@@ -31,6 +31,11 @@ const GRACE_S: &str = "1";
 /// aged stream on B then moves back. One such race is allowed.
 const MAX_IMBALANCE: f64 = 2.0;
 
+/// One test at a time: each runs two servers and a fleet whose round trips are the measurement, and
+/// three at once on two shared cores (a CI build beside them) stretched the shortest age's round trips
+/// to 500 ms.
+static ONE_AT_A_TIME: tokio::sync::Mutex<()> = tokio::sync::Mutex::const_new(());
+
 fn load_config(robots: usize, duration: Duration) -> LoadConfig {
     LoadConfig {
         rate_hz: RATE_HZ,
@@ -51,6 +56,28 @@ async fn streams(server: &ServerProcess) -> f64 {
     metric_value(&text, "abp_streams_in_flight").unwrap()
 }
 
+/// Runs the robots against `pool` for as long as `during` takes (the duration only has to cover the
+/// robots' start), then prints the report's table and the figures `during` noted.
+async fn run_robots(
+    pool: &Arc<ServerPool>,
+    during: impl std::future::Future<Output = ()>,
+    figures: &Mutex<Vec<String>>,
+) -> LoadReport {
+    let report = run_load(
+        Arc::clone(pool),
+        &load_config(ROBOTS, Duration::from_secs(3)),
+        &mut |_| {},
+        during,
+    )
+    .await
+    .unwrap();
+    println!("{}", report.table());
+    for line in figures.lock().unwrap().iter() {
+        println!("{line}");
+    }
+    report
+}
+
 fn assert_nobody_starved(report: &LoadReport) {
     let json = serde_json::to_value(report).unwrap();
     assert_eq!(report.robots, report.per_robot.len());
@@ -64,6 +91,7 @@ fn assert_nobody_starved(report: &LoadReport) {
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn streams_split_onto_a_replica_that_comes_up_within_two_ages() {
+    let _serial = ONE_AT_A_TIME.lock().await;
     let age_s = AGE.as_secs_f64().to_string();
     let args = [
         "--max-connection-age-s",
@@ -127,19 +155,7 @@ async fn streams_split_onto_a_replica_that_comes_up_within_two_ages() {
         assert!(split_after.is_some());
         *slot.lock().unwrap() = Some(b);
     };
-    // The run lasts as long as `during`; the duration only has to cover the robots' start.
-    let report = run_load(
-        Arc::clone(&pool),
-        &load_config(ROBOTS, Duration::from_secs(3)),
-        &mut |_| {},
-        during,
-    )
-    .await
-    .unwrap();
-    println!("{}", report.table());
-    for line in figures.lock().unwrap().iter() {
-        println!("{line}");
-    }
+    let report = run_robots(&pool, during, &figures).await;
     let json = serde_json::to_value(&report).unwrap();
     assert_nobody_starved(&report);
     // Moves are neither breaks nor failovers, and lose no request (the grace outlasts a move).
@@ -181,6 +197,7 @@ async fn wait_for_split(
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn streams_return_to_a_restarted_replica_within_two_ages() {
+    let _serial = ONE_AT_A_TIME.lock().await;
     let age_s = AGE.as_secs_f64().to_string();
     let args = [
         "--max-connection-age-s",
@@ -231,20 +248,10 @@ async fn streams_return_to_a_restarted_replica_within_two_ages() {
             "two ages after B restarted: A {on_a}, B {on_b} streams"
         );
     };
-    let report = run_load(
-        Arc::clone(&pool),
-        &load_config(ROBOTS, Duration::from_secs(3)),
-        &mut |_| {},
-        during,
-    )
-    .await
-    .unwrap();
-    println!("{}", report.table());
-    for line in figures.lock().unwrap().iter() {
-        println!("{line}");
-    }
+    let report = run_robots(&pool, during, &figures).await;
     let json = serde_json::to_value(&report).unwrap();
-    // The drain ends B's streams cleanly: its robots move as after an age, and no tick starves.
+    // The drain ends B's streams as breaks (its robots fail over, not move as after an age); still
+    // no tick starves and no request is lost.
     assert_nobody_starved(&report);
     assert_eq!(
         report.requests,
@@ -255,6 +262,7 @@ async fn streams_return_to_a_restarted_replica_within_two_ages() {
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn an_age_shorter_than_a_round_trip_with_no_grace_still_serves_every_tick() {
+    let _serial = ONE_AT_A_TIME.lock().await;
     // A 300 ms batch window makes every round trip at least 300 ms, twice the 150 ms age: each
     // stream's first response is already past its deadline (at most 165 ms), so it is flagged and
     // the stream ends with it. GOAWAY comes at 135 ms, well after a move has opened its stream
