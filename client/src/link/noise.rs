@@ -5,7 +5,9 @@
 //! modes, and async execution, which switches to a new chunk at nearly every tick, carries that
 //! sample-to-sample spread straight into the commanded acceleration. Repeating one noise makes the
 //! policy a smooth function of the observation alone: chunks asked a tick apart differ only as much
-//! as the observations do.
+//! as the observations do. Measured in the MuJoCo world (docs/paper-results-mujoco.md): as smooth as
+//! the server's `noise_scale` 0, but one fixed sample is biased, and it lifted less often (7/20
+//! against 16/20 at scale 0 and 19/20 with fresh noise).
 
 use serde::{Deserialize, Serialize};
 
