@@ -43,6 +43,20 @@ fn load_config(robots: usize, duration: Duration) -> LoadConfig {
     }
 }
 
+/// The server flags of a replica with connection age `age_s` and grace `grace_s` (seconds), then `more`.
+fn aged_args(age_s: &str, grace_s: &str, more: &[&str]) -> Vec<String> {
+    [
+        "--max-connection-age-s",
+        age_s,
+        "--max-connection-age-grace-s",
+        grace_s,
+    ]
+    .iter()
+    .chain(more)
+    .map(|a| (*a).to_owned())
+    .collect()
+}
+
 /// A loopback address no one listens on (bound, then released).
 fn free_addr() -> SocketAddr {
     TcpListener::bind("127.0.0.1:0")
@@ -92,13 +106,8 @@ fn assert_nobody_starved(report: &LoadReport) {
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn streams_split_onto_a_replica_that_comes_up_within_two_ages() {
     let _serial = ONE_AT_A_TIME.lock().await;
-    let age_s = AGE.as_secs_f64().to_string();
-    let args = [
-        "--max-connection-age-s",
-        age_s.as_str(),
-        "--max-connection-age-grace-s",
-        GRACE_S,
-    ];
+    let owned = aged_args(&AGE.as_secs_f64().to_string(), GRACE_S, &[]);
+    let args: Vec<&str> = owned.iter().map(String::as_str).collect();
     let a = ServerProcess::start(&oracle_model_dir(), &args)
         .await
         .unwrap();
@@ -198,13 +207,8 @@ async fn wait_for_split(
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn streams_return_to_a_restarted_replica_within_two_ages() {
     let _serial = ONE_AT_A_TIME.lock().await;
-    let age_s = AGE.as_secs_f64().to_string();
-    let args = [
-        "--max-connection-age-s",
-        age_s.as_str(),
-        "--max-connection-age-grace-s",
-        GRACE_S,
-    ];
+    let owned = aged_args(&AGE.as_secs_f64().to_string(), GRACE_S, &[]);
+    let args: Vec<&str> = owned.iter().map(String::as_str).collect();
     let a = ServerProcess::start(&oracle_model_dir(), &args)
         .await
         .unwrap();
@@ -267,14 +271,8 @@ async fn an_age_shorter_than_a_round_trip_with_no_grace_still_serves_every_tick(
     // stream's first response is already past its deadline (at most 165 ms), so it is flagged and
     // the stream ends with it. GOAWAY comes at 135 ms, well after a move has opened its stream
     // (a few ms plus at most a tick of waiting for the next observation).
-    let args = [
-        "--max-connection-age-s",
-        "0.15",
-        "--max-connection-age-grace-s",
-        "0",
-        "--max-wait-ms",
-        "300",
-    ];
+    let owned = aged_args("0.15", "0", &["--max-wait-ms", "300"]);
+    let args: Vec<&str> = owned.iter().map(String::as_str).collect();
     let a = ServerProcess::start(&oracle_model_dir(), &args)
         .await
         .unwrap();
